@@ -1,0 +1,5 @@
+import sys
+
+from tagvio.cli.main import main
+
+sys.exit(main())

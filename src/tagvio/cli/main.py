@@ -1,0 +1,53 @@
+"""The ``tagvio`` command: one sub-command per module of this package."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from tagvio import __version__
+from tagvio.errors import TagvioError
+
+# Each module defines ``register(subparsers)``, which adds its parser and sets ``func`` (a callable
+# taking the parsed namespace and returning an exit code).
+_COMMANDS = ("demo", "run", "simulate", "evaluate", "report", "inspect")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tagvio",
+        description="Visual-inertial state estimation with AprilTags (moving horizon estimator).",
+    )
+    parser.add_argument("--version", action="version", version=f"tagvio {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in _COMMANDS:
+        try:
+            module = importlib.import_module(f"tagvio.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"tagvio.cli.{name}":
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args))
+    except TagvioError as exc:
+        print(f"tagvio {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"tagvio {args.command}: interrupted; outputs written so far are kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
