@@ -205,13 +205,18 @@ def se3_adjoint(T: ArrayLike) -> FloatArray:
 
 def _se3_q(omega: FloatArray, v: FloatArray) -> FloatArray:
     """The coupling block Q(omega, v) of the left Jacobian of SE(3) (Barfoot, eq. 7.86)."""
-    theta, small = _theta(omega)
+    theta = np.linalg.norm(omega, axis=-1)
+    # The closed forms of c2 and c3 cancel catastrophically below ~1e-2 rad: use their series there.
+    small = theta < 1e-2
     th = np.where(small, 1.0, theta)
-    c1 = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (th - np.sin(th)) / th**3)
-    c2 = np.where(small, 1.0 / 24.0 - theta**2 / 720.0, (th**2 + 2.0 * np.cos(th) - 2.0) / (2.0 * th**4))
+    t2 = theta**2
+    c1 = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2**2 / 5040.0, (th - np.sin(th)) / th**3)
+    c2 = np.where(
+        small, 1.0 / 24.0 - t2 / 720.0 + t2**2 / 40320.0, (th**2 + 2.0 * np.cos(th) - 2.0) / (2.0 * th**4)
+    )
     c3 = np.where(
         small,
-        1.0 / 120.0 - theta**2 / 2520.0,
+        1.0 / 120.0 - t2 / 2520.0 + t2**2 / 120960.0,
         (2.0 * th - 3.0 * np.sin(th) + th * np.cos(th)) / (2.0 * th**5),
     )
     W = skew(omega)
