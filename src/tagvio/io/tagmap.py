@@ -1,13 +1,43 @@
-"""Tag maps (``tags.yaml``): tag poses T_m_t and sizes; readers/writers by the io work."""
+"""Tag maps (``tags.yaml``): tag poses T_m_t (tag frame into map frame) and sizes, read and write.
+
+File format (docs/formats.md)::
+
+    tags:
+      - {family: tag36h11, id: 0, size: 0.088, position: [x, y, z], quat_xyzw: [qx, qy, qz, qw]}
+
+``position`` and ``quat_xyzw`` give T_m_t in metres; ``size`` is the black square's edge in metres.
+"""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["TagMap", "TagSpec", "tag_corners"]
+from tagvio.errors import CalibrationError
+from tagvio.geometry.lie import se3_from_pos_quat_xyzw, se3_to_pos_quat_xyzw
+from tagvio.io.yamlio import (
+    check_rigid,
+    field_float,
+    field_float_list,
+    field_int,
+    format_float,
+    load_yaml_mapping,
+    write_text_atomic,
+)
+
+__all__ = ["TAG_FAMILIES", "TagMap", "TagSpec", "read_tag_map", "tag_corners", "write_tag_map"]
+
+#: Tag families as the AprilTag 3 library spells them.
+TAG_FAMILIES = ("tag36h11", "tag25h9", "tag16h5", "tagCircle21h7", "tagCircle49h12", "tagStandard41h12",
+                "tagStandard52h13", "tagCustom48h12")
+_TAG_KEYS = ("family", "id", "size", "position", "quat_xyzw")
+#: Largest allowed deviation of a quaternion's norm from 1 (values are normalized within it).
+QUAT_TOLERANCE = 1e-3
 
 
 def tag_corners(size: float) -> NDArray[np.float64]:
@@ -57,3 +87,82 @@ class TagMap:
     @property
     def families(self) -> tuple[str, ...]:
         return tuple(sorted({t.family for t in self.tags}))
+
+
+def _tag_from_entry(e: Any, i: int, path: Path) -> TagSpec:
+    where = f"{path}: tags[{i}]"
+    if not isinstance(e, dict):
+        raise CalibrationError(f"{where} must be a mapping {{family, id, size, position, quat_xyzw}}, "
+                               f"got {e!r}")
+    missing = [k for k in _TAG_KEYS if e.get(k) is None]
+    if missing:
+        raise CalibrationError(f"{where}: missing {', '.join(missing)}; "
+                               f"each tag needs {', '.join(_TAG_KEYS)}")
+    unknown = [k for k in e if k not in _TAG_KEYS]
+    if unknown:
+        raise CalibrationError(f"{where}: unknown keys {unknown}; allowed: {', '.join(_TAG_KEYS)}")
+    family = e["family"]
+    if family not in TAG_FAMILIES:
+        hint = f" (did you mean 'tag{family}'?)" if f"tag{family}" in TAG_FAMILIES else ""
+        raise CalibrationError(f"{where}: unknown family {family!r}{hint}; "
+                               f"use one of {', '.join(TAG_FAMILIES)}")
+    tag_id = field_int(e["id"], path, f"tags[{i}].id")
+    if tag_id < 0:
+        raise CalibrationError(f"{where}: id must be >= 0, got {tag_id}")
+    size = field_float(e["size"], path, f"tags[{i}].size", positive=True)
+    pos = np.array(field_float_list(e["position"], path, f"tags[{i}].position", (3,)))
+    q = np.array(field_float_list(e["quat_xyzw"], path, f"tags[{i}].quat_xyzw", (4,)))
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > QUAT_TOLERANCE:
+        raise CalibrationError(f"{where} (family {family}, id {tag_id}): quat_xyzw {q.tolist()} has norm "
+                               f"{norm:.6g}; it must be a unit quaternion [qx, qy, qz, qw]")
+    T = se3_from_pos_quat_xyzw(pos, q, tol=QUAT_TOLERANCE)
+    check_rigid(T, path, f"tags[{i}] pose")
+    return TagSpec(str(family), tag_id, size, T)
+
+
+def read_tag_map(path: str | os.PathLike[str]) -> TagMap:
+    """A :class:`TagMap` from a ``tags.yaml``; errors name the file and the tag's index.
+
+    Quaternions must have unit norm within :data:`QUAT_TOLERANCE` (they are normalized); a
+    (family, id) may appear only once; unknown keys are rejected (typos would otherwise pass).
+    """
+    p = Path(path)
+    d = load_yaml_mapping(p)
+    unknown = [k for k in d if k != "tags"]
+    if unknown:
+        raise CalibrationError(f"{p}: unknown top-level keys {unknown}; a tag map holds only 'tags:'")
+    entries = d.get("tags")
+    if not isinstance(entries, list):
+        raise CalibrationError(f"{p}: 'tags' must be a list of tags, got {entries!r}")
+    tags: list[TagSpec] = []
+    seen: dict[tuple[str, int], int] = {}
+    for i, e in enumerate(entries):
+        t = _tag_from_entry(e, i, p)
+        if t.key in seen:
+            raise CalibrationError(f"{p}: tags[{i}] ({t.family} id {t.tag_id}) duplicates "
+                                   f"tags[{seen[t.key]}]; each tag may appear once")
+        seen[t.key] = i
+        tags.append(t)
+    return TagMap(tuple(tags))
+
+
+def write_tag_map(path: str | os.PathLike[str], tag_map: TagMap, comment: str | None = None) -> None:
+    """Write a ``tags.yaml`` (one flow mapping per tag, floats exact); ``comment`` goes in a header."""
+    out: list[str] = []
+    if comment:
+        out.extend(f"# {line}\n" for line in comment.splitlines())
+    out.append("tags:\n" if len(tag_map) else "tags: []\n")
+    seen: set[tuple[str, int]] = set()
+    for t in tag_map.tags:
+        if t.key in seen:
+            raise CalibrationError(f"{path}: tag {t.family} id {t.tag_id} appears twice in the map")
+        seen.add(t.key)
+        T = np.asarray(t.T_m_t, dtype=np.float64)
+        check_rigid(T, path, f"tag {t.family} id {t.tag_id} T_m_t")
+        p, q = se3_to_pos_quat_xyzw(T)
+        pos = ", ".join(format_float(v) for v in p)
+        quat = ", ".join(format_float(v) for v in q)
+        out.append(f"  - {{family: {t.family}, id: {int(t.tag_id)}, size: {format_float(t.size)}, "
+                   f"position: [{pos}], quat_xyzw: [{quat}]}}\n")
+    write_text_atomic(path, "".join(out))
