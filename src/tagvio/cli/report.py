@@ -1,0 +1,80 @@
+"""``tagvio report RUN_DIR [RUN_DIR ...]``: a self-contained report.html for run folders."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from tagvio.errors import EvaluationError
+from tagvio.evaluation.alignment import ALIGN_METHODS
+from tagvio.evaluation.evaluate import EvaluationConfig
+from tagvio.evaluation.report import write_report
+from tagvio.evaluation.run_folder import find_reference, read_run_folder
+from tagvio.io.trajectory import TRAJECTORY_FORMATS, Trajectory, read_trajectory
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "report",
+        help="write a self-contained report.html for one or several run folders",
+        description=(
+            "Read the --out folders of tagvio runs and write one HTML file with the metrics and plots "
+            "embedded; several folders are compared. The ground truth is the file named in each "
+            "run's summary.json, or --reference."
+        ),
+    )
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run output folder(s)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output file (default: RUN_DIR/report.html for one run, else ./report.html)",
+    )
+    p.add_argument("--reference", default=None, metavar="GT", help="ground truth for every run")
+    p.add_argument("--reference-format", choices=TRAJECTORY_FORMATS, default=None)
+    p.add_argument("--align", choices=ALIGN_METHODS, default="se3", help="alignment (default: se3)")
+    p.add_argument("--delta", type=float, default=1.0, help="RPE delta (default 1.0)")
+    p.add_argument("--delta-unit", choices=("m", "f", "s"), default="m")
+    p.add_argument("--title", default=None, help="report title")
+    p.add_argument("--dpi", type=int, default=90, help="resolution of the embedded plots (default 90)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    runs = [read_run_folder(r) for r in args.runs]
+    shared: Trajectory | None = None
+    if args.reference:
+        shared = read_trajectory(args.reference, args.reference_format)
+    refs: list[Trajectory | None] = []
+    for r in runs:
+        if shared is not None:
+            refs.append(shared)
+            continue
+        path = find_reference(r.path, r.summary)
+        if path is None:
+            refs.append(None)
+        elif not path.is_file():
+            raise EvaluationError(
+                f"{r.path / 'summary.json'}: the ground truth {path} does not exist; pass --reference"
+            )
+        else:
+            refs.append(read_trajectory(path, args.reference_format))
+    out = (
+        Path(args.out)
+        if args.out
+        else (runs[0].path / "report.html" if len(runs) == 1 else Path("report.html"))
+    )
+    cfg = EvaluationConfig(align=args.align, rpe_delta=args.delta, rpe_unit=args.delta_unit)
+    title = args.title or ("tagvio report: " + ", ".join(r.name for r in runs))
+    path, evals = write_report(runs, out, refs, cfg, title, dpi=args.dpi)
+    for e in evals:
+        ev = e.smoothed
+        line = f"{e.run.name}: "
+        line += (
+            f"ATE RMSE {ev.ate.trans.rmse:.4f} m ({ev.alignment.method}, {len(ev.association)} poses)"
+            if ev is not None
+            else "; ".join(e.problems) or "no metrics"
+        )
+        print(line)
+    print(f"report written to {path}")
+    return 0
