@@ -1,0 +1,126 @@
+"""Pyramidal Lucas-Kanade (KLT) tracking with a forward-backward consistency check.
+
+Pixels: raw image coordinates, OpenCV convention. A point is kept when the forward track
+succeeds, the backward track (from the new position into the previous image) succeeds and lands
+within ``max_fb_error_px`` of where it started, and the new position lies inside the image by
+``border_px``. Predicted positions (from an IMU-propagated pose) seed the forward search.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tagvio.errors import ConfigError
+
+__all__ = ["KltConfig", "KltResult", "track_klt"]
+
+
+@dataclass(frozen=True)
+class KltConfig:
+    """``window_px`` (odd) search window, ``levels`` pyramid levels above the base, iteration
+    limits, ``max_fb_error_px`` forward-backward tolerance, ``border_px`` margin inside the image."""
+
+    window_px: int = 21
+    levels: int = 3
+    max_iterations: int = 30
+    epsilon: float = 0.01
+    max_fb_error_px: float = 1.0
+    border_px: float = 2.0
+    min_eig_threshold: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if self.window_px < 5 or self.window_px % 2 == 0:
+            raise ConfigError(f"KltConfig: window_px must be odd and >= 5, got {self.window_px}")
+        if not 0 <= self.levels <= 8:
+            raise ConfigError(f"KltConfig: levels must be in 0..8, got {self.levels}")
+        if self.max_fb_error_px <= 0.0:
+            raise ConfigError(f"KltConfig: max_fb_error_px must be positive, got {self.max_fb_error_px}")
+
+
+@dataclass(frozen=True)
+class KltResult:
+    """``uv`` (N, 2) new positions (NaN where lost), ``ok`` (N,), ``fb_error_px`` (N,) and the
+    counts of losses by reason: ``lost_klt`` (forward or backward track failed), ``lost_fb``
+    (forward-backward disagreement), ``lost_border`` (left the image)."""
+
+    uv: NDArray[np.float64]
+    ok: NDArray[np.bool_]
+    fb_error_px: NDArray[np.float64]
+    counts: Mapping[str, int]
+
+
+def track_klt(
+    prev: NDArray[np.uint8],
+    curr: NDArray[np.uint8],
+    uv_prev: ArrayLike,
+    config: KltConfig | None = None,
+    uv_pred: ArrayLike | None = None,
+) -> KltResult:
+    """Track pixels ``uv_prev`` (N, 2) from image ``prev`` into ``curr`` (same shape, uint8).
+
+    ``uv_pred`` (N, 2): predicted positions in ``curr`` used as the initial guess (rows with NaN
+    fall back to ``uv_prev``).
+    """
+    cfg = config or KltConfig()
+    p0 = np.asarray(uv_prev, dtype=np.float64).reshape(-1, 2)
+    n = p0.shape[0]
+    if n == 0:
+        z = np.zeros((0, 2))
+        return KltResult(z, np.zeros(0, dtype=bool), np.zeros(0), MappingProxyType(_counts(0, 0, 0)))
+    win = (cfg.window_px, cfg.window_px)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.max_iterations, cfg.epsilon)
+    src = p0.astype(np.float32).reshape(-1, 1, 2)
+    flags = 0
+    guess = None
+    if uv_pred is not None:
+        pred = np.asarray(uv_pred, dtype=np.float64).reshape(-1, 2)
+        pred = np.where(np.all(np.isfinite(pred), axis=1, keepdims=True), pred, p0)
+        guess = pred.astype(np.float32).reshape(-1, 1, 2)
+        flags = cv2.OPTFLOW_USE_INITIAL_FLOW
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(
+        prev,
+        curr,
+        src,
+        guess,
+        winSize=win,
+        maxLevel=cfg.levels,
+        criteria=crit,
+        flags=flags,
+        minEigThreshold=cfg.min_eig_threshold,
+    )
+    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
+        curr,
+        prev,
+        p1,
+        src.copy(),
+        winSize=win,
+        maxLevel=cfg.levels,
+        criteria=crit,
+        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+        minEigThreshold=cfg.min_eig_threshold,
+    )
+    uv = p1.reshape(-1, 2).astype(np.float64)
+    back = p0b.reshape(-1, 2).astype(np.float64)
+    fb = np.linalg.norm(back - p0, axis=1)
+    klt_ok = (st1.ravel() == 1) & (st2.ravel() == 1) & np.all(np.isfinite(uv), axis=1)
+    fb_ok = klt_ok & (fb <= cfg.max_fb_error_px)
+    h, w = curr.shape[:2]
+    b = cfg.border_px
+    inside = (
+        (uv[:, 0] >= b - 0.5) & (uv[:, 0] <= w - 0.5 - b) & (uv[:, 1] >= b - 0.5) & (uv[:, 1] <= h - 0.5 - b)
+    )
+    ok = fb_ok & inside
+    uv[~ok] = np.nan
+    fb[~klt_ok] = np.nan
+    counts = _counts(int((~klt_ok).sum()), int((klt_ok & ~fb_ok).sum()), int((fb_ok & ~inside).sum()))
+    return KltResult(uv, ok, fb, MappingProxyType(counts))
+
+
+def _counts(klt: int, fb: int, border: int) -> dict[str, int]:
+    return {"lost_klt": klt, "lost_fb": fb, "lost_border": border}

@@ -1,0 +1,392 @@
+"""The map: a thread-safe store of map points shared by the matching and the tracking threads.
+
+One owner of the lock: the :class:`Map` itself. Every public method takes the lock for its whole
+duration and returns immutable data (copies of arrays, frozen dataclasses), so readers never see
+a half-updated point and never hold a reference into the store. Writers are the frontend
+(candidates, observations, triangulation, removals) and the estimator (refined positions,
+outliers, points leaving the window).
+
+Frames and units: positions ``p_w_l`` in the world frame (metres); pixels raw, OpenCV convention;
+``t_ns`` integer nanoseconds; reprojection errors in pixels.
+
+Bounds: at most ``max_points`` live points (adding beyond evicts, oldest candidates first, then
+the points seen least recently, reason ``bounded_size``); per point at most ``max_observations``
+observations and ``max_history`` history entries are kept (``n_obs`` still counts them all).
+Removed points are kept as final snapshots in a bounded archive (``max_retired``) for statistics.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TypeVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tagvio.errors import GeometryError
+from tagvio.mapping.mappoint import MapPoint, Observation, PointState, RemovalReason
+
+__all__ = ["STATE_CODES", "Map", "MapSnapshot"]
+
+STATE_CODES: Mapping[PointState, int] = MappingProxyType(
+    {PointState.CANDIDATE: 0, PointState.TRIANGULATED: 1, PointState.TRACKED: 2, PointState.REMOVED: 3}
+)
+
+
+@dataclass
+class _Record:
+    id: int
+    state: PointState
+    created_t_ns: int
+    last_t_ns: int
+    observations: deque[Observation]
+    descriptor: NDArray[np.uint8] | None
+    n_obs: int = 0
+    p_w_l: NDArray[np.float64] | None = None
+    reproj_err_px: deque[float] = field(default_factory=deque)
+    position_history: deque[tuple[int, NDArray[np.float64]]] = field(default_factory=deque)
+    n_obs_at_update: deque[int] = field(default_factory=deque)
+
+    def freeze(self, reason: RemovalReason | None = None) -> MapPoint:
+        p = None if self.p_w_l is None else _ro(self.p_w_l.copy())
+        return MapPoint(
+            id=self.id,
+            state=self.state,
+            p_w_l=p,
+            observations=tuple(self.observations),
+            descriptor=None if self.descriptor is None else _ro(self.descriptor.copy()),
+            n_obs=self.n_obs,
+            created_t_ns=self.created_t_ns,
+            last_t_ns=self.last_t_ns,
+            reproj_err_px=tuple(self.reproj_err_px),
+            position_history=tuple(self.position_history),
+            n_obs_at_update=tuple(self.n_obs_at_update),
+            removal_reason=reason,
+        )
+
+
+_A = TypeVar("_A", bound=np.ndarray)  # type: ignore[type-arg]
+
+
+def _ro(a: _A) -> _A:
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class MapSnapshot:
+    """Columnar, read-only copy of the live points at one instant (vectorized consumers).
+
+    ``ids`` (N,) int64; ``states`` (N,) int8 codes of :data:`STATE_CODES`; ``p_w_l`` (N, 3), NaN
+    rows for candidates; ``n_obs`` (N,); ``last_t_ns`` (N,); ``descriptors`` (N, 32) uint8 (zeros
+    where a point has none) and ``has_descriptor`` (N,) bool. ``version`` increases with every write.
+    """
+
+    version: int
+    ids: NDArray[np.int64]
+    states: NDArray[np.int8]
+    p_w_l: NDArray[np.float64]
+    n_obs: NDArray[np.int64]
+    last_t_ns: NDArray[np.int64]
+    descriptors: NDArray[np.uint8]
+    has_descriptor: NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+    def with_position(self) -> NDArray[np.bool_]:
+        """Mask of points that have a position (triangulated or tracked)."""
+        return np.asarray(self.states == STATE_CODES[PointState.TRIANGULATED], dtype=bool) | (
+            self.states == STATE_CODES[PointState.TRACKED]
+        )
+
+
+class Map:
+    """Thread-safe point store; see the module docstring for the locking and bounds policies."""
+
+    def __init__(
+        self,
+        max_points: int = 5000,
+        max_observations: int = 64,
+        max_history: int = 64,
+        max_retired: int = 20000,
+        descriptor_bytes: int = 32,
+    ) -> None:
+        if max_points < 1 or max_observations < 2 or max_history < 1 or max_retired < 0:
+            raise GeometryError(
+                f"Map: need max_points >= 1, max_observations >= 2, max_history >= 1, max_retired >= 0; got "
+                f"{max_points}, {max_observations}, {max_history}, {max_retired}"
+            )
+        self.max_points = int(max_points)
+        self.max_observations = int(max_observations)
+        self.max_history = int(max_history)
+        self.descriptor_bytes = int(descriptor_bytes)
+        self._lock = threading.RLock()
+        self._points: dict[int, _Record] = {}
+        self._next_id = 0
+        self._version = 0
+        self._removed: dict[RemovalReason, int] = dict.fromkeys(RemovalReason, 0)
+        self._retired: deque[MapPoint] = deque(maxlen=int(max_retired))
+
+    # ----------------------------------------------------------------------------- writers
+
+    def add_candidates(
+        self,
+        t_ns: int,
+        camera: str,
+        uv: ArrayLike,
+        descriptors: ArrayLike | None = None,
+    ) -> NDArray[np.int64]:
+        """New candidate points first seen at (t_ns, camera) at pixels ``uv`` (N, 2); returns their ids.
+
+        ``descriptors`` (N, descriptor_bytes) uint8 or None. Evicts points (``bounded_size``) when
+        the map would exceed ``max_points``.
+        """
+        px = _as_uv(uv, "Map.add_candidates")
+        desc = None
+        if descriptors is not None:
+            desc = np.asarray(descriptors, dtype=np.uint8)
+            if desc.shape != (px.shape[0], self.descriptor_bytes):
+                raise GeometryError(
+                    f"Map.add_candidates: descriptors must be ({px.shape[0]}, {self.descriptor_bytes}) "
+                    f"uint8, got {desc.shape}"
+                )
+        n = px.shape[0]
+        with self._lock:
+            self._make_room(n)
+            ids = np.arange(self._next_id, self._next_id + n, dtype=np.int64)
+            self._next_id += n
+            for k in range(n):
+                obs = Observation(int(t_ns), str(camera), _ro(px[k].copy()))
+                rec = _Record(
+                    id=int(ids[k]),
+                    state=PointState.CANDIDATE,
+                    created_t_ns=int(t_ns),
+                    last_t_ns=int(t_ns),
+                    observations=deque([obs], maxlen=self.max_observations),
+                    descriptor=None if desc is None else desc[k].copy(),
+                    n_obs=1,
+                    reproj_err_px=deque(maxlen=self.max_history),
+                    position_history=deque(maxlen=self.max_history),
+                    n_obs_at_update=deque(maxlen=self.max_history),
+                )
+                self._points[rec.id] = rec
+            self._version += 1
+        ids.setflags(write=False)
+        return ids
+
+    def add_observations(self, ids: ArrayLike, t_ns: int, camera: str, uv: ArrayLike) -> int:
+        """Append one observation per id (pixels ``uv`` (N, 2)); unknown or removed ids are skipped.
+
+        Returns how many were added."""
+        pid = np.asarray(ids, dtype=np.int64).ravel()
+        px = _as_uv(uv, "Map.add_observations")
+        if px.shape[0] != pid.shape[0]:
+            raise GeometryError(f"Map.add_observations: {pid.shape[0]} ids but {px.shape[0]} pixels")
+        added = 0
+        with self._lock:
+            for k in range(pid.shape[0]):
+                rec = self._points.get(int(pid[k]))
+                if rec is None:
+                    continue
+                rec.observations.append(Observation(int(t_ns), str(camera), _ro(px[k].copy())))
+                rec.n_obs += 1
+                rec.last_t_ns = max(rec.last_t_ns, int(t_ns))
+                added += 1
+            self._version += 1
+        return added
+
+    def set_positions(
+        self,
+        ids: ArrayLike,
+        p_w_l: ArrayLike,
+        t_ns: int,
+        reproj_err_px: ArrayLike | None = None,
+        state: PointState = PointState.TRIANGULATED,
+    ) -> int:
+        """Set positions (N, 3) of live points: the frontend's triangulation (``state=TRIANGULATED``)
+        or the estimator's refinement (``state=TRACKED``). Records each in the point's history
+        (with ``t_ns`` and, if given, its reprojection error). Unknown ids are skipped; returns the
+        number updated. A TRACKED point does not go back to TRIANGULATED."""
+        pid = np.asarray(ids, dtype=np.int64).ravel()
+        p = np.asarray(p_w_l, dtype=np.float64).reshape(-1, 3)
+        if p.shape[0] != pid.shape[0]:
+            raise GeometryError(f"Map.set_positions: {pid.shape[0]} ids but {p.shape[0]} positions")
+        if not np.all(np.isfinite(p)):
+            raise GeometryError("Map.set_positions: positions must be finite (remove the point instead)")
+        err = None if reproj_err_px is None else np.asarray(reproj_err_px, dtype=np.float64).ravel()
+        if err is not None and err.shape[0] != pid.shape[0]:
+            raise GeometryError(f"Map.set_positions: {pid.shape[0]} ids but {err.shape[0]} errors")
+        if state not in (PointState.TRIANGULATED, PointState.TRACKED):
+            raise GeometryError(f"Map.set_positions: state must be triangulated or tracked, got {state}")
+        n = 0
+        with self._lock:
+            for k in range(pid.shape[0]):
+                rec = self._points.get(int(pid[k]))
+                if rec is None:
+                    continue
+                rec.p_w_l = p[k].copy()
+                if not (state == PointState.TRIANGULATED and rec.state == PointState.TRACKED):
+                    rec.state = state
+                rec.position_history.append((int(t_ns), _ro(p[k].copy())))
+                rec.n_obs_at_update.append(rec.n_obs)
+                if err is not None:
+                    rec.reproj_err_px.append(float(err[k]))
+                n += 1
+            self._version += 1
+        return n
+
+    def remove(self, ids: ArrayLike, reason: RemovalReason) -> int:
+        """Remove live points for ``reason``; unknown ids are skipped. Returns the number removed."""
+        reason = RemovalReason(reason)
+        pid = np.asarray(ids, dtype=np.int64).ravel()
+        with self._lock:
+            n = self._remove_locked(pid.tolist(), reason)
+            self._version += 1
+        return n
+
+    def remove_older_than(self, t_ns: int) -> NDArray[np.int64]:
+        """Remove points whose last observation is before ``t_ns`` (they left the estimator's
+        window: reason ``left_window``); returns their ids."""
+        with self._lock:
+            old = [i for i, r in self._points.items() if r.last_t_ns < int(t_ns)]
+            self._remove_locked(old, RemovalReason.LEFT_WINDOW)
+            self._version += 1
+        return np.asarray(old, dtype=np.int64)
+
+    def _remove_locked(self, ids: Iterable[int], reason: RemovalReason) -> int:
+        n = 0
+        for i in ids:
+            rec = self._points.pop(int(i), None)
+            if rec is None:
+                continue
+            rec.state = PointState.REMOVED
+            self._retired.append(rec.freeze(reason))
+            self._removed[reason] += 1
+            n += 1
+        return n
+
+    def _make_room(self, n_new: int) -> None:
+        excess = len(self._points) + n_new - self.max_points
+        if excess <= 0:
+            return
+        if n_new > self.max_points:
+            raise GeometryError(f"Map: cannot add {n_new} points to a map bounded to {self.max_points}")
+        # candidates first (they carry least information), then those seen least recently
+        order = sorted(
+            self._points.values(), key=lambda r: (r.state != PointState.CANDIDATE, r.last_t_ns, r.id)
+        )
+        self._remove_locked([r.id for r in order[:excess]], RemovalReason.BOUNDED_SIZE)
+
+    # ----------------------------------------------------------------------------- readers
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._points)
+
+    @property
+    def version(self) -> int:
+        with self._lock:
+            return self._version
+
+    def __contains__(self, pid: object) -> bool:
+        with self._lock:
+            return isinstance(pid, (int, np.integer)) and int(pid) in self._points
+
+    def positions(self, ids: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Positions (N, 3) of the given ids (NaN rows where a point is not live or has none) and
+        the mask of those that have one. Cheap: touches only the given ids."""
+        pid = np.asarray(ids, dtype=np.int64).ravel()
+        out = np.full((pid.shape[0], 3), np.nan)
+        with self._lock:
+            for k, i in enumerate(pid.tolist()):
+                rec = self._points.get(i)
+                if rec is not None and rec.p_w_l is not None:
+                    out[k] = rec.p_w_l
+        return out, np.all(np.isfinite(out), axis=1)
+
+    def descriptors(self, ids: ArrayLike) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        """Descriptors (N, descriptor_bytes) of the given ids (zero rows where a point is not live
+        or has none) and the mask of those that have one."""
+        pid = np.asarray(ids, dtype=np.int64).ravel()
+        out = np.zeros((pid.shape[0], self.descriptor_bytes), dtype=np.uint8)
+        has = np.zeros(pid.shape[0], dtype=bool)
+        with self._lock:
+            for k, i in enumerate(pid.tolist()):
+                rec = self._points.get(i)
+                if rec is not None and rec.descriptor is not None:
+                    out[k] = rec.descriptor
+                    has[k] = True
+        return out, has
+
+    def point(self, pid: int) -> MapPoint:
+        """Snapshot of one live point (KeyError if it is not live)."""
+        with self._lock:
+            rec = self._points.get(int(pid))
+            if rec is None:
+                raise KeyError(f"map point {pid} is not in the map (removed or never added)")
+            return rec.freeze()
+
+    def points(self, ids: Sequence[int] | NDArray[np.int64] | None = None) -> tuple[MapPoint, ...]:
+        """Snapshots of the given live points (all live points when None); unknown ids are skipped."""
+        with self._lock:
+            if ids is None:
+                return tuple(r.freeze() for r in self._points.values())
+            return tuple(self._points[int(i)].freeze() for i in ids if int(i) in self._points)
+
+    def retired(self) -> tuple[MapPoint, ...]:
+        """Final snapshots of removed points (the most recent ``max_retired``), oldest first."""
+        with self._lock:
+            return tuple(self._retired)
+
+    @property
+    def removal_counts(self) -> Mapping[str, int]:
+        """Points removed so far, per reason (``lost``, ``outlier``, ``left_window``, ``bounded_size``)."""
+        with self._lock:
+            return MappingProxyType({r.value: n for r, n in self._removed.items()})
+
+    def state_counts(self) -> Mapping[str, int]:
+        """Live points per state."""
+        with self._lock:
+            out = {s.value: 0 for s in PointState if s != PointState.REMOVED}
+            for r in self._points.values():
+                out[r.state.value] += 1
+            return MappingProxyType(out)
+
+    def snapshot(self) -> MapSnapshot:
+        """Columnar read-only copy of all live points, in id order."""
+        with self._lock:
+            recs = [self._points[i] for i in sorted(self._points)]
+            n = len(recs)
+            ids = np.fromiter((r.id for r in recs), dtype=np.int64, count=n)
+            states = np.fromiter((STATE_CODES[r.state] for r in recs), dtype=np.int8, count=n)
+            p = np.full((n, 3), np.nan)
+            desc = np.zeros((n, self.descriptor_bytes), dtype=np.uint8)
+            has = np.zeros(n, dtype=bool)
+            for k, r in enumerate(recs):
+                if r.p_w_l is not None:
+                    p[k] = r.p_w_l
+                if r.descriptor is not None:
+                    desc[k] = r.descriptor
+                    has[k] = True
+            n_obs = np.fromiter((r.n_obs for r in recs), dtype=np.int64, count=n)
+            last = np.fromiter((r.last_t_ns for r in recs), dtype=np.int64, count=n)
+            version = self._version
+        for a in (ids, states, p, desc, has, n_obs, last):
+            a.setflags(write=False)
+        return MapSnapshot(version, ids, states, p, n_obs, last, desc, has)
+
+
+def _as_uv(uv: ArrayLike, what: str) -> NDArray[np.float64]:
+    a = np.asarray(uv, dtype=np.float64)
+    if a.ndim == 1 and a.shape[0] == 0:
+        a = a.reshape(0, 2)
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise GeometryError(f"{what}: pixels must have shape (N, 2), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise GeometryError(f"{what}: pixels must be finite")
+    return a
