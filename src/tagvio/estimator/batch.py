@@ -1,0 +1,144 @@
+"""Full batch (ConFusion's batch mode): every state and static parameter at once.
+
+The same factors as the moving horizon estimator (built by it, so initialization, skips and
+static parameters follow the same rules), initialized at the MHE's smoothed estimates and then
+optimized all together with Levenberg-Marquardt (``batch_max_iterations``) without any
+marginalization: the accuracy reference for the MHE, and the mode for calibration.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.errors import EstimatorError
+from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.keys import GRAVITY, B, V, X
+from tagvio.estimator.mhe import MovingHorizonEstimator
+from tagvio.estimator.types import FrameMeasurements, State, StaticParameters
+from tagvio.estimator.window import corner_errors_px
+from tagvio.io.calibration import SensorRig
+from tagvio.io.records import ImuData, ImuSample
+from tagvio.io.tagmap import TagMap
+
+__all__ = ["BatchResult", "run_full_batch"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """The full-batch solution: ``states`` (time order), ``static`` parameters, the MHE's
+    smoothed states it started from (``mhe_states``), LM ``iterations``, ``initial_error`` and
+    ``final_error`` (gtsam cost), ``reprojection_rms_px`` of all corners, ``counts`` of skips,
+    ``timing_s`` (``mhe``, ``batch``)."""
+
+    states: list[State]
+    static: StaticParameters
+    mhe_states: list[State]
+    iterations: int
+    initial_error: float
+    final_error: float
+    reprojection_rms_px: float
+    counts: dict[str, int]
+    timing_s: dict[str, float] = field(default_factory=dict)
+
+
+def run_full_batch(
+    rig: SensorRig,
+    tag_map: TagMap | None,
+    imu: ImuData | None,
+    frames: list[FrameMeasurements],
+    config: EstimatorConfig | None = None,
+) -> BatchResult:
+    """Solve the whole recording at once. ``frames`` in any order (sorted here); IMU may be None."""
+    cfg = config or EstimatorConfig()
+    est = MovingHorizonEstimator(rig, tag_map, cfg, keep_history=True)
+    frames = sorted(frames, key=lambda f: f.t_ns)
+    t0 = time.perf_counter()
+    mhe_states: list[State] = []
+    k = 0
+    n_imu = len(imu) if imu is not None else 0
+    for f in frames:
+        while imu is not None and k < n_imu and int(imu.t_ns[k]) <= f.t_ns:
+            est.add_imu(ImuSample(int(imu.t_ns[k]), imu.gyro[k], imu.accel[k]))
+            k += 1
+        mhe_states.extend(est.add_frame(f).marginalized)
+    mhe_states.extend(est.finish())
+    t_mhe = time.perf_counter() - t0
+    if not est.history_slots:
+        raise EstimatorError(
+            f"full batch: the estimator never initialized over {len(frames)} frames; "
+            f"skip counts {dict(est.counts)}"
+        )
+    graph = gtsam.NonlinearFactorGraph()
+    for r in est.history_factors:
+        graph.add(r.factor)
+    values = gtsam.Values(est.history_values)
+    values.update(est.window.values)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.batch_max_iterations)
+    params.setRelativeErrorTol(1e-7)
+    params.setAbsoluteErrorTol(1e-9)
+    t1 = time.perf_counter()
+    e0 = float(graph.error(values))
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    result = opt.optimize()
+    t_batch = time.perf_counter() - t1
+    states = [_state(result, i, t, est.use_imu) for i, t in est.history_slots]
+    if not est.use_imu:
+        for j in range(1, len(states)):
+            dt = max((states[j].t_ns - states[j - 1].t_ns) * 1e-9, 1e-9)
+            vel = (states[j].T_w_b[:3, 3] - states[j - 1].T_w_b[:3, 3]) / dt
+            states[j] = State(states[j].t_ns, states[j].T_w_b, vel, states[j].b_gyro, states[j].b_accel)
+    st = est.statics
+    st.refresh(result)
+    if est.estimate_gravity and result.exists(GRAVITY):
+        g = np.asarray(result.atUnit3(GRAVITY).point3()).reshape(3) * est.g_mag
+    elif est.use_imu:
+        g = np.array([0.0, 0.0, -est.g_mag])
+    else:
+        g = np.zeros(3)
+    static = StaticParameters(
+        st.T_b_c_all(),
+        st.tags_all(),
+        np.eye(4) if est.world_is_map else None,
+        g,
+        tuple(sorted(st.variable_tags)),
+    )
+    sq, n = 0.0, 0
+    for r in est.history_factors:
+        if r.tag_data is not None:
+            e = corner_errors_px(r.tag_data, result)
+            ok = np.isfinite(e)
+            sq += float(np.sum(e[ok] ** 2))
+            n += int(ok.sum())
+    return BatchResult(
+        states=states,
+        static=static,
+        mhe_states=sorted(mhe_states, key=lambda s: s.t_ns),
+        iterations=int(opt.iterations()),
+        initial_error=e0,
+        final_error=float(opt.error()),
+        reprojection_rms_px=float(np.sqrt(sq / n)) if n else float("nan"),
+        counts=dict(est.counts),
+        timing_s={"mhe": t_mhe, "batch": t_batch},
+    )
+
+
+def _state(values: gtsam.Values, i: int, t: int, use_imu: bool) -> State:
+    T = values.atPose3(X(i)).matrix()
+    if not use_imu:
+        return State(t, T, np.zeros(3), np.zeros(3), np.zeros(3))
+    b = values.atConstantBias(B(i))
+    return State(
+        t,
+        T,
+        np.asarray(values.atVector(V(i))).reshape(3),
+        np.asarray(b.gyroscope()).reshape(3),
+        np.asarray(b.accelerometer()).reshape(3),
+    )

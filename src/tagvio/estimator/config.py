@@ -1,0 +1,185 @@
+"""Estimator configuration: one frozen dataclass, validated, loadable from a YAML mapping.
+
+Units are SI (seconds, metres, radians, pixels); noise densities are continuous-time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from tagvio.errors import ConfigError
+
+__all__ = ["EstimatorConfig"]
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Options of the moving horizon estimator and the full batch.
+
+    Window and solver
+        ``batch_size``: states in the window (2..50). ``max_iterations``: Levenberg-Marquardt
+        iterations per update; ``batch_max_iterations``: for the full batch.
+    Tag corners
+        ``pixel_sigma_px``: corner noise (1 sigma, px). ``huber_k``: Huber threshold in sigmas,
+        applied per corner. ``min_tag_side_px``: shorter detections are degenerate and skipped.
+    Static parameters
+        ``estimate_extrinsics``: camera names whose T_b_c is estimated (others fixed), with a
+        prior of ``extrinsic_prior_sigma_rot_rad`` / ``extrinsic_prior_sigma_pos_m`` around the
+        calibration. ``estimate_unknown_tags``: tags seen but not in the tag map are estimated
+        (initialized from PnP at first sight); else their detections are skipped and counted.
+        ``tag_size_m``: edge length of tags not in the tag map (default: the map's size when all
+        its tags share one; without either, unknown tags are skipped and counted).
+        ``tag_map_gravity_aligned``: True: the map's z is up (gravity ``-z``, fixed); False or
+        None: the gravity direction in the map frame is estimated (2 DoF).
+        ``static_settle_s`` / ``extrinsic_settle_s``: a state observing a tag estimated online
+        (an estimated extrinsic) younger than this is not marginalized yet (the window grows, up
+        to 50 states), so the marginal prior is not linearized at the parameter's first guess.
+        ``divergence_reproj_px``: when the newest frame's corners reproject worse than this (RMS)
+        for 3 updates in a row, the estimator re-initializes (counted as ``divergences``).
+    IMU
+        ``use_imu``: False runs without IMU even when the rig has one (the motion model below).
+        ``bias_prior_sigma_gyro`` (rad/s), ``bias_prior_sigma_accel`` (m/s^2): prior on the
+        first state's biases. ``max_imu_gap_s``: a longer hole in the IMU stream between two
+        frames re-initializes the estimator. ``integration_sigma``: preintegration error.
+    No IMU
+        A random-walk pose process model between consecutive states: a between factor
+        (identity) with sigmas ``motion_sigma_rot`` (rad/sqrt(s)) and ``motion_sigma_pos``
+        (m/sqrt(s)) times sqrt(dt).
+    Initialization
+        ``init_still_gyro_std`` (rad/s) and ``init_still_accel_std`` (m/s^2): the IMU is still
+        over ``init_still_window_s`` when the sample standard deviations are below these.
+        ``init_align_frames``: frames used by the visual-inertial alignment when moving.
+        ``init_max_reproj_px``: the PnP pose of the first frame must reproject this well.
+        ``prior_sigma_rot_rad`` / ``prior_sigma_pos_m`` / ``prior_sigma_vel``: the gauge and
+        initial state priors.
+    """
+
+    batch_size: int = 8
+    max_iterations: int = 5
+    batch_max_iterations: int = 50
+    pixel_sigma_px: float = 1.0
+    huber_k: float = 2.0
+    min_tag_side_px: float = 4.0
+    estimate_extrinsics: tuple[str, ...] = ()
+    extrinsic_prior_sigma_rot_rad: float = 0.05
+    extrinsic_prior_sigma_pos_m: float = 0.05
+    estimate_unknown_tags: bool = True
+    tag_size_m: float | None = None
+    static_settle_s: float = 1.0
+    divergence_reproj_px: float = 20.0
+    extrinsic_settle_s: float = 3.0
+    tag_map_gravity_aligned: bool | None = None
+    use_imu: bool = True
+    bias_prior_sigma_gyro: float = 0.01
+    bias_prior_sigma_accel: float = 0.1
+    max_imu_gap_s: float = 0.5
+    integration_sigma: float = 1e-4
+    motion_sigma_rot: float = 1.0
+    motion_sigma_pos: float = 1.0
+    init_still_gyro_std: float = 0.03
+    init_still_accel_std: float = 0.2
+    init_still_window_s: float = 0.25
+    init_align_frames: int = 8
+    init_max_reproj_px: float = 5.0
+    prior_sigma_rot_rad: float = 1e-3
+    prior_sigma_pos_m: float = 1e-3
+    prior_sigma_vel: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.batch_size, int) or not 2 <= self.batch_size <= 50:
+            raise ConfigError(f"estimator.batch_size must be an integer in 2..50, got {self.batch_size!r}")
+        for name in ("max_iterations", "batch_max_iterations", "init_align_frames"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"estimator.{name} must be a positive integer, got {v!r}")
+        if self.init_align_frames < 3:
+            raise ConfigError(f"estimator.init_align_frames must be >= 3, got {self.init_align_frames}")
+        positive = (
+            "pixel_sigma_px",
+            "huber_k",
+            "extrinsic_prior_sigma_rot_rad",
+            "extrinsic_prior_sigma_pos_m",
+            "bias_prior_sigma_gyro",
+            "bias_prior_sigma_accel",
+            "max_imu_gap_s",
+            "integration_sigma",
+            "motion_sigma_rot",
+            "motion_sigma_pos",
+            "init_still_gyro_std",
+            "init_still_accel_std",
+            "init_still_window_s",
+            "init_max_reproj_px",
+            "prior_sigma_rot_rad",
+            "prior_sigma_pos_m",
+            "prior_sigma_vel",
+            "static_settle_s",
+            "extrinsic_settle_s",
+            "divergence_reproj_px",
+        )
+        for name in positive:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"estimator.{name} must be a positive number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if (
+            isinstance(self.min_tag_side_px, bool)
+            or not isinstance(self.min_tag_side_px, (int, float))
+            or not self.min_tag_side_px >= 0
+        ):
+            raise ConfigError(f"estimator.min_tag_side_px must be >= 0, got {self.min_tag_side_px!r}")
+        ext = self.estimate_extrinsics
+        if isinstance(ext, str):
+            ext = tuple(s.strip() for s in ext.split(",") if s.strip())
+        if not all(isinstance(s, str) for s in ext):
+            raise ConfigError(f"estimator.estimate_extrinsics must be camera names, got {ext!r}")
+        object.__setattr__(self, "estimate_extrinsics", tuple(ext))
+        if self.tag_size_m is not None:
+            v = self.tag_size_m
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"estimator.tag_size_m must be a positive length (m) or null, got {v!r}")
+            object.__setattr__(self, "tag_size_m", float(v))
+        for name in ("estimate_unknown_tags", "use_imu"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"estimator.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.tag_map_gravity_aligned is not None and not isinstance(self.tag_map_gravity_aligned, bool):
+            raise ConfigError(
+                "estimator.tag_map_gravity_aligned must be true, false or null, "
+                f"got {self.tag_map_gravity_aligned!r}"
+            )
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<dict>") -> EstimatorConfig:
+        """Build from a mapping (e.g. the ``estimator:`` section of a YAML file).
+
+        Unknown keys raise :class:`ConfigError` naming ``source`` and the key; lists become tuples.
+        """
+        if not isinstance(d, Mapping):
+            raise ConfigError(
+                f"{source}: the estimator configuration must be a mapping, got {type(d).__name__}"
+            )
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(str(k) for k in d if k not in names)
+        if unknown:
+            raise ConfigError(
+                f"{source}: unknown estimator option(s) {', '.join(unknown)}; "
+                f"known options: {', '.join(sorted(names))}"
+            )
+        kwargs: dict[str, Any] = {}
+        for k, v in d.items():
+            kwargs[str(k)] = tuple(v) if isinstance(v, list) else v
+        try:
+            return cls(**kwargs)
+        except ConfigError as e:
+            raise ConfigError(f"{source}: {e}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The options as a plain mapping (tuples as lists), e.g. for ``summary.json``."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out

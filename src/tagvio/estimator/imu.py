@@ -1,0 +1,196 @@
+"""IMU process model: preintegration parameters from the calibration, exact integration between
+frame times, prediction, and the gtsam factors.
+
+Noise model. :class:`~tagvio.io.calibration.ImuCalibration` holds continuous-time densities
+(Kalibr/EuRoC units). gtsam's ``PreintegrationCombinedParams`` takes exactly those squared as
+"covariances" (it divides the white-noise densities by ``dt`` and multiplies the random-walk
+densities by ``dt`` per integration step), so no discretization happens here.
+
+Integration. Between two frame times ``t0 < t1`` the samples are treated as a piecewise-linear
+signal (linear interpolation between samples); every sub-interval between consecutive break points
+(``t0``, the sample times strictly inside, ``t1``) is integrated with the signal's mean over it. A
+sample straddling a frame time is thereby split exactly, and a frame time between two samples is
+handled by interpolation. Past the newest sample (the newest frame of a live stream arrives before
+the next IMU sample), the newest sample is held.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.errors import EstimatorError
+from tagvio.io.calibration import ImuCalibration
+from tagvio.io.records import ImuData, ImuSample
+
+__all__ = ["ImuBuffer", "ImuInterval", "make_imu_factor", "predict", "preintegration_params"]
+
+FloatArray = NDArray[np.float64]
+
+
+def preintegration_params(
+    imu: ImuCalibration, integration_sigma: float = 1e-4
+) -> gtsam.PreintegrationCombinedParams:
+    """gtsam preintegration parameters for ``imu`` (gravity ``[0, 0, -g]``; the gravity-direction
+    factor ignores it). ``T_b_s`` other than the identity becomes gtsam's ``body_P_sensor``."""
+    for name in ("gyro_noise_density", "gyro_random_walk", "accel_noise_density", "accel_random_walk"):
+        v = float(getattr(imu, name))
+        if not np.isfinite(v) or v <= 0.0:
+            raise EstimatorError(
+                f"IMU calibration: {name} must be a positive density, got {v}; fix the IMU's yaml file"
+            )
+    p = gtsam.PreintegrationCombinedParams(np.array([0.0, 0.0, -float(imu.gravity_magnitude)]))
+    p.setGyroscopeCovariance(np.eye(3) * imu.gyro_noise_density**2)
+    p.setAccelerometerCovariance(np.eye(3) * imu.accel_noise_density**2)
+    p.setBiasOmegaCovariance(np.eye(3) * imu.gyro_random_walk**2)
+    p.setBiasAccCovariance(np.eye(3) * imu.accel_random_walk**2)
+    p.setIntegrationCovariance(np.eye(3) * integration_sigma**2)
+    T_b_s = np.asarray(imu.T_b_s, dtype=np.float64)
+    if not np.allclose(T_b_s, np.eye(4), atol=1e-12):
+        p.setBodyPSensor(gtsam.Pose3(T_b_s))
+    return p
+
+
+@dataclass(frozen=True)
+class ImuInterval:
+    """The IMU signal integrated over ``[t0_ns, t1_ns]``: sub-interval lengths ``dt`` (K,) s and
+    mean rates ``gyro``/``accel`` (K, 3); ``max_gap_s`` the longest hole without samples."""
+
+    t0_ns: int
+    t1_ns: int
+    dt: FloatArray
+    gyro: FloatArray
+    accel: FloatArray
+    max_gap_s: float
+
+    def integrate(
+        self, params: gtsam.PreintegrationCombinedParams, bias: gtsam.imuBias.ConstantBias
+    ) -> gtsam.PreintegratedCombinedMeasurements:
+        pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
+        for k in range(self.dt.shape[0]):
+            if self.dt[k] > 0.0:
+                pim.integrateMeasurement(self.accel[k], self.gyro[k], float(self.dt[k]))
+        return pim
+
+
+class ImuBuffer:
+    """Time-ordered IMU samples with interval extraction; old samples are dropped on request."""
+
+    def __init__(self) -> None:
+        self._t: list[int] = []
+        self._g: list[FloatArray] = []
+        self._a: list[FloatArray] = []
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def add(self, s: ImuSample) -> bool:
+        """Append a sample; returns False (and ignores it) when it is out of order or not finite."""
+        g = np.asarray(s.gyro, dtype=np.float64).reshape(3)
+        a = np.asarray(s.accel, dtype=np.float64).reshape(3)
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(a))):
+            return False
+        if self._t and int(s.t_ns) <= self._t[-1]:
+            return False
+        self._t.append(int(s.t_ns))
+        self._g.append(g)
+        self._a.append(a)
+        return True
+
+    def add_data(self, imu: ImuData) -> int:
+        """Append a whole series; returns the number of rejected samples."""
+        bad = 0
+        for s in imu.samples():
+            bad += 0 if self.add(s) else 1
+        return bad
+
+    @property
+    def t_first_ns(self) -> int | None:
+        return self._t[0] if self._t else None
+
+    @property
+    def t_last_ns(self) -> int | None:
+        return self._t[-1] if self._t else None
+
+    def drop_before(self, t_ns: int) -> None:
+        """Forget samples older than the one at or before ``t_ns`` (keep one for interpolation)."""
+        i = int(np.searchsorted(np.asarray(self._t, dtype=np.int64), t_ns, side="right")) - 1
+        if i > 0:
+            del self._t[:i], self._g[:i], self._a[:i]
+
+    def window(self, t0_ns: int, t1_ns: int) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
+        """Samples with ``t0 <= t <= t1`` as arrays (times, gyro, accel)."""
+        t = np.asarray(self._t, dtype=np.int64)
+        i0 = int(np.searchsorted(t, t0_ns, side="left"))
+        i1 = int(np.searchsorted(t, t1_ns, side="right"))
+        return t[i0:i1], np.asarray(self._g[i0:i1]).reshape(-1, 3), np.asarray(self._a[i0:i1]).reshape(-1, 3)
+
+    def interval(self, t0_ns: int, t1_ns: int) -> ImuInterval | None:
+        """The signal over ``[t0, t1]`` (None without samples); check ``max_gap_s`` for holes."""
+        if t1_ns <= t0_ns or not self._t:
+            return None
+        t = np.asarray(self._t, dtype=np.int64)
+        lo = max(int(np.searchsorted(t, t0_ns, side="right")) - 1, 0)
+        hi = min(int(np.searchsorted(t, t1_ns, side="left")) + 1, t.shape[0])
+        ts = t[lo:hi]
+        if ts.shape[0] == 0:
+            return None
+        g = np.asarray(self._g[lo:hi])
+        a = np.asarray(self._a[lo:hi])
+        inner = ts[(ts > t0_ns) & (ts < t1_ns)]
+        brk = np.concatenate([[t0_ns], inner, [t1_ns]]).astype(np.int64)
+        # the longest stretch of [t0, t1] without samples: between consecutive samples, before the
+        # first and after the last one
+        max_gap = max(int(ts[0]) - t0_ns, t1_ns - int(ts[-1]), 0)
+        if ts.shape[0] >= 2:
+            max_gap = max(max_gap, int(np.diff(ts).max()))
+        tf = (ts - ts[0]).astype(np.float64)
+        bf = (brk - ts[0]).astype(np.float64)
+        gi = np.stack([np.interp(bf, tf, g[:, k]) for k in range(3)], axis=-1)
+        ai = np.stack([np.interp(bf, tf, a[:, k]) for k in range(3)], axis=-1)
+        dt = np.diff(brk).astype(np.float64) * 1e-9
+        return ImuInterval(
+            int(t0_ns), int(t1_ns), dt, 0.5 * (gi[1:] + gi[:-1]), 0.5 * (ai[1:] + ai[:-1]), max_gap * 1e-9
+        )
+
+
+def predict(
+    T_w_b: FloatArray, v_w_b: FloatArray, pim: gtsam.PreintegratedCombinedMeasurements, gravity_w: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Propagate pose and velocity over the preintegrated interval with gravity ``gravity_w``
+    (bias as used for the integration): ``R1 = R0 dR``, ``v1 = v0 + g dt + R0 dv``,
+    ``p1 = p0 + v0 dt + g dt^2 / 2 + R0 dp``."""
+    dt = float(pim.deltaTij())
+    R0 = T_w_b[:3, :3]
+    p0 = T_w_b[:3, 3]
+    dR = pim.deltaRij().matrix()
+    dv = np.asarray(pim.deltaVij()).reshape(3)
+    dp = np.asarray(pim.deltaPij()).reshape(3)
+    T1 = np.eye(4)
+    R1 = R0 @ dR
+    u, _, vt = np.linalg.svd(R1)
+    T1[:3, :3] = u @ vt
+    T1[:3, 3] = p0 + v_w_b * dt + 0.5 * gravity_w * dt * dt + R0 @ dp
+    v1 = v_w_b + gravity_w * dt + R0 @ dv
+    return T1, v1
+
+
+def make_imu_factor(
+    keys_i: tuple[int, int, int],
+    keys_j: tuple[int, int, int],
+    pim: gtsam.PreintegratedCombinedMeasurements,
+    gravity_key: int | None,
+    gravity_magnitude: float,
+) -> gtsam.NonlinearFactor:
+    """A CombinedImuFactor between states i and j (keys (X, V, B) each); with ``gravity_key``
+    (a Unit3 variable: the direction of the gravity vector in w) the gravity-direction variant."""
+    xi, vi, bi = keys_i
+    xj, vj, bj = keys_j
+    if gravity_key is None:
+        return gtsam.CombinedImuFactor(xi, vi, xj, vj, bi, bj, pim)
+    return gtsam.CombinedImuFactorWithGravityDirection(
+        xi, vi, xj, vj, bi, bj, gravity_key, pim, float(gravity_magnitude)
+    )

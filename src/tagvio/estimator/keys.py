@@ -1,0 +1,40 @@
+"""gtsam keys of the estimator's variables.
+
+States (one per frame in the window, index i counts frames since the start of the run):
+``X(i)`` Pose3 ``T_w_b``, ``V(i)`` velocity ``v_w_b`` (3,), ``B(i)`` ``imuBias.ConstantBias``.
+Static parameters: ``E(k)`` Pose3 ``T_b_c`` of camera k (estimated extrinsics), ``T(j)`` Pose3
+``T_w_t`` of the j-th tag estimated online, ``G`` Unit3 direction of gravity in w.
+"""
+
+from __future__ import annotations
+
+import gtsam
+
+__all__ = ["GRAVITY", "B", "E", "T", "V", "X", "is_state_key"]
+
+
+def X(i: int) -> int:
+    return int(gtsam.symbol("x", i))
+
+
+def V(i: int) -> int:
+    return int(gtsam.symbol("v", i))
+
+
+def B(i: int) -> int:
+    return int(gtsam.symbol("b", i))
+
+
+def E(k: int) -> int:
+    return int(gtsam.symbol("e", k))
+
+
+def T(j: int) -> int:
+    return int(gtsam.symbol("t", j))
+
+
+GRAVITY = int(gtsam.symbol("g", 0))
+
+
+def is_state_key(key: int) -> bool:
+    return chr(gtsam.Symbol(key).chr()) in "xvb"

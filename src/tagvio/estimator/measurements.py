@@ -1,0 +1,206 @@
+"""Measurement models: turn the measurements of one frame into factors on its state.
+
+A :class:`MeasurementModel` is the extension point of the estimator: tag corners now
+(:class:`TagMeasurementModel`), map point observations later (the visual odometry work adds a
+model with the same protocol). Each model receives the frame, the key of the frame's pose, the
+current guess of ``T_w_b`` and the static parameter registry, and returns its factors (with the
+data needed to evaluate reprojection errors afterwards) and skip counts.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.pnp import check_corners, pnp_tag_candidates, reprojection_rms_px
+from tagvio.estimator.statics import StaticRegistry
+from tagvio.estimator.tag_factor import TagCornerFactorData, make_tag_corner_factor
+from tagvio.estimator.types import FrameMeasurements
+from tagvio.io.tagmap import tag_corners
+
+__all__ = ["BuiltFactor", "MeasurementModel", "PendingTags", "TagMeasurementModel"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class BuiltFactor:
+    """A factor and, for reprojection factors, the data to recompute its pixel residuals."""
+
+    factor: gtsam.NonlinearFactor
+    tag_data: TagCornerFactorData | None = None
+
+
+class MeasurementModel(Protocol):
+    """Builds the factors of one measurement type for one frame."""
+
+    name: str
+
+    def build(
+        self,
+        frame: FrameMeasurements,
+        pose_key: int,
+        T_w_b: FloatArray,
+        statics: StaticRegistry,
+        counts: Counter[str],
+    ) -> list[BuiltFactor]:
+        """Factors on ``pose_key`` (and static parameters) from ``frame``; skips go to ``counts``."""
+        ...
+
+
+class PendingTags:
+    """Initialization of tags estimated online, robust to the planar pose ambiguity.
+
+    Each sighting of an unknown tag adds both IPPE solutions (as ``T_w_t`` through the current
+    camera pose) to its candidates. The tag is created once the camera centres of its sightings,
+    seen from the tag, span ``min_parallax_deg`` (or after ``max_sightings``): the candidate with
+    the smallest reprojection RMS over all its sightings, if below ``max_rms_px``. Until then its
+    detections are skipped (counted as ``tag_sightings_pending_init``).
+    """
+
+    def __init__(self, max_rms_px: float, min_parallax_deg: float = 5.0, max_sightings: int = 30) -> None:
+        self.max_rms_px = max_rms_px
+        self.min_parallax_rad = np.radians(min_parallax_deg)
+        self.max_sightings = max_sightings
+        self._obs: dict[tuple[str, int], list[tuple[Any, FloatArray, FloatArray]]] = {}
+        self._cand: dict[tuple[str, int], list[FloatArray]] = {}
+
+    def observe(
+        self, key: tuple[str, int], camera: Any, corners: FloatArray, size: float, T_w_c: FloatArray
+    ) -> FloatArray | None:
+        cands = [T_w_c @ T for T in pnp_tag_candidates(camera, corners, size)]
+        cands = [
+            T
+            for T in cands
+            if reprojection_rms_px(camera, np.linalg.inv(T_w_c) @ T, tag_corners(size), corners)
+            <= self.max_rms_px
+        ]
+        obs = self._obs.setdefault(key, [])
+        obs.append((camera, corners, T_w_c))
+        self._cand.setdefault(key, []).extend(cands)
+        if len(obs) > self.max_sightings:  # bounded memory for tags that never initialize
+            del obs[0]
+            self._cand[key] = self._cand[key][-2 * self.max_sightings :]
+        if not self._cand[key]:
+            return None
+        centre = np.mean([T[:3, 3] for T in self._cand[key]], axis=0)
+        rays = np.stack([o[2][:3, 3] - centre for o in obs])
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        spread = float(np.arccos(np.clip(np.min(rays @ rays[0]), -1.0, 1.0)))
+        if spread < self.min_parallax_rad and len(obs) < self.max_sightings:
+            return None
+        P = tag_corners(size)
+        best, best_rms = None, np.inf
+        for T in self._cand[key]:
+            rms = float(
+                np.sqrt(
+                    np.mean(
+                        [reprojection_rms_px(cam, np.linalg.inv(Twc) @ T, P, c) ** 2 for cam, c, Twc in obs]
+                    )
+                )
+            )
+            if rms < best_rms:
+                best, best_rms = T, rms
+        if best is None or best_rms > self.max_rms_px:
+            # inconsistent sightings: start over from the newest one
+            self._obs[key] = obs[-1:]
+            self._cand[key] = cands
+            return None
+        del self._obs[key], self._cand[key]
+        return best
+
+
+class TagMeasurementModel:
+    """Tag corner reprojection: one factor per (frame, camera) with all its valid corners.
+
+    Skipped with a count: detections of cameras without calibration (``skipped_uncalibrated_camera``),
+    with NaN corners (``skipped_nan_corners``), degenerate ones (``skipped_degenerate``), tags not in
+    the map when unknown tags are not estimated or their size is unknown (``skipped_unknown_tag``),
+    and sightings of unknown tags before their initialization (``tag_sightings_pending_init``,
+    see :class:`PendingTags`).
+    """
+
+    name = "tags"
+
+    def __init__(self, config: EstimatorConfig) -> None:
+        self.config = config
+        self._pending = PendingTags(config.init_max_reproj_px)
+
+    def reset(self) -> None:
+        self._pending = PendingTags(self.config.init_max_reproj_px)
+
+    def build(
+        self,
+        frame: FrameMeasurements,
+        pose_key: int,
+        T_w_b: FloatArray,
+        statics: StaticRegistry,
+        counts: Counter[str],
+    ) -> list[BuiltFactor]:
+        cfg = self.config
+        out: list[BuiltFactor] = []
+        for cam_name in sorted(frame.tags):
+            msg = frame.tags[cam_name]
+            cal = statics.camera(cam_name)
+            if cal is None:
+                counts["skipped_uncalibrated_camera"] += len(msg.detections)
+                continue
+            ext_key, T_b_c = statics.extrinsic(cam_name)
+            uv: list[FloatArray] = []
+            P: list[FloatArray] = []
+            slot_idx: list[int] = []
+            tag_T: list[FloatArray | None] = []
+            tag_k: list[int | None] = []
+            seen: dict[tuple[str, int], int] = {}
+            for det in msg.detections:
+                corners = np.asarray(det.corners, dtype=np.float64)
+                why = check_corners(corners, cfg.min_tag_side_px)
+                if why is not None:
+                    counts[f"skipped_{why}"] += 1
+                    continue
+                key = (det.family, int(det.tag_id))
+                if key in seen:
+                    counts["skipped_duplicate_tag"] += 1
+                    continue
+                slot = statics.tag(key)
+                if slot is None:
+                    size = statics.tag_size(key)
+                    if not cfg.estimate_unknown_tags or size is None:
+                        counts["skipped_unknown_tag"] += 1
+                        continue
+                    T_w_t = self._pending.observe(key, cal.camera, corners, size, T_w_b @ T_b_c)
+                    if T_w_t is None:
+                        counts["tag_sightings_pending_init"] += 1
+                        continue
+                    slot = statics.add_tag(key, size, T_w_t)
+                    counts["tags_added"] += 1
+                m = len(tag_T)
+                seen[key] = m
+                tag_T.append(slot.T_w_t)
+                tag_k.append(slot.key)
+                uv.append(corners)
+                P.append(tag_corners(slot.size))
+                slot_idx.extend([m] * 4)
+            if not uv:
+                continue
+            data = TagCornerFactorData(
+                camera=cal.camera,
+                uv=np.concatenate(uv),
+                P_t=np.concatenate(P),
+                tag_slot=np.asarray(slot_idx, dtype=np.int64),
+                tag_T_w_t=tuple(tag_T),
+                tag_keys=tuple(tag_k),
+                T_b_c=T_b_c,
+                extrinsic_key=ext_key,
+                pose_key=pose_key,
+            )
+            counts["corners"] += data.n_corners
+            counts["tag_observations"] += len(tag_T)
+            out.append(BuiltFactor(make_tag_corner_factor(data, cfg.pixel_sigma_px, cfg.huber_k), data))
+        return out

@@ -1,0 +1,533 @@
+"""The moving horizon estimator (ConFusion-style): a window of the last N states, tightly
+coupled IMU and tag corners, static parameters, marginalization into a prior.
+
+Objective (thesis): the marginalization prior + the process costs (IMU preintegration between
+consecutive states, or the motion model without IMU) + the update costs (tag corner
+reprojection; map points later, through :class:`~tagvio.estimator.measurements.MeasurementModel`),
+minimized jointly over the window's states and the static parameters.
+
+World frame and gauge (see :mod:`tagvio.estimator.types`):
+- tag map + IMU: ``w = m``; gravity is a Unit3 variable ``G`` (its direction in m, |g| from the
+  IMU calibration) in gtsam's ``CombinedImuFactorWithGravityDirection`` (G points along gravity,
+  i.e. "down"; verified in the tests), unless ``tag_map_gravity_aligned`` fixes it to ``-z``.
+  The map's tags fix the gauge.
+- no tag map + IMU: ``w`` gravity-aligned (z up), origin and yaw at the first state: a prior on
+  the first pose, tight in yaw and position, loose in roll and pitch; every tag is estimated.
+- no IMU: states are poses only with a random-walk motion model (see :class:`EstimatorConfig`);
+  without a tag map the first pose is the world (tight prior).
+
+States enter one per frame that has measurements (or, with an IMU, every frame).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter, deque
+from typing import Any
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.errors import EstimatorError
+from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.imu import ImuBuffer, make_imu_factor, predict, preintegration_params
+from tagvio.estimator.init import known_tags_rms_px, pose_from_known_tags
+from tagvio.estimator.keys import GRAVITY, B, V, X
+from tagvio.estimator.measurements import MeasurementModel, TagMeasurementModel
+from tagvio.estimator.statics import StaticRegistry
+from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult, TagKey
+from tagvio.estimator.window import FactorRecord, ReprojectionStats, Window, corner_errors_px
+from tagvio.io.calibration import SensorRig
+from tagvio.io.records import ImuSample
+from tagvio.io.tagmap import TagMap
+
+__all__ = ["MAX_WINDOW", "MovingHorizonEstimator"]
+
+MAX_WINDOW = 50  # states: hard bound of the window, also while static parameters settle
+
+FloatArray = NDArray[np.float64]
+
+
+class MovingHorizonEstimator:
+    """Feed IMU samples (:meth:`add_imu`) and frames (:meth:`add_frame`) in time order.
+
+    ``keep_history=True`` keeps every nonlinear factor and final estimate (for the full batch).
+    """
+
+    def __init__(
+        self,
+        rig: SensorRig,
+        tag_map: TagMap | None,
+        config: EstimatorConfig | None = None,
+        *,
+        keep_history: bool = False,
+    ) -> None:
+        self.config = config or EstimatorConfig()
+        self.rig = rig
+        self.tag_map = tag_map if tag_map is not None and len(tag_map) > 0 else None
+        if not rig.cameras:
+            raise EstimatorError("the rig has no camera calibration; the estimator needs at least one camera")
+        self.use_imu = bool(self.config.use_imu and rig.imu is not None)
+        self.g_mag = float(rig.imu.gravity_magnitude) if rig.imu is not None else 9.81
+        self.world_is_map = self.tag_map is not None
+        self.estimate_gravity = (
+            self.use_imu and self.world_is_map and self.config.tag_map_gravity_aligned is not True
+        )
+        self._params = (
+            preintegration_params(rig.imu, self.config.integration_sigma)
+            if (self.use_imu and rig.imu is not None)
+            else None
+        )
+        self.statics = StaticRegistry(rig, self.tag_map, self.config)
+        self.models: list[MeasurementModel] = [TagMeasurementModel(self.config)]
+        self.imu = ImuBuffer()
+        self.counts: Counter[str] = Counter()
+        self.reprojection = ReprojectionStats()
+        self.keep_history = keep_history
+        self.history_factors: list[FactorRecord] = []
+        self.history_values = gtsam.Values()
+        self.history_slots: list[tuple[int, int]] = []
+        self._next_index = 0
+        self._finished: bool = False
+        self._reset()
+
+    # ------------------------------------------------------------------------------ public
+
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
+
+    def add_model(self, model: MeasurementModel) -> None:
+        """Add a measurement model (e.g. map point reprojection of the visual odometry)."""
+        self.models.append(model)
+
+    def add_imu(self, sample: ImuSample) -> None:
+        if not self.imu.add(sample):
+            self.counts["skipped_imu_samples"] += 1
+
+    def add_frame(self, frame: FrameMeasurements) -> StepResult:
+        if self._finished:
+            raise EstimatorError("add_frame after finish(): the run is over; create a new estimator")
+        t_start = time.perf_counter()
+        counts: Counter[str] = Counter()
+        timing: dict[str, float] = {}
+        marginalized: list[State] = []
+        status = "ok"
+        if self._last_t is not None and frame.t_ns <= self._last_t:
+            counts["skipped_out_of_order_frames"] += 1
+            return self._result(
+                None, [], timing, "skipped: frame not after the previous one", counts, t_start
+            )
+        if self._initialized and self.use_imu:
+            assert self._last_t is not None
+            gap = self._imu_gap(self._last_t, frame.t_ns)
+            if gap is not None:
+                marginalized = self._flush()
+                self.counts["reinitializations"] += 1
+                self.statics.reset_for_reinitialization()
+                self._reset()
+                status = f"reinitialized: {gap}"
+        if not self._initialized:
+            state, why = self._try_initialize(frame, counts)
+            if state is None:
+                counts["frames_waiting_for_initialization"] += 1
+                st = (
+                    f"initializing: {why}"
+                    if not status.startswith("reinit")
+                    else f"{status}; initializing: {why}"
+                )
+                return self._result(None, marginalized, timing, st, counts, t_start)
+            timing["optimize"] = self._last_opt_ms
+            return self._result(
+                state, marginalized, timing, status if status != "ok" else "ok: initialized", counts, t_start
+            )
+        if self.use_imu and self._imu_behind(frame.t_ns):
+            counts["skipped_frames_imu_behind"] += 1
+            last = self.imu.t_last_ns or 0
+            return self._result(
+                None,
+                marginalized,
+                timing,
+                f"skipped: no IMU data up to the frame (newest sample {(frame.t_ns - last) * 1e-6:.1f} ms "
+                "older)",
+                counts,
+                t_start,
+            )
+        t0 = time.perf_counter()
+        ok = self._add_state(frame, counts)
+        timing["build"] = 1e3 * (time.perf_counter() - t0)
+        if not ok:
+            return self._result(None, marginalized, timing, "skipped: no usable measurement", counts, t_start)
+        t1 = time.perf_counter()
+        failures = self.window.failures
+        self.window.optimize()
+        if self.window.failures > failures:
+            counts["optimizer_failures"] += 1
+        timing["optimize"] = 1e3 * (time.perf_counter() - t1)
+        self.statics.refresh(self.window.values)
+        why = self._divergence()
+        if why:
+            marginalized.extend(self._flush())
+            self.counts["reinitializations"] += 1
+            counts["divergences"] += 1
+            self.statics.reset_for_reinitialization()
+            self._reset()
+            return self._result(None, marginalized, timing, f"reinitialized: {why}", counts, t_start)
+        t2 = time.perf_counter()
+        while len(self._slots) > self.config.batch_size:
+            if len(self._slots) < MAX_WINDOW and self._observes_young_statics(self._slots[0][0]):
+                counts["marginalizations_deferred"] += 1
+                break
+            marginalized.append(self._marginalize_oldest())
+        timing["marginalize"] = 1e3 * (time.perf_counter() - t2)
+        return self._result(self._state(self._slots[-1]), marginalized, timing, status, counts, t_start)
+
+    def finish(self) -> list[State]:
+        """The states still in the window (smoothed); their corners enter the reprojection stats.
+        Ends the run: :meth:`add_frame` afterwards raises :class:`EstimatorError`."""
+        out = [self._state(s) for s in self._slots]
+        if not self._finished:  # a second call must not count the window's corners twice
+            self._finished = True
+            for r in self.window.records:
+                if r.tag_data is not None:
+                    self._account(r)
+            if self.keep_history:
+                self._save_history_values(list(self._slots))
+        return out
+
+    def static_parameters(self) -> StaticParameters:
+        self.statics.refresh(self.window.values)
+        return StaticParameters(
+            T_b_c=self.statics.T_b_c_all(),
+            tags=self.statics.tags_all(),
+            T_w_m=np.eye(4) if self.world_is_map else None,
+            gravity_w=self.gravity_w() if self.use_imu else np.zeros(3),
+            estimated_tags=tuple(self._estimated_tags()),
+        )
+
+    def gravity_w(self) -> FloatArray:
+        if self.estimate_gravity and self.window.values.exists(GRAVITY):
+            return np.asarray(self.window.values.atUnit3(GRAVITY).point3()).reshape(3) * self.g_mag
+        if self.estimate_gravity:
+            return self._g_init
+        return np.array([0.0, 0.0, -self.g_mag])
+
+    def covariance_newest(self) -> FloatArray:
+        """Covariance of the newest state: (15, 15) over [pose (rotation, translation in gtsam's
+        local coordinates: body frame, right perturbation), velocity (world), accelerometer bias,
+        gyroscope bias]; (6, 6) pose only without IMU."""
+        if not self._slots:
+            raise EstimatorError("covariance_newest: the estimator is not initialized")
+        i = self._slots[-1][0]
+        keys = [X(i), V(i), B(i)] if self.use_imu else [X(i)]
+        return self.window.covariance(keys)
+
+    def covariance_static(self) -> dict[str, FloatArray]:
+        """Marginal covariances (6, 6, gtsam local coordinates) of the estimated static Pose3
+        variables, named ``T_b_c:<camera>`` and ``T_w_t:<family>:<id>``; ``gravity`` (2, 2)."""
+        if not self._slots:
+            raise EstimatorError("covariance_static: the estimator is not initialized")
+        m = gtsam.Marginals(self.window.graph(), self.window.values)
+        out: dict[str, FloatArray] = {}
+        for name, key in self.statics.extrinsic_keys.items():
+            out[f"T_b_c:{name}"] = np.asarray(m.marginalCovariance(key))
+        for (fam, tid), key in self.statics.variable_tags.items():
+            out[f"T_w_t:{fam}:{tid}"] = np.asarray(m.marginalCovariance(key))
+        if self.estimate_gravity and self.window.values.exists(GRAVITY):
+            out["gravity"] = np.asarray(m.marginalCovariance(GRAVITY))
+        return out
+
+    @property
+    def reprojection_rms_px(self) -> float:
+        """RMS corner error (px) of every state that left the window (and, after :meth:`finish`,
+        of all states), corners flagged by the Huber loss included."""
+        return self.reprojection.rms_px
+
+    # ------------------------------------------------------------------------ internals
+
+    def _reset(self) -> None:
+        self.window = Window(self.config.max_iterations)
+        self._slots: deque[tuple[int, int]] = deque()  # (index, t_ns)
+        self._initialized = False
+        self._last_t: int | None = None
+        self._bias = gtsam.imuBias.ConstantBias()
+        self._g_init = np.array([0.0, 0.0, -self.g_mag])
+        self._align: list[tuple[int, FloatArray]] = []
+        self._anchor: TagKey | None = None
+        self._prev_pose: tuple[int, FloatArray] | None = None
+        self._last_opt_ms = 0.0
+        self._birth: dict[int, int] = {}  # static variable key -> t_ns of its first use
+        self._bad_updates = 0
+        for model in getattr(self, "models", []):
+            reset = getattr(model, "reset", None)
+            if callable(reset):
+                reset()
+        self._current_t = 0
+
+    def _result(
+        self,
+        state: State | None,
+        marg: list[State],
+        timing: dict[str, float],
+        status: str,
+        counts: Counter[str],
+        t_start: float,
+    ) -> StepResult:
+        self.counts.update(counts)
+        timing["total"] = 1e3 * (time.perf_counter() - t_start)
+        return StepResult(state, marg, timing, status, dict(counts))
+
+    def _divergence(self) -> str:
+        """Non-empty (the reason) when the newest frame's corners reprojected worse than
+        ``divergence_reproj_px`` RMS for 3 updates in a row, or the estimate is not finite."""
+        i = self._slots[-1][0]
+        T = self.window.values.atPose3(X(i)).matrix()
+        if not np.all(np.isfinite(T)):
+            return "the estimate is not finite"
+        e = [
+            corner_errors_px(r.tag_data, self.window.values)
+            for r in self.window.records
+            if r.tag_data is not None and r.tag_data.pose_key == X(i)
+        ]
+        ee = np.concatenate(e) if e else np.zeros(0)
+        ee = ee[np.isfinite(ee)]
+        rms = float(np.sqrt(np.mean(ee**2))) if ee.size else 0.0
+        self._bad_updates = self._bad_updates + 1 if rms > self.config.divergence_reproj_px else 0
+        if self._bad_updates >= 3:
+            return f"diverged (newest corners reproject with {rms:.1f} px RMS for 3 frames)"
+        return ""
+
+    def _imu_behind(self, t_ns: int) -> bool:
+        """Whether the newest IMU sample is more than 3 sample periods (at least 20 ms) older than
+        ``t_ns``: the frame is then skipped rather than predicted by holding a stale sample."""
+        last = self.imu.t_last_ns
+        rate = self.rig.imu.rate_hz if self.rig.imu is not None else 200.0
+        tol = max(3.0 / max(rate, 1.0), 0.02)
+        return last is None or (t_ns - last) * 1e-9 > tol
+
+    def _imu_gap(self, t0: int, t1: int) -> str | None:
+        iv = self.imu.interval(t0, t1)
+        if iv is None:
+            return f"no IMU data between {t0} and {t1} ns"
+        if iv.max_gap_s > self.config.max_imu_gap_s:
+            return (
+                f"IMU gap of {iv.max_gap_s:.3f} s before t = {t1} ns (limit max_imu_gap_s = "
+                f"{self.config.max_imu_gap_s} s)"
+            )
+        return None
+
+    def _state(self, slot: tuple[int, int]) -> State:
+        i, t = slot
+        v = self.window.values
+        T = v.atPose3(X(i)).matrix()
+        if self.use_imu:
+            b = v.atConstantBias(B(i))
+            return State(
+                t,
+                T,
+                np.asarray(v.atVector(V(i))).reshape(3),
+                np.asarray(b.gyroscope()).reshape(3),
+                np.asarray(b.accelerometer()).reshape(3),
+            )
+        vel = np.zeros(3)
+        idx = [s[0] for s in self._slots]
+        k = idx.index(i) if i in idx else -1
+        if k > 0:
+            j, tj = self._slots[k - 1]
+            vel = (T[:3, 3] - v.atPose3(X(j)).matrix()[:3, 3]) / max((t - tj) * 1e-9, 1e-9)
+        elif self._prev_pose is not None and self._prev_pose[0] < t:
+            vel = (T[:3, 3] - self._prev_pose[1][:3, 3]) / max((t - self._prev_pose[0]) * 1e-9, 1e-9)
+        return State(t, T, vel, np.zeros(3), np.zeros(3))
+
+    def _estimated_tags(self) -> list[TagKey]:
+        return sorted(self.statics.variable_tags)
+
+    def _account(self, rec: FactorRecord, pose: FloatArray | None = None) -> None:
+        """Add a corner factor's errors to the reprojection stats (``pose``: its state's final
+        estimate when the state already left the values)."""
+        assert rec.tag_data is not None
+        vals = self.window.values
+        if pose is not None:
+            vals = gtsam.Values()
+            vals.insert(rec.tag_data.pose_key, gtsam.Pose3(pose))
+            for k in rec.keys:
+                if k != rec.tag_data.pose_key and self.window.values.exists(k):
+                    vals.insert(k, self.window.values.atPose3(k))
+        e = corner_errors_px(rec.tag_data, vals)
+        self.reprojection.add(e, self.config.huber_k * self.config.pixel_sigma_px)
+
+    def _save_history_values(self, slots: list[tuple[int, int]]) -> None:
+        v = self.window.values
+        for i, _ in slots:
+            for key in [X(i), V(i), B(i)] if self.use_imu else [X(i)]:
+                if not self.history_values.exists(key):
+                    if key == X(i):
+                        self.history_values.insert(key, v.atPose3(key))
+                    elif key == V(i):
+                        self.history_values.insert(key, v.atVector(key))
+                    else:
+                        self.history_values.insert(key, v.atConstantBias(key))
+
+    def _marginalize_oldest(self) -> State:
+        slot = self._slots.popleft()
+        state = self._state(slot)
+        if not self.use_imu:
+            self._prev_pose = (slot[1], state.T_w_b)
+        i = slot[0]
+        if self.keep_history:
+            self._save_history_values([slot])
+        keys = [X(i), V(i), B(i)] if self.use_imu else [X(i)]
+        removed = self.window.marginalize(keys)
+        for r in removed:
+            if r.tag_data is not None and r.tag_data.pose_key == X(i):
+                self._account(r, state.T_w_b)
+        return state
+
+    def _flush(self) -> list[State]:
+        """Before a re-initialization: every state of the window, as marginalized states."""
+        out = [self._state(s) for s in self._slots]
+        for r in self.window.records:
+            if r.tag_data is not None:
+                self._account(r)
+        if self.keep_history:
+            self._save_history_values(list(self._slots))
+        return out
+
+    def _add(self, factor: gtsam.NonlinearFactor, kind: str, tag_data: Any = None) -> None:
+        self.window.add(factor, kind, tag_data)
+        if self.keep_history:
+            self.history_factors.append(self.window.records[-1])
+
+    def _observes_young_statics(self, i: int) -> bool:
+        """Whether state i is tied to a static variable younger than its settling time
+        (``static_settle_s``, ``extrinsic_settle_s``): its marginalization then waits, so that the
+        prior is not linearized at a first guess of that parameter."""
+        t_new = self._slots[-1][1]
+        xk = X(i)
+        ext = set(self.statics.extrinsic_keys.values())
+        for r in self.window.records:
+            if xk not in r.keys:
+                continue
+            for k in r.keys:
+                b = self._birth.get(k)
+                if b is None:
+                    continue
+                settle = self.config.extrinsic_settle_s if k in ext else self.config.static_settle_s
+                if (t_new - b) * 1e-9 < settle:
+                    return True
+        return False
+
+    def _insert_pending(self) -> None:
+        vals, facs = self.statics.take_pending()
+        for k in vals.keys():
+            self._birth[int(k)] = self._current_t
+        if vals.size():
+            self.window.insert(vals)
+            if self.keep_history:
+                fresh = gtsam.Values(vals)
+                for k in vals.keys():  # a re-initialization re-creates extrinsic keys: keep one variable
+                    if self.history_values.exists(k):
+                        fresh.erase(k)
+                self.history_values.insert(fresh)
+        for f in facs:
+            self._add(f, "prior")
+
+    def _build_measurements(
+        self, frame: FrameMeasurements, i: int, T_guess: FloatArray, counts: Counter[str]
+    ) -> int:
+        self._current_t = frame.t_ns
+        n = 0
+        for model in self.models:
+            for bf in model.build(frame, X(i), T_guess, self.statics, counts):
+                self._insert_pending()
+                self._add(bf.factor, model.name, bf.tag_data)
+                n += 1
+        self._insert_pending()
+        return n
+
+    def _try_initialize(self, frame: FrameMeasurements, counts: Counter[str]) -> tuple[State | None, str]:
+        from tagvio.estimator.initializer import try_initialize
+
+        return try_initialize(self, frame, counts)
+
+    def _add_state(self, frame: FrameMeasurements, counts: Counter[str]) -> bool:
+        """A new state at the frame: IMU factor (or motion model) from the previous state, the
+        measurement factors, initial values from the IMU prediction (or extrapolation/PnP)."""
+        assert self._last_t is not None
+        i_prev, t_prev = self._slots[-1]
+        i = self._next_index
+        v = self.window.values
+        T_prev = v.atPose3(X(i_prev)).matrix()
+        new = gtsam.Values()
+        if self.use_imu:
+            assert self._params is not None
+            iv = self.imu.interval(t_prev, frame.t_ns)
+            assert iv is not None
+            bias = v.atConstantBias(B(i_prev))
+            pim = iv.integrate(self._params, bias)
+            T_pred, v_pred = predict(
+                T_prev, np.asarray(v.atVector(V(i_prev))).reshape(3), pim, self.gravity_w()
+            )
+            new.insert(X(i), gtsam.Pose3(T_pred))
+            new.insert(V(i), v_pred)
+            new.insert(B(i), bias)
+            self.window.insert(new)
+            self._add(
+                make_imu_factor(
+                    (X(i_prev), V(i_prev), B(i_prev)),
+                    (X(i), V(i), B(i)),
+                    pim,
+                    GRAVITY if self.estimate_gravity else None,
+                    self.g_mag,
+                ),
+                "imu",
+            )
+            n = self._build_measurements(frame, i, T_pred, counts)
+            self.imu.drop_before(self._slots[0][1])
+        else:
+            T_pred = self._extrapolate(frame.t_ns)
+            # PnP only when the constant-velocity prediction does not explain the tags of known pose
+            if known_tags_rms_px(frame, self.statics, T_pred) > 3.0 * self.config.init_max_reproj_px:
+                fix, _ = pose_from_known_tags(
+                    frame, self.statics, self.config.min_tag_side_px, self.config.init_max_reproj_px
+                )
+                if fix is not None:
+                    T_pred = fix.T_a_b
+            new.insert(X(i), gtsam.Pose3(T_pred))
+            self.window.insert(new)
+            n = self._build_measurements(frame, i, T_pred, counts)
+            if n == 0:
+                self.window.values.erase(X(i))
+                counts["skipped_frames_without_measurements"] += 1
+                return False
+            dt = max((frame.t_ns - t_prev) * 1e-9, 1e-6)
+            sig = np.sqrt(dt) * np.r_[[self.config.motion_sigma_rot] * 3, [self.config.motion_sigma_pos] * 3]
+            self._add(
+                gtsam.BetweenFactorPose3(
+                    X(i_prev), X(i), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)
+                ),
+                "motion",
+            )
+        self._next_index += 1
+        self._slots.append((i, frame.t_ns))
+        if self.keep_history:
+            self.history_slots.append((i, frame.t_ns))
+        self._last_t = frame.t_ns
+        counts["states"] += 1
+        if n == 0:
+            counts["frames_without_tags"] += 1
+        return True
+
+    def _extrapolate(self, t_ns: int) -> FloatArray:
+        """Constant-velocity extrapolation of the last two poses (no IMU)."""
+        v = self.window.values
+        i1, t1 = self._slots[-1]
+        T1 = v.atPose3(X(i1)).matrix()
+        if len(self._slots) < 2:
+            return np.asarray(T1)
+        i0, t0 = self._slots[-2]
+        T0 = v.atPose3(X(i0)).matrix()
+        a = (t_ns - t1) / max(t1 - t0, 1)
+        xi = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T0) @ T1))
+        return np.asarray(T1 @ gtsam.Pose3.Expmap(a * xi).matrix())

@@ -1,0 +1,199 @@
+"""Tag corner reprojection: one vectorized gtsam CustomFactor per (frame, camera).
+
+Residual of corner k (2 rows, whitened by the pixel sigma):
+``r_k = (pi(T_b_c^-1 T_w_b^-1 T_w_t P_t,k) - u_k) / sigma``, with ``pi`` the camera model (with
+distortion) and ``P_t,k`` the corner in its tag frame. Variables (gtsam keys, Pose3, local
+coordinates ``xi = [omega, v]`` with the right perturbation ``T Exp(xi)``: gtsam 4.3's Pose3
+retraction is the exponential map, verified in the tests): ``T_w_b`` always; ``T_b_c`` when the
+camera's extrinsics are estimated; ``T_w_t`` for tags estimated online (map tags are constants).
+
+Analytic Jacobians (``p_b = T_w_b^-1 p_w``, ``p_c = T_b_c^-1 p_b``, ``J = d pi / d p_c``):
+- ``d r / d xi_wb = J R_b_c^T [ [p_b]x, -I ]``
+- ``d r / d xi_bc = J [ [p_c]x, -I ]``
+- ``d r / d xi_wt = J R_b_c^T R_w_b^T R_w_t [ -[P_t]x, I ]``
+
+Robust loss, per corner. gtsam's ``noiseModel.Robust`` reweights a factor's whole residual
+vector, which would let one bad corner down-weight all corners of an image. Instead each corner
+is reweighted inside the factor, as iteratively reweighted least squares does: with
+``e_k = |r_k|`` and the Huber weight ``w_k = min(1, k / e_k)``, the linearization (called with
+Jacobians) returns ``sqrt(w_k) r_k`` and ``sqrt(w_k) J_k``, so the normal equations hold the exact
+Huber gradient and Gauss-Newton Hessian; the error evaluation (called without Jacobians) returns
+``r_k * sqrt(2 rho(e_k)) / e_k``, so that ``0.5 |r|^2`` equals the Huber cost ``rho`` that
+Levenberg-Marquardt compares. Corners that do not project (behind the camera, outside the
+distortion's valid range) contribute zero rows and are counted by :func:`reprojection_stats`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.geometry.camera import PinholeCamera
+
+__all__ = [
+    "TagCornerFactorData",
+    "corner_points_w",
+    "huber_scale",
+    "make_tag_corner_factor",
+    "tag_corner_residuals",
+]
+
+FloatArray = NDArray[np.float64]
+_FORWARD = np.array([0.0, 0.0, 1.0])
+
+
+def _cross_rows(A: FloatArray, p: FloatArray, out: FloatArray) -> None:
+    """``out[n, i] = A[n, i] x p[n]`` for A (N, 2, 3), p (N, 3): the rows of ``A [p]x``."""
+    a0, a1, a2 = A[:, :, 0], A[:, :, 1], A[:, :, 2]
+    p0, p1, p2 = p[:, 0:1], p[:, 1:2], p[:, 2:3]
+    out[:, :, 0] = a1 * p2 - a2 * p1
+    out[:, :, 1] = a2 * p0 - a0 * p2
+    out[:, :, 2] = a0 * p1 - a1 * p0
+
+
+def huber_scale(e: FloatArray, k: float) -> tuple[FloatArray, FloatArray]:
+    """Per-corner ``(sqrt(w), sqrt(2 rho(e)) / e)`` for whitened error norms ``e`` (N,)."""
+    big = e > k
+    es = np.where(big, e, 1.0)
+    sw = np.where(big, np.sqrt(k / es), 1.0)
+    se = np.where(big, np.sqrt(np.maximum(2.0 * k / es - (k / es) ** 2, 0.0)), 1.0)
+    return sw, se
+
+
+@dataclass(frozen=True)
+class TagCornerFactorData:
+    """The corners of one image of one camera, ready for a factor.
+
+    ``uv`` (N, 2) measured raw pixels; ``P_t`` (N, 3) each corner in its tag's frame;
+    ``tag_slot`` (N,) the index of the corner's tag in ``tag_T_w_t``/``tag_keys``;
+    ``tag_T_w_t``: per tag its constant pose (None when a variable), ``tag_keys``: per tag its
+    gtsam key (None when a constant); ``T_b_c`` the constant extrinsics (used when
+    ``extrinsic_key`` is None).
+    """
+
+    camera: PinholeCamera
+    uv: FloatArray
+    P_t: FloatArray
+    tag_slot: NDArray[np.int64]
+    tag_T_w_t: tuple[FloatArray | None, ...]
+    tag_keys: tuple[int | None, ...]
+    T_b_c: FloatArray
+    extrinsic_key: int | None
+    pose_key: int
+
+    @property
+    def n_corners(self) -> int:
+        return int(self.uv.shape[0])
+
+
+def corner_points_w(data: TagCornerFactorData, T_w_t: list[FloatArray]) -> FloatArray:
+    """The corners (N, 3) in the world frame for tag poses ``T_w_t`` (one per slot)."""
+    Rs = np.stack([T[:3, :3] for T in T_w_t])
+    ts = np.stack([T[:3, 3] for T in T_w_t])
+    return np.einsum("nij,nj->ni", Rs[data.tag_slot], data.P_t) + ts[data.tag_slot]
+
+
+def tag_corner_residuals(
+    data: TagCornerFactorData,
+    T_w_b: FloatArray,
+    T_b_c: FloatArray,
+    p_w: FloatArray,
+    sigma: float,
+    jacobians: bool,
+    tag_rotations: dict[int, FloatArray] | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray, dict[int, FloatArray], NDArray[np.bool_]]:
+    """Whitened residuals ``r`` (N, 2) of the corners ``p_w`` (N, 3, world frame) and, when asked,
+    Jacobians ``H_wb`` (N, 2, 6), ``H_bc`` (N, 2, 6) and ``H_wt[slot]`` (N, 2, 6, zero rows for other
+    tags' corners) for the slots in ``tag_rotations`` (slot -> R_w_t), plus ``valid`` (N,).
+    Invalid corners have zero residual and Jacobian rows. Uses ``a^T [p]x = (a x p)^T``."""
+    R_wb, t_wb = T_w_b[:3, :3], T_w_b[:3, 3]
+    R_bc, t_bc = T_b_c[:3, :3], T_b_c[:3, 3]
+    p_b = (p_w - t_wb) @ R_wb
+    p_c = (p_b - t_bc) @ R_bc
+    n = p_c.shape[0]
+    ahead = p_c[:, 2] > 1e-6
+    p_safe = np.where(ahead[:, None], p_c, _FORWARD) if not np.all(ahead) else p_c
+    uv, J, valid = data.camera.project_with_jacobian(p_safe)
+    valid = valid & ahead
+    r = (uv - data.uv) * (1.0 / sigma)
+    all_valid = bool(np.all(valid))
+    if not all_valid:
+        r[~valid] = 0.0
+    empty = np.zeros((0, 2, 6))
+    if not jacobians:
+        return r, empty, empty, {}, valid
+    Jc = J * (1.0 / sigma)  # (N, 2, 3)
+    if not all_valid:
+        Jc[~valid] = 0.0
+    A = Jc @ R_bc.T  # d r / d p_b
+    H_wb = np.empty((n, 2, 6))
+    _cross_rows(A, p_b, H_wb[:, :, :3])
+    H_wb[:, :, 3:] = -A
+    H_bc = np.empty((n, 2, 6))
+    _cross_rows(Jc, p_c, H_bc[:, :, :3])
+    H_bc[:, :, 3:] = -Jc
+    H_wt: dict[int, FloatArray] = {}
+    if tag_rotations:
+        B = A @ R_wb.T  # d r / d p_w
+        for m, R_wt in tag_rotations.items():
+            sel = data.tag_slot == m
+            Hm = np.zeros((n, 2, 6))
+            BR = B[sel] @ R_wt
+            rot = np.empty((BR.shape[0], 2, 3))
+            _cross_rows(BR, data.P_t[sel], rot)
+            Hm[sel, :, :3] = -rot
+            Hm[sel, :, 3:] = BR
+            H_wt[m] = Hm
+    return r, H_wb, H_bc, H_wt, valid
+
+
+def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: float) -> gtsam.CustomFactor:
+    """The CustomFactor for ``data`` (unit noise model: whitening and robust weights inside)."""
+    keys: list[int] = [data.pose_key]
+    if data.extrinsic_key is not None:
+        keys.append(data.extrinsic_key)
+    var_tags = [(m, k) for m, k in enumerate(data.tag_keys) if k is not None]
+    keys.extend(k for _, k in var_tags)
+    n = data.n_corners
+    const_T_b_c = np.asarray(data.T_b_c, dtype=np.float64)
+    const_tags = list(data.tag_T_w_t)
+    ext_key = data.extrinsic_key
+
+    const_slots = [m for m, T in enumerate(const_tags) if T is not None]
+    if len(const_slots) + len(var_tags) != len(const_tags):
+        raise ValueError("tag corner factor: every tag needs a constant pose or a key")
+    # world points of the constant tags, computed once; rows of variable tags are overwritten
+    p_w_const = corner_points_w(data, [T if T is not None else np.eye(4) for T in const_tags])
+    var_rows = [(m, k, data.tag_slot == m) for m, k in var_tags]
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
+        T_w_b = values.atPose3(data.pose_key).matrix()
+        T_b_c = values.atPose3(ext_key).matrix() if ext_key is not None else const_T_b_c
+        p_w = p_w_const
+        rots: dict[int, FloatArray] = {}
+        if var_rows:
+            p_w = p_w_const.copy()
+            for m, k, sel in var_rows:
+                Tt = values.atPose3(k).matrix()
+                p_w[sel] = data.P_t[sel] @ Tt[:3, :3].T + Tt[:3, 3]
+                rots[m] = Tt[:3, :3]
+        r, H_wb, H_bc, H_wt, _ = tag_corner_residuals(data, T_w_b, T_b_c, p_w, sigma_px, H is not None, rots)
+        e = np.sqrt(np.einsum("ni,ni->n", r, r))
+        sw, se = huber_scale(e, huber_k)
+        if H is None:
+            return (r * se[:, None]).reshape(2 * n)
+        sw3 = sw[:, None, None]
+        H[0] = (H_wb * sw3).reshape(2 * n, 6)
+        i = 1
+        if ext_key is not None:
+            H[i] = (H_bc * sw3).reshape(2 * n, 6)
+            i += 1
+        for m, _k in var_tags:
+            H[i] = (H_wt[m] * sw3).reshape(2 * n, 6)
+            i += 1
+        return (r * sw[:, None]).reshape(2 * n)
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), keys, error)

@@ -1,0 +1,142 @@
+"""The sliding window of factors and values: optimization with bounded iterations and
+marginalization of the oldest state into a linear prior (Schur complement).
+
+Marginalization: the factors touching the leaving state's keys are linearized at the current
+estimate and the keys eliminated (``eliminatePartialMultifrontal``, i.e. the Schur complement of
+the Gauss-Newton system); the remaining Gaussian factor over the neighbouring state and the static
+parameters becomes a ``LinearContainerFactor`` (fixed linearization point, relinearized to first
+order by gtsam), as a fixed-lag smoother does. Static parameters never leave.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.estimator.tag_factor import TagCornerFactorData, corner_points_w, tag_corner_residuals
+
+__all__ = ["FactorRecord", "Window"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class FactorRecord:
+    """A factor of the window with its keys; ``tag_data`` for corner factors (reprojection RMS);
+    ``kind`` names its cost (``prior``, ``marginal``, ``imu``, ``motion``, ``tags``, ...)."""
+
+    factor: gtsam.NonlinearFactor
+    keys: frozenset[int]
+    kind: str
+    tag_data: TagCornerFactorData | None = None
+
+
+@dataclass
+class ReprojectionStats:
+    """Running sums of squared pixel errors of corners (inliers and all)."""
+
+    sum_sq: float = 0.0
+    n: int = 0
+    n_outliers: int = 0
+
+    @property
+    def rms_px(self) -> float:
+        return float(np.sqrt(self.sum_sq / self.n)) if self.n else float("nan")
+
+    def add(self, e: FloatArray, threshold_px: float) -> None:
+        """Add corner error norms ``e`` (px, NaN for corners that do not project)."""
+        ok = np.isfinite(e)
+        self.sum_sq += float(np.sum(e[ok] ** 2))
+        self.n += int(ok.sum())
+        self.n_outliers += int(np.sum(e[ok] > threshold_px))
+
+
+def corner_errors_px(data: TagCornerFactorData, values: gtsam.Values) -> FloatArray:
+    """Pixel error norms (N,) of a corner factor's corners at ``values`` (NaN: not projecting)."""
+    T_w_b = values.atPose3(data.pose_key).matrix()
+    T_b_c = values.atPose3(data.extrinsic_key).matrix() if data.extrinsic_key is not None else data.T_b_c
+    tags = [values.atPose3(k).matrix() if k is not None else T for T, k in zip(data.tag_T_w_t, data.tag_keys)]
+    p_w = corner_points_w(data, [t if t is not None else np.eye(4) for t in tags])
+    r, _, _, _, valid = tag_corner_residuals(data, T_w_b, T_b_c, p_w, 1.0, False)
+    e = np.sqrt(np.sum(r * r, axis=1))
+    return np.where(valid, e, np.nan)
+
+
+class Window:
+    """Factors and values of the current window."""
+
+    def __init__(self, max_iterations: int) -> None:
+        self.values = gtsam.Values()
+        self.records: list[FactorRecord] = []
+        self.max_iterations = max_iterations
+        self.failures = 0
+
+    def add(
+        self, factor: gtsam.NonlinearFactor, kind: str, tag_data: TagCornerFactorData | None = None
+    ) -> None:
+        self.records.append(FactorRecord(factor, frozenset(int(k) for k in factor.keys()), kind, tag_data))
+
+    def insert(self, values: gtsam.Values) -> None:
+        self.values.insert(values)
+
+    def graph(self) -> gtsam.NonlinearFactorGraph:
+        g = gtsam.NonlinearFactorGraph()
+        for r in self.records:
+            g.add(r.factor)
+        return g
+
+    def optimize(
+        self, max_iterations: int | None = None, relative_tol: float = 1e-3
+    ) -> tuple[float, float, int]:
+        """Levenberg-Marquardt from the current values, at most ``max_iterations``, stopping when
+        the cost decreases by less than ``relative_tol`` (relative). Returns (initial error, final
+        error, iterations). On an indeterminant system the values stay and ``failures`` counts it."""
+        graph = self.graph()
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(int(max_iterations or self.max_iterations))
+        params.setRelativeErrorTol(relative_tol)
+        params.setAbsoluteErrorTol(1e-9)
+        try:
+            opt = gtsam.LevenbergMarquardtOptimizer(graph, self.values, params)
+            e0 = float(opt.error())
+            result = opt.optimize()
+        except RuntimeError:
+            self.failures += 1
+            return float("nan"), float("nan"), 0
+        self.values = result
+        return e0, float(opt.error()), int(opt.iterations())
+
+    def marginalize(self, keys: list[int]) -> list[FactorRecord]:
+        """Remove ``keys`` (present in the values) and the factors touching them, adding their
+        marginal as linear prior(s) on the remaining keys. Returns the removed records."""
+        kset = set(keys)
+        out = [r for r in self.records if r.keys & kset]
+        self.records = [r for r in self.records if not (r.keys & kset)]
+        g = gtsam.NonlinearFactorGraph()
+        for r in out:
+            g.add(r.factor)
+        gfg = g.linearize(self.values)
+        ordering = gtsam.Ordering()
+        for k in keys:
+            ordering.push_back(k)
+        _, remaining = gfg.eliminatePartialMultifrontal(ordering)
+        for j in range(remaining.size()):
+            f = remaining.at(j)
+            if f is None or len(f.keys()) == 0:
+                continue
+            lcf = gtsam.LinearContainerFactor(f, self.values)
+            self.records.append(FactorRecord(lcf, frozenset(int(k) for k in lcf.keys()), "marginal"))
+        for k in keys:
+            self.values.erase(k)
+        return out
+
+    def covariance(self, keys: list[int]) -> FloatArray:
+        """Joint marginal covariance of ``keys`` (in their order, each in gtsam's local coordinates)."""
+        m = gtsam.Marginals(self.graph(), self.values)
+        kv = gtsam.KeyVector()
+        for k in keys:
+            kv.append(k)
+        return np.asarray(m.jointMarginalCovariance(kv).fullMatrix())

@@ -1,0 +1,47 @@
+"""Window marginalization: the linear prior it leaves is the Schur complement, so the remaining
+keys' marginal covariance and estimate equal those of the full problem."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from tagvio.estimator.keys import E, X
+from tagvio.estimator.window import Window
+from tagvio.geometry.lie import se3_exp
+
+
+def _problem(rng: np.random.Generator) -> Window:
+    w = Window(max_iterations=10)
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[0.01] * 3, [0.02] * 3])
+    T = [se3_exp(np.r_[0.1 * k, 0.0, 0.05 * k, k * 0.5, 0.0, 0.1]) for k in range(5)]
+    w.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(T[0]), noise), "prior")
+    w.add(gtsam.PriorFactorPose3(E(0), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 0.1)), "prior")
+    for k in range(4):
+        d = np.linalg.inv(T[k]) @ T[k + 1] @ se3_exp(rng.normal(0, 0.01, 6))
+        w.add(gtsam.BetweenFactorPose3(X(k), X(k + 1), gtsam.Pose3(d), noise), "motion")
+        # a static parameter seen from every state (like an extrinsic)
+        w.add(gtsam.BetweenFactorPose3(X(k), E(0), gtsam.Pose3(np.linalg.inv(T[k])), noise), "static")
+    vals = gtsam.Values()
+    for k in range(5):
+        vals.insert(X(k), gtsam.Pose3(T[k] @ se3_exp(rng.normal(0, 0.02, 6))))
+    vals.insert(E(0), gtsam.Pose3(se3_exp(rng.normal(0, 0.02, 6))))
+    w.insert(vals)
+    return w
+
+
+def test_marginalization_is_the_schur_complement() -> None:
+    rng = np.random.default_rng(0)
+    w = _problem(rng)
+    w.optimize(20, relative_tol=1e-12)
+    full_cov = w.covariance([X(2), X(3), X(4), E(0)])
+    full_vals = gtsam.Values(w.values)
+    removed = w.marginalize([X(0), X(1)])
+    assert {r.kind for r in removed} >= {"prior", "motion", "static"}
+    assert not w.values.exists(X(0)) and not w.values.exists(X(1))
+    assert any(r.kind == "marginal" for r in w.records)
+    marg_cov = w.covariance([X(2), X(3), X(4), E(0)])
+    np.testing.assert_allclose(marg_cov, full_cov, rtol=1e-6, atol=1e-12)
+    w.optimize(20, relative_tol=1e-12)  # at the optimum already: nothing moves
+    for k in (X(2), X(3), X(4), E(0)):
+        np.testing.assert_allclose(w.values.atPose3(k).matrix(), full_vals.atPose3(k).matrix(), atol=1e-8)
