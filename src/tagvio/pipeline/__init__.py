@@ -1,1 +1,13 @@
-"""tagvio.pipeline."""
+"""tagvio.pipeline: the run of ``tagvio run`` and ``tagvio demo`` (source -> frontend -> estimator
+-> output files).
+
+``run(path, out_dir, config)`` runs the estimator on an EuRoC folder or a bag and writes the files
+of CONVENTIONS.md "What tagvio run writes"; ``RunConfig``/``load_run_config`` are its validated
+configuration (docs/config.md); ``run_demo`` (in :mod:`tagvio.pipeline.demo`) simulates, runs and
+reports.
+"""
+
+from tagvio.pipeline.config import RunConfig, load_run_config
+from tagvio.pipeline.runner import RunResult, run
+
+__all__ = ["RunConfig", "RunResult", "load_run_config", "run"]

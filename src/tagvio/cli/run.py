@@ -1,0 +1,125 @@
+"""``tagvio run``: the estimator on an EuRoC folder or a bag, outputs written as it goes."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from tagvio.pipeline.config import RUN_MODES, RunConfig, load_run_config, parse_topics
+from tagvio.pipeline.outputs import OUTPUT_FILES
+from tagvio.pipeline.progress import ProgressBar
+from tagvio.pipeline.runner import run
+
+EPILOG = """\
+examples:
+  tagvio run ~/data/V1_01_easy --out runs/v101
+  tagvio run data/tags --tag-map tags.yaml --cameras cam0,cam1 --estimate-extrinsics --out runs/calib
+  tagvio run rec.bag --calibration camchain.yaml --imu-calibration imu.yaml \\
+      --topics imu=/imu0 cam0=/cam0/image_raw --out runs/bag
+  tagvio run data --config run.yaml --full-batch --out runs/batch
+
+The run writes trajectory.tum, trajectory_online.tum, states.csv, calibration.yaml,
+tags_estimated.yaml, timing.csv and summary.json into --out (see docs/cli.md, docs/config.md).
+Without --config an EuRoC folder runs on its sensor.yaml calibration with default settings.
+"""
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="run the estimator on an EuRoC folder or a ROS bag",
+        description="Run the moving horizon estimator (IMU + AprilTags) on a recording and write the\n"
+                    "trajectory, calibration, tag poses, timing and a summary into --out.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("path", type=Path, help="EuRoC/ASL dataset folder (with mav0/) or a ROS 1/2 bag")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--config", type=Path, metavar="FILE", help="run configuration (YAML, docs/config.md)")
+    p.add_argument("--tag-map", type=Path, metavar="FILE",
+                   help="tag map tags.yaml (default: tags.yaml in the dataset folder, if any)")
+    p.add_argument("--mode", metavar="MODE", help=f"measurements used; accepted: {', '.join(RUN_MODES)}")
+    p.add_argument("--cameras", metavar="LIST", help="comma-separated cameras to use, e.g. cam0,cam1 "
+                                                     "(default: every calibrated camera)")
+    p.add_argument("--batch-size", type=int, metavar="N", help="states in the window (2..50, default 8)")
+    p.add_argument("--estimate-extrinsics", action="store_true",
+                   help="estimate T_b_c of every camera used (default: as the config says, else fixed)")
+    p.add_argument("--full-batch", action="store_true", help="solve all states at once instead of the MHE")
+    p.add_argument("--calibration", type=Path, metavar="CAMCHAIN",
+                   help="Kalibr camchain.yaml replacing the dataset's camera calibration")
+    p.add_argument("--imu-calibration", type=Path, metavar="IMU_YAML",
+                   help="Kalibr imu.yaml replacing the dataset's IMU noise model")
+    p.add_argument("--topics", nargs="+", metavar="KEY=TOPIC",
+                   help="bag topics: imu=/imu0 cam0=/cam0/image_raw cam0.tags=/cam0/tags ground_truth=/gt")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no printed summary")
+    p.set_defaults(func=main)
+
+
+def build_config(args: argparse.Namespace) -> RunConfig:
+    """The run configuration from ``--config`` and the command-line overrides."""
+    cfg = load_run_config(args.config) if args.config is not None else RunConfig()
+    cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
+    return cfg.with_overrides(
+        mode=args.mode,
+        cameras=cameras,
+        batch_size=args.batch_size,
+        estimate_extrinsics=args.estimate_extrinsics or None,
+        full_batch=True if args.full_batch else None,
+        tag_map=args.tag_map,
+        calibration=args.calibration,
+        imu_calibration=args.imu_calibration,
+        topics=parse_topics(args.topics) if args.topics else None,
+    )
+
+
+def _fmt_ate(ate: Any) -> str:
+    if not isinstance(ate, Mapping):
+        return "n/a"
+    if "error" in ate:
+        return f"not computed ({ate['error']})"
+    return (f"{ate['translation_m']['rmse']:.4f} m RMSE, {ate['rotation_deg']['rmse']:.3f} deg "
+            f"({ate['matched']} poses, alignment {ate['align']})")
+
+
+_HOW = {"file": "recorded", "images": "detected in images"}
+
+
+def format_summary(summary: Mapping[str, Any]) -> list[str]:
+    """The lines printed after a run (also used by ``tagvio demo``)."""
+    s = summary
+    rtf = s.get("real_time_factor")
+    speed = f"{rtf:.1f}x real time" if rtf else "real-time factor n/a"
+    lines = [
+        f"{s['frames']} frames, {s['states']} states in {s['wall_time_s']:.2f} s wall time "
+        f"({s['data_duration_s']:.2f} s of data, {speed})",
+        "tag detections: " + ", ".join(f"{c} {_HOW.get(v, v)}" for c, v in s["tag_detections"].items())
+        + f"; IMU: {'yes' if s['imu'] else 'no'}",
+    ]
+    status = s.get("frame_status") or {}
+    if status:
+        lines.append("frames by estimator status: " + ", ".join(f"{k} {v}" for k, v in status.items()))
+    if s.get("reprojection_rms_px") is not None:
+        lines.append(f"tag corner reprojection RMS: {s['reprojection_rms_px']:.3f} px")
+    if s.get("ate") is not None:
+        lines.append(f"ATE (smoothed): {_fmt_ate(s['ate'])}")
+        lines.append(f"ATE (online):   {_fmt_ate(s.get('ate_online'))}")
+    skips = {k: v for k, v in (s.get("skips") or {}).items() if v}
+    if skips:
+        lines.append("skipped/ignored: " + ", ".join(f"{k} {v}" for k, v in sorted(skips.items())))
+    for note in (s.get("notes") or [])[:5]:
+        lines.append(f"note: {note}")
+    return lines
+
+
+def main(args: argparse.Namespace) -> int:
+    config = build_config(args)
+    with ProgressBar(sys.stderr, enabled=False if args.quiet else None) as bar:
+        result = run(args.path, args.out, config, progress=bar)
+    if not args.quiet:
+        for line in format_summary(result.summary):
+            print(line)
+        print(f"outputs in {args.out}/: {', '.join(OUTPUT_FILES)}")
+    return 0

@@ -1,0 +1,151 @@
+"""The measurement stage of the run: from the recording's records to the estimator's input.
+
+:func:`measurement_stream` is the producer side of the run: it reads the source, assembles
+frames (:class:`~tagvio.pipeline.frames.FrameAssembler`) and measures them
+(:class:`FrameFrontend`), yielding immutable items (IMU samples and :class:`MeasuredFrame`) in
+the order the estimator must take them. The run loop consumes them. The visual odometry work adds
+feature matching to the frontend and can run this producer in its own thread, handing the same
+immutable items to the tracking loop through a queue.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from tagvio.errors import TagvioError
+from tagvio.estimator.types import FrameMeasurements
+from tagvio.io.records import ImageMessage, ImuSample, TagDetectionsMessage
+from tagvio.pipeline.frames import FrameAssembler, PendingFrame
+from tagvio.pipeline.setup import RunSetup
+
+__all__ = ["FrameFrontend", "MeasuredFrame", "measurement_stream", "threaded"]
+
+
+@dataclass(frozen=True)
+class MeasuredFrame:
+    """One frame's measurements and the frontend time (ms) it took to make them."""
+
+    measurements: FrameMeasurements
+    frontend_ms: float
+
+
+class FrameFrontend:
+    """Turns a pending frame into :class:`FrameMeasurements`: recorded detections as they are,
+    images decoded and detected (one detector, created only when a camera needs it).
+
+    ``counts``: ``images_unreadable`` (an image that cannot be decoded: skipped, the frame goes on
+    without that camera); ``errors`` the first 20 such messages. :meth:`measure` returns the
+    measurements and the time it took (ms): image decoding plus tag detection.
+    """
+
+    def __init__(self, setup: RunSetup) -> None:
+        self.counts: dict[str, int] = {"images_unreadable": 0}
+        self._detector: Any = None
+        if any(v == "images" for v in setup.detections.values()):
+            from tagvio.frontend.tags import TagDetector
+
+            self._detector = TagDetector(families=setup.families,
+                                         quad_decimate=setup.config.frontend.quad_decimate)
+        self.errors: list[str] = []
+
+    def detector_counts(self) -> dict[str, int]:
+        return dict(self._detector.counts) if self._detector is not None else {}
+
+    def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
+        t0 = time.perf_counter()
+        tags: dict[str, TagDetectionsMessage] = {}
+        for cam, rec in frame.records.items():
+            if isinstance(rec, TagDetectionsMessage):
+                tags[cam] = rec
+                continue
+            assert isinstance(rec, ImageMessage)
+            try:
+                image = rec.image()
+            except (TagvioError, OSError, ValueError) as exc:
+                self.counts["images_unreadable"] += 1
+                if len(self.errors) < 20:
+                    self.errors.append(f"{rec.source or cam}: {exc}")
+                continue
+            tags[cam] = self._detector.detect(image, rec.t_ns, cam)
+        return FrameMeasurements(t_ns=frame.t_ns, tags=tags), (time.perf_counter() - t0) * 1e3
+
+
+def measurement_stream(setup: RunSetup, assembler: FrameAssembler,
+                       frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
+    """IMU samples and measured frames of ``setup``'s source, in the order to feed them."""
+    needs_images = any(v == "images" for v in setup.detections.values()) or bool(setup.image_clock)
+    needs_tags = any(v == "file" for v in setup.detections.values())
+    records = setup.source.stream(cameras=list(setup.cameras), images=needs_images, tags=needs_tags,
+                                  ground_truth=False)
+
+    def measured(items: list[ImuSample | PendingFrame]) -> Iterator[ImuSample | MeasuredFrame]:
+        for item in items:
+            if isinstance(item, ImuSample):
+                yield item
+            else:
+                fm, ms = frontend.measure(item)
+                yield MeasuredFrame(fm, ms)
+
+    for record in records:
+        yield from measured(assembler.push(record))
+    yield from measured(assembler.flush())
+
+
+class _End:
+    pass
+
+
+@dataclass(frozen=True)
+class _Failed:
+    exc: BaseException
+
+
+def threaded(items: Iterator[ImuSample | MeasuredFrame], maxsize: int = 16,
+             name: str = "tagvio-frontend") -> Iterator[ImuSample | MeasuredFrame]:
+    """Run the producer ``items`` in its own thread, handing its items over a bounded queue.
+
+    The consumer sees exactly the same items in the same order as without the thread (the run's
+    results do not change); only the producer's work (image decoding, tag detection: C code that
+    releases the GIL) overlaps with the consumer's. An exception in the producer is re-raised in
+    the consumer; when the consumer stops early (an exception, Ctrl-C), the producer is told to
+    stop and joined.
+    """
+    q: queue.Queue[ImuSample | MeasuredFrame | _End | _Failed] = queue.Queue(maxsize)
+    stop = threading.Event()
+
+    def put(item: ImuSample | MeasuredFrame | _End | _Failed) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put(item):
+                    return
+            put(_End())
+        except BaseException as exc:  # handed to the consumer, which re-raises it
+            put(_Failed(exc))
+
+    worker = threading.Thread(target=produce, name=name, daemon=True)
+    worker.start()
+    try:
+        while True:
+            got = q.get()
+            if isinstance(got, _End):
+                return
+            if isinstance(got, _Failed):
+                raise got.exc
+            yield got
+    finally:
+        stop.set()
+        worker.join(timeout=10.0)

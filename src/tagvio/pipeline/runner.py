@@ -1,0 +1,275 @@
+"""The run loop of ``tagvio run``: source stream -> frames -> frontend -> estimator -> output files.
+
+One thread, in stream order (the visual odometry work can move the producer of step 2 into a
+matching thread that hands the same immutable items to this tracking loop through a queue):
+
+1. :func:`~tagvio.pipeline.setup.prepare_run` opens and checks the input.
+2. :func:`~tagvio.pipeline.measure.measurement_stream` reads the time-ordered records, groups
+   them into frames (:class:`~tagvio.pipeline.frames.FrameAssembler`: stereo grouping, IMU
+   ordering, camera clock shift) and measures each frame (recorded tag detections, or AprilTag
+   detection in the images), yielding IMU samples and one
+   :class:`~tagvio.estimator.types.FrameMeasurements` per frame.
+3. The estimator takes them in that order.
+4. Outputs are written as the run goes (:class:`~tagvio.pipeline.outputs.RunOutputs`): states
+   when they leave the window, the newest state per frame, timing per frame; the static
+   parameters and ``summary.json`` every ``output.static_every_frames`` frames and at the end.
+
+An interruption (Ctrl-C) finishes the window, writes the final files with ``status:
+"interrupted"`` and re-raises; any other exception writes ``status: "failed"`` with the message
+and re-raises. Either way the files hold everything finished before it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from tagvio.errors import TagvioError
+from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult
+from tagvio.io.calibration import SensorRig
+from tagvio.io.records import ImuData, ImuSample
+from tagvio.io.tagmap import TagMap
+from tagvio.pipeline.config import RunConfig
+from tagvio.pipeline.frames import FrameAssembler
+from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream, threaded
+from tagvio.pipeline.outputs import RunOutputs
+from tagvio.pipeline.progress import ProgressInfo
+from tagvio.pipeline.setup import RunSetup, prepare_run
+from tagvio.pipeline.summary import SummaryBuilder
+
+__all__ = ["Estimator", "EstimatorFactory", "ProgressInfo", "RunResult", "run", "run_setup"]
+
+
+class Estimator(Protocol):
+    """What the run loop needs of an estimator (``MovingHorizonEstimator`` implements it)."""
+
+    def add_imu(self, sample: ImuSample) -> None: ...
+
+    def add_frame(self, frame: FrameMeasurements) -> StepResult: ...
+
+    def finish(self) -> list[State]: ...
+
+    def static_parameters(self) -> StaticParameters: ...
+
+    @property
+    def counts(self) -> Mapping[str, int]: ...
+
+
+EstimatorFactory = Callable[[SensorRig, TagMap | None, EstimatorConfig], Estimator]
+BatchSolver = Callable[
+    [SensorRig, TagMap | None, ImuData | None, list[FrameMeasurements], EstimatorConfig], Any]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The outcome of a run: the output folder and the summary written to ``summary.json``."""
+
+    out_dir: Path
+    summary: Mapping[str, Any] = field(repr=False)
+
+    @property
+    def status(self) -> str:
+        return str(self.summary["status"])
+
+    @property
+    def real_time_factor(self) -> float | None:
+        v = self.summary.get("real_time_factor")
+        return None if v is None else float(v)
+
+    @property
+    def ate_rmse_m(self) -> float | None:
+        ate = self.summary.get("ate")
+        if not isinstance(ate, Mapping) or "translation_m" not in ate:
+            return None
+        return float(ate["translation_m"]["rmse"])
+
+
+def _default_estimator(rig: SensorRig, tag_map: TagMap | None, config: EstimatorConfig) -> Estimator:
+    from tagvio.estimator.mhe import MovingHorizonEstimator
+
+    est: Estimator = MovingHorizonEstimator(rig, tag_map, config)
+    return est
+
+
+def _default_batch(rig: SensorRig, tag_map: TagMap | None, imu: ImuData | None,
+                   frames: list[FrameMeasurements], config: EstimatorConfig) -> Any:
+    from tagvio.estimator.batch import run_full_batch
+
+    return run_full_batch(rig, tag_map, imu, frames, config)
+
+
+def run(path: str | Path, out_dir: str | Path, config: RunConfig | None = None, *,
+        progress: Callable[[ProgressInfo], None] | None = None,
+        estimator_factory: EstimatorFactory | None = None,
+        batch_solver: BatchSolver | None = None) -> RunResult:
+    """Run the estimator on an EuRoC folder or a bag and write the outputs into ``out_dir``.
+
+    ``progress`` is called after every frame; ``estimator_factory``/``batch_solver`` replace the
+    moving horizon estimator / full batch (same contract). Raises :class:`TagvioError` for bad
+    input before anything is written.
+    """
+    setup = prepare_run(path, config if config is not None else RunConfig())
+    return run_setup(setup, out_dir, progress=progress, estimator_factory=estimator_factory,
+                     batch_solver=batch_solver)
+
+
+def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[ProgressInfo], None] | None = None,
+              estimator_factory: EstimatorFactory | None = None,
+              batch_solver: BatchSolver | None = None) -> RunResult:
+    """Like :func:`run` on an already prepared input."""
+    cfg = setup.config
+    timeshift = {c.name: int(c.timeshift_ns) for c in setup.rig.cameras if c.name in setup.cameras}
+    assembler = FrameAssembler(setup.cameras, [c for c, v in setup.detections.items() if v == "file"],
+                               tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6),
+                               wait_for_imu=setup.use_imu, timeshift_ns=timeshift,
+                               image_clock=setup.image_clock)
+    frontend = FrameFrontend(setup)
+    span = _expected_span(setup) if progress is not None else (None, None)
+    summary = SummaryBuilder(setup, Path(out_dir))
+    est: Estimator | None = None
+    if not cfg.full_batch:  # created before any file is written: a refusal leaves no output
+        est = (estimator_factory or _default_estimator)(setup.rig, setup.tag_map, setup.estimator)
+    with RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras) as out:
+        wall0 = time.perf_counter()
+        summary.write_progress(out, assembler, frontend, 0.0)  # status "running" from the start
+        try:
+            if est is None:
+                _run_batch(setup, assembler, frontend, out, summary, batch_solver or _default_batch,
+                           progress, span)
+            else:
+                _run_online(setup, assembler, frontend, est, out, summary, progress, span, wall0)
+                summary.finish_window(est.finish(), out)
+                _collect(summary, est)
+        except BaseException as exc:
+            interrupted = isinstance(exc, KeyboardInterrupt)
+            if est is not None:
+                # After Ctrl-C the window's states are finished and written; after a failure the
+                # estimator may be inconsistent, so only what already left the window is kept.
+                try:
+                    if interrupted:
+                        summary.finish_window(est.finish(), out)
+                    _collect(summary, est)
+                except Exception as finish_exc:  # the files written so far stay valid
+                    summary.notes.append(f"could not finish the estimator after the "
+                                         f"{'interruption' if interrupted else 'failure'}: {finish_exc}")
+            summary.finalize(out, assembler, frontend, time.perf_counter() - wall0,
+                             status="interrupted" if interrupted else "failed",
+                             error=None if interrupted else f"{type(exc).__name__}: {exc}")
+            raise
+        final = summary.finalize(out, assembler, frontend, time.perf_counter() - wall0, status="complete")
+    return RunResult(Path(out_dir), final)
+
+
+def _items(setup: RunSetup, assembler: FrameAssembler,
+           frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
+    """The measurement stream, in a thread of its own where there are images to detect tags in."""
+    items = measurement_stream(setup, assembler, frontend)
+    if setup.config.frontend.threaded and "images" in setup.detections.values():
+        return threaded(items)
+    return items
+
+
+def _pose_covariance(est: Any) -> Any:
+    """The newest state's pose covariance (6, 6) [rotation, translation] in gtsam's local
+    coordinates (right perturbation), or None if the estimator cannot give it now."""
+    try:
+        C = np.asarray(est.covariance_newest(), dtype=np.float64)[:6, :6]
+    except Exception:  # a singular system, not initialized: no covariance for this state
+        return None
+    return C if np.all(np.isfinite(C)) else None
+
+
+def _collect(summary: SummaryBuilder, est: Estimator) -> None:
+    summary.static = est.static_parameters()
+    summary.estimator_counts = dict(est.counts)
+    summary.reprojection_rms_px = _finite_or_none(getattr(est, "reprojection_rms_px", None))
+
+
+def _finite_or_none(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if np.isfinite(v) else None
+
+
+def _expected_span(setup: RunSetup) -> tuple[int | None, int | None]:
+    try:
+        imu = setup.source.imu() if setup.use_imu else None
+    except TagvioError:
+        imu = None
+    if imu is not None and len(imu):
+        return int(imu.t_ns[0]), int(imu.t_ns[-1])
+    return None, None
+
+
+def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend, est: Estimator,
+                out: RunOutputs, summary: SummaryBuilder, progress: Callable[[ProgressInfo], None] | None,
+                span: tuple[int | None, int | None], wall0: float) -> None:
+    every = setup.config.output.static_every_frames
+    want_cov = setup.config.output.covariance and hasattr(est, "covariance_newest")
+
+    for item in _items(setup, assembler, frontend):
+        if isinstance(item, ImuSample):
+            if setup.use_imu:
+                est.add_imu(item)
+            continue
+        fm, frontend_ms = item.measurements, item.frontend_ms
+        result = est.add_frame(fm)
+        summary.step(fm, result, frontend_ms)
+        summary.add_smoothed(out.add_states(result.marginalized))
+        if result.state is not None and out.add_online(result.state):
+            summary.add_online(result.state, _pose_covariance(est) if want_cov else None)
+        out.add_timing(summary.frames - 1, fm.t_ns, frontend_ms, result.timing_ms, result.status)
+        if summary.frames % every == 0:
+            summary.static = est.static_parameters()
+            summary.estimator_counts = dict(est.counts)
+            summary.write_progress(out, assembler, frontend, time.perf_counter() - wall0)
+        if progress is not None:
+            progress(ProgressInfo(summary.frames, fm.t_ns, span[0], span[1], out.n_states, result.status))
+
+
+def _run_batch(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend, out: RunOutputs,
+               summary: SummaryBuilder, solver: BatchSolver, progress: Callable[[ProgressInfo], None] | None,
+               span: tuple[int | None, int | None]) -> None:
+    frames: list[FrameMeasurements] = []
+    t_imu: list[int] = []
+    gyro: list[Any] = []
+    accel: list[Any] = []
+
+    for item in _items(setup, assembler, frontend):
+        if isinstance(item, ImuSample):
+            t_imu.append(int(item.t_ns))
+            gyro.append(item.gyro)
+            accel.append(item.accel)
+            continue
+        fm = item.measurements
+        frames.append(fm)
+        summary.frontend_only(fm, item.frontend_ms)
+        out.add_timing(len(frames) - 1, fm.t_ns, item.frontend_ms, {}, "collected")
+        if progress is not None:
+            progress(ProgressInfo(len(frames), fm.t_ns, span[0], span[1], 0, "collecting frames"))
+    imu: ImuData | None = None
+    if setup.use_imu:
+        imu = ImuData(np.asarray(t_imu, dtype=np.int64), np.asarray(gyro, dtype=np.float64).reshape(-1, 3),
+                      np.asarray(accel, dtype=np.float64).reshape(-1, 3))
+    t0 = time.perf_counter()
+    result = solver(setup.rig, setup.tag_map, imu, frames, setup.estimator)
+    summary.batch_ms = (time.perf_counter() - t0) * 1e3
+    states = list(result.states)
+    summary.add_smoothed(out.add_states(states))
+    summary.static = result.static
+    summary.estimator_counts = dict(getattr(result, "counts", {}) or {})
+    summary.reprojection_rms_px = _finite_or_none(getattr(result, "reprojection_rms_px", None))
+    info = {k: getattr(result, k) for k in ("iterations", "initial_error", "final_error")
+            if hasattr(result, k)}
+    timing_s = getattr(result, "timing_s", None)
+    if isinstance(timing_s, Mapping):
+        info["timing_s"] = {str(k): float(v) for k, v in timing_s.items()}
+    summary.batch_info = info or None

@@ -1,0 +1,257 @@
+"""Preparing a run: open the input, assemble the rig and the tag map, decide where tag detections
+come from, and check it all before anything is written.
+
+Every problem found here is a :class:`~tagvio.errors.TagvioError` naming the path, camera or key
+at fault and what to do, raised before the output folder is touched.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, TypeVar
+
+from tagvio.errors import CalibrationError, ConfigError, DatasetError, TagvioError
+from tagvio.estimator.config import EstimatorConfig
+from tagvio.io.calibration import (
+    CameraCalibration,
+    ImuCalibration,
+    SensorRig,
+    read_euroc_imu,
+    read_kalibr_camchain,
+    read_kalibr_imu,
+)
+from tagvio.io.source import Source, open_source, source_kind
+from tagvio.io.tagmap import TagMap, read_tag_map
+from tagvio.pipeline.config import RunConfig
+
+__all__ = ["DEFAULT_FAMILIES", "RunSetup", "prepare_run"]
+
+T = TypeVar("T")
+
+DEFAULT_FAMILIES: tuple[str, ...] = ("tag36h11",)
+
+
+@dataclass(frozen=True)
+class RunSetup:
+    """Everything the run loop needs, checked.
+
+    ``detections`` maps each camera used to ``"file"`` (recorded tag detections) or ``"images"``
+    (detected by the frontend); ``families`` are the families the frontend detects; ``use_imu``
+    says whether IMU samples drive the estimator (the rig has an IMU and the estimator uses it);
+    ``image_clock``: cameras with recorded detections whose image list (cheap to read: a dataset
+    folder's data.csv) gives the frame times, so that frames without any tag are not lost.
+    """
+
+    path: Path
+    source: Source
+    rig: SensorRig
+    tag_map: TagMap | None
+    tag_map_origin: str | None
+    cameras: tuple[str, ...]
+    detections: Mapping[str, str]
+    families: tuple[str, ...]
+    estimator: EstimatorConfig
+    use_imu: bool
+    config: RunConfig
+    notes: tuple[str, ...] = ()
+    image_clock: tuple[str, ...] = ()
+
+
+def _euroc_imu(path: Path) -> ImuCalibration | None:
+    """The IMU calibration of an EuRoC folder's imu0/sensor.yaml, if it has one."""
+    for mav0 in (path / "mav0", path):
+        f = mav0 / "imu0" / "sensor.yaml"
+        if f.is_file():
+            return read_euroc_imu(f)
+    return None
+
+
+def _open(path: Path, config: RunConfig, rig: SensorRig | None, notes: list[str]) -> Source:
+    options: dict[str, Any] = {}
+    if rig is not None:
+        options["rig"] = rig
+    t = config.source.topics
+    if not t.empty and source_kind(path) == "euroc":
+        notes.append(f"source.topics ({config.origin}) ignored: {path} is a dataset folder, not a bag")
+    elif not t.empty:
+        from tagvio.io.bag import BagTopics
+
+        options["topics"] = BagTopics(imu=t.imu, images=dict(t.images) or None, tags=dict(t.tags) or None,
+                                      ground_truth=t.ground_truth)
+    try:
+        return open_source(path, **options)
+    except CalibrationError as exc:
+        if rig is not None:
+            raise
+        raise CalibrationError(f"{exc} (tagvio run: --calibration camchain.yaml replaces the dataset's "
+                               "calibration)") from exc
+
+
+def _read(what: str, reader: Callable[[Path], T], path: Path) -> T:
+    """``reader(path)`` with the option that named the file prefixed to its errors."""
+    try:
+        return reader(path)
+    except TagvioError as exc:
+        raise type(exc)(f"{what}: {exc}") from exc
+
+
+def _calibration_override(config: RunConfig) -> tuple[tuple[CameraCalibration, ...] | None,
+                                                      ImuCalibration | None]:
+    src = config.source
+    cams = (_read("camera calibration (--calibration / source.calibration)", read_kalibr_camchain,
+                  src.calibration) if src.calibration is not None else None)
+    imu = (_read("IMU calibration (--imu-calibration / source.imu_calibration)", read_kalibr_imu,
+                 src.imu_calibration) if src.imu_calibration is not None else None)
+    return cams, imu
+
+
+def _recorded_tag_cameras(source: Source, cameras: tuple[str, ...]) -> set[str]:
+    """Cameras whose tag detections are recorded in the input (tag_detections.csv, tag topics)."""
+    fn = getattr(source, "tag_detection_cameras", None)
+    if callable(fn):
+        return set(fn()) & set(cameras)
+    topics = getattr(source, "topics", None)
+    tags = getattr(topics, "tags", None)
+    if isinstance(tags, Mapping):
+        return set(tags) & set(cameras)
+    det = getattr(source, "tag_detections", None)
+    if callable(det):
+        return {c for c in cameras if det(c) is not None}
+    return set()
+
+
+def _image_cameras(source: Source, cameras: tuple[str, ...]) -> set[str]:
+    fn = getattr(source, "image_cameras", None)
+    if callable(fn):
+        return set(fn()) & set(cameras)
+    topics = getattr(source, "topics", None)
+    images = getattr(topics, "images", None)
+    if isinstance(images, Mapping):
+        return set(images) & set(cameras)
+    times = getattr(source, "image_times", None)
+    if callable(times):
+        return {c for c in cameras if len(times(c)) > 0}
+    names = getattr(source, "camera_names", None)
+    if names is not None:
+        return set(names) & set(cameras)
+    return set(cameras)
+
+
+def _image_clock(source: Source, detections: Mapping[str, str]) -> tuple[str, ...]:
+    """Cameras with recorded detections whose image times a dataset folder lists (bags: none, as
+    reading their image messages only for the stamps would cost a pass over the images)."""
+    if source_kind(source.path) != "euroc":
+        return ()
+    times = getattr(source, "image_times", None)
+    if not callable(times):
+        return ()
+    return tuple(c for c, how in detections.items() if how == "file" and len(times(c)) > 0)
+
+
+def _has_imu_data(source: Source) -> bool:
+    flag = getattr(source, "has_imu", None)
+    if isinstance(flag, bool):
+        return flag
+    topics = getattr(source, "topics", None)
+    return bool(getattr(topics, "imu", None))
+
+
+def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
+    """Open ``path`` (an EuRoC folder or a bag) and check it against ``config``."""
+    p = Path(path).expanduser()
+    if not p.exists():
+        raise DatasetError(f"{p}: no such file or folder; give an EuRoC dataset folder (with mav0/) or a "
+                           "ROS bag (.bag, .mcap, or a ROS 2 bag folder)")
+    cam_override, imu_override = _calibration_override(config)
+    rig_in: SensorRig | None = None
+    if cam_override is not None and source_kind(p) == "euroc":
+        # The given camchain replaces the sensor.yaml files (which then need not exist). A bag
+        # reads its side-car calibration, if any, and the overrides replace it below.
+        imu_in = imu_override if imu_override is not None else _euroc_imu(p)
+        rig_in = SensorRig(imu=imu_in, cameras=tuple(cam_override))
+    notes: list[str] = []
+    source = _open(p, config, rig_in, notes)
+    base = source.rig
+    base_imu = base.imu if base is not None else None
+    base_cams = base.cameras if base is not None else ()
+    rig = SensorRig(imu=imu_override if imu_override is not None else base_imu,
+                    cameras=tuple(cam_override) if cam_override is not None else base_cams)
+    if not rig.cameras:
+        where = ("sensor.yaml files in the dataset's mav0/camN folders" if source_kind(p) == "euroc"
+                 else f"camchain.yaml (and imu.yaml) in the bag's side-car folder {p}.calibration/")
+        raise CalibrationError(f"{p}: no camera calibration found; give --calibration camchain.yaml "
+                               f"(Kalibr), or put {where}")
+    calibrated = tuple(c.name for c in rig.cameras)
+    if config.cameras is not None:
+        for name in config.cameras:
+            if name not in calibrated:
+                looked = str(config.source.calibration or f"{p}/mav0/{name}/sensor.yaml")
+                raise CalibrationError(
+                    f"camera {name!r} has no calibration (looked in {looked}); calibrated cameras: "
+                    f"{', '.join(calibrated)}. Give --calibration camchain.yaml with {name}, or choose "
+                    f"--cameras from the calibrated ones")
+        cameras = tuple(config.cameras)
+    else:
+        cameras = calibrated
+
+    recorded = _recorded_tag_cameras(source, cameras)
+    with_images = _image_cameras(source, cameras)
+    mode = config.frontend.detections
+    detections: dict[str, str] = {}
+    for cam in cameras:
+        if mode != "images" and cam in recorded:
+            detections[cam] = "file"
+        elif mode == "file":
+            raise DatasetError(f"{p}: camera {cam!r} has no recorded tag detections (mav0/{cam}/"
+                               "tag_detections.csv or a tag topic) but frontend.detections is 'file'; set it "
+                               "to 'auto' to detect tags in the images")
+        elif cam in with_images:
+            detections[cam] = "images"
+        else:
+            raise DatasetError(f"{p}: camera {cam!r} has neither images nor tag detections; leave it out "
+                               f"with --cameras {','.join(c for c in cameras if c != cam) or 'cam0'}")
+
+    tag_map: TagMap | None = None
+    tag_map_origin: str | None = None
+    if config.source.tag_map is not None:
+        tag_map = _read("tag map (--tag-map / source.tag_map)", read_tag_map, config.source.tag_map)
+        tag_map_origin = str(config.source.tag_map)
+    elif source.tag_map is not None:
+        tag_map = source.tag_map
+        side_car = p.with_name(p.name + ".calibration")
+        candidates = (p / "tags.yaml", p / "mav0" / "tags.yaml", side_car / "tags.yaml")
+        tag_map_origin = str(next((c for c in candidates if c.is_file()), f"the tag map of {p}"))
+    est_cfg = config.estimator_for(cameras)
+    if tag_map is None and not est_cfg.estimate_unknown_tags:
+        raise ConfigError(f"{config.origin if config.origin != '<defaults>' else 'run configuration'}: "
+                          f"estimator.estimate_unknown_tags is false, so every tag must be "
+                          f"known, but there is no tag map: give --tag-map tags.yaml (or put tags.yaml in "
+                          f"the dataset folder {p})")
+    if tag_map is None and est_cfg.tag_size_m is None:
+        where = "the run configuration" if config.origin == "<defaults>" else config.origin
+        raise ConfigError(f"{p}: no tag map (no --tag-map, no tags.yaml in the dataset folder) and no "
+                          f"estimator.tag_size_m in {where}: the tags' size, hence the scale, is "
+                          "unknown. Give --tag-map tags.yaml, or set estimator.tag_size_m (the black "
+                          "square's edge in metres, in a --config file) to estimate the tags online")
+    for cam in est_cfg.estimate_extrinsics:
+        if cam not in cameras:
+            raise ConfigError(f"{config.origin}: estimator.estimate_extrinsics names camera {cam!r}, which "
+                              f"this run does not use (cameras: {', '.join(cameras)})")
+    if config.frontend.families is not None:
+        families = config.frontend.families
+    elif tag_map is not None and len(tag_map):
+        families = tag_map.families
+    else:
+        families = DEFAULT_FAMILIES
+    if rig.imu is None and _has_imu_data(source):
+        notes.append(f"{p} has IMU data but no IMU calibration (imu0/sensor.yaml, or --imu-calibration "
+                     "imu.yaml): the run does not use the IMU")
+    use_imu = rig.imu is not None and est_cfg.use_imu
+    if not use_imu and est_cfg.use_imu:
+        est_cfg = replace(est_cfg, use_imu=False)
+    return RunSetup(path=p, source=source, rig=rig, tag_map=tag_map, tag_map_origin=tag_map_origin,
+                    cameras=cameras, detections=detections, families=tuple(families), estimator=est_cfg,
+                    use_imu=use_imu, config=config, notes=tuple(notes),
+                    image_clock=_image_clock(source, detections))

@@ -1,0 +1,298 @@
+"""``summary.json``: what a run did, how fast, with which result, and (with ground truth) how well.
+
+Keys (all present in every summary; ``null`` where not applicable):
+
+- ``status``: ``running`` (written during the run), ``complete``, ``interrupted`` or ``failed``
+  (``error`` then holds the message).
+- ``tagvio_version``, ``input``, ``output``, ``ground_truth`` (the input's ground-truth file, for
+  ``tagvio report``), ``config_file``, ``config`` (the full configuration
+  echo, re-readable with ``tagvio run --config``), ``mode``, ``full_batch``, ``cameras``,
+  ``tag_detections`` (per camera: ``file`` or ``images``), ``tag_families``, ``tag_map``, ``imu``.
+- ``frames`` (frames given to the estimator), ``frames_with_state``, ``states`` (states written
+  to ``trajectory.tum``), ``online_states``, ``frame_status`` (frames per estimator status,
+  e.g. ``ok``, ``initializing``, ``skipped``).
+- ``data_start_ns``, ``data_end_ns``, ``data_duration_s`` (span of the records read),
+  ``wall_time_s`` (the run loop: reading, frontend, estimator, writing; not opening the input nor
+  the final evaluation), ``real_time_factor`` (data duration / wall time; > 1 is faster than real
+  time).
+- ``timing_ms``: per stage (``frontend``, ``estimator``, ``total`` per frame, and the estimator's
+  own stages) median, 95th percentile, mean and max; ``batch_ms`` for a full batch.
+- ``static_parameters``: T_b_c per camera, tag poses T_w_t, T_w_m, gravity_w (see
+  :func:`~tagvio.pipeline.outputs.static_to_json`).
+- ``skips``: counts by reason: the pipeline's (unreadable images, ignored records), the
+  estimator's skips (keys starting with one of :data:`SKIP_PREFIXES`) and the tag detector's
+  rejections by reason.
+- ``estimator_counts``: all of the estimator's counters (corners, tag observations, states, skips).
+- ``reprojection_rms_px``: RMS tag corner reprojection error (px) of the final estimates.
+- ``batch``: for a full batch, LM iterations, initial and final cost, the MHE time it started from.
+- ``ate`` / ``ate_online``: ATE of ``trajectory.tum`` / ``trajectory_online.tum`` against the
+  input's ground truth (association by evo's rule within ``evaluation.max_diff_ms``, alignment
+  ``evaluation.align``), translation (m) and rotation (deg) statistics; ``{"error": ...}`` when it
+  cannot be computed; ``null`` without ground truth.
+- ``nees_online``: with ``output.covariance``, the NEES of the online states (pose, rotation and
+  position parts; mean and 95 % bounds of a consistent estimator) against ground truth.
+- ``notes``: anything the user should know (e.g. unreadable images, the first few listed).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tagvio import __version__
+from tagvio.errors import TagvioError
+from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult
+from tagvio.pipeline.frames import FrameAssembler
+from tagvio.pipeline.measure import FrameFrontend
+from tagvio.pipeline.outputs import RunOutputs, static_to_json
+from tagvio.pipeline.setup import RunSetup
+
+__all__ = ["SKIP_PREFIXES", "SummaryBuilder", "compute_ate", "compute_nees"]
+
+# Estimator counters that are skips (the others, e.g. corners, states, count what was used).
+SKIP_PREFIXES = ("skipped", "frames_waiting", "frames_without", "reinitializ", "divergen", "optimizer_fail",
+                 "init_", "rejected", "dropped")
+
+
+def _stats(values: Sequence[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    a = np.asarray(values, dtype=np.float64)
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "mean": float(a.mean()),
+            "max": float(a.max()), "n": int(a.size)}
+
+
+def compute_ate(t_ns: Sequence[int], T_w_b: Sequence[Any], ground_truth: Any, align: str,
+                max_diff_ns: int) -> dict[str, Any] | None:
+    """ATE of stamped poses against a :class:`~tagvio.io.records.GroundTruth` (None if absent)."""
+    if ground_truth is None or len(ground_truth) == 0:
+        return None
+    if len(t_ns) < 2:
+        return {"error": f"only {len(t_ns)} estimated pose(s); the ATE needs at least two"}
+    from tagvio.evaluation.alignment import align as align_poses
+    from tagvio.evaluation.association import associate
+    from tagvio.evaluation.metrics import ate
+    from tagvio.io.trajectory import Trajectory
+
+    try:
+        est = Trajectory.from_matrices(np.asarray(t_ns, dtype=np.int64), np.asarray(T_w_b, dtype=np.float64))
+        ref = Trajectory(np.asarray(ground_truth.t_ns, dtype=np.int64), np.asarray(ground_truth.p_w_b),
+                         np.asarray(ground_truth.q_w_b_xyzw))
+        assoc = associate(est, ref, max_diff_ns=max_diff_ns)
+        alignment = align_poses(assoc.T_est, assoc.T_ref, method=align)
+        res = ate(alignment.apply(assoc.T_est), assoc.T_ref, assoc.t_est_ns)
+    except TagvioError as exc:
+        return {"error": str(exc)}
+    return {**res.to_dict(), "align": align, "matched": len(assoc), "alignment": alignment.to_dict()}
+
+
+def compute_nees(stamped: Sequence[tuple[int, Any, Any]], ground_truth: Any, align: str,
+                 max_diff_ns: int) -> dict[str, Any] | None:
+    """NEES of stamped poses with covariances ``(t_ns, T_w_b, P (6, 6))`` against ground truth.
+
+    The poses are aligned first (``align``); a rigid alignment leaves the right-perturbation
+    covariances as they are. None without ground truth."""
+    if ground_truth is None or len(ground_truth) == 0:
+        return None
+    if len(stamped) < 2:
+        return {"error": f"only {len(stamped)} pose(s) with a covariance; the NEES needs at least two"}
+    from tagvio.evaluation.alignment import align as align_poses
+    from tagvio.evaluation.association import associate
+    from tagvio.evaluation.metrics import nees
+    from tagvio.io.trajectory import Trajectory
+
+    try:
+        t = np.asarray([s[0] for s in stamped], dtype=np.int64)
+        T = np.asarray([s[1] for s in stamped], dtype=np.float64)
+        P = np.asarray([s[2] for s in stamped], dtype=np.float64)
+        est = Trajectory.from_matrices(t, T)
+        est = Trajectory(est.t_ns, est.p, est.q_xyzw, P)
+        ref = Trajectory(np.asarray(ground_truth.t_ns, dtype=np.int64), np.asarray(ground_truth.p_w_b),
+                         np.asarray(ground_truth.q_w_b_xyzw))
+        assoc = associate(est, ref, max_diff_ns=max_diff_ns)
+        alignment = align_poses(assoc.T_est, assoc.T_ref, method=align)
+        assert assoc.cov_est is not None
+        res = nees(alignment.apply(assoc.T_est), assoc.T_ref, assoc.cov_est, assoc.t_est_ns)
+    except TagvioError as exc:
+        return {"error": str(exc)}
+    return {**res.to_dict(), "align": align}
+
+
+def _ground_truth_file(setup: RunSetup) -> str | None:
+    """The ground-truth file of an EuRoC input (for ``tagvio report``), or None."""
+    folder = getattr(setup.source, "ground_truth_source", None)
+    mav0 = getattr(setup.source, "mav0", None)
+    if isinstance(folder, str) and isinstance(mav0, Path) and (mav0 / folder / "data.csv").is_file():
+        return str((mav0 / folder / "data.csv").resolve())
+    return None
+
+
+class SummaryBuilder:
+    """Collects what a run did and writes ``summary.json`` (periodically and at the end)."""
+
+    def __init__(self, setup: RunSetup, out_dir: Path) -> None:
+        self.setup = setup
+        self.out_dir = out_dir
+        self.frames = 0
+        self.frames_with_state = 0
+        self.frame_status: dict[str, int] = {}
+        self.frontend_ms: list[float] = []
+        self.estimator_ms: dict[str, list[float]] = {}
+        self.total_ms: list[float] = []
+        self.online: list[tuple[int, Any]] = []
+        self.online_cov: list[tuple[int, Any, Any]] = []
+        self.smoothed: list[tuple[int, Any]] = []
+        self.static: StaticParameters | None = None
+        self.estimator_counts: dict[str, int] = {}
+        self.notes: list[str] = []
+        self.batch_ms: float | None = None
+        self.batch_info: dict[str, Any] | None = None
+        self.reprojection_rms_px: float | None = None
+        self.last_status: str | None = None
+
+    # --- collecting -----------------------------------------------------------------------------
+
+    def step(self, fm: FrameMeasurements, result: StepResult, frontend_ms: float) -> None:
+        self.frames += 1
+        self.last_status = result.status
+        key = result.status.split(":", 1)[0].strip() or "unknown"
+        self.frame_status[key] = self.frame_status.get(key, 0) + 1
+        if result.state is not None:
+            self.frames_with_state += 1
+        self.frontend_ms.append(frontend_ms)
+        for stage, ms in result.timing_ms.items():
+            self.estimator_ms.setdefault(stage, []).append(float(ms))
+        est_total = float(result.timing_ms.get("total", sum(result.timing_ms.values())))
+        self.total_ms.append(frontend_ms + est_total)
+
+    def frontend_only(self, fm: FrameMeasurements, frontend_ms: float) -> None:
+        self.frames += 1
+        self.frontend_ms.append(frontend_ms)
+        self.total_ms.append(frontend_ms)
+
+    def add_online(self, state: State, cov: Any = None) -> None:
+        """The newest state at a frame, with its pose covariance (6, 6) where asked for."""
+        if not self.online or state.t_ns > self.online[-1][0]:
+            self.online.append((int(state.t_ns), np.asarray(state.T_w_b)))
+            if cov is not None:
+                self.online_cov.append((int(state.t_ns), np.asarray(state.T_w_b), np.asarray(cov)))
+
+    def add_smoothed(self, states: Iterable[State]) -> None:
+        for s in states:
+            if not self.smoothed or s.t_ns > self.smoothed[-1][0]:
+                self.smoothed.append((int(s.t_ns), np.asarray(s.T_w_b)))
+
+    def finish_window(self, states: list[State], out: RunOutputs) -> None:
+        self.add_smoothed(out.add_states(states))
+
+    # --- writing --------------------------------------------------------------------------------
+
+    def _write_static(self, out: RunOutputs) -> None:
+        if self.static is None:
+            return
+        sizes = {t.key: t.size for t in self.setup.tag_map.tags} if self.setup.tag_map is not None else {}
+        common = {t.size for t in self.setup.tag_map.tags} if self.setup.tag_map is not None else set()
+        default = self.setup.estimator.tag_size_m
+        if default is None and len(common) == 1:
+            default = next(iter(common))
+        try:
+            out.write_static(self.static, sizes, default)
+        except TagvioError as exc:  # e.g. a non-rigid estimate: the run goes on, the note says why
+            note = f"could not write calibration.yaml/tags_estimated.yaml: {exc}"
+            if note not in self.notes:
+                self.notes.append(note)
+
+    def write_progress(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend,
+                       wall_s: float) -> None:
+        """Rewrite the static parameter files and a ``running`` summary (no ATE yet)."""
+        self._write_static(out)
+        out.write_summary(self.build(out, assembler, frontend, wall_s, "running", None, with_ate=False))
+
+    def finalize(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend, wall_s: float,
+                 status: str, error: str | None = None) -> dict[str, Any]:
+        """Write the final static parameter files and summary; return the summary."""
+        self._write_static(out)
+        summary = self.build(out, assembler, frontend, wall_s, status, error, with_ate=True)
+        out.write_summary(summary)
+        return summary
+
+    def build(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend, wall_s: float,
+              status: str, error: str | None, with_ate: bool) -> dict[str, Any]:
+        s = self.setup
+        cfg = s.config
+        t0, t1 = assembler.first_t_ns, assembler.last_t_ns
+        duration = (t1 - t0) * 1e-9 if t0 is not None and t1 is not None else 0.0
+        skips: dict[str, int] = {}
+        for src in (assembler.counts, frontend.counts, out.skipped):
+            for k, v in src.items():
+                skips[k] = skips.get(k, 0) + int(v)
+        for k, v in self.estimator_counts.items():
+            if k.startswith(SKIP_PREFIXES):
+                skips[k] = skips.get(k, 0) + int(v)
+        for k, v in frontend.detector_counts().items():
+            if k.startswith("rejected_"):
+                skips[f"detector_{k}"] = int(v)
+        timing: dict[str, Any] = {"frontend": _stats(self.frontend_ms), "total": _stats(self.total_ms)}
+        for stage, values in self.estimator_ms.items():
+            timing["estimator" if stage == "total" else stage] = _stats(values)
+        ate = ate_online = nees_online = None
+        if with_ate:
+            try:
+                gt = s.source.ground_truth()
+            except TagvioError as exc:
+                gt = None
+                self.notes.append(f"ground truth unreadable: {exc}")
+            max_diff = round(cfg.evaluation.max_diff_ms * 1e6)
+            ate = compute_ate([t for t, _ in self.smoothed], [T for _, T in self.smoothed], gt,
+                              cfg.evaluation.align, max_diff)
+            ate_online = compute_ate([t for t, _ in self.online], [T for _, T in self.online], gt,
+                                     cfg.evaluation.align, max_diff)
+            if cfg.output.covariance:
+                nees_online = compute_nees(self.online_cov, gt, cfg.evaluation.align, max_diff)
+        notes = list(s.notes) + [str(w) for w in getattr(s.source, "warnings", None) or []]
+        notes += list(self.notes) + [f"unreadable image: {e}" for e in frontend.errors]
+        if self.frames and not self.frames_with_state and not cfg.full_batch:
+            notes.append(f"the estimator produced no state in {self.frames} frames; its last status: "
+                         f"{self.last_status}")
+        return {
+            "status": status,
+            "error": error,
+            "tagvio_version": __version__,
+            "input": str(s.path.resolve()),
+            "output": str(self.out_dir.resolve()),
+            "config_file": cfg.origin,
+            "mode": cfg.mode,
+            "full_batch": cfg.full_batch,
+            "cameras": list(s.cameras),
+            "tag_detections": dict(s.detections),
+            "tag_families": list(s.families),
+            "tag_map": s.tag_map_origin,
+            "ground_truth": _ground_truth_file(s),
+            "imu": s.use_imu,
+            "frames": self.frames,
+            "frames_with_state": self.frames_with_state,
+            "states": out.n_states,
+            "online_states": out.n_online,
+            "frame_status": dict(self.frame_status),
+            "data_start_ns": t0,
+            "data_end_ns": t1,
+            "data_duration_s": duration,
+            "wall_time_s": wall_s,
+            "real_time_factor": duration / wall_s if wall_s > 0 and duration > 0 else None,
+            "timing_ms": timing,
+            "batch_ms": self.batch_ms,
+            "batch": self.batch_info,
+            "static_parameters": (static_to_json(self.static, s.estimator.estimate_extrinsics)
+                                  if self.static is not None else None),
+            "skips": skips,
+            "estimator_counts": dict(self.estimator_counts),
+            "reprojection_rms_px": self.reprojection_rms_px,
+            "ate": ate,
+            "ate_online": ate_online,
+            "nees_online": nees_online,
+            "notes": notes,
+            "config": cfg.to_dict(),
+        }

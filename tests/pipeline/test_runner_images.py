@@ -1,0 +1,54 @@
+"""The run on rendered images: the frontend detects the tags, the real estimator runs on them;
+an unreadable image is skipped and counted, not a crash."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from tagvio.pipeline.config import RunConfig
+from tagvio.pipeline.runner import run
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from tagvio.sim.scenario import load_scenario
+    from tagvio.sim.writer import simulate
+
+    out = tmp_path_factory.mktemp("sim") / "rendered"
+    simulate(load_scenario("default"), out, duration_s=1.0, seed=2, render=True, detections=False)
+    return out
+
+
+def test_detects_tags_in_images_and_skips_an_unreadable_one(rendered: Path, tmp_path: Path) -> None:
+    rendered = Path(shutil.copytree(rendered, tmp_path / "data"))  # the fixture stays intact
+    images = sorted((rendered / "mav0" / "cam0" / "data").iterdir())
+    assert len(images) == 21
+    images[15].write_bytes(b"not a png")
+    res = run(rendered, tmp_path / "out", RunConfig.from_dict({"evaluation": {"align": "none"}}))
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s == res.summary
+    assert s["tag_detections"] == {"cam0": "images"} and s["tag_families"] == ["tag25h9", "tag36h11"]
+    assert s["skips"]["images_unreadable"] == 1
+    assert any(images[15].name in n for n in s["notes"])
+    # every frame reaches the estimator; the one with the unreadable image carries no tags (IMU only)
+    assert s["frames"] == 21 and s["status"] == "complete"
+    assert s["states"] >= 12
+    assert s["timing_ms"]["frontend"]["median"] > 0
+    # rendered tags detected by AprilTag 3 give corners within a fraction of a pixel
+    assert s["reprojection_rms_px"] < 0.5
+    assert s["ate"]["translation_m"]["rmse"] < 0.01
+
+
+def test_the_frontend_thread_changes_nothing_but_speed(rendered: Path, tmp_path: Path) -> None:
+    outs = {}
+    for threaded in (True, False):
+        out = tmp_path / f"threaded_{threaded}"
+        res = run(rendered, out, RunConfig.from_dict({"frontend": {"threaded": threaded}}))
+        assert res.summary["status"] == "complete"
+        outs[threaded] = out
+    for name in ("trajectory.tum", "trajectory_online.tum", "states.csv", "calibration.yaml"):
+        assert (outs[True] / name).read_bytes() == (outs[False] / name).read_bytes(), name

@@ -1,0 +1,39 @@
+"""The run on the real recordings in ../shared/data (skipped where absent)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from tagvio.io.tagmap import read_tag_map
+from tagvio.pipeline.config import RunConfig
+from tagvio.pipeline.runner import run
+
+
+def test_cam_april_tags_stereo_detections_without_imu(cam_april_tags: Path, tmp_path: Path) -> None:
+    res = run(cam_april_tags, tmp_path / "out")
+    s = res.summary
+    assert s["status"] == "complete" and s["imu"] is False
+    assert s["tag_detections"] == {"cam0": "file", "cam1": "file"}
+    # 30 stereo pairs with equal stamps: 30 frames; a state for (nearly) each (the map fixes the gauge)
+    assert s["frames"] == 30 and s["states"] >= 25
+    assert 0.0 < s["reprojection_rms_px"] < 1.5
+    est = read_tag_map(tmp_path / "out" / "tags_estimated.yaml")
+    assert len(est) == len(read_tag_map(cam_april_tags / "tags.yaml")) == 36
+    assert s["ate"] is None  # no ground truth in this recording
+
+
+def test_euroc_micro_images_without_tags_is_reported_not_a_crash(euroc_micro: Path, tmp_path: Path) -> None:
+    cfg = RunConfig.from_dict(
+        {"cameras": ["cam1"], "frontend": {"quad_decimate": 2.0}, "estimator": {"tag_size_m": 0.1}}
+    )
+    res = run(euroc_micro, tmp_path / "out", cfg)
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s == res.summary and s["status"] == "complete"
+    assert s["tag_detections"] == {"cam1": "images"}
+    # cam1/data.csv lists 99 images of which 95 exist: the missing ones are reported and skipped
+    assert s["frames"] == 95
+    assert any("4 of 99 listed images are missing" in n for n in s["notes"])
+    # V1_01 has no AprilTags: the estimator never starts, and says why
+    assert s["states"] == 0
+    assert any("produced no state in 95 frames; its last status: initializing" in n for n in s["notes"])
