@@ -9,6 +9,13 @@ epipolar matching (cam0 -> cam1, extraction included), projection matching (200 
 keypoints), triangulation of 100 three-view tracks, the whole ``VisualFrontend.process`` per frame
 (with ground-truth poses), and AprilTag detection at full resolution and ``quad_decimate=2``.
 
+``--whole-run``: the whole-run real-time factor of ``tags+vo`` on the simulator's 30 s ``default``
+scenario (rendered first; rendering is not part of the run), matching and tracking threads on
+and, for the speed-up, the deterministic (sequential) mode; tag detection is part of the run.
+``--acceptance``: tags vs tags+vo on ``default`` and ``tags-sparse``, vo on ``no-tags`` (ATE, RPE,
+drift) and the map point refinement plot (benchmarks/results/map_point_refinement.png); results
+in benchmarks/results/vo_runs.json.
+
 Runs on the real moving EuRoC frames in ../shared/data/euroc_V1_01_frontend_jpg (skipped with a
 message if absent) and on a synthetic textured frame with one rendered tag. Prints a table
 (wall-clock median and 95th percentile, and the median process CPU time, in ms) and writes
@@ -25,6 +32,7 @@ import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -217,7 +225,17 @@ def bench_frames(
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--whole-run", action="store_true",
+                    help="tags+vo real-time factor, 30 s default scenario")
+    ap.add_argument("--acceptance", action="store_true", help="tags vs tags+vo vs vo on the scenarios")
+    ap.add_argument("--duration", type=float, default=None, help="seconds of each scenario (default: all)")
     args = ap.parse_args()
+    if args.whole_run or args.acceptance:
+        if args.whole_run:
+            whole_run(args.duration or 30.0)
+        if args.acceptance:
+            acceptance(args.duration)
+        return 0
     results: dict[str, dict[str, float]] = {}
     data = euroc()
     if data is None:
@@ -269,6 +287,192 @@ def main() -> int:
     )
     print(f"wrote {OUT}")
     return 0
+
+
+# ------------------------------------------------------------------ whole runs (simulator)
+
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def render_scenario(name: str, duration: float | None) -> tuple[Any, list[tuple[int, np.ndarray]]]:
+    """The recording and its rendered cam0 images (rendering is not part of any timed run)."""
+    from tagvio.sim import generate, load_scenario
+
+    rec = generate(load_scenario(name), seed=0, duration_s=duration)
+    t0 = time.perf_counter()
+    frames = [(int(t), rec.render("cam0", int(t))) for t in rec.frame_times_ns["cam0"].tolist()]
+    print(f"{name}: rendered {len(frames)} frames in {time.perf_counter() - t0:.1f} s (not timed below)")
+    return rec, frames
+
+
+def run_mode(rec: Any, frames: list[tuple[int, np.ndarray]], mode: str, threaded: bool,
+             tags_until_s: float | None = None, **est_kw: Any) -> dict[str, Any]:
+    """One run of ``mode`` (tags detected in the images inside the run); errors vs the truth."""
+    from tagvio.estimator.config import EstimatorConfig
+    from tagvio.estimator.mhe import MovingHorizonEstimator
+    from tagvio.io.records import ImuSample, TagDetectionsMessage
+    from tagvio.pipeline.vo import CameraFrame, VisualMeasurer, drive, vo_estimator
+
+    tm = rec.tag_map if rec.tag_map is not None and len(rec.tag_map) else None
+    fams = tuple(sorted({t.family for t in tm.tags})) if tm is not None else ("tag36h11",)
+    cfg = EstimatorConfig(pixel_sigma_px=0.3, init_without_tags=tm is None, **est_kw)
+    m = Map()
+    est = MovingHorizonEstimator(rec.rig, tm, cfg) if mode == "tags" else vo_estimator(rec.rig, tm, cfg, m)
+    meas = None if mode == "tags" else VisualMeasurer(rec.rig, ["cam0"], m)
+    det = TagDetector(families=fams, quad_decimate=2.0)
+    t_first = frames[0][0]
+
+    class CutDetector:  # tags only until tags_until_s (a stretch without tags afterwards)
+        def detect(self, img: np.ndarray, t: int, cam: str) -> Any:
+            if tags_until_s is not None and (t - t_first) * 1e-9 >= tags_until_s:
+                return TagDetectionsMessage(t, cam, ())
+            return det.detect(img, t, cam)
+
+    def items() -> Any:
+        j = 0
+        imu = rec.imu
+        for t, img in frames:
+            while j < len(imu.t_ns) and imu.t_ns[j] <= t:
+                yield ImuSample(int(imu.t_ns[j]), imu.gyro[j], imu.accel[j])
+                j += 1
+            yield CameraFrame(t, {"cam0": img}, {})
+
+    w0 = time.perf_counter()
+    out = list(drive(items(), est, meas, mode, threaded=threaded,
+                     detector=CutDetector()))  # type: ignore[arg-type]
+    final = est.finish()
+    wall = time.perf_counter() - w0
+    T = {s.t_ns: s.T_w_b for d in out for s in d.result.marginalized}
+    T.update({s.t_ns: s.T_w_b for s in final})
+    ts = np.array(sorted(T))
+    Te = np.stack([T[t] for t in ts])
+    Tg = np.stack([rec.pose_at(int(t)) for t in ts])
+    A = np.eye(4)
+    if tm is None:  # world = the first pose, gravity-aligned: align on the first state
+        A = Tg[0] @ np.linalg.inv(Te[0])
+        Te = A @ Te
+    e = np.linalg.norm(Te[:, :3, 3] - Tg[:, :3, 3], axis=1)
+    d = 20  # RPE over 1 s (20 frames)
+    rel = [np.linalg.inv(se3_inv(Tg[k]) @ Tg[k + d]) @ (se3_inv(Te[k]) @ Te[k + d])
+           for k in range(len(ts) - d)]
+    rpe = np.array([np.linalg.norm(r[:3, 3]) for r in rel])
+    dist = float(np.sum(np.linalg.norm(np.diff(Tg[:, :3, 3], axis=0), axis=1)))
+    upd = [d_.result.timing_ms.get("total", 0.0) for d_ in out]
+    duration = (frames[-1][0] - frames[0][0]) * 1e-9
+    res: dict[str, Any] = {
+        "mode": mode, "threaded": threaded, "frames": len(frames), "wall_s": wall,
+        "real_time_factor": duration / wall, "ate_rmse_m": float(np.sqrt(np.mean(e**2))),
+        "max_err_m": float(e.max()), "final_err_m": float(e[-1]), "distance_m": dist,
+        "drift_max_pct": 100 * float(e.max()) / dist, "drift_final_pct": 100 * float(e[-1]) / dist,
+        "rpe_1s_rmse_m": float(np.sqrt(np.mean(rpe**2))) if rpe.size else None,
+        "update_median_ms": float(np.median(upd)), "update_p95_ms": float(np.percentile(upd, 95)),
+        "matching_median_ms": float(np.median([d_.matching_ms for d_ in out])),
+        "err_m": e.tolist(), "t_s": ((ts - ts[0]) * 1e-9).tolist(),
+        "estimator_counts": {k: int(v) for k, v in est.counts.items()},
+    }
+    if meas is not None:
+        from tagvio.mapping.truth import refinement_errors, truth_by_ray
+
+        cal = rec.rig.cameras[0]
+        pts = [p for p in (*m.points(), *m.retired()) if p.has_position]
+        truth = truth_by_ray(pts, cal.camera, lambda t: rec.pose_at(int(t)) @ np.asarray(cal.T_b_c),
+                             rec.world.intersect)
+        A_inv = np.linalg.inv(A)  # truth into the estimator's world
+        truth = {k: A_inv[:3, :3] @ v + A_inv[:3, 3] for k, v in truth.items()}
+        ref = refinement_errors(pts, truth)
+        res["map"] = {"states": dict(m.state_counts()), "removals": dict(m.removal_counts),
+                      "frontend_status": dict(meas.status_counts),
+                      "refinement_median_by_obs": ref.median_by_obs(), "points_with_truth": ref.n_points,
+                      "final_median_err_m": float(np.median(ref.final_err_m)) if ref.n_points else None}
+        res["_refinement"] = ref
+    return res
+
+
+def whole_run(duration: float) -> None:
+    import sys
+
+    if os.environ.get("TAGVIO_SWITCH_INTERVAL"):
+        sys.setswitchinterval(float(os.environ["TAGVIO_SWITCH_INTERVAL"]))
+    rec, frames = render_scenario("default", duration)
+    rows = [run_mode(rec, frames, "tags+vo", threaded=thr) for thr in (True, False)]
+    rows.append(run_mode(rec, frames, "tags", threaded=True))
+    for r in rows:
+        print(f"{r['mode']:8s} threaded={r['threaded']!s:5s}: {r['frames']} frames in {r['wall_s']:.1f} s, "
+              f"{r['real_time_factor']:.2f}x real time; ATE {1e3 * r['ate_rmse_m']:.2f} mm; update median "
+              f"{r['update_median_ms']:.1f} ms, matching median {r['matching_median_ms']:.1f} ms")
+    speedup = rows[1]['wall_s'] / rows[0]['wall_s']
+    print(f"threaded speed-up (tags+vo): {speedup:.2f}x; load {os.getloadavg()}")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    slim = [{k: v for k, v in r.items() if not k.startswith("_") and k not in ("err_m", "t_s")} for r in rows]
+    doc: dict[str, Any] = {"duration_s": duration, "load_average": os.getloadavg(), "runs": slim}
+    doc["tagvio_run"] = whole_run_pipeline(duration)
+    (RESULTS / "vo_whole_run.json").write_text(json.dumps(doc, indent=2, default=str))
+
+
+def whole_run_pipeline(duration: float) -> list[dict[str, Any]]:
+    """The same through ``tagvio run`` on a simulated EuRoC folder (PNG images written first):
+    image decoding, tag detection (full resolution), visual frontend and MHE, files written."""
+    import tempfile
+
+    from tagvio.pipeline.config import RunConfig
+    from tagvio.pipeline.runner import run
+    from tagvio.sim import load_scenario, simulate
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "data"
+        t0 = time.perf_counter()
+        simulate(load_scenario("default"), data, duration_s=duration, render=True, detections=False)
+        print(f"tagvio run: simulated and wrote {duration:g} s in {time.perf_counter() - t0:.1f} s "
+              "(not timed)")
+        for mode, thr in (("tags+vo", True), ("tags+vo", False), ("tags", True)):
+            cfg = RunConfig.from_dict({"mode": mode, "frontend": {"threaded": thr},
+                                       "evaluation": {"align": "none"}})
+            s = run(data, Path(tmp) / f"{mode}_{thr}", cfg).summary
+            ate = s["ate"]["translation_m"]["rmse"] if s.get("ate") else float("nan")
+            rows.append({"mode": mode, "threaded": thr, "wall_s": s["wall_time_s"],
+                         "real_time_factor": s["real_time_factor"], "ate_rmse_m": ate,
+                         "timing_ms": s["timing_ms"]})
+            print(f"tagvio run --mode {mode:8s} threaded={thr!s:5s}: {s['wall_time_s']:.1f} s, "
+                  f"{s['real_time_factor']:.2f}x real time, ATE {1e3 * ate:.2f} mm")
+    return rows
+
+
+def acceptance(duration: float | None) -> None:
+    from tagvio.evaluation.plots import plot_map_point_refinement
+
+    table = []
+    cases = [("default", "tags", None), ("default", "tags+vo", None),
+             ("tags-sparse", "tags", None), ("tags-sparse", "tags+vo", None), ("no-tags", "vo", None),
+             ("default", "tags", 20.0), ("default", "tags+vo", 20.0)]
+    cache: dict[str, Any] = {}
+    refs = []
+    for name, mode, cut in cases:
+        if name not in cache:
+            cache.clear()
+            cache[name] = render_scenario(name, duration)
+        rec, frames = cache[name]
+        r = run_mode(rec, frames, mode, threaded=False, tags_until_s=cut)
+        r["scenario"], r["tags_until_s"] = name, cut
+        if "_refinement" in r and cut is None:
+            refs.append((f"{name} {mode}", r["_refinement"]))
+        table.append(r)
+        print(f"{name:12s} {mode:8s} tags until {cut!s:5s}: ATE {1e3 * r['ate_rmse_m']:7.2f} mm, RPE(1 s) "
+              f"{1e3 * (r['rpe_1s_rmse_m'] or float('nan')):6.2f} mm, max {1e3 * r['max_err_m']:7.1f} mm, "
+              f"final {1e3 * r['final_err_m']:7.1f} mm over {r['distance_m']:.1f} m "
+              f"({r['drift_final_pct']:.2f} % final, {r['drift_max_pct']:.2f} % max)")
+        if "map" in r:
+            med = [(b, n, round(1e3 * e, 1)) for b, n, e in r["map"]["refinement_median_by_obs"]]
+            print(f"{'':12s} map: {r['map']['states']} removals {r['map']['removals']}; refinement median by "
+                  f"number of observations (bin, updates, mm): {med}")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    if refs:
+        fig = plot_map_point_refinement([(lab, ref.n_obs, ref.err_m) for lab, ref in refs])
+        fig.savefig(RESULTS / "map_point_refinement.png", dpi=110)
+    slim = [{k: v for k, v in r.items() if not k.startswith("_")} for r in table]
+    doc = {"duration_s": duration, "runs": slim}
+    (RESULTS / "vo_runs.json").write_text(json.dumps(doc, indent=2, default=str))
+    print(f"wrote {RESULTS / 'vo_runs.json'} and map_point_refinement.png")
 
 
 if __name__ == "__main__":

@@ -93,8 +93,9 @@ def test_run_with_overrides_full_batch(sim5: Path, tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--mode", "vo"], "mode 'vo' is not available in this version; accepted modes: tags"),
-        (["--mode", "tags+vo"], "accepted modes: tags"),
+        (["--mode", "slam"], "mode 'slam' is not available in this version; accepted modes: tags, "
+                             "tags+vo, vo"),
+        (["--mode", "TAGS"], "accepted modes: tags, tags+vo, vo"),
         (["--cameras", "cam0,cam3"], "camera 'cam3' has no calibration"),
         (["--batch-size", "1"], "batch_size must be an integer in 2..50"),
         (["--topics", "imu"], "--topics: 'imu' is not KEY=TOPIC"),

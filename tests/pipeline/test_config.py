@@ -110,8 +110,8 @@ def test_unknown_keys_are_rejected_naming_file_and_key(tmp_path: Path, text: str
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("mode: vo\n", "mode 'vo' is not available in this version; accepted modes: tags"),
-        ("mode: tags+vo\n", "accepted modes: tags"),
+        ("mode: slam\n", "mode 'slam' is not available in this version; accepted modes: tags, tags+vo, vo"),
+        ("mode: TAGS\n", "accepted modes: tags, tags+vo, vo"),
         ("full_batch: yes please\n", "'full_batch' must be true or false"),
         (
             "frontend:\n  detections: sometimes\n",
@@ -155,8 +155,8 @@ def test_overrides_apply_on_top_of_the_file(tmp_path: Path) -> None:
     assert out.source.tag_map == Path("/x/tags.yaml")
     assert out.source.topics == TopicsConfig(imu="/imu1")
     assert cfg.estimator.batch_size == 12  # frozen: the original is unchanged
-    with pytest.raises(ConfigError, match="--mode: mode 'vo' is not available"):
-        cfg.with_overrides(mode="vo")
+    with pytest.raises(ConfigError, match="--mode: mode 'slam' is not available"):
+        cfg.with_overrides(mode="slam")
     with pytest.raises(ConfigError, match=r"batch_size must be an integer in 2\.\.50"):
         cfg.with_overrides(batch_size=51)
 
@@ -185,4 +185,4 @@ def test_parse_topics() -> None:
 
 
 def test_modes_listed() -> None:
-    assert RUN_MODES == ("tags",)
+    assert RUN_MODES == ("tags", "tags+vo", "vo")

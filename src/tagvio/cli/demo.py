@@ -31,6 +31,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--render", action="store_true",
                    help="render images and detect tags in them (slower) instead of using the "
                         "simulator's detections")
+    p.add_argument("--mode", default="tags", choices=("tags", "tags+vo", "vo"),
+                   help="tags (default, fast), tags+vo or vo (visual odometry: renders the images)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
@@ -42,7 +44,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"tagvio demo: simulating {args.duration:g} s of the default scenario (seed {args.seed}) "
           f"into {args.out}/data ...")
     with ProgressBar(sys.stderr, enabled=False if args.quiet else None) as bar:
-        res = run_demo(args.out, duration_s=args.duration, seed=args.seed, render=args.render, progress=bar)
+        res = run_demo(args.out, duration_s=args.duration, seed=args.seed, render=args.render, progress=bar,
+                       mode=args.mode)
     s = res.run.summary
     print(f"tag detections: {res.detections}")
     for line in format_summary(s):

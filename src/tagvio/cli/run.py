@@ -20,9 +20,11 @@ examples:
   tagvio run rec.bag --calibration camchain.yaml --imu-calibration imu.yaml \\
       --topics imu=/imu0 cam0=/cam0/image_raw --out runs/bag
   tagvio run data --config run.yaml --full-batch --out runs/batch
+  tagvio run ~/data/V1_01_easy --mode tags+vo --out runs/vo
 
 The run writes trajectory.tum, trajectory_online.tum, states.csv, calibration.yaml,
-tags_estimated.yaml, timing.csv and summary.json into --out (see docs/cli.md, docs/config.md).
+tags_estimated.yaml, timing.csv and summary.json into --out (see docs/cli.md, docs/config.md);
+--mode tags+vo or vo (visual odometry, docs/vo.md) also map.ply.
 Without --config an EuRoC folder runs on its sensor.yaml calibration with default settings.
 """
 

@@ -55,7 +55,17 @@ class EstimatorConfig:
         ``init_align_frames``: frames used by the visual-inertial alignment when moving.
         ``init_max_reproj_px``: the PnP pose of the first frame must reproject this well.
         ``prior_sigma_rot_rad`` / ``prior_sigma_pos_m`` / ``prior_sigma_vel``: the gauge and
-        initial state priors.
+        initial state priors. ``init_without_tags``: with an IMU, start without any tag once the
+        IMU is still (world: the first pose, gravity-aligned, yaw 0, origin at the body).
+    Map points (visual odometry; :mod:`tagvio.estimator.landmarks`)
+        ``vo_pixel_sigma_px``: observation noise (px); ``vo_huber_k``: Huber threshold (sigmas,
+        per observation); ``vo_chi2_gate``: squared error over sigma^2 beyond which an observation
+        is gated out (2 DoF; 9.21 = 99 %); ``vo_min_views``: states observing a point before it
+        becomes a variable; ``vo_min_parallax_deg``: the angle their rays must span;
+        ``vo_landmark_prior_sigma_m``: a weak prior at the point's map position (well-posedness);
+        ``vo_max_landmarks``: bound on landmark variables;
+        ``vo_marginalization``: ``drop`` (sparse prior) or ``marginalize`` (landmarks leave with
+        their first observing state, into the prior).
     """
 
     batch_size: int = 8
@@ -88,6 +98,15 @@ class EstimatorConfig:
     prior_sigma_rot_rad: float = 1e-3
     prior_sigma_pos_m: float = 1e-3
     prior_sigma_vel: float = 1.0
+    init_without_tags: bool = False
+    vo_pixel_sigma_px: float = 1.5
+    vo_huber_k: float = 1.345
+    vo_chi2_gate: float = 9.21
+    vo_min_views: int = 2
+    vo_max_landmarks: int = 400
+    vo_marginalization: str = "marginalize"
+    vo_min_parallax_deg: float = 1.0
+    vo_landmark_prior_sigma_m: float = 1.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.batch_size, int) or not 2 <= self.batch_size <= 50:
@@ -119,6 +138,11 @@ class EstimatorConfig:
             "static_settle_s",
             "extrinsic_settle_s",
             "divergence_reproj_px",
+            "vo_pixel_sigma_px",
+            "vo_huber_k",
+            "vo_chi2_gate",
+            "vo_min_parallax_deg",
+            "vo_landmark_prior_sigma_m",
         )
         for name in positive:
             v = getattr(self, name)
@@ -142,7 +166,17 @@ class EstimatorConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"estimator.tag_size_m must be a positive length (m) or null, got {v!r}")
             object.__setattr__(self, "tag_size_m", float(v))
-        for name in ("estimate_unknown_tags", "use_imu"):
+        for name in ("vo_min_views", "vo_max_landmarks"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < (2 if name == "vo_min_views" else 1):
+                raise ConfigError(f"estimator.{name} must be an integer >= "
+                                  f"{2 if name == 'vo_min_views' else 1}, got {v!r}")
+        if self.vo_marginalization not in ("drop", "marginalize", "keep"):
+            raise ConfigError(
+                "estimator.vo_marginalization must be 'drop', 'marginalize' or 'keep', "
+                f"got {self.vo_marginalization!r}"
+            )
+        for name in ("estimate_unknown_tags", "use_imu", "init_without_tags"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"estimator.{name} must be true or false, got {getattr(self, name)!r}")
         if self.tag_map_gravity_aligned is not None and not isinstance(self.tag_map_gravity_aligned, bool):

@@ -56,6 +56,8 @@ def try_initialize(
     cfg = est.config
     st = est.statics
     if frame.n_tag_detections == 0:
+        if cfg.init_without_tags and est.use_imu and not st.map_tag_keys:
+            return _start_still_without_tags(est, frame, counts)
         return None, "waiting for a frame with tag detections"
     has_known = bool(st.map_tag_keys)
     anchor: tuple[tuple[str, int], float] | None = None
@@ -162,6 +164,27 @@ def try_initialize(
         g_dir = np.array([0.0, 0.0, -1.0])
     est._align.clear()
     return _start(est, frame, T_w_b, v_w, np.zeros(3), np.zeros(3), g_dir, False, has_known, counts)
+
+
+def _start_still_without_tags(
+    est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Counter[str]
+) -> tuple[State | None, str]:
+    """Start without tags (``init_without_tags``, no tag map): once the IMU is still, the world
+    is the first body pose, gravity-aligned (yaw 0, origin at the body); velocity 0."""
+    cfg = est.config
+    first = est.imu.t_first_ns
+    if first is None or first > frame.t_ns:
+        return None, "waiting for IMU data"
+    still, gm, am, why = still_imu(
+        est.imu, frame.t_ns, cfg.init_still_window_s, cfg.init_still_gyro_std, cfg.init_still_accel_std
+    )
+    if not still:
+        counts["init_not_still"] += 1
+        return None, f"{why}; without tags the start needs the IMU still"
+    T_w_b = np.eye(4)
+    T_w_b[:3, :3] = zero_yaw_tilt(am / np.linalg.norm(am))
+    return _start(est, frame, T_w_b, np.zeros(3), gm, np.zeros(3), np.array([0.0, 0.0, -1.0]), True,
+                  False, counts)
 
 
 def _start(

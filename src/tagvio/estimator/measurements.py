@@ -31,10 +31,12 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class BuiltFactor:
-    """A factor and, for reprojection factors, the data to recompute its pixel residuals."""
+    """A factor and, for reprojection factors, the data to recompute its pixel residuals;
+    ``values``: new variables the factor needs (inserted into the window before it)."""
 
     factor: gtsam.NonlinearFactor
     tag_data: TagCornerFactorData | None = None
+    values: gtsam.Values | None = None
 
 
 class MeasurementModel(Protocol):

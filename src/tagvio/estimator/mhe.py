@@ -89,6 +89,7 @@ class MovingHorizonEstimator:
         self.history_values = gtsam.Values()
         self.history_slots: list[tuple[int, int]] = []
         self._next_index = 0
+        self._step_counts: Counter[str] = Counter()
         self._finished: bool = False
         self._reset()
 
@@ -111,6 +112,7 @@ class MovingHorizonEstimator:
             raise EstimatorError("add_frame after finish(): the run is over; create a new estimator")
         t_start = time.perf_counter()
         counts: Counter[str] = Counter()
+        self._step_counts = counts
         timing: dict[str, float] = {}
         marginalized: list[State] = []
         status = "ok"
@@ -166,6 +168,10 @@ class MovingHorizonEstimator:
             counts["optimizer_failures"] += 1
         timing["optimize"] = 1e3 * (time.perf_counter() - t1)
         self.statics.refresh(self.window.values)
+        for model in self.models:
+            hook = getattr(model, "after_update", None)
+            if callable(hook):
+                hook(self.window, frame.t_ns, self.statics, counts)
         why = self._divergence()
         if why:
             marginalized.extend(self._flush())
@@ -195,6 +201,10 @@ class MovingHorizonEstimator:
             if self.keep_history:
                 self._save_history_values(list(self._slots))
         return out
+
+    def window_states(self) -> list[State]:
+        """The states of the window, oldest first (current estimates)."""
+        return [self._state(s) for s in self._slots]
 
     def static_parameters(self) -> StaticParameters:
         self.statics.refresh(self.window.values)
@@ -264,6 +274,7 @@ class MovingHorizonEstimator:
             if callable(reset):
                 reset()
         self._current_t = 0
+        self._step_counts = Counter()
 
     def _result(
         self,
@@ -378,6 +389,10 @@ class MovingHorizonEstimator:
         if self.keep_history:
             self._save_history_values([slot])
         keys = [X(i), V(i), B(i)] if self.use_imu else [X(i)]
+        for model in self.models:
+            hook = getattr(model, "before_marginalize", None)
+            if callable(hook):
+                keys.extend(hook(X(i), self.window, self._step_counts))
         removed = self.window.marginalize(keys)
         for r in removed:
             if r.tag_data is not None and r.tag_data.pose_key == X(i):
@@ -441,6 +456,8 @@ class MovingHorizonEstimator:
         for model in self.models:
             for bf in model.build(frame, X(i), T_guess, self.statics, counts):
                 self._insert_pending()
+                if bf.values is not None:
+                    self.window.insert(bf.values)
                 self._add(bf.factor, model.name, bf.tag_data)
                 n += 1
         self._insert_pending()

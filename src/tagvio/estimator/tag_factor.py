@@ -116,7 +116,10 @@ def tag_corner_residuals(
     n = p_c.shape[0]
     ahead = p_c[:, 2] > 1e-6
     p_safe = np.where(ahead[:, None], p_c, _FORWARD) if not np.all(ahead) else p_c
-    uv, J, valid = data.camera.project_with_jacobian(p_safe)
+    if jacobians:
+        uv, J, valid = data.camera.project_with_jacobian(p_safe)
+    else:  # error evaluation only (most calls inside the optimizer): no Jacobian of the model
+        uv, valid = data.camera.project(p_safe)
     valid = valid & ahead
     r = (uv - data.uv) * (1.0 / sigma)
     all_valid = bool(np.all(valid))

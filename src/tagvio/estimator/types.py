@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from tagvio.frontend.messages import FrontendResult
 from tagvio.io.records import TagDetectionsMessage
 
 __all__ = ["FrameMeasurements", "State", "StaticParameters", "StepResult", "TagKey"]
@@ -32,12 +33,14 @@ class FrameMeasurements:
     """All measurements taken at one frame time ``t_ns`` (the IMU clock).
 
     ``tags`` maps a camera name to the tag detections of its image at ``t_ns`` (cameras of a
-    synchronized rig share the time stamp; a camera with no detections may be left out). The
-    visual odometry work adds map point observations as further fields with defaults.
+    synchronized rig share the time stamp; a camera with no detections may be left out).
+    ``points`` maps a camera name to the visual frontend's result for its image (map point
+    observations; used by :class:`~tagvio.estimator.landmarks.MapPointModel`).
     """
 
     t_ns: int
     tags: Mapping[str, TagDetectionsMessage] = field(default_factory=dict)
+    points: Mapping[str, FrontendResult] = field(default_factory=dict)
 
     @property
     def n_tag_detections(self) -> int:

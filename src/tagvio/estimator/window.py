@@ -79,6 +79,13 @@ class Window:
     ) -> None:
         self.records.append(FactorRecord(factor, frozenset(int(k) for k in factor.keys()), kind, tag_data))
 
+    def remove_factors(self, factor_ids: set[int]) -> int:
+        """Remove the records whose factor object's ``id()`` is in ``factor_ids`` (gated or dropped
+        observations); returns how many were removed."""
+        n = len(self.records)
+        self.records = [r for r in self.records if id(r.factor) not in factor_ids]
+        return n - len(self.records)
+
     def insert(self, values: gtsam.Values) -> None:
         self.values.insert(values)
 

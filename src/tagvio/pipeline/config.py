@@ -44,8 +44,9 @@ __all__ = [
     "parse_topics",
 ]
 
-RUN_MODES: tuple[str, ...] = ("tags",)
-"""The modes this version implements (``tags+vo`` and ``vo`` arrive with visual odometry)."""
+RUN_MODES: tuple[str, ...] = ("tags", "tags+vo", "vo")
+"""``tags``: tag corners (+ IMU); ``tags+vo``: and map points of the visual frontend; ``vo``: map
+points, with tags (or the IMU at rest without a tag map) only for the start (docs/vo.md)."""
 
 DETECTION_SOURCES: tuple[str, ...] = ("auto", "file", "images")
 """``auto``: a camera's ``tag_detections.csv`` (or tag topic) where it has one, else detect in its

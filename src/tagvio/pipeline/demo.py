@@ -58,8 +58,11 @@ def _prepare_folder(out: Path) -> None:
 
 def run_demo(out_dir: str | Path, *, duration_s: float | None = 10.0, seed: int = 0, render: bool = False,
              scenario: str = "default", config: RunConfig | None = None,
-             progress: Callable[[ProgressInfo], None] | None = None) -> DemoResult:
-    """Simulate ``scenario`` (``duration_s`` seconds, None: its full length), run, evaluate, report."""
+             progress: Callable[[ProgressInfo], None] | None = None, mode: str = "tags") -> DemoResult:
+    """Simulate ``scenario`` (``duration_s`` seconds, None: its full length), run, evaluate, report.
+
+    ``mode`` ``tags+vo``/``vo`` needs images: they are rendered (``render`` is implied)."""
+    render = render or mode != "tags"
     from tagvio.sim.scenario import load_scenario
     from tagvio.sim.writer import simulate
 
@@ -73,6 +76,8 @@ def run_demo(out_dir: str | Path, *, duration_s: float | None = 10.0, seed: int 
     detections = ("AprilTag detector on rendered images" if render
                   else f"simulator (true projections + {sc.detections.pixel_sigma:g} px noise)")
     cfg = config if config is not None else _demo_config(data, None if render else sc.detections.pixel_sigma)
+    if mode != cfg.mode:
+        cfg = cfg.with_overrides(mode=mode)
     result = run(data, out / "run", cfg, progress=progress)
     report, error = _write_report(out, result)
     return DemoResult(out, data, out / "run", report, error, detections, sim_s, result)

@@ -68,6 +68,13 @@ STATES_HEADER = (
 # timing.csv columns after ``frame`` and ``t_ns``, and the estimator's timing_ms key each one takes
 # (None: filled by the pipeline). ``frontend``: tag detection in images (0 with recorded
 # detections); ``estimator``: the estimator's own total; ``total``: frontend + estimator.
+# VO runs add, after ``frontend_ms``: ``tags_ms`` (image decoding and tag detection) and
+# ``matching_ms`` (the visual frontend: tracking, outlier rejection, keyframes, triangulation).
+VO_TIMING_COLUMNS: tuple[tuple[str, str | None], ...] = (
+    ("tags_ms", "frontend_tags"),
+    ("matching_ms", "frontend_matching"),
+)
+
 TIMING_COLUMNS: tuple[tuple[str, str | None], ...] = (
     ("frontend_ms", None),
     ("build_ms", "build"),
@@ -127,8 +134,10 @@ class RunOutputs:
     """
 
     def __init__(self, out_dir: str | Path, rig: SensorRig, tag_map: TagMap | None = None,
-                 cameras: Sequence[str] | None = None) -> None:
+                 cameras: Sequence[str] | None = None, vo: bool = False) -> None:
         self.out_dir = Path(out_dir)
+        self._columns = ((TIMING_COLUMNS[:1] + VO_TIMING_COLUMNS + TIMING_COLUMNS[1:]) if vo
+                         else TIMING_COLUMNS)
         if self.out_dir.exists() and not self.out_dir.is_dir():
             raise DatasetError(f"{self.out_dir}: exists and is not a folder; choose another --out")
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -152,7 +161,7 @@ class RunOutputs:
         self._states_f.flush()
         self._timing_f: IO[str] = open(self.out_dir / "timing.csv", "w", newline="", encoding="utf-8")
         self._timing = csv.writer(self._timing_f, lineterminator="\n")
-        self._timing.writerow(["#frame", "t_ns", *(c for c, _ in TIMING_COLUMNS), "status"])
+        self._timing.writerow(["#frame", "t_ns", *(c for c, _ in self._columns), "status"])
         self._timing_f.flush()
 
     # --- per frame / per state ------------------------------------------------------------------
@@ -206,8 +215,9 @@ class RunOutputs:
                    status: str) -> None:
         """One timing.csv row: the pipeline's frontend time and the estimator's stage times."""
         values: list[str] = []
-        est_total = float(estimator_ms.get("total", sum(float(v) for v in estimator_ms.values())))
-        for col, key in TIMING_COLUMNS:
+        est_total = float(estimator_ms.get("total", sum(float(v) for k, v in estimator_ms.items()
+                                                        if not k.startswith("frontend_"))))
+        for col, key in self._columns:
             if col == "frontend_ms":
                 v = frontend_ms
             elif col == "total_ms":

@@ -31,6 +31,7 @@ import numpy as np
 
 from tagvio.errors import TagvioError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.mhe import MovingHorizonEstimator as MovingHorizonEstimatorType
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuData, ImuSample
@@ -42,6 +43,7 @@ from tagvio.pipeline.outputs import RunOutputs
 from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
 from tagvio.pipeline.summary import SummaryBuilder
+from tagvio.pipeline.vo import VoFrameFrontend, feedback_from, for_mode, vo_estimator, vo_measurement_stream
 
 __all__ = ["Estimator", "EstimatorFactory", "ProgressInfo", "RunResult", "run", "run_setup"]
 
@@ -129,13 +131,28 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
                                tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6),
                                wait_for_imu=setup.use_imu, timeshift_ns=timeshift,
                                image_clock=setup.image_clock)
-    frontend = FrameFrontend(setup)
+    vo = cfg.mode != "tags"
+    if vo and cfg.full_batch:
+        raise TagvioError(f"--full-batch runs tags only; mode {cfg.mode!r} needs the moving horizon "
+                          "estimator (drop --full-batch or use --mode tags)")
+    if vo and setup.config.mode == "vo" and not setup.estimator.init_without_tags:
+        from dataclasses import replace as _replace
+        setup = _replace(setup, estimator=_replace(setup.estimator, init_without_tags=True))
+    map_ = None
+    if vo:
+        from tagvio.mapping.map import Map
+
+        map_ = Map()
+    frontend: FrameFrontend = VoFrameFrontend(setup, map_) if map_ is not None else FrameFrontend(setup)
     span = _expected_span(setup) if progress is not None else (None, None)
     summary = SummaryBuilder(setup, Path(out_dir))
     est: Estimator | None = None
     if not cfg.full_batch:  # created before any file is written: a refusal leaves no output
-        est = (estimator_factory or _default_estimator)(setup.rig, setup.tag_map, setup.estimator)
-    with RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras) as out:
+        if map_ is not None and estimator_factory is None:
+            est = vo_estimator(setup.rig, setup.tag_map, setup.estimator, map_)
+        else:
+            est = (estimator_factory or _default_estimator)(setup.rig, setup.tag_map, setup.estimator)
+    with RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras, vo=map_ is not None) as out:
         wall0 = time.perf_counter()
         summary.write_progress(out, assembler, frontend, 0.0)  # status "running" from the start
         try:
@@ -146,6 +163,7 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
                 _run_online(setup, assembler, frontend, est, out, summary, progress, span, wall0)
                 summary.finish_window(est.finish(), out)
                 _collect(summary, est)
+                _collect_vo(summary, frontend, out)
         except BaseException as exc:
             interrupted = isinstance(exc, KeyboardInterrupt)
             if est is not None:
@@ -169,6 +187,10 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
 def _items(setup: RunSetup, assembler: FrameAssembler,
            frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
     """The measurement stream, in a thread of its own where there are images to detect tags in."""
+    if isinstance(frontend, VoFrameFrontend):
+        vo_items = vo_measurement_stream(setup, assembler, frontend)
+        # the matching thread; deterministic (sequential) when frontend.threaded is false
+        return threaded(vo_items, name="tagvio-matching") if setup.config.frontend.threaded else vo_items
     items = measurement_stream(setup, assembler, frontend)
     if setup.config.frontend.threaded and "images" in setup.detections.values():
         return threaded(items)
@@ -189,6 +211,22 @@ def _collect(summary: SummaryBuilder, est: Estimator) -> None:
     summary.static = est.static_parameters()
     summary.estimator_counts = dict(est.counts)
     summary.reprojection_rms_px = _finite_or_none(getattr(est, "reprojection_rms_px", None))
+
+
+def _collect_vo(summary: SummaryBuilder, frontend: FrameFrontend, out: RunOutputs) -> None:
+    """``map.ply`` and the map / visual frontend counts of the summary (VO modes)."""
+    if not isinstance(frontend, VoFrameFrontend):
+        return
+    from tagvio.mapping.ply import write_map_ply
+
+    m = frontend.visual.map
+    write_map_ply(out.out_dir / "map.ply", m.snapshot())
+    summary.vo = {
+        "map": {"points": len(m), "by_state": dict(m.state_counts()),
+                "removed_by_reason": dict(m.removal_counts)},
+        "visual_frontend": {"frame_status": dict(frontend.visual.status_counts),
+                            "counts": frontend.visual.totals()},
+    }
 
 
 def _finite_or_none(x: Any) -> float | None:
@@ -221,12 +259,20 @@ def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFront
                 est.add_imu(item)
             continue
         fm, frontend_ms = item.measurements, item.frontend_ms
+        timing_fe: dict[str, float] = {}
+        if isinstance(frontend, VoFrameFrontend):
+            fm = for_mode(setup.config.mode, fm, bool(getattr(est, "initialized", True)))
+            matching = sum(float(r.timing_ms.get("total_ms", 0.0)) for r in item.measurements.points.values())
+            timing_fe = {"frontend_matching": matching, "frontend_tags": max(frontend_ms - matching, 0.0)}
         result = est.add_frame(fm)
+        if isinstance(frontend, VoFrameFrontend) and isinstance(est, MovingHorizonEstimatorType):
+            frontend.post_feedback(feedback_from(est))
         summary.step(fm, result, frontend_ms)
         summary.add_smoothed(out.add_states(result.marginalized))
         if result.state is not None and out.add_online(result.state):
             summary.add_online(result.state, _pose_covariance(est) if want_cov else None)
-        out.add_timing(summary.frames - 1, fm.t_ns, frontend_ms, result.timing_ms, result.status)
+        out.add_timing(summary.frames - 1, fm.t_ns, frontend_ms, {**result.timing_ms, **timing_fe},
+                       result.status)
         if summary.frames % every == 0:
             summary.static = est.static_parameters()
             summary.estimator_counts = dict(est.counts)

@@ -152,6 +152,7 @@ class SummaryBuilder:
         self.batch_info: dict[str, Any] | None = None
         self.reprojection_rms_px: float | None = None
         self.last_status: str | None = None
+        self.vo: dict[str, Any] | None = None  # map and visual frontend counts (VO modes)
 
     # --- collecting -----------------------------------------------------------------------------
 
@@ -289,6 +290,8 @@ class SummaryBuilder:
                                   if self.static is not None else None),
             "skips": skips,
             "estimator_counts": dict(self.estimator_counts),
+            "map": (self.vo or {}).get("map"),
+            "visual_frontend": (self.vo or {}).get("visual_frontend"),
             "reprojection_rms_px": self.reprojection_rms_px,
             "ate": ate,
             "ate_online": ate_online,

@@ -1,0 +1,409 @@
+"""Map point reprojection in the moving horizon estimator: landmarks as jointly optimized variables.
+
+Each map point observed by the frontend (``FrameMeasurements.points``, one
+:class:`~tagvio.frontend.messages.FrontendResult` per camera; only points with a position are used)
+becomes a ``Point3`` variable ``L(n)`` (world frame, metres) once it has been observed from two
+states of the window; before that its observations wait (a single view leaves its depth
+undetermined), and once the rays from the observing camera centres span ``vo_min_parallax_deg``;
+a weak prior at its map position (``vo_landmark_prior_sigma_m``, 1 m) keeps a variable with
+little parallax well-posed. Every observation is one gtsam C++ projection factor with a Huber-robust isotropic
+pixel noise (``vo_pixel_sigma_px``, ``vo_huber_k``; one factor per observation, so the robust
+weight is per observation):
+
+- extrinsics fixed: ``GenericProjectionFactorCal3DS2`` / ``Cal3Fisheye`` / ``Cal3_S2`` with
+  ``body_P_sensor = T_b_c`` on (``T_w_b``, ``p_w_l``);
+- extrinsics estimated: ``gtsam_unstable.ProjectionFactorPPPCal3DS2`` / ``Cal3Fisheye`` /
+  ``Cal3_S2`` on (``T_w_b``, ``T_b_c``, ``p_w_l``).
+
+Chi-square gate (after every update, vectorized numpy over all observations of the window):
+an observation whose squared pixel error over sigma^2 exceeds ``vo_chi2_gate`` (2 DoF, 9.21 =
+99 %) leaves the problem (``vo_obs_gated``); a landmark with half or more of its observations
+gated, or left with fewer than two, leaves the problem, and in the first case the map too
+(reason ``outlier``, ``vo_landmarks_outlier``). The refined positions are written back to the
+:class:`~tagvio.mapping.map.Map` (``set_positions(..., state=TRACKED)``, with the RMS pixel
+error), so the frontend and ``map.ply`` see them and each point keeps its history.
+
+Marginalization policy (``vo_marginalization``) when a state leaves the window:
+
+- ``"drop"`` (default): the leaving state's landmark observations are dropped before the state
+  is marginalized, so the prior stays over the states and static parameters only (sparse);
+  landmarks left with fewer than two observations leave the problem (re-entering later with new
+  observations as a new variable at their last estimate).
+- ``"marginalize"``: landmarks whose first observation in the window is the leaving state are
+  eliminated with it; all their observations enter the prior, which then links every state that
+  saw them (denser). Later observations of the same map point start a new variable.
+
+Map points not observed since the leaving state are removed from the map (``left_window``).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.measurements import BuiltFactor
+from tagvio.estimator.statics import StaticRegistry
+from tagvio.estimator.types import FrameMeasurements
+from tagvio.geometry.gtsam_adapter import calibration_from_camera
+from tagvio.mapping.map import Map
+from tagvio.mapping.mappoint import PointState, RemovalReason
+
+__all__ = ["L", "MapPointModel"]
+
+FloatArray = NDArray[np.float64]
+
+
+def L(n: int) -> int:
+    """Key of landmark variable number ``n`` (a new number for every variable created)."""
+    return int(gtsam.symbol("l", n))
+
+
+_FIXED = {
+    "Cal3DS2": "GenericProjectionFactorCal3DS2",
+    "Cal3Fisheye": "GenericProjectionFactorCal3Fisheye",
+    "Cal3_S2": "GenericProjectionFactorCal3_S2",
+}
+_ESTIMATED = {
+    "Cal3DS2": "ProjectionFactorPPPCal3DS2",
+    "Cal3Fisheye": "ProjectionFactorPPPCal3Fisheye",
+    "Cal3_S2": "ProjectionFactorPPPCal3_S2",
+}
+
+
+@dataclass
+class _Obs:
+    pose_key: int
+    t_ns: int
+    camera: str
+    uv: FloatArray
+    c_w: FloatArray  # camera centre (world) at the time of the observation, for the parallax test
+    factor: Any = None
+
+
+@dataclass
+class _Landmark:
+    map_id: int
+    key: int
+    obs: list[_Obs] = field(default_factory=list)
+    n_gated: int = 0
+    prior: Any = None
+    in_prior: bool = False  # ("keep" policy) some of its factors were marginalized into the prior
+
+
+class MapPointModel:
+    """The map point measurement model (see the module docstring). One per estimator."""
+
+    name = "points"
+
+    def __init__(self, map_: Map, config: EstimatorConfig) -> None:
+        self.map = map_
+        self.config = config
+        self._noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(config.vo_huber_k),
+            gtsam.noiseModel.Isotropic.Sigma(2, config.vo_pixel_sigma_px),
+        )
+        self._prior = gtsam.noiseModel.Isotropic.Sigma(3, config.vo_landmark_prior_sigma_m)
+        self._cal: dict[str, Any] = {}
+        self._next = 0
+        self.counts: Counter[str] = Counter()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every landmark variable (a re-initialization); the map keeps its points."""
+        self._lm: dict[int, _Landmark] = {}  # map id -> landmark in the problem
+        self._pending: dict[int, list[_Obs]] = {}  # map id -> observations waiting for a 2nd state
+        self._alive: dict[int, int] = {}  # pose keys of the window -> t_ns
+
+    @property
+    def n_landmarks(self) -> int:
+        return len(self._lm)
+
+    # --------------------------------------------------------------------------- building
+
+    def _calibration(self, name: str, statics: StaticRegistry) -> Any:
+        c = self._cal.get(name)
+        if c is None:
+            cal = statics.camera(name)
+            assert cal is not None
+            c = calibration_from_camera(cal.camera)
+            self._cal[name] = c
+        return c
+
+    def _factor(self, o: _Obs, key: int, statics: StaticRegistry) -> Any:
+        """The projection factor of one observation on landmark ``key``."""
+        return self._maker(o.camera, statics)(np.asarray(o.uv, dtype=np.float64).reshape(2), o.pose_key, key)
+
+    def build(
+        self,
+        frame: FrameMeasurements,
+        pose_key: int,
+        T_w_b: FloatArray,
+        statics: StaticRegistry,
+        counts: Counter[str],
+    ) -> list[BuiltFactor]:
+        self._alive[pose_key] = frame.t_ns
+        out: list[BuiltFactor] = []
+        new_ids: list[int] = []
+        n_obs = 0
+        for cam in sorted(frame.points):
+            res = frame.points[cam]
+            if statics.camera(cam) is None:
+                counts["skipped_uncalibrated_camera"] += int(np.sum(res.has_position))
+                continue
+            sel = np.flatnonzero(res.has_position)
+            _, T_b_c = statics.extrinsic(cam)
+            c_w = (T_w_b @ T_b_c)[:3, 3].copy()
+            make = self._maker(cam, statics)
+            uvs = np.asarray(res.uv, dtype=np.float64)[sel]
+            for pid, uv in zip(res.point_ids[sel].tolist(), uvs):
+                lm = self._lm.get(pid)
+                if lm is not None:
+                    if lm.obs and lm.obs[-1].pose_key == pose_key:
+                        continue  # seen by two cameras at once: one observation per state (mono VO)
+                    o = _Obs(pose_key, frame.t_ns, cam, uv, c_w)
+                    o.factor = make(uv, pose_key, lm.key)
+                    lm.obs.append(o)
+                    out.append(BuiltFactor(o.factor))
+                    n_obs += 1
+                    continue
+                pend = self._pending.get(pid)
+                if pend is None:
+                    pend = self._pending[pid] = []
+                elif pend and pend[0].pose_key not in self._alive:
+                    pend[:] = [p for p in pend if p.pose_key in self._alive]
+                if not pend or pend[-1].pose_key != pose_key:
+                    pend.append(_Obs(pose_key, frame.t_ns, cam, uv, c_w))
+                if len(pend) >= self.config.vo_min_views:
+                    new_ids.append(pid)
+        counts["vo_observations"] += n_obs
+        if new_ids:
+            out.extend(self._create(new_ids, statics, counts))
+        return out
+
+    def _maker(self, cam: str, statics: StaticRegistry) -> Any:
+        """A function (uv, pose key, landmark key) -> factor for camera ``cam`` (class, calibration
+        and extrinsics looked up once)."""
+        K = self._calibration(cam, statics)
+        ext_key, T_b_c = statics.extrinsic(cam)
+        kind = type(K).__name__
+        noise = self._noise
+        if ext_key is None:
+            cls = getattr(gtsam, _FIXED[kind])
+            body = gtsam.Pose3(T_b_c)
+            return lambda uv, pk, lk: cls(uv, noise, pk, lk, K, False, False, body)
+        import gtsam_unstable
+
+        cls = getattr(gtsam_unstable, _ESTIMATED[kind])
+        return lambda uv, pk, lk: cls(uv, noise, pk, ext_key, lk, K)
+
+    def _create(self, new_ids: list[int], statics: StaticRegistry, counts: Counter[str]) -> list[BuiltFactor]:
+        """Landmark variables for the points in ``new_ids`` whose waiting observations span the
+        parallax (first against newest ray, vectorized); the others keep waiting."""
+        out: list[BuiltFactor] = []
+        pos, ok = self.map.positions(np.asarray(new_ids, dtype=np.int64))
+        pend = [self._pending[pid] for pid in new_ids]
+        c0 = np.stack([q[0].c_w for q in pend])
+        c1 = np.stack([q[-1].c_w for q in pend])
+        r0, r1 = c0 - pos, c1 - pos
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cosang = np.sum(r0 * r1, axis=1) / (np.linalg.norm(r0, axis=1) * np.linalg.norm(r1, axis=1))
+        par = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+        good = ok & np.all(np.isfinite(pos), axis=1)
+        makers: dict[str, Any] = {}
+        for k, pid in enumerate(new_ids):
+            if not good[k]:
+                del self._pending[pid]
+                continue
+            if not par[k] >= self.config.vo_min_parallax_deg:
+                counts["vo_pending_low_parallax"] += 1
+                continue  # waits for more parallax (while its observations stay in the window)
+            if len(self._lm) >= self.config.vo_max_landmarks:
+                counts["vo_landmarks_over_budget"] += 1
+                continue
+            obs = self._pending.pop(pid)
+            lm = _Landmark(pid, L(self._next))
+            self._next += 1
+            p = np.asarray(pos[k], dtype=np.float64)
+            vals = gtsam.Values()
+            vals.insert(lm.key, p)
+            lm.prior = gtsam.PriorFactorPoint3(lm.key, p, self._prior)
+            out.append(BuiltFactor(lm.prior, values=vals))
+            for o in obs:
+                make = makers.get(o.camera)
+                if make is None:
+                    make = makers[o.camera] = self._maker(o.camera, statics)
+                o.factor = make(o.uv, o.pose_key, lm.key)
+                lm.obs.append(o)
+                out.append(BuiltFactor(o.factor))
+            counts["vo_observations"] += len(obs)
+            self._lm[pid] = lm
+            counts["vo_landmarks_added"] += 1
+        return out
+
+    # ----------------------------------------------------------------------- after update
+
+    def _residuals(self, values: gtsam.Values, statics: StaticRegistry) -> tuple[list[_Obs], FloatArray]:
+        """Pixel error norms of every observation in the problem (inf where it does not project)."""
+        obs = [o for lm in self._lm.values() for o in lm.obs]
+        if not obs:
+            return obs, np.zeros(0)
+        n = len(obs)
+        pose_cache: dict[int, FloatArray] = {}
+        T_w_b = np.empty((n, 4, 4))
+        p_w = np.empty((n, 3))
+        k = 0
+        for lm in self._lm.values():
+            p = np.asarray(values.atPoint3(lm.key), dtype=np.float64)
+            for o in lm.obs:
+                T = pose_cache.get(o.pose_key)
+                if T is None:
+                    T = values.atPose3(o.pose_key).matrix()
+                    pose_cache[o.pose_key] = T
+                T_w_b[k] = T
+                p_w[k] = p
+                k += 1
+        err = np.full(n, np.inf)
+        cams = np.array([o.camera for o in obs])
+        uv = np.stack([o.uv for o in obs])
+        for cam in np.unique(cams).tolist():
+            m = cams == cam
+            cal = statics.camera(cam)
+            assert cal is not None
+            ext_key, T_b_c = statics.extrinsic(cam)
+            if ext_key is not None and values.exists(ext_key):
+                T_b_c = values.atPose3(ext_key).matrix()
+            T = T_w_b[m] @ T_b_c  # T_w_c
+            R, t = T[:, :3, :3], T[:, :3, 3]
+            p_c = np.einsum("nji,nj->ni", R, p_w[m] - t)
+            px, valid = cal.camera.project(p_c)
+            e = np.linalg.norm(px - uv[m], axis=1)
+            err[np.flatnonzero(m)] = np.where(valid, e, np.inf)
+        return obs, err
+
+    def after_update(self, window: Any, t_ns: int, statics: StaticRegistry, counts: Counter[str]) -> None:
+        """Chi-square gate, then write the refined positions back to the map."""
+        if not self._lm:
+            return
+        values = window.values
+        obs, err = self._residuals(values, statics)
+        gate = np.sqrt(self.config.vo_chi2_gate) * self.config.vo_pixel_sigma_px
+        bad = ~(err <= gate)
+        drop: set[int] = set()
+        if np.any(bad):
+            bad_ids = {id(o) for o, b in zip(obs, bad) if b}
+            outliers: list[int] = []
+            for pid in list(self._lm):
+                lm = self._lm[pid]
+                gated = [o for o in lm.obs if id(o) in bad_ids]
+                if not gated:
+                    continue
+                seen = len(lm.obs) + lm.n_gated  # every observation it had in the problem
+                lm.n_gated += len(gated)
+                if 2 * lm.n_gated >= seen:
+                    outliers.append(pid)
+                    self._remove_landmark(pid, window)
+                    continue
+                counts["vo_obs_gated"] += len(gated)
+                drop |= {id(o.factor) for o in gated}
+                lm.obs = [o for o in lm.obs if id(o) not in bad_ids]
+                if len({o.pose_key for o in lm.obs}) < 2 and not lm.in_prior:
+                    drop -= {id(o.factor) for o in gated}
+                    window.remove_factors({id(o.factor) for o in gated})
+                    self._remove_landmark(pid, window)
+                    counts["vo_landmarks_underconstrained"] += 1
+            if outliers:
+                counts["vo_landmarks_outlier"] += len(outliers)
+                self.map.remove(np.asarray(outliers, dtype=np.int64), RemovalReason.OUTLIER)
+        if drop:
+            window.remove_factors(drop)
+        ok = np.isfinite(err) & ~bad
+        if not self._lm:
+            return
+        ids = np.fromiter(self._lm, dtype=np.int64, count=len(self._lm))
+        pos = np.stack([np.asarray(values.atPoint3(self._lm[int(i)].key), dtype=np.float64) for i in ids])
+        sq: dict[int, list[float]] = {}
+        owner = {id(o): pid for pid, lm in self._lm.items() for o in lm.obs}
+        for o, e, good in zip(obs, err, ok):
+            pid_o = owner.get(id(o))
+            if pid_o is not None and good:
+                sq.setdefault(pid_o, []).append(float(e) ** 2)
+        rms = np.array([np.sqrt(np.mean(sq[int(i)])) if int(i) in sq else np.nan for i in ids])
+        fin = np.all(np.isfinite(pos), axis=1)
+        self.map.set_positions(ids[fin], pos[fin], t_ns, rms[fin], state=PointState.TRACKED)
+
+    def _remove_landmark(self, pid: int, window: Any) -> None:
+        """Take a landmark out of the problem now: its factors leave the window and its value is
+        erased, or, when the prior already involves it (``keep`` policy), it is marginalized."""
+        lm = self._lm.pop(pid)
+        window.remove_factors({id(o.factor) for o in lm.obs} | {id(lm.prior)})
+        if not window.values.exists(lm.key):
+            return
+        if lm.in_prior:
+            window.marginalize([lm.key])
+        else:
+            window.values.erase(lm.key)
+
+    # ---------------------------------------------------------------------- marginalizing
+
+    def before_marginalize(self, pose_key: int, window: Any, counts: Counter[str]) -> list[int]:
+        """Apply the marginalization policy for the leaving state ``pose_key``; returns landmark
+        keys to eliminate with it (``marginalize`` policy) — their factors go into the prior."""
+        t_leave = self._alive.pop(pose_key, None)
+        for pid in list(self._pending):
+            pend = [p for p in self._pending[pid] if p.pose_key != pose_key]
+            if pend:
+                self._pending[pid] = pend
+            else:
+                del self._pending[pid]
+        extra: list[int] = []
+        drop: set[int] = set()
+        policy = self.config.vo_marginalization
+        for pid in list(self._lm):
+            lm = self._lm[pid]
+            if not any(o.pose_key == pose_key for o in lm.obs):
+                continue
+            if policy == "marginalize":
+                if lm.obs[0].pose_key == pose_key:
+                    extra.append(lm.key)
+                    del self._lm[pid]
+                    counts["vo_landmarks_marginalized"] += 1
+                continue
+            if policy == "keep":
+                lm.obs = [o for o in lm.obs if o.pose_key != pose_key]
+                lm.in_prior = True
+                if not lm.obs:
+                    extra.append(lm.key)
+                    del self._lm[pid]
+                    counts["vo_landmarks_marginalized"] += 1
+                continue
+            leaving = [o for o in lm.obs if o.pose_key == pose_key]
+            drop |= {id(o.factor) for o in leaving}
+            lm.obs = [o for o in lm.obs if o.pose_key != pose_key]
+            counts["vo_obs_dropped"] += len(leaving)
+            if len({o.pose_key for o in lm.obs}) < 2:
+                window.remove_factors(drop)
+                drop = set()
+                self._remove_landmark(pid, window)
+                counts["vo_landmarks_left_window"] += 1
+                # its remaining observation may start the point again with later ones
+                rest = [o for o in lm.obs if o.pose_key in self._alive]
+                if rest:
+                    for o in rest:
+                        o.factor = None
+                    self._pending[pid] = rest
+        if drop:
+            window.remove_factors(drop)
+        if t_leave is not None:
+            gone = self.map.remove_older_than(t_leave + 1)
+            counts["vo_map_points_left_window"] += int(gone.size)
+            for pid in gone.tolist():
+                self._pending.pop(int(pid), None)
+                if int(pid) in self._lm and policy == "drop":
+                    self._remove_landmark(int(pid), window)
+        return extra

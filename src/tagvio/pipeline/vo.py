@@ -1,0 +1,360 @@
+"""Visual odometry in the run: the matching side (tags + features per frame) and the tracking side
+(the estimator with map point factors), and the messages between them.
+
+- :class:`VisualMeasurer` is the matching thread's work: per frame, the tag detections (given or
+  detected) and one :class:`~tagvio.frontend.visual.VisualFrontend` per camera, seeded with the
+  pose predicted from the IMU (:class:`ImuPredictor`, from the newest refined state it knows).
+  Its output is a frozen :class:`~tagvio.estimator.types.FrameMeasurements` with ``points``.
+- :class:`PoseFeedback` is the tracking thread's answer after each update: the window's refined
+  states (immutable), which the matching side applies with ``VisualFrontend.update_poses`` (the
+  keyframe poses used for triangulation) and uses for the next prediction.
+- :func:`vo_estimator` builds a :class:`~tagvio.estimator.mhe.MovingHorizonEstimator` with the
+  :class:`~tagvio.estimator.landmarks.MapPointModel` on the shared :class:`~tagvio.mapping.map.Map`.
+
+Modes: ``tags`` (no visual frontend), ``tags+vo`` (both), ``vo`` (tags only until the estimator
+is initialized; with ``init_without_tags`` not even then).
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.errors import ConfigError, TagvioError
+from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.imu import ImuBuffer, predict, preintegration_params
+from tagvio.estimator.landmarks import MapPointModel
+from tagvio.estimator.mhe import MovingHorizonEstimator
+from tagvio.estimator.types import FrameMeasurements, State, StepResult
+from tagvio.frontend.messages import FrontendResult
+from tagvio.frontend.tags import TagDetector
+from tagvio.frontend.visual import FrontendConfig, VisualFrontend
+from tagvio.io.calibration import SensorRig
+from tagvio.io.records import ImuSample, TagDetectionsMessage
+from tagvio.io.tagmap import TagMap
+from tagvio.mapping.map import Map
+from tagvio.pipeline.frames import FrameAssembler, PendingFrame
+from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame
+from tagvio.pipeline.measure import threaded as run_threaded
+from tagvio.pipeline.setup import RunSetup
+
+__all__ = [
+    "VO_MODES",
+    "CameraFrame",
+    "DrivenFrame",
+    "ImuPredictor",
+    "PoseFeedback",
+    "VisualMeasurer",
+    "VoFrameFrontend",
+    "drive",
+    "feedback_from",
+    "for_mode",
+    "vo_estimator",
+    "vo_measurement_stream",
+]
+
+VO_MODES = ("tags", "tags+vo", "vo")
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PoseFeedback:
+    """Tracking -> matching: the window's states after an update and the gravity vector (w)."""
+
+    states: tuple[State, ...]
+    gravity_w: FloatArray
+
+
+def feedback_from(est: MovingHorizonEstimator) -> PoseFeedback | None:
+    """The feedback message of the estimator's current window (None before initialization)."""
+    if not est.initialized:
+        return None
+    g = est.gravity_w() if est.use_imu else np.zeros(3)
+    return PoseFeedback(tuple(est.window_states()), np.array(g, dtype=np.float64))
+
+
+class ImuPredictor:
+    """IMU propagation of the newest known state to a frame time (the matching side's prediction).
+
+    Keeps its own IMU samples (it sees the stream before the estimator does)."""
+
+    def __init__(self, rig: SensorRig, integration_sigma: float = 1e-4) -> None:
+        self._params = preintegration_params(rig.imu, integration_sigma) if rig.imu is not None else None
+        self._imu = ImuBuffer()
+        self._state: State | None = None
+        self._g = np.zeros(3)
+
+    def add_imu(self, sample: ImuSample) -> None:
+        self._imu.add(sample)
+
+    def update(self, fb: PoseFeedback) -> None:
+        if fb.states:
+            self._state = fb.states[-1]
+            self._g = fb.gravity_w
+            self._imu.drop_before(self._state.t_ns - 1)
+
+    def predict(self, t_ns: int) -> FloatArray | None:
+        """``T_w_b`` at ``t_ns`` or None (no state yet, no IMU, no samples up to ``t_ns``)."""
+        s = self._state
+        if s is None or self._params is None:
+            return None
+        if t_ns <= s.t_ns:
+            return s.T_w_b
+        last = self._imu.t_last_ns
+        if last is None or last < t_ns:
+            return None
+        iv = self._imu.interval(s.t_ns, t_ns)
+        if iv is None:
+            return None
+        import gtsam
+
+        pim = iv.integrate(self._params, gtsam.imuBias.ConstantBias(s.b_accel, s.b_gyro))
+        T, _ = predict(s.T_w_b, s.v_w_b, pim, self._g)
+        return T
+
+
+class VisualMeasurer:
+    """The visual frontends of a run (one per camera, all writing into one :class:`Map`).
+
+    Not thread-safe: one thread (the matching thread) calls every method; the tracking thread
+    only reads the map (which locks itself) and sends :class:`PoseFeedback` messages."""
+
+    def __init__(
+        self,
+        rig: SensorRig,
+        cameras: Sequence[str],
+        map_: Map,
+        config: FrontendConfig | None = None,
+        integration_sigma: float = 1e-4,
+    ) -> None:
+        self.map = map_
+        self.frontends: dict[str, VisualFrontend] = {}
+        self._T_b_c: dict[str, FloatArray] = {}
+        for cal in rig.cameras:
+            if cal.name in cameras:
+                self.frontends[cal.name] = VisualFrontend(cal.camera, cal.name, map_, config)
+                self._T_b_c[cal.name] = np.asarray(cal.T_b_c, dtype=np.float64)
+        self.predictor = ImuPredictor(rig, integration_sigma)
+        self.status_counts: dict[str, int] = {}
+        self._feedback: queue.SimpleQueue[PoseFeedback] = queue.SimpleQueue()
+
+    def post_feedback(self, fb: PoseFeedback | None) -> None:
+        """Thread-safe: queue refined states for the next :meth:`measure` (any thread)."""
+        if fb is not None:
+            self._feedback.put(fb)
+
+    def _drain(self) -> None:
+        last: PoseFeedback | None = None
+        while True:
+            try:
+                last = self._feedback.get_nowait()
+            except queue.Empty:
+                break
+        if last is not None:  # the newest window holds every refined pose the frontend needs
+            self.feedback(last)
+
+    def add_imu(self, sample: ImuSample) -> None:
+        self.predictor.add_imu(sample)
+
+    def feedback(self, fb: PoseFeedback) -> None:
+        """Refined poses from the tracking side: keyframe poses and the next prediction's start."""
+        self.predictor.update(fb)
+        for name, fe in self.frontends.items():
+            Tbc = self._T_b_c[name]
+            fe.update_poses({s.t_ns: s.T_w_b @ Tbc for s in fb.states})
+
+    def measure(
+        self,
+        t_ns: int,
+        images: Mapping[str, NDArray[np.uint8]],
+        tags: Mapping[str, TagDetectionsMessage],
+    ) -> tuple[dict[str, FrontendResult], dict[str, float]]:
+        """The frontend results of one frame's images and the stage times (ms, summed over
+        cameras: ``klt``, ``extract``, ... as the frontend names them, and ``matching`` in all)."""
+        t0 = time.perf_counter()
+        self._drain()
+        T_w_b = self.predictor.predict(int(t_ns))
+        out: dict[str, FrontendResult] = {}
+        timing: dict[str, float] = {}
+        for cam in sorted(images):
+            fe = self.frontends.get(cam)
+            if fe is None:
+                continue
+            T_w_c = None if T_w_b is None else T_w_b @ self._T_b_c[cam]
+            res = fe.process(images[cam], int(t_ns), T_w_c=T_w_c, tags=tags.get(cam, ()))
+            out[cam] = res
+            self.status_counts[res.status] = self.status_counts.get(res.status, 0) + 1
+            for k, v in res.timing_ms.items():
+                timing[k] = timing.get(k, 0.0) + float(v)
+        timing["matching"] = 1e3 * (time.perf_counter() - t0)
+        return out, timing
+
+    def totals(self) -> dict[str, int]:
+        """Every frontend count summed over the cameras (``status_<status>`` included)."""
+        tot: dict[str, int] = {}
+        for fe in self.frontends.values():
+            for k, v in fe.totals.items():
+                tot[k] = tot.get(k, 0) + int(v)
+        return tot
+
+
+def vo_estimator(
+    rig: SensorRig, tag_map: TagMap | None, config: EstimatorConfig, map_: Map
+) -> MovingHorizonEstimator:
+    """A moving horizon estimator with map point reprojection factors on ``map_``."""
+    est = MovingHorizonEstimator(rig, tag_map, config)
+    est.add_model(MapPointModel(map_, config))
+    return est
+
+
+def for_mode(mode: str, fm: FrameMeasurements, initialized: bool) -> FrameMeasurements:
+    """The measurements the estimator gets in ``mode``: ``tags`` drops map points, ``vo`` drops
+    the tags once the estimator is initialized."""
+    if mode not in VO_MODES:
+        raise ConfigError(f"mode {mode!r} is not one of {', '.join(VO_MODES)}")
+    if mode == "tags" and fm.points:
+        return replace(fm, points={})
+    if mode == "vo" and initialized and fm.tags:
+        return replace(fm, tags={})
+    return fm
+
+
+class VoFrameFrontend(FrameFrontend):
+    """The run's frame frontend with visual odometry: tag measurements as
+    :class:`~tagvio.pipeline.measure.FrameFrontend` makes them (recorded or detected), plus the
+    visual frontend on every decoded image. Feedback from the tracking side arrives through
+    :meth:`post_feedback` (thread-safe, any thread) and is applied before the next frame."""
+
+    def __init__(self, setup: RunSetup, map_: Map, config: FrontendConfig | None = None) -> None:
+        super().__init__(setup)
+        self.visual = VisualMeasurer(setup.rig, setup.cameras, map_, config,
+                                     setup.estimator.integration_sigma)
+        self.last_timing: dict[str, float] = {}
+        self.tag_ms = 0.0
+
+    def post_feedback(self, fb: PoseFeedback | None) -> None:
+        self.visual.post_feedback(fb)
+
+    def add_imu(self, sample: ImuSample) -> None:
+        self.visual.add_imu(sample)
+
+    def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
+        t0 = time.perf_counter()
+        tags: dict[str, TagDetectionsMessage] = {}
+        images: dict[str, NDArray[np.uint8]] = {}
+        for cam, rec in frame.records.items():
+            if isinstance(rec, TagDetectionsMessage):
+                tags[cam] = rec
+                continue
+            try:
+                image = rec.image()
+            except (TagvioError, OSError, ValueError) as exc:
+                self.counts["images_unreadable"] += 1
+                if len(self.errors) < 20:
+                    self.errors.append(f"{rec.source or cam}: {exc}")
+                continue
+            images[cam] = image
+            if self._detector is not None:
+                tags[cam] = self._detector.detect(image, rec.t_ns, cam)
+        t1 = time.perf_counter()
+        points, timing = self.visual.measure(frame.t_ns, images, tags)
+        self.tag_ms = 1e3 * (t1 - t0)
+        timing["tags"] = self.tag_ms
+        self.last_timing = timing
+        return FrameMeasurements(frame.t_ns, tags, points), (time.perf_counter() - t0) * 1e3
+
+
+def vo_measurement_stream(setup: RunSetup, assembler: FrameAssembler,
+                          frontend: VoFrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
+    """Like :func:`~tagvio.pipeline.measure.measurement_stream`, with images for the visual
+    frontend and the IMU samples handed to its predictor."""
+    records = setup.source.stream(cameras=list(setup.cameras), images=True,
+                                  tags=any(v == "file" for v in setup.detections.values()),
+                                  ground_truth=False)
+
+    def measured(items: list[ImuSample | PendingFrame]) -> Iterator[ImuSample | MeasuredFrame]:
+        for item in items:
+            if isinstance(item, ImuSample):
+                frontend.add_imu(item)
+                yield item
+            else:
+                fm, ms = frontend.measure(item)
+                yield MeasuredFrame(fm, ms)
+
+    for record in records:
+        yield from measured(assembler.push(record))
+    yield from measured(assembler.flush())
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One frame for :func:`drive`: images (grayscale uint8) and tag detections by camera."""
+
+    t_ns: int
+    images: Mapping[str, NDArray[np.uint8]]
+    tags: Mapping[str, TagDetectionsMessage]
+
+
+@dataclass(frozen=True)
+class DrivenFrame:
+    """What :func:`drive` yields per frame: the measurements, the step result and the matching
+    side's time (ms)."""
+
+    measurements: FrameMeasurements
+    result: StepResult
+    matching_ms: float
+
+
+def drive(
+    items: Iterable[ImuSample | CameraFrame],
+    est: MovingHorizonEstimator,
+    measurer: VisualMeasurer | None,
+    mode: str = "tags+vo",
+    threaded: bool = False,
+    queue_size: int = 16,
+    detector: TagDetector | None = None,
+) -> Iterator[DrivenFrame]:
+    """Run frames through matching (``measurer``) and tracking (``est``) in memory.
+
+    ``threaded=False``: the deterministic mode: each frame is matched, then tracked, then the
+    refined poses are fed back before the next frame; identical results run after run.
+    ``threaded=True``: matching runs in its own thread, ahead of tracking by at most
+    ``queue_size`` items (bounded queue of immutable messages); feedback arrives when it does.
+    ``detector``: tags are detected in the images on the matching side (replacing ``tags``).
+    """
+    if mode not in VO_MODES:
+        raise ConfigError(f"mode {mode!r} is not one of {', '.join(VO_MODES)}")
+
+    def matching() -> Iterator[ImuSample | MeasuredFrame]:
+        for item in items:
+            if isinstance(item, ImuSample):
+                if measurer is not None:
+                    measurer.add_imu(item)
+                yield item
+                continue
+            t0 = time.perf_counter()
+            tags = dict(item.tags)
+            if detector is not None:
+                tags = {c: detector.detect(img, item.t_ns, c) for c, img in item.images.items()}
+            points: dict[str, FrontendResult] = {}
+            if measurer is not None and mode != "tags":
+                points, _ = measurer.measure(item.t_ns, item.images, tags)
+            fm = FrameMeasurements(item.t_ns, tags, points)
+            yield MeasuredFrame(fm, 1e3 * (time.perf_counter() - t0))
+
+    stream = run_threaded(matching(), maxsize=queue_size, name="tagvio-matching") if threaded else matching()
+    for got in stream:
+        if isinstance(got, ImuSample):
+            est.add_imu(got)
+            continue
+        fm = for_mode(mode, got.measurements, est.initialized)
+        res = est.add_frame(fm)
+        if measurer is not None and mode != "tags":
+            measurer.post_feedback(feedback_from(est))
+        yield DrivenFrame(fm, res, got.frontend_ms)

@@ -1,0 +1,93 @@
+"""``tagvio run --mode tags|tags+vo|vo`` on a simulated EuRoC folder with rendered images: the
+outputs of the visual odometry modes (map.ply, map and frontend counts, timing columns), the
+deterministic mode, the threaded mode and the refusals."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tagvio.errors import TagvioError
+from tagvio.mapping.ply import read_ply
+from tagvio.pipeline.config import RunConfig
+from tagvio.pipeline.runner import run
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from tagvio.sim.scenario import load_scenario
+    from tagvio.sim.writer import simulate
+
+    out = tmp_path_factory.mktemp("sim") / "rendered"
+    simulate(load_scenario("default"), out, duration_s=4.0, seed=3, render=True, detections=False)
+    return out
+
+
+def _cfg(mode: str, threaded: bool = False) -> RunConfig:
+    return RunConfig.from_dict({"mode": mode, "frontend": {"threaded": threaded},
+                                "evaluation": {"align": "none"}, "estimator": {"pixel_sigma_px": 0.3}})
+
+
+@pytest.fixture(scope="module")
+def runs(rendered: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    base = tmp_path_factory.mktemp("runs")
+    out = {}
+    for name, mode, thr in (("tags", "tags", False), ("vo1", "tags+vo", False), ("vo2", "tags+vo", False),
+                            ("thr", "tags+vo", True)):
+        run(rendered, base / name, _cfg(mode, thr))
+        out[name] = base / name
+    return out
+
+
+def test_tags_plus_vo_outputs(runs: dict[str, Path]) -> None:
+    d = runs["vo1"]
+    s = json.loads((d / "summary.json").read_text())
+    assert s["status"] == "complete" and s["mode"] == "tags+vo"
+    assert s["map"]["points"] > 50 and s["map"]["by_state"]["tracked"] > 20
+    assert set(s["map"]["removed_by_reason"]) == {"lost", "outlier", "left_window", "bounded_size"}
+    assert s["visual_frontend"]["frame_status"]["ok"] > 60
+    assert s["visual_frontend"]["counts"]["status_first_frame"] == 1
+    assert s["estimator_counts"]["vo_observations"] > 1000
+    ply = read_ply(d / "map.ply")
+    assert len(ply.ids) == s["map"]["points"] - s["map"]["by_state"].get("candidate", 0)
+    rows = list(csv.reader((d / "timing.csv").open()))
+    head = rows[0]
+    assert "matching_ms" in head and "tags_ms" in head
+    k = head.index("matching_ms")
+    assert np.median([float(r[k]) for r in rows[1:]]) > 0.5
+    # with tags in view all the time, the map points keep the accuracy of the tags
+    st = json.loads((runs["tags"] / "summary.json").read_text())
+    assert "map" not in st or st["map"] is None
+    ate_t, ate_v = st["ate"]["translation_m"]["rmse"], s["ate"]["translation_m"]["rmse"]
+    assert ate_v < 1.1 * ate_t + 2e-4 and ate_v < 0.004, (ate_v, ate_t)
+
+
+def test_deterministic_mode_gives_identical_files(runs: dict[str, Path]) -> None:
+    for name in ("trajectory.tum", "trajectory_online.tum", "states.csv", "map.ply"):
+        assert (runs["vo1"] / name).read_bytes() == (runs["vo2"] / name).read_bytes(), name
+
+
+def test_threaded_mode_runs_to_the_end(runs: dict[str, Path]) -> None:
+    s = json.loads((runs["thr"] / "summary.json").read_text())
+    s1 = json.loads((runs["vo1"] / "summary.json").read_text())
+    assert s["status"] == "complete" and s["frames"] == s1["frames"]
+    assert s["ate"]["translation_m"]["rmse"] < 0.004
+
+
+def test_vo_mode_starts_on_tags_then_drops_them(rendered: Path, tmp_path: Path) -> None:
+    res = run(rendered, tmp_path / "vo", _cfg("vo"))
+    s = res.summary
+    assert s["status"] == "complete"
+    assert s["ate"]["translation_m"]["rmse"] < 0.03
+    assert s["estimator_counts"]["vo_observations"] > 1000
+
+
+def test_full_batch_refuses_vo_modes(rendered: Path, tmp_path: Path) -> None:
+    cfg = RunConfig.from_dict({"mode": "tags+vo", "full_batch": True})
+    with pytest.raises(TagvioError, match="--full-batch runs tags only; mode 'tags\\+vo'"):
+        run(rendered, tmp_path / "fb", cfg)
+    assert not (tmp_path / "fb").exists()
