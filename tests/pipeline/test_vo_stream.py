@@ -1,4 +1,4 @@
-"""The run's visual odometry frame frontend (pipeline.vo.VoFrameFrontend, vo_measurement_stream) on
+"""The run's visual odometry frame frontend (pipeline.vo.VoFrameFrontend through measurement_stream) on
 a simulated EuRoC folder with rendered images: tags detected in the images, map points measured,
 feedback from the estimator, in the threaded producer as in the run."""
 
@@ -36,9 +36,9 @@ def test_stream_measures_tags_and_map_points(rendered: Path, in_thread: bool) ->
     m = Map()
     fe = VoFrameFrontend(setup, m)
     est = vo_estimator(setup.rig, setup.tag_map, setup.estimator, m)
-    from tagvio.pipeline.vo import vo_measurement_stream
+    from tagvio.pipeline.measure import measurement_stream
 
-    items = vo_measurement_stream(setup, assembler, fe)
+    items = measurement_stream(setup, assembler, fe)
     frames = 0
     with_points = 0
     last = None

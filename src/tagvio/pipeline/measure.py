@@ -53,6 +53,12 @@ class FrameFrontend:
                                          quad_decimate=setup.config.frontend.quad_decimate)
         self.errors: list[str] = []
 
+    #: whether every frame's images are needed (the visual odometry frontend), not just for tags
+    needs_images = False
+
+    def add_imu(self, sample: ImuSample) -> None:
+        """Hook for frontends that predict with the IMU (visual odometry); nothing here."""
+
     def detector_counts(self) -> dict[str, int]:
         return dict(self._detector.counts) if self._detector is not None else {}
 
@@ -78,7 +84,8 @@ class FrameFrontend:
 def measurement_stream(setup: RunSetup, assembler: FrameAssembler,
                        frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
     """IMU samples and measured frames of ``setup``'s source, in the order to feed them."""
-    needs_images = any(v == "images" for v in setup.detections.values()) or bool(setup.image_clock)
+    needs_images = (frontend.needs_images or any(v == "images" for v in setup.detections.values())
+                    or bool(setup.image_clock))
     needs_tags = any(v == "file" for v in setup.detections.values())
     records = setup.source.stream(cameras=list(setup.cameras), images=needs_images, tags=needs_tags,
                                   ground_truth=False)
@@ -86,6 +93,7 @@ def measurement_stream(setup: RunSetup, assembler: FrameAssembler,
     def measured(items: list[ImuSample | PendingFrame]) -> Iterator[ImuSample | MeasuredFrame]:
         for item in items:
             if isinstance(item, ImuSample):
+                frontend.add_imu(item)
                 yield item
             else:
                 fm, ms = frontend.measure(item)

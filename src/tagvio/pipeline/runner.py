@@ -43,7 +43,7 @@ from tagvio.pipeline.outputs import RunOutputs
 from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
 from tagvio.pipeline.summary import SummaryBuilder
-from tagvio.pipeline.vo import VoFrameFrontend, feedback_from, for_mode, vo_estimator, vo_measurement_stream
+from tagvio.pipeline.vo import VoFrameFrontend, feedback_from, for_mode, vo_estimator
 
 __all__ = ["Estimator", "EstimatorFactory", "ProgressInfo", "RunResult", "run", "run_setup"]
 
@@ -188,7 +188,7 @@ def _items(setup: RunSetup, assembler: FrameAssembler,
            frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
     """The measurement stream, in a thread of its own where there are images to detect tags in."""
     if isinstance(frontend, VoFrameFrontend):
-        vo_items = vo_measurement_stream(setup, assembler, frontend)
+        vo_items = measurement_stream(setup, assembler, frontend)
         # the matching thread; deterministic (sequential) when frontend.threaded is false
         return threaded(vo_items, name="tagvio-matching") if setup.config.frontend.threaded else vo_items
     items = measurement_stream(setup, assembler, frontend)

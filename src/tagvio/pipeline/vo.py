@@ -38,7 +38,7 @@ from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuSample, TagDetectionsMessage
 from tagvio.io.tagmap import TagMap
 from tagvio.mapping.map import Map
-from tagvio.pipeline.frames import FrameAssembler, PendingFrame
+from tagvio.pipeline.frames import PendingFrame
 from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame
 from tagvio.pipeline.measure import threaded as run_threaded
 from tagvio.pipeline.setup import RunSetup
@@ -55,7 +55,6 @@ __all__ = [
     "feedback_from",
     "for_mode",
     "vo_estimator",
-    "vo_measurement_stream",
 ]
 
 VO_MODES = ("tags", "tags+vo", "vo")
@@ -233,6 +232,7 @@ class VoFrameFrontend(FrameFrontend):
 
     def __init__(self, setup: RunSetup, map_: Map, config: FrontendConfig | None = None) -> None:
         super().__init__(setup)
+        self.needs_images = True
         self.visual = VisualMeasurer(setup.rig, setup.cameras, map_, config,
                                      setup.estimator.integration_sigma)
         self.last_timing: dict[str, float] = {}
@@ -268,28 +268,6 @@ class VoFrameFrontend(FrameFrontend):
         timing["tags"] = self.tag_ms
         self.last_timing = timing
         return FrameMeasurements(frame.t_ns, tags, points), (time.perf_counter() - t0) * 1e3
-
-
-def vo_measurement_stream(setup: RunSetup, assembler: FrameAssembler,
-                          frontend: VoFrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
-    """Like :func:`~tagvio.pipeline.measure.measurement_stream`, with images for the visual
-    frontend and the IMU samples handed to its predictor."""
-    records = setup.source.stream(cameras=list(setup.cameras), images=True,
-                                  tags=any(v == "file" for v in setup.detections.values()),
-                                  ground_truth=False)
-
-    def measured(items: list[ImuSample | PendingFrame]) -> Iterator[ImuSample | MeasuredFrame]:
-        for item in items:
-            if isinstance(item, ImuSample):
-                frontend.add_imu(item)
-                yield item
-            else:
-                fm, ms = frontend.measure(item)
-                yield MeasuredFrame(fm, ms)
-
-    for record in records:
-        yield from measured(assembler.push(record))
-    yield from measured(assembler.flush())
 
 
 @dataclass(frozen=True)
