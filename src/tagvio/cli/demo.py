@@ -25,8 +25,8 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--out", type=Path, default=Path("tagvio-demo"), metavar="DIR",
                    help="output folder (default: ./tagvio-demo; a previous demo there is replaced)")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S",
-                   help="seconds of the scenario to simulate (default 10; the scenario is 30 s long)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds of the scenario to simulate (default: all of it, 30 s)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="simulator noise seed (default 0)")
     p.add_argument("--render", action="store_true",
                    help="render images and detect tags in them (slower) instead of using the "
@@ -38,10 +38,11 @@ def register(subparsers: Any) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not args.duration > 0:
+    if args.duration is not None and not args.duration > 0:
         print("tagvio demo: error: --duration must be positive", file=sys.stderr)
         return 2
-    print(f"tagvio demo: simulating {args.duration:g} s of the default scenario (seed {args.seed}) "
+    span = "the whole" if args.duration is None else f"{args.duration:g} s of the"
+    print(f"tagvio demo: simulating {span} default scenario (seed {args.seed}) "
           f"into {args.out}/data ...")
     with ProgressBar(sys.stderr, enabled=False if args.quiet else None) as bar:
         res = run_demo(args.out, duration_s=args.duration, seed=args.seed, render=args.render, progress=bar,

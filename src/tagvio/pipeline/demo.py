@@ -56,7 +56,7 @@ def _prepare_folder(out: Path) -> None:
     (out / DEMO_MARKER).write_text("written by tagvio demo; the next demo into this folder replaces it\n")
 
 
-def run_demo(out_dir: str | Path, *, duration_s: float | None = 10.0, seed: int = 0, render: bool = False,
+def run_demo(out_dir: str | Path, *, duration_s: float | None = None, seed: int = 0, render: bool = False,
              scenario: str = "default", config: RunConfig | None = None,
              progress: Callable[[ProgressInfo], None] | None = None, mode: str = "tags") -> DemoResult:
     """Simulate ``scenario`` (``duration_s`` seconds, None: its full length), run, evaluate, report.
