@@ -10,6 +10,7 @@ import gtsam
 import numpy as np
 import pytest
 
+from tagvio.errors import ConfigError
 from tagvio.estimator import EstimatorConfig, MovingHorizonEstimator, run_full_batch
 from tagvio.geometry.lie import se3_exp
 from tagvio.io.calibration import SensorRig
@@ -159,3 +160,36 @@ def test_tilted_tag_map_defines_the_world_and_gravity_is_estimated_in_it() -> No
     err = position_errors(states, lambda t: T_m_w @ rec.pose_at(t))
     assert _rms(err) < 3e-3
     assert "gravity" in est.covariance_static()
+
+
+def test_keyframe_policy_spans_the_window_over_more_time(rec: Recording) -> None:
+    """keyframe_interval_s = 0.2 at 20 Hz: every 4th frame is a keyframe, the window of 8
+    keyframes spans 1.4 s, every frame still gets an online state, the smoothed output holds the
+    keyframes only (measured 0.52 mm ATE on this run; docs/estimator.md for the batch ratio)."""
+    frames = frames_from(rec.tag_detections)
+    est = MovingHorizonEstimator(
+        rec.rig, rec.tag_map, EstimatorConfig(pixel_sigma_px=SIGMA, keyframe_interval_s=0.2)
+    )
+    k, online, smoothed, spans = 0, 0, [], []
+    for f in frames:
+        while k < len(rec.imu) and rec.imu.t_ns[k] <= f.t_ns:
+            est.add_imu(ImuSample(int(rec.imu.t_ns[k]), rec.imu.gyro[k], rec.imu.accel[k]))
+            k += 1
+        res = est.add_frame(f)
+        online += res.state is not None
+        smoothed.extend(res.marginalized)
+        w = est.window_states()
+        if w:
+            spans.append((w[-1].t_ns - w[0].t_ns) * 1e-9)
+            assert len(w) <= 8 + 4
+    smoothed.extend(est.finish())
+    assert online >= 110 and est.counts["non_keyframes_marginalized"] > 60
+    t = np.array([s.t_ns for s in smoothed])
+    assert np.all(np.diff(t) > 0)
+    assert len(smoothed) < online / 3
+    assert max(spans) >= 1.4
+    ate = _rms(position_errors(smoothed, rec.pose_at))
+    print(f"keyframes every 0.2 s: {len(smoothed)} keyframes, ATE {ate * 1e3:.2f} mm")
+    assert ate < 1e-3
+    with pytest.raises(ConfigError):
+        EstimatorConfig(keyframe_interval_s=-0.1)

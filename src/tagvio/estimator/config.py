@@ -23,6 +23,12 @@ class EstimatorConfig:
     Window and solver
         ``batch_size``: states in the window (2..50). ``max_iterations``: Levenberg-Marquardt
         iterations per update; ``batch_max_iterations``: for the full batch.
+        ``keyframe_interval_s``: keyframe policy (0, the default: every frame is a keyframe). A
+        frame less than this after the previous keyframe gets a state that is updated as the
+        newest states and marginalized once 4 newer states exist (its information stays in the
+        prior); only keyframes count towards ``batch_size``, so the window spans about
+        ``batch_size * keyframe_interval_s``. Non-keyframe states are output online only (not in
+        ``StepResult.marginalized``).
     Tag corners
         ``pixel_sigma_px``: corner noise (1 sigma, px). ``huber_k``: Huber threshold in sigmas,
         applied per corner. ``min_tag_side_px``: shorter detections are degenerate and skipped.
@@ -69,6 +75,7 @@ class EstimatorConfig:
     """
 
     batch_size: int = 8
+    keyframe_interval_s: float = 0.0
     max_iterations: int = 5
     batch_max_iterations: int = 50
     pixel_sigma_px: float = 1.0
@@ -161,6 +168,10 @@ class EstimatorConfig:
         if not all(isinstance(s, str) for s in ext):
             raise ConfigError(f"estimator.estimate_extrinsics must be camera names, got {ext!r}")
         object.__setattr__(self, "estimate_extrinsics", tuple(ext))
+        v = self.keyframe_interval_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ConfigError(f"estimator.keyframe_interval_s must be a number >= 0 (s), got {v!r}")
+        object.__setattr__(self, "keyframe_interval_s", float(v))
         if self.tag_size_m is not None:
             v = self.tag_size_m
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:

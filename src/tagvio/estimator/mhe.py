@@ -16,7 +16,9 @@ World frame and gauge (see :mod:`tagvio.estimator.types`):
 - no IMU: states are poses only with a random-walk motion model (see :class:`EstimatorConfig`);
   without a tag map the first pose is the world (tight prior).
 
-States enter one per frame that has measurements (or, with an IMU, every frame).
+States enter one per frame that has measurements (or, with an IMU, every frame). With
+``keyframe_interval_s`` > 0 only keyframes count towards ``batch_size``; the other states are
+marginalized after ``NON_KEYFRAME_LAG`` newer states arrived (docs/estimator.md).
 """
 
 from __future__ import annotations
@@ -45,6 +47,10 @@ from tagvio.io.tagmap import TagMap
 __all__ = ["MAX_WINDOW", "MovingHorizonEstimator"]
 
 MAX_WINDOW = 50  # states: hard bound of the window, also while static parameters settle
+# keyframe policy: a non-keyframe state is marginalized once this many newer states exist
+# (measured on the simulator, 12 s, keyframe_interval_s = 0.2: lag 1 gave 1.76x the batch's ATE
+# at the keyframes, lag 3 1.76x, lag 4 1.51x; every frame a keyframe: 1.97x)
+NON_KEYFRAME_LAG = 4
 
 FloatArray = NDArray[np.float64]
 
@@ -181,7 +187,8 @@ class MovingHorizonEstimator:
             self._reset()
             return self._result(None, marginalized, timing, f"reinitialized: {why}", counts, t_start)
         t2 = time.perf_counter()
-        while len(self._slots) > self.config.batch_size:
+        self._drop_non_keyframes(counts)
+        while self._n_keyframes() > self.config.batch_size:
             if len(self._slots) < MAX_WINDOW and self._observes_young_statics(self._slots[0][0]):
                 counts["marginalizations_deferred"] += 1
                 break
@@ -259,6 +266,8 @@ class MovingHorizonEstimator:
     def _reset(self) -> None:
         self.window = Window(self.config.max_iterations)
         self._slots: deque[tuple[int, int]] = deque()  # (index, t_ns)
+        self._keyframes: set[int] = set()  # state indices of keyframes (keyframe_interval_s > 0)
+        self._t_keyframe: int | None = None
         self._initialized = False
         self._last_t: int | None = None
         self._bias = gtsam.imuBias.ConstantBias()
@@ -380,11 +389,51 @@ class MovingHorizonEstimator:
                     else:
                         self.history_values.insert(key, v.atConstantBias(key))
 
+    def _n_keyframes(self) -> int:
+        if self.config.keyframe_interval_s <= 0.0:
+            return len(self._slots)
+        return sum(1 for s in self._slots if s[0] in self._keyframes)
+
     def _marginalize_oldest(self) -> State:
         slot = self._slots.popleft()
-        state = self._state(slot)
         if not self.use_imu:
-            self._prev_pose = (slot[1], state.T_w_b)
+            self._prev_pose = (slot[1], self._state(slot).T_w_b)
+        return self._marginalize_slot(slot)
+
+    def _mark_keyframe(self, i: int, t_ns: int) -> None:
+        """Keyframe policy (``keyframe_interval_s``): the first state, and a state at least the
+        interval (less half a frame period, so a regular camera's keyframes are evenly spaced)
+        after the previous keyframe."""
+        dt_kf = self.config.keyframe_interval_s
+        if dt_kf <= 0.0:
+            return
+        if self._t_keyframe is None:  # the first state (from the initialization)
+            i0, t0 = self._slots[0] if self._slots else (i, t_ns)
+            self._keyframes.add(i0)
+            self._t_keyframe = t0
+            if i0 == i:
+                return
+        tol = 0.5 * (t_ns - self._slots[-1][1])
+        if t_ns - self._t_keyframe + tol >= dt_kf * 1e9:
+            self._keyframes.add(i)
+            self._t_keyframe = t_ns
+
+    def _drop_non_keyframes(self, counts: Counter[str]) -> None:
+        """Marginalize the non-keyframe states with at least ``NON_KEYFRAME_LAG`` newer states
+        (their information stays in the prior; their estimate was output online only, they are
+        not in ``StepResult.marginalized``)."""
+        if self.config.keyframe_interval_s <= 0.0:
+            return
+        lag = NON_KEYFRAME_LAG
+        for slot in list(self._slots)[: max(len(self._slots) - lag, 0)]:
+            if slot[0] in self._keyframes or self._observes_young_statics(slot[0]):
+                continue
+            self._slots.remove(slot)
+            self._marginalize_slot(slot)
+            counts["non_keyframes_marginalized"] += 1
+
+    def _marginalize_slot(self, slot: tuple[int, int]) -> State:
+        state = self._state(slot)
         i = slot[0]
         if self.keep_history:
             self._save_history_values([slot])
@@ -527,6 +576,7 @@ class MovingHorizonEstimator:
                 "motion",
             )
         self._next_index += 1
+        self._mark_keyframe(i, frame.t_ns)
         self._slots.append((i, frame.t_ns))
         if self.keep_history:
             self.history_slots.append((i, frame.t_ns))
