@@ -25,7 +25,7 @@ class EstimatorConfig:
         iterations per update; ``batch_max_iterations``: for the full batch.
         ``keyframe_interval_s``: keyframe policy (0, the default: every frame is a keyframe). A
         frame less than this after the previous keyframe gets a state that is updated as the
-        newest states and marginalized once 4 newer states exist (its information stays in the
+        newest states and marginalized once 12 newer states exist (its information stays in the
         prior); only keyframes count towards ``batch_size``, so the window spans about
         ``batch_size * keyframe_interval_s``. Non-keyframe states are output online only (not in
         ``StepResult.marginalized``).

@@ -47,10 +47,11 @@ from tagvio.io.tagmap import TagMap
 __all__ = ["MAX_WINDOW", "MovingHorizonEstimator"]
 
 MAX_WINDOW = 50  # states: hard bound of the window, also while static parameters settle
-# keyframe policy: a non-keyframe state is marginalized once this many newer states exist
-# (measured on the simulator, 12 s, keyframe_interval_s = 0.2: lag 1 gave 1.76x the batch's ATE
-# at the keyframes, lag 3 1.76x, lag 4 1.51x; every frame a keyframe: 1.97x)
-NON_KEYFRAME_LAG = 4
+# keyframe policy: a non-keyframe state is marginalized once this many newer states exist, so the
+# window is the last 12 frames plus keyframes back to batch_size keyframes (measured on the
+# simulator, 12 s, keyframe_interval_s = 0.2, ATE at the keyframes against the batch: lag 1
+# 1.76x, 4 1.51x, 8 1.38x, 12 1.13x, 16 1.33x; every frame a keyframe: 1.97x)
+NON_KEYFRAME_LAG = 12
 
 FloatArray = NDArray[np.float64]
 
