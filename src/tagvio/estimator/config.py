@@ -70,8 +70,9 @@ class EstimatorConfig:
         becomes a variable; ``vo_min_parallax_deg``: the angle their rays must span;
         ``vo_landmark_prior_sigma_m``: a weak prior at the point's map position (well-posedness);
         ``vo_max_landmarks``: bound on landmark variables;
-        ``vo_marginalization``: ``drop`` (sparse prior) or ``marginalize`` (landmarks leave with
-        their first observing state, into the prior).
+        ``vo_marginalization``: ``marginalize`` (landmarks leave with their first observing state,
+        into the prior), ``keep`` (landmarks stay while observed in the window) or ``drop`` (their
+        observations of the leaving state are dropped: sparse prior).
     """
 
     batch_size: int = 8
