@@ -40,9 +40,8 @@ def _pose_err(T_true: np.ndarray, T_est: np.ndarray) -> tuple[float, float]:
 
 
 def test_mhe_against_full_batch_and_batch_near_truth(rec: Recording) -> None:
-    """Full batch near the truth; the MHE within 1.2x of it with a 2.5 s window (N = 50), and
-    within 2x with the default N = 8 (its smoothed states lag the batch's by the future IMU data
-    beyond the window: 0.4 s here; measured 0.76 vs 0.40 mm)."""
+    """Full batch near the truth; the MHE within 1.2x of it, with the default window (8
+    keyframes 0.2 s apart; measured 0.45 vs 0.40 mm) and with 50 keyframes (0.41 mm)."""
     frames = frames_from(rec.tag_detections)
     batch = run_full_batch(
         rec.rig, rec.tag_map, rec.imu, frames, EstimatorConfig(pixel_sigma_px=SIGMA, batch_size=50)
@@ -61,13 +60,34 @@ def test_mhe_against_full_batch_and_batch_near_truth(rec: Recording) -> None:
     assert ate_batch < 2e-3  # 0.3 px corners of ~28 tags at 2-4 m: about a millimetre
     assert np.degrees(rotation_errors_rad(batch.states, rec.pose_at)).max() < 0.2
     assert ate_mhe50 <= 1.2 * ate_batch
-    assert ate_mhe8 <= 2.0 * ate_batch
+    assert ate_mhe8 <= 1.2 * ate_batch
     # corner residual norms: sqrt(2) sigma for 2-D Gaussian noise
     assert batch.reprojection_rms_px == pytest.approx(np.sqrt(2) * SIGMA, rel=0.1)
     # gravity (the world is the tag map frame; here it is gravity-aligned, so g = [0, 0, -9.81])
     g = batch.static.gravity_w
     assert np.degrees(np.arccos(-g[2] / np.linalg.norm(g))) < 0.1
     assert batch.final_error < batch.initial_error
+
+
+def test_mhe_within_1_2x_of_the_batch_on_a_longer_run() -> None:
+    """12 s, default configuration: the states as they left the window (``finish()`` excluded,
+    so no state is judged on the window's final, batch-like values) against the full batch at the
+    same times. Measured over 8 seeds (docs/estimator.md): 0.93x-1.17x, mean 1.05x; every frame
+    a keyframe (``keyframe_interval_s`` = 0): 1.03x-1.42x."""
+    rec = generate(load_scenario("default"), seed=2, duration_s=12.0)
+    frames = frames_from(rec.tag_detections)
+    batch = run_full_batch(
+        rec.rig, rec.tag_map, rec.imu, frames, EstimatorConfig(pixel_sigma_px=SIGMA, batch_size=50)
+    )
+    by_t = {s.t_ns: s for s in batch.states}
+    est = MovingHorizonEstimator(rec.rig, rec.tag_map, EstimatorConfig(pixel_sigma_px=SIGMA))
+    _, results = run_mhe(est, rec.imu, frames)
+    left = [s for r in results for s in r.marginalized]
+    assert len(left) >= 200 and [s.t_ns for s in left] == sorted({s.t_ns for s in left})
+    ate_mhe = _rms(position_errors(left, rec.pose_at))
+    ate_batch = _rms(position_errors([by_t[s.t_ns] for s in left], rec.pose_at))
+    print(f"12 s: MHE {ate_mhe * 1e3:.3f} mm, batch {ate_batch * 1e3:.3f} mm ({ate_mhe / ate_batch:.2f}x)")
+    assert ate_mhe <= 1.2 * ate_batch
 
 
 def test_newest_state_nees_is_consistent(rec: Recording) -> None:
@@ -164,8 +184,8 @@ def test_tilted_tag_map_defines_the_world_and_gravity_is_estimated_in_it() -> No
 
 def test_keyframe_policy_spans_the_window_over_more_time(rec: Recording) -> None:
     """keyframe_interval_s = 0.2 at 20 Hz: every 4th frame is a keyframe, the window of 8
-    keyframes spans 1.4 s, every frame still gets an online state, the smoothed output holds the
-    keyframes only (measured on this run; docs/estimator.md for the batch ratio)."""
+    keyframes spans 1.4 s, every frame gets an online state and, once, a smoothed one, in time
+    order, though non-keyframes leave the window before the keyframes older than them."""
     frames = frames_from(rec.tag_detections)
     est = MovingHorizonEstimator(
         rec.rig, rec.tag_map, EstimatorConfig(pixel_sigma_px=SIGMA, keyframe_interval_s=0.2)
@@ -181,15 +201,18 @@ def test_keyframe_policy_spans_the_window_over_more_time(rec: Recording) -> None
         w = est.window_states()
         if w:
             spans.append((w[-1].t_ns - w[0].t_ns) * 1e-9)
-            assert len(w) <= 8 + 12
+            if (w[-1].t_ns - frames[0].t_ns) * 1e-9 > 3.0:  # after the start-up settling (2.5 s)
+                assert len(w) <= 8 + 12
+            else:
+                assert len(w) <= 50
     smoothed.extend(est.finish())
     assert online >= 110 and est.counts["non_keyframes_marginalized"] > 60
     t = np.array([s.t_ns for s in smoothed])
     assert np.all(np.diff(t) > 0)
-    assert len(smoothed) < online / 3
+    assert len(smoothed) == online
     assert max(spans) >= 1.4
     ate = _rms(position_errors(smoothed, rec.pose_at))
-    print(f"keyframes every 0.2 s: {len(smoothed)} keyframes, ATE {ate * 1e3:.2f} mm")
+    print(f"keyframes every 0.2 s: {len(smoothed)} states, ATE {ate * 1e3:.2f} mm")
     assert ate < 1e-3
     with pytest.raises(ConfigError):
         EstimatorConfig(keyframe_interval_s=-0.1)

@@ -45,3 +45,38 @@ def test_marginalization_is_the_schur_complement() -> None:
     w.optimize(20, relative_tol=1e-12)  # at the optimum already: nothing moves
     for k in (X(2), X(3), X(4), E(0)):
         np.testing.assert_allclose(w.values.atPose3(k).matrix(), full_vals.atPose3(k).matrix(), atol=1e-8)
+
+
+def test_back_substitution_recovers_the_full_smoother() -> None:
+    """A state eliminated early, then the rest optimized: its conditional, solved at the final
+    values of its separator, gives the full problem's estimate of it (to the linearization error
+    of where it left: tiny once the problem converged), and not the estimate it had when it left."""
+    from tagvio.estimator.keyframes import DeferredStates
+    from tagvio.estimator.types import State
+
+    rng = np.random.default_rng(3)
+    w = _problem(rng)
+    w.optimize(20, relative_tol=1e-12)
+    full = gtsam.Values(w.values)
+    # perturb and re-converge only partially on X(1)'s side, then eliminate X(1) mid-way
+    w2 = _problem(np.random.default_rng(3))
+    w2.optimize(1, relative_tol=1e-12)
+    T1_left = w2.values.atPose3(X(1)).matrix()
+    w2.marginalize([X(0)])
+    _, cond = w2.marginalize_with_conditional([X(1)])
+    assert cond.frontals == (X(1),) and set(cond.parents) == {X(2), E(0)}
+    w2.optimize(20, relative_tol=1e-12)
+    zero = np.zeros(3)
+    deferred = DeferredStates(
+        lambda prov, vals: State(prov.t_ns, vals.atPose3(X(1)).matrix(), zero, zero, zero)
+    )
+    deferred.add(State(1, T1_left, zero, zero, zero), cond)
+    assert deferred.resolve(w2.values) == []  # X(2) is still in the window
+    deferred.left_window(w2.values, [X(2)])
+    w2.marginalize([X(2)])
+    (st,) = deferred.resolve(w2.values)
+    T1_full_inv = np.linalg.inv(full.atPose3(X(1)).matrix())
+    err_now = np.linalg.norm(gtsam.Pose3.Logmap(gtsam.Pose3(T1_full_inv @ st.T_w_b)))
+    err_left = np.linalg.norm(gtsam.Pose3.Logmap(gtsam.Pose3(T1_full_inv @ T1_left)))
+    assert err_now < 1e-4 < err_left
+    assert len(deferred) == 0

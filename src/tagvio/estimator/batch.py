@@ -109,6 +109,7 @@ def run_full_batch(
         np.eye(4) if est.world_is_map else None,
         g,
         tuple(sorted(st.variable_tags)),
+        st.time_offsets_s(),
     )
     sq, n = 0.0, 0
     for r in est.history_factors:

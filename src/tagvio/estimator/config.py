@@ -25,10 +25,10 @@ class EstimatorConfig:
         iterations per update; ``batch_max_iterations``: for the full batch.
         ``keyframe_interval_s``: keyframe policy (0, the default: every frame is a keyframe). A
         frame less than this after the previous keyframe gets a state that is updated as the
-        newest states and marginalized once 12 newer states exist (its information stays in the
-        prior); only keyframes count towards ``batch_size``, so the window spans about
-        ``batch_size * keyframe_interval_s``. Non-keyframe states are output online only (not in
-        ``StepResult.marginalized``).
+        newest states and marginalized once ``non_keyframe_lag`` newer states exist (its
+        information stays in the prior); only keyframes count towards ``batch_size``, so the
+        window spans about ``batch_size * keyframe_interval_s``. Every state, keyframe or not, is
+        output once in ``StepResult.marginalized``, in time order.
     Tag corners
         ``pixel_sigma_px``: corner noise (1 sigma, px). ``huber_k``: Huber threshold in sigmas,
         applied per corner. ``min_tag_side_px``: shorter detections are degenerate and skipped.
@@ -46,6 +46,12 @@ class EstimatorConfig:
         to 50 states), so the marginal prior is not linearized at the parameter's first guess.
         ``divergence_reproj_px``: when the newest frame's corners reproject worse than this (RMS)
         for 3 updates in a row, the estimator re-initializes (counted as ``divergences``).
+    Camera-IMU time offset (needs an IMU)
+        ``estimate_time_offset``: estimate ``t_d``, one offset shared by the cameras, in Kalibr's
+        convention (``t_imu = t_cam + t_d``) on top of the calibration's ``timeshift_cam_imu``
+        (already applied to the frame times): the corners of a frame at ``t`` were seen at
+        ``t + t_d``. ``time_offset_s``: its initial value (the prior's centre);
+        ``time_offset_sigma_s``: the prior's sigma. Off by default (no variable, no cost).
     IMU
         ``use_imu``: False runs without IMU even when the rig has one (the motion model below).
         ``bias_prior_sigma_gyro`` (rad/s), ``bias_prior_sigma_accel`` (m/s^2): prior on the
@@ -76,7 +82,8 @@ class EstimatorConfig:
     """
 
     batch_size: int = 8
-    keyframe_interval_s: float = 0.0
+    keyframe_interval_s: float = 0.2
+    non_keyframe_lag: int = 12
     max_iterations: int = 5
     batch_max_iterations: int = 50
     pixel_sigma_px: float = 1.0
@@ -88,6 +95,7 @@ class EstimatorConfig:
     estimate_unknown_tags: bool = True
     tag_size_m: float | None = None
     static_settle_s: float = 1.0
+    init_settle_s: float = 2.5
     divergence_reproj_px: float = 20.0
     extrinsic_settle_s: float = 3.0
     tag_map_gravity_aligned: bool | None = None
@@ -115,11 +123,14 @@ class EstimatorConfig:
     vo_marginalization: str = "marginalize"
     vo_min_parallax_deg: float = 1.0
     vo_landmark_prior_sigma_m: float = 1.0
+    estimate_time_offset: bool = False
+    time_offset_s: float = 0.0
+    time_offset_sigma_s: float = 0.01
 
     def __post_init__(self) -> None:
         if not isinstance(self.batch_size, int) or not 2 <= self.batch_size <= 50:
             raise ConfigError(f"estimator.batch_size must be an integer in 2..50, got {self.batch_size!r}")
-        for name in ("max_iterations", "batch_max_iterations", "init_align_frames"):
+        for name in ("max_iterations", "batch_max_iterations", "init_align_frames", "non_keyframe_lag"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"estimator.{name} must be a positive integer, got {v!r}")
@@ -151,6 +162,7 @@ class EstimatorConfig:
             "vo_chi2_gate",
             "vo_min_parallax_deg",
             "vo_landmark_prior_sigma_m",
+            "time_offset_sigma_s",
         )
         for name in positive:
             v = getattr(self, name)
@@ -169,10 +181,11 @@ class EstimatorConfig:
         if not all(isinstance(s, str) for s in ext):
             raise ConfigError(f"estimator.estimate_extrinsics must be camera names, got {ext!r}")
         object.__setattr__(self, "estimate_extrinsics", tuple(ext))
-        v = self.keyframe_interval_s
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise ConfigError(f"estimator.keyframe_interval_s must be a number >= 0 (s), got {v!r}")
-        object.__setattr__(self, "keyframe_interval_s", float(v))
+        for name in ("keyframe_interval_s", "init_settle_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"estimator.{name} must be a number >= 0 (s), got {v!r}")
+            object.__setattr__(self, name, float(v))
         if self.tag_size_m is not None:
             v = self.tag_size_m
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -188,7 +201,11 @@ class EstimatorConfig:
                 "estimator.vo_marginalization must be 'drop', 'marginalize' or 'keep', "
                 f"got {self.vo_marginalization!r}"
             )
-        for name in ("estimate_unknown_tags", "use_imu", "init_without_tags"):
+        v = self.time_offset_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > 1.0:
+            raise ConfigError(f"estimator.time_offset_s must be a number in -1..1 (s), got {v!r}")
+        object.__setattr__(self, "time_offset_s", float(v))
+        for name in ("estimate_unknown_tags", "use_imu", "init_without_tags", "estimate_time_offset"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"estimator.{name} must be true or false, got {getattr(self, name)!r}")
         if self.tag_map_gravity_aligned is not None and not isinstance(self.tag_map_gravity_aligned, bool):

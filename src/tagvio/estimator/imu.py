@@ -128,6 +128,20 @@ class ImuBuffer:
         i1 = int(np.searchsorted(t, t1_ns, side="right"))
         return t[i0:i1], np.asarray(self._g[i0:i1]).reshape(-1, 3), np.asarray(self._a[i0:i1]).reshape(-1, 3)
 
+    def gyro_at(self, t_ns: int) -> FloatArray | None:
+        """The gyroscope signal (3,) at ``t_ns``: linear between samples, the end sample held
+        beyond the ends; None without samples."""
+        if not self._t:
+            return None
+        t = np.asarray(self._t, dtype=np.int64)
+        k = int(np.searchsorted(t, t_ns, side="left"))
+        if k == 0:
+            return self._g[0].copy()
+        if k >= t.shape[0]:
+            return self._g[-1].copy()
+        a = float(t_ns - t[k - 1]) / float(t[k] - t[k - 1])
+        return np.asarray((1.0 - a) * self._g[k - 1] + a * self._g[k])
+
     def interval(self, t0_ns: int, t1_ns: int) -> ImuInterval | None:
         """The signal over ``[t0, t1]`` (None without samples); check ``max_gap_s`` for holes."""
         if t1_ns <= t0_ns or not self._t:

@@ -3,14 +3,15 @@
 States (one per frame in the window, index i counts frames since the start of the run):
 ``X(i)`` Pose3 ``T_w_b``, ``V(i)`` velocity ``v_w_b`` (3,), ``B(i)`` ``imuBias.ConstantBias``.
 Static parameters: ``E(k)`` Pose3 ``T_b_c`` of camera k (estimated extrinsics), ``T(j)`` Pose3
-``T_w_t`` of the j-th tag estimated online, ``G`` Unit3 direction of gravity in w.
+``T_w_t`` of the j-th tag estimated online, ``G`` Unit3 direction of gravity in w, ``D``
+Vector1 camera-IMU time offset ``t_d`` (s; one shared by the cameras).
 """
 
 from __future__ import annotations
 
 import gtsam
 
-__all__ = ["GRAVITY", "B", "E", "T", "V", "X", "is_state_key"]
+__all__ = ["GRAVITY", "TIME_OFFSET", "B", "E", "T", "V", "X", "is_state_key", "state_index"]
 
 
 def X(i: int) -> int:
@@ -34,6 +35,12 @@ def T(j: int) -> int:
 
 
 GRAVITY = int(gtsam.symbol("g", 0))
+TIME_OFFSET = int(gtsam.symbol("d", 0))
+
+
+def state_index(key: int) -> int:
+    """The state index i of ``X(i)``, ``V(i)`` or ``B(i)``."""
+    return int(gtsam.Symbol(key).index())
 
 
 def is_state_key(key: int) -> bool:

@@ -10,6 +10,7 @@ data needed to evaluate reprojection errors afterwards) and skip counts.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -17,10 +18,12 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.keys import V, state_index
 from tagvio.estimator.pnp import check_corners, pnp_tag_candidates, reprojection_rms_px
 from tagvio.estimator.statics import StaticRegistry
-from tagvio.estimator.tag_factor import TagCornerFactorData, make_tag_corner_factor
+from tagvio.estimator.tag_factor import TagCornerFactorData, TimeOffsetTerm, make_tag_corner_factor
 from tagvio.estimator.types import FrameMeasurements
 from tagvio.io.tagmap import tag_corners
 
@@ -126,12 +129,19 @@ class TagMeasurementModel:
     the map when unknown tags are not estimated or their size is unknown (``skipped_unknown_tag``),
     and sightings of unknown tags before their initialization (``tag_sightings_pending_init``,
     see :class:`PendingTags`).
+
+    With ``estimate_time_offset`` every factor also takes the shared time offset ``t_d`` and the
+    state's velocity ``V(i)``; ``body_rate(t_ns, pose_key)`` gives the bias-corrected gyroscope
+    rate (3,) at the frame (the estimator's IMU buffer).
     """
 
     name = "tags"
 
-    def __init__(self, config: EstimatorConfig) -> None:
+    def __init__(
+        self, config: EstimatorConfig, body_rate: Callable[[int, int], FloatArray] | None = None
+    ) -> None:
         self.config = config
+        self.body_rate = body_rate
         self._pending = PendingTags(config.init_max_reproj_px)
 
     def reset(self) -> None:
@@ -147,6 +157,13 @@ class TagMeasurementModel:
     ) -> list[BuiltFactor]:
         cfg = self.config
         out: list[BuiltFactor] = []
+        td_term: TimeOffsetTerm | None = None
+        td = statics.time_offset() if frame.tags else None
+        if td is not None:
+            if self.body_rate is None:
+                raise EstimatorError("estimate_time_offset: the tag model has no IMU rate (body_rate)")
+            rate = np.asarray(self.body_rate(frame.t_ns, pose_key), dtype=np.float64).reshape(3)
+            td_term = TimeOffsetTerm(td[0], V(state_index(pose_key)), rate)
         for cam_name in sorted(frame.tags):
             msg = frame.tags[cam_name]
             cal = statics.camera(cam_name)
@@ -201,6 +218,7 @@ class TagMeasurementModel:
                 T_b_c=T_b_c,
                 extrinsic_key=ext_key,
                 pose_key=pose_key,
+                time_offset=td_term,
             )
             counts["corners"] += data.n_corners
             counts["tag_observations"] += len(tag_T)

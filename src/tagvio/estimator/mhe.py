@@ -18,7 +18,8 @@ World frame and gauge (see :mod:`tagvio.estimator.types`):
 
 States enter one per frame that has measurements (or, with an IMU, every frame). With
 ``keyframe_interval_s`` > 0 only keyframes count towards ``batch_size``; the other states are
-marginalized after ``NON_KEYFRAME_LAG`` newer states arrived (docs/estimator.md).
+marginalized after ``non_keyframe_lag`` newer states arrived (:mod:`tagvio.estimator.keyframes`,
+docs/estimator.md). ``StepResult.marginalized`` lists every state once, in time order.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.imu import ImuBuffer, make_imu_factor, predict, preintegration_params
 from tagvio.estimator.init import known_tags_rms_px, pose_from_known_tags
-from tagvio.estimator.keys import GRAVITY, B, V, X
+from tagvio.estimator.keyframes import DeferredStates, KeyframePolicy, OrderedRelease
+from tagvio.estimator.keys import GRAVITY, TIME_OFFSET, B, V, X, is_state_key, state_index
 from tagvio.estimator.measurements import MeasurementModel, TagMeasurementModel
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult, TagKey
@@ -47,11 +49,6 @@ from tagvio.io.tagmap import TagMap
 __all__ = ["MAX_WINDOW", "MovingHorizonEstimator"]
 
 MAX_WINDOW = 50  # states: hard bound of the window, also while static parameters settle
-# keyframe policy: a non-keyframe state is marginalized once this many newer states exist, so the
-# window is the last 12 frames plus keyframes back to batch_size keyframes (measured on the
-# simulator, 12 s, keyframe_interval_s = 0.2, ATE at the keyframes against the batch: lag 1
-# 1.76x, 4 1.51x, 8 1.38x, 12 1.13x, 16 1.33x; every frame a keyframe: 1.97x)
-NON_KEYFRAME_LAG = 12
 
 FloatArray = NDArray[np.float64]
 
@@ -87,7 +84,14 @@ class MovingHorizonEstimator:
             else None
         )
         self.statics = StaticRegistry(rig, self.tag_map, self.config)
-        self.models: list[MeasurementModel] = [TagMeasurementModel(self.config)]
+        if self.config.estimate_time_offset and not self.use_imu:
+            raise EstimatorError(
+                "estimate_time_offset needs an IMU (the offset is relative to the IMU clock); "
+                "this run has none (use_imu false or no IMU calibration): set estimate_time_offset false"
+            )
+        self.models: list[MeasurementModel] = [
+            TagMeasurementModel(self.config, self._body_rate if self.config.estimate_time_offset else None)
+        ]
         self.imu = ImuBuffer()
         self.counts: Counter[str] = Counter()
         self.reprojection = ReprojectionStats()
@@ -97,6 +101,8 @@ class MovingHorizonEstimator:
         self.history_slots: list[tuple[int, int]] = []
         self._next_index = 0
         self._step_counts: Counter[str] = Counter()
+        self._release = OrderedRelease()  # states that left the window, until older ones have too
+        self._deferred = DeferredStates(self._resolved_state)  # non-keyframes awaiting their separator
         self._finished: bool = False
         self._reset()
 
@@ -188,19 +194,25 @@ class MovingHorizonEstimator:
             self._reset()
             return self._result(None, marginalized, timing, f"reinitialized: {why}", counts, t_start)
         t2 = time.perf_counter()
-        self._drop_non_keyframes(counts)
-        while self._n_keyframes() > self.config.batch_size:
-            if len(self._slots) < MAX_WINDOW and self._observes_young_statics(self._slots[0][0]):
+        for slot in self._kf.leaving_non_keyframes(self._slots, self._settling):
+            self._slots.remove(slot)
+            self._marginalize_slot(slot, defer=True)
+            counts["non_keyframes_marginalized"] += 1
+        while self._kf.n_keyframes(self._slots) > self.config.batch_size:
+            if len(self._slots) < MAX_WINDOW and self._settling(self._slots[0][0]):
                 counts["marginalizations_deferred"] += 1
                 break
-            marginalized.append(self._marginalize_oldest())
+            self._release.hold([self._marginalize_oldest()])
+        marginalized.extend(self._output(force=False))
         timing["marginalize"] = 1e3 * (time.perf_counter() - t2)
         return self._result(self._state(self._slots[-1]), marginalized, timing, status, counts, t_start)
 
     def finish(self) -> list[State]:
-        """The states still in the window (smoothed); their corners enter the reprojection stats.
-        Ends the run: :meth:`add_frame` afterwards raises :class:`EstimatorError`."""
-        out = [self._state(s) for s in self._slots]
+        """The states not output yet, in time order: those still in the window (smoothed) and
+        those that left it but wait for an older one (keyframe policy); the window's corners enter
+        the reprojection stats. Ends the run: :meth:`add_frame` afterwards raises
+        :class:`EstimatorError`."""
+        out = self._output(force=True)
         if not self._finished:  # a second call must not count the window's corners twice
             self._finished = True
             for r in self.window.records:
@@ -222,6 +234,7 @@ class MovingHorizonEstimator:
             T_w_m=np.eye(4) if self.world_is_map else None,
             gravity_w=self.gravity_w() if self.use_imu else np.zeros(3),
             estimated_tags=tuple(self._estimated_tags()),
+            time_offset_s=self.statics.time_offsets_s(),
         )
 
     def gravity_w(self) -> FloatArray:
@@ -243,7 +256,8 @@ class MovingHorizonEstimator:
 
     def covariance_static(self) -> dict[str, FloatArray]:
         """Marginal covariances (6, 6, gtsam local coordinates) of the estimated static Pose3
-        variables, named ``T_b_c:<camera>`` and ``T_w_t:<family>:<id>``; ``gravity`` (2, 2)."""
+        variables, named ``T_b_c:<camera>`` and ``T_w_t:<family>:<id>``; ``gravity`` (2, 2);
+        ``time_offset`` (1, 1, s^2)."""
         if not self._slots:
             raise EstimatorError("covariance_static: the estimator is not initialized")
         m = gtsam.Marginals(self.window.graph(), self.window.values)
@@ -254,6 +268,8 @@ class MovingHorizonEstimator:
             out[f"T_w_t:{fam}:{tid}"] = np.asarray(m.marginalCovariance(key))
         if self.estimate_gravity and self.window.values.exists(GRAVITY):
             out["gravity"] = np.asarray(m.marginalCovariance(GRAVITY))
+        if self.window.values.exists(TIME_OFFSET):
+            out["time_offset"] = np.asarray(m.marginalCovariance(TIME_OFFSET))
         return out
 
     @property
@@ -267,8 +283,8 @@ class MovingHorizonEstimator:
     def _reset(self) -> None:
         self.window = Window(self.config.max_iterations)
         self._slots: deque[tuple[int, int]] = deque()  # (index, t_ns)
-        self._keyframes: set[int] = set()  # state indices of keyframes (keyframe_interval_s > 0)
-        self._t_keyframe: int | None = None
+        self._kf = KeyframePolicy(self.config.keyframe_interval_s, self.config.non_keyframe_lag)
+        self._t_first: int | None = None  # the first state's time (start-up settling)
         self._initialized = False
         self._last_t: int | None = None
         self._bias = gtsam.imuBias.ConstantBias()
@@ -319,6 +335,18 @@ class MovingHorizonEstimator:
             return f"diverged (newest corners reproject with {rms:.1f} px RMS for 3 frames)"
         return ""
 
+    def _body_rate(self, t_ns: int, pose_key: int) -> FloatArray:
+        """The bias-corrected gyroscope rate (3,) at ``t_ns`` (IMU interpolated, the newest sample
+        held beyond it), with the gyroscope bias guess of the state of ``pose_key``: the body rate
+        of the time offset term of the corner factors."""
+        g = self.imu.gyro_at(t_ns)
+        if g is None:
+            return np.zeros(3)
+        b = B(state_index(pose_key))
+        if self.window.values.exists(b):
+            g = g - np.asarray(self.window.values.atConstantBias(b).gyroscope()).reshape(3)
+        return g
+
     def _imu_behind(self, t_ns: int) -> bool:
         """Whether the newest IMU sample is more than 3 sample periods (at least 20 ms) older than
         ``t_ns``: the frame is then skipped rather than predicted by holding a stale sample."""
@@ -364,17 +392,26 @@ class MovingHorizonEstimator:
     def _estimated_tags(self) -> list[TagKey]:
         return sorted(self.statics.variable_tags)
 
-    def _account(self, rec: FactorRecord, pose: FloatArray | None = None) -> None:
-        """Add a corner factor's errors to the reprojection stats (``pose``: its state's final
-        estimate when the state already left the values)."""
+    def _account(
+        self, rec: FactorRecord, pose: FloatArray | None = None, velocity: FloatArray | None = None
+    ) -> None:
+        """Add a corner factor's errors to the reprojection stats (``pose``, ``velocity``: its
+        state's final estimate when the state already left the values)."""
         assert rec.tag_data is not None
         vals = self.window.values
         if pose is not None:
             vals = gtsam.Values()
             vals.insert(rec.tag_data.pose_key, gtsam.Pose3(pose))
+            to = rec.tag_data.time_offset
             for k in rec.keys:
-                if k != rec.tag_data.pose_key and self.window.values.exists(k):
+                if k == rec.tag_data.pose_key or not self.window.values.exists(k):
+                    continue
+                if to is not None and k == to.key:
+                    vals.insert(k, self.window.values.atVector(k))
+                else:
                     vals.insert(k, self.window.values.atPose3(k))
+            if to is not None:
+                vals.insert(to.velocity_key, np.asarray(velocity, dtype=np.float64).reshape(3))
         e = corner_errors_px(rec.tag_data, vals)
         self.reprojection.add(e, self.config.huber_k * self.config.pixel_sigma_px)
 
@@ -390,10 +427,31 @@ class MovingHorizonEstimator:
                     else:
                         self.history_values.insert(key, v.atConstantBias(key))
 
-    def _n_keyframes(self) -> int:
-        if self.config.keyframe_interval_s <= 0.0:
-            return len(self._slots)
-        return sum(1 for s in self._slots if s[0] in self._keyframes)
+    def _output(self, force: bool) -> list[State]:
+        """States to output now, in time order: those older than every state still in the window
+        or awaiting back-substitution. ``force`` (finish, re-initialization): every state not
+        output yet, the window's at their current estimates."""
+        self._release.hold(self._deferred.resolve(self.window.values, force=force))
+        if force:
+            self._release.hold([self._state(s) for s in self._slots])
+            return self._release.release(None)
+        oldest = (self._deferred.oldest_t_ns, self._slots[0][1] if self._slots else None)
+        waits = [t for t in oldest if t is not None]
+        return self._release.release(min(waits) if waits else None)
+
+    def _resolved_state(self, provisional: State, vals: gtsam.Values) -> State:
+        i = state_index(next(k for k in vals.keys() if is_state_key(k)))
+        T = vals.atPose3(X(i)).matrix()
+        if not self.use_imu:
+            return State(provisional.t_ns, T, provisional.v_w_b, provisional.b_gyro, provisional.b_accel)
+        b = vals.atConstantBias(B(i))
+        return State(
+            provisional.t_ns,
+            T,
+            np.asarray(vals.atVector(V(i))).reshape(3),
+            np.asarray(b.gyroscope()).reshape(3),
+            np.asarray(b.accelerometer()).reshape(3),
+        )
 
     def _marginalize_oldest(self) -> State:
         slot = self._slots.popleft()
@@ -401,39 +459,9 @@ class MovingHorizonEstimator:
             self._prev_pose = (slot[1], self._state(slot).T_w_b)
         return self._marginalize_slot(slot)
 
-    def _mark_keyframe(self, i: int, t_ns: int) -> None:
-        """Keyframe policy (``keyframe_interval_s``): the first state, and a state at least the
-        interval (less half a frame period, so a regular camera's keyframes are evenly spaced)
-        after the previous keyframe."""
-        dt_kf = self.config.keyframe_interval_s
-        if dt_kf <= 0.0:
-            return
-        if self._t_keyframe is None:  # the first state (from the initialization)
-            i0, t0 = self._slots[0] if self._slots else (i, t_ns)
-            self._keyframes.add(i0)
-            self._t_keyframe = t0
-            if i0 == i:
-                return
-        tol = 0.5 * (t_ns - self._slots[-1][1])
-        if t_ns - self._t_keyframe + tol >= dt_kf * 1e9:
-            self._keyframes.add(i)
-            self._t_keyframe = t_ns
-
-    def _drop_non_keyframes(self, counts: Counter[str]) -> None:
-        """Marginalize the non-keyframe states with at least ``NON_KEYFRAME_LAG`` newer states
-        (their information stays in the prior; their estimate was output online only, they are
-        not in ``StepResult.marginalized``)."""
-        if self.config.keyframe_interval_s <= 0.0:
-            return
-        lag = NON_KEYFRAME_LAG
-        for slot in list(self._slots)[: max(len(self._slots) - lag, 0)]:
-            if slot[0] in self._keyframes or self._observes_young_statics(slot[0]):
-                continue
-            self._slots.remove(slot)
-            self._marginalize_slot(slot)
-            counts["non_keyframes_marginalized"] += 1
-
-    def _marginalize_slot(self, slot: tuple[int, int]) -> State:
+    def _marginalize_slot(self, slot: tuple[int, int], defer: bool = False) -> State:
+        """Marginalize a state; ``defer`` (a non-keyframe): its output waits for back-substitution
+        (:class:`~tagvio.estimator.keyframes.DeferredStates`), else its estimate now is final."""
         state = self._state(slot)
         i = slot[0]
         if self.keep_history:
@@ -443,15 +471,20 @@ class MovingHorizonEstimator:
             hook = getattr(model, "before_marginalize", None)
             if callable(hook):
                 keys.extend(hook(X(i), self.window, self._step_counts))
-        removed = self.window.marginalize(keys)
+        if defer:
+            removed, cond = self.window.marginalize_with_conditional(keys)
+            self._deferred.add(state, cond)
+        else:
+            self._deferred.left_window(self.window.values, keys[: 3 if self.use_imu else 1])
+            removed = self.window.marginalize(keys)
         for r in removed:
             if r.tag_data is not None and r.tag_data.pose_key == X(i):
-                self._account(r, state.T_w_b)
+                self._account(r, state.T_w_b, state.v_w_b)
         return state
 
     def _flush(self) -> list[State]:
-        """Before a re-initialization: every state of the window, as marginalized states."""
-        out = [self._state(s) for s in self._slots]
+        """Before a re-initialization: every state not output yet, in time order."""
+        out = self._output(force=True)
         for r in self.window.records:
             if r.tag_data is not None:
                 self._account(r)
@@ -463,6 +496,18 @@ class MovingHorizonEstimator:
         self.window.add(factor, kind, tag_data)
         if self.keep_history:
             self.history_factors.append(self.window.records[-1])
+
+    def _settling(self, i: int) -> bool:
+        """Whether state i must stay in the window for now: during the start-up settling
+        (``init_settle_s`` after the first state, with an IMU: biases and gravity take seconds to
+        settle, and states marginalized before that carry a prior linearized at poor values), or
+        while it observes a young static parameter."""
+        if self.use_imu and self._slots:
+            if self._t_first is None:
+                self._t_first = self._slots[0][1]
+            if (self._slots[-1][1] - self._t_first) * 1e-9 < self.config.init_settle_s:
+                return True
+        return self._observes_young_statics(i)
 
     def _observes_young_statics(self, i: int) -> bool:
         """Whether state i is tied to a static variable younger than its settling time
@@ -577,7 +622,7 @@ class MovingHorizonEstimator:
                 "motion",
             )
         self._next_index += 1
-        self._mark_keyframe(i, frame.t_ns)
+        self._kf.mark(i, frame.t_ns, self._slots)
         self._slots.append((i, frame.t_ns))
         if self.keep_history:
             self.history_slots.append((i, frame.t_ns))

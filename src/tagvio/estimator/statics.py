@@ -8,6 +8,9 @@ variables (initial value + prior factor) on first use, and reads the estimates b
 - Tag poses ``T_w_t``: constants for tags of the tag map (``w = m``); variables ``T(j)`` for tags
   seen but not in the map when ``estimate_unknown_tags`` (initialized from first sight, no prior:
   the corners constrain all 6 DoF); tags frozen by a re-initialization become constants.
+- Camera-IMU time offset ``t_d``: with ``estimate_time_offset``, one Vector1 variable ``D`` shared
+  by all cameras (t_imu = t_cam + t_d, on top of each camera's calibrated ``timeshift_ns``) with a
+  prior ``time_offset_s`` +- ``time_offset_sigma_s``; None otherwise (no key, no cost).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
-from tagvio.estimator.keys import E, T
+from tagvio.estimator.keys import TIME_OFFSET, E, T
 from tagvio.estimator.types import TagKey
 from tagvio.io.calibration import CameraCalibration, SensorRig
 from tagvio.io.tagmap import TagMap
@@ -62,6 +65,8 @@ class StaticRegistry:
         self._ext_centre: dict[str, FloatArray] = {
             c.name: np.asarray(c.T_b_c, dtype=np.float64) for c in rig.cameras
         }
+        self._td_centre = float(config.time_offset_s)
+        self._td: float | None = None  # current estimate once the variable exists
         self._next_tag = 0
         self.pending_values = gtsam.Values()
         self.pending_factors: list[gtsam.NonlinearFactor] = []
@@ -101,6 +106,33 @@ class StaticRegistry:
     @property
     def extrinsic_keys(self) -> dict[str, int]:
         return dict(self._ext_keys)
+
+    # ------------------------------------------------------------------ camera-IMU time offset
+
+    def time_offset(self) -> tuple[int, float] | None:
+        """``(key, t_d)`` of the shared camera-IMU time offset (s), creating the variable with its
+        prior on first use; None when the offset is not estimated."""
+        if not self.config.estimate_time_offset:
+            return None
+        if self._td is None:
+            self._td = self._td_centre
+            self.pending_values.insert(TIME_OFFSET, np.array([self._td]))
+            self.pending_factors.append(
+                gtsam.PriorFactorVector(
+                    TIME_OFFSET,
+                    np.array([self._td]),
+                    gtsam.noiseModel.Isotropic.Sigma(1, self.config.time_offset_sigma_s),
+                )
+            )
+        return TIME_OFFSET, self._td
+
+    def time_offsets_s(self) -> dict[str, float]:
+        """Per camera the estimated offset t_d (s) beyond its calibrated ``timeshift_ns`` (the
+        same for every camera: one shared variable); empty when not estimated."""
+        if not self.config.estimate_time_offset:
+            return {}
+        td = self._td if self._td is not None else self._td_centre
+        return {c.name: float(td) for c in self.rig.cameras}
 
     # --------------------------------------------------------------------------------- tags
 
@@ -151,6 +183,8 @@ class StaticRegistry:
         for name, key in list(self._ext_keys.items()):
             self._ext_centre[name] = self._estimates.pop(key)
             del self._ext_keys[name]
+        if self._td is not None:  # the time offset restarts from its estimate (new prior centre)
+            self._td_centre, self._td = self._td, None
         self.pending_values = gtsam.Values()
         self.pending_factors = []
 
@@ -167,6 +201,8 @@ class StaticRegistry:
         for key in list(self._estimates):
             if values.exists(key):
                 self._estimates[key] = values.atPose3(key).matrix()
+        if self._td is not None and values.exists(TIME_OFFSET):
+            self._td = float(values.atVector(TIME_OFFSET)[0])
 
     def T_b_c_all(self) -> dict[str, FloatArray]:
         out: dict[str, FloatArray] = {}

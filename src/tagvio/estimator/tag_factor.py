@@ -12,6 +12,17 @@ Analytic Jacobians (``p_b = T_w_b^-1 p_w``, ``p_c = T_b_c^-1 p_b``, ``J = d pi /
 - ``d r / d xi_bc = J [ [p_c]x, -I ]``
 - ``d r / d xi_wt = J R_b_c^T R_w_b^T R_w_t [ -[P_t]x, I ]``
 
+Camera-IMU time offset (optional, :class:`TimeOffsetTerm`). With ``t_imu = t_cam + t_d`` the
+corners of the frame at ``t`` were seen at IMU time ``t + t_d``, at the body pose
+``T_e = T_w_b Exp(t_d w)``, ``w = [omega_b, v_b]`` (first order in ``t_d``: constant body twist over
+the offset), ``omega_b`` the bias-corrected gyroscope rate at ``t`` (a constant of the factor) and
+``v_b = R_w_b^T v_w_b`` from the state's velocity variable. With ``H_e`` the Jacobian above at
+``T_e``, ``xi = t_d w`` and ``J_r`` the right Jacobian of SE(3) (``Exp(xi + d) = Exp(xi) Exp(J_r d)``):
+- ``d r / d xi_wb = H_e (Ad(Exp(-xi)) + t_d J_r [[0, 0], [[v_b]x, 0]])`` (``v_b`` turns with R_w_b)
+- ``d r / d v_w = H_e J_r [0; t_d R_w_b^T]``
+- ``d r / d t_d = H_e J_r w``
+The extrinsic and tag Jacobians are those above at ``T_e``.
+
 Robust loss, per corner. gtsam's ``noiseModel.Robust`` reweights a factor's whole residual
 vector, which would let one bad corner down-weight all corners of an image. Instead each corner
 is reweighted inside the factor, as iteratively reweighted least squares does: with
@@ -35,7 +46,9 @@ from tagvio.geometry.camera import PinholeCamera
 
 __all__ = [
     "TagCornerFactorData",
+    "TimeOffsetTerm",
     "corner_points_w",
+    "exposure_pose",
     "huber_scale",
     "make_tag_corner_factor",
     "tag_corner_residuals",
@@ -64,6 +77,17 @@ def huber_scale(e: FloatArray, k: float) -> tuple[FloatArray, FloatArray]:
 
 
 @dataclass(frozen=True)
+class TimeOffsetTerm:
+    """The camera-IMU time offset in a corner factor: ``key`` of the Vector1 ``t_d`` (s),
+    ``velocity_key`` of the state's ``v_w_b``, ``omega_b`` (3,) the bias-corrected gyroscope rate
+    at the frame (rad/s, body frame; a constant of the factor)."""
+
+    key: int
+    velocity_key: int
+    omega_b: FloatArray
+
+
+@dataclass(frozen=True)
 class TagCornerFactorData:
     """The corners of one image of one camera, ready for a factor.
 
@@ -71,7 +95,8 @@ class TagCornerFactorData:
     ``tag_slot`` (N,) the index of the corner's tag in ``tag_T_w_t``/``tag_keys``;
     ``tag_T_w_t``: per tag its constant pose (None when a variable), ``tag_keys``: per tag its
     gtsam key (None when a constant); ``T_b_c`` the constant extrinsics (used when
-    ``extrinsic_key`` is None).
+    ``extrinsic_key`` is None); ``time_offset``: the camera-IMU time offset term, None when the
+    offset is not estimated (the factor then has exactly the keys above).
     """
 
     camera: PinholeCamera
@@ -83,6 +108,7 @@ class TagCornerFactorData:
     T_b_c: FloatArray
     extrinsic_key: int | None
     pose_key: int
+    time_offset: TimeOffsetTerm | None = None
 
     @property
     def n_corners(self) -> int:
@@ -153,8 +179,30 @@ def tag_corner_residuals(
     return r, H_wb, H_bc, H_wt, valid
 
 
+def exposure_pose(data: TagCornerFactorData, values: gtsam.Values) -> FloatArray:
+    """The body pose (4, 4) at which the factor's corners were seen: ``T_w_b`` of its state, moved
+    by the time offset ``T_w_b Exp(t_d [omega_b, R_w_b^T v_w_b])`` when the factor has one."""
+    T_w_b: FloatArray = values.atPose3(data.pose_key).matrix()
+    to = data.time_offset
+    if to is None:
+        return T_w_b
+    t_d = float(values.atVector(to.key)[0])
+    v_b = T_w_b[:3, :3].T @ np.asarray(values.atVector(to.velocity_key)).reshape(3)
+    xi = t_d * np.concatenate((np.asarray(to.omega_b, dtype=np.float64).reshape(3), v_b))
+    return np.asarray(T_w_b @ gtsam.Pose3.Expmap(xi).matrix())
+
+
+def _skew(a: FloatArray) -> FloatArray:
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
 def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: float) -> gtsam.CustomFactor:
-    """The CustomFactor for ``data`` (unit noise model: whitening and robust weights inside)."""
+    """The CustomFactor for ``data`` (unit noise model: whitening and robust weights inside).
+
+    Keys: the pose, then (with a time offset) the velocity and ``t_d``, then the extrinsics (when
+    estimated) and the tags estimated online."""
+    if data.time_offset is not None:
+        return _make_time_offset_factor(data, data.time_offset, sigma_px, huber_k)
     keys: list[int] = [data.pose_key]
     if data.extrinsic_key is not None:
         keys.append(data.extrinsic_key)
@@ -191,6 +239,70 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
         sw3 = sw[:, None, None]
         H[0] = (H_wb * sw3).reshape(2 * n, 6)
         i = 1
+        if ext_key is not None:
+            H[i] = (H_bc * sw3).reshape(2 * n, 6)
+            i += 1
+        for m, _k in var_tags:
+            H[i] = (H_wt[m] * sw3).reshape(2 * n, 6)
+            i += 1
+        return (r * sw[:, None]).reshape(2 * n)
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), keys, error)
+
+
+def _make_time_offset_factor(
+    data: TagCornerFactorData, to: TimeOffsetTerm, sigma_px: float, huber_k: float
+) -> gtsam.CustomFactor:
+    """The corner factor with the camera-IMU time offset (module docstring): keys pose, velocity,
+    ``t_d``, then the extrinsics and variable tags as in :func:`make_tag_corner_factor`."""
+    keys: list[int] = [data.pose_key, to.velocity_key, to.key]
+    if data.extrinsic_key is not None:
+        keys.append(data.extrinsic_key)
+    var_tags = [(m, k) for m, k in enumerate(data.tag_keys) if k is not None]
+    keys.extend(k for _, k in var_tags)
+    n = data.n_corners
+    const_T_b_c = np.asarray(data.T_b_c, dtype=np.float64)
+    const_tags = list(data.tag_T_w_t)
+    ext_key = data.extrinsic_key
+    if sum(T is not None for T in const_tags) + len(var_tags) != len(const_tags):
+        raise ValueError("tag corner factor: every tag needs a constant pose or a key")
+    p_w_const = corner_points_w(data, [T if T is not None else np.eye(4) for T in const_tags])
+    var_rows = [(m, k, data.tag_slot == m) for m, k in var_tags]
+    omega_b = np.asarray(to.omega_b, dtype=np.float64).reshape(3)
+    pose_key, vel_key, td_key = data.pose_key, to.velocity_key, to.key
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
+        T_w_b = values.atPose3(pose_key).matrix()
+        R_wb = T_w_b[:3, :3]
+        t_d = float(values.atVector(td_key)[0])
+        v_b = R_wb.T @ np.asarray(values.atVector(vel_key)).reshape(3)
+        w = np.concatenate((omega_b, v_b))
+        xi = t_d * w
+        E = gtsam.Pose3.Expmap(xi)
+        T_e = T_w_b @ E.matrix()
+        T_b_c = values.atPose3(ext_key).matrix() if ext_key is not None else const_T_b_c
+        p_w = p_w_const
+        rots: dict[int, FloatArray] = {}
+        if var_rows:
+            p_w = p_w_const.copy()
+            for m, k, sel in var_rows:
+                Tt = values.atPose3(k).matrix()
+                p_w[sel] = data.P_t[sel] @ Tt[:3, :3].T + Tt[:3, 3]
+                rots[m] = Tt[:3, :3]
+        r, H_e, H_bc, H_wt, _ = tag_corner_residuals(data, T_e, T_b_c, p_w, sigma_px, H is not None, rots)
+        e = np.sqrt(np.einsum("ni,ni->n", r, r))
+        sw, se = huber_scale(e, huber_k)
+        if H is None:
+            return (r * se[:, None]).reshape(2 * n)
+        sw3 = sw[:, None, None]
+        He = (H_e * sw3).reshape(2 * n, 6)
+        Jr = np.asarray(gtsam.Pose3.ExpmapDerivative(xi))
+        A = np.array(E.inverse().AdjointMap())
+        A[:, :3] += t_d * (Jr[:, 3:] @ _skew(v_b))
+        H[0] = He @ A
+        H[1] = He @ (t_d * (Jr[:, 3:] @ R_wb.T))
+        H[2] = (He @ (Jr @ w)).reshape(2 * n, 1)
+        i = 3
         if ext_key is not None:
             H[i] = (H_bc * sw3).reshape(2 * n, 6)
             i += 1

@@ -5,7 +5,10 @@ Marginalization: the factors touching the leaving state's keys are linearized at
 estimate and the keys eliminated (``eliminatePartialMultifrontal``, i.e. the Schur complement of
 the Gauss-Newton system); the remaining Gaussian factor over the neighbouring state and the static
 parameters becomes a ``LinearContainerFactor`` (fixed linearization point, relinearized to first
-order by gtsam), as a fixed-lag smoother does. Static parameters never leave.
+order by gtsam), as a fixed-lag smoother does, or a gravity-aware equivalent
+(:func:`tagvio.estimator.marginal.marginal_factor`). Static parameters never leave.
+:meth:`Window.marginalize_with_conditional` also returns the conditional of the eliminated keys
+given the rest (:class:`MarginalConditional`) for back-substitution.
 """
 
 from __future__ import annotations
@@ -16,9 +19,15 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.estimator.tag_factor import TagCornerFactorData, corner_points_w, tag_corner_residuals
+from tagvio.estimator.marginal import marginal_factor
+from tagvio.estimator.tag_factor import (
+    TagCornerFactorData,
+    corner_points_w,
+    exposure_pose,
+    tag_corner_residuals,
+)
 
-__all__ = ["FactorRecord", "Window"]
+__all__ = ["FactorRecord", "MarginalConditional", "Window"]
 
 FloatArray = NDArray[np.float64]
 
@@ -55,14 +64,60 @@ class ReprojectionStats:
 
 
 def corner_errors_px(data: TagCornerFactorData, values: gtsam.Values) -> FloatArray:
-    """Pixel error norms (N,) of a corner factor's corners at ``values`` (NaN: not projecting)."""
-    T_w_b = values.atPose3(data.pose_key).matrix()
+    """Pixel error norms (N,) of a corner factor's corners at ``values`` (NaN: not projecting);
+    with a time offset at the exposure pose (``values`` then needs the velocity and ``t_d``)."""
+    T_w_b = exposure_pose(data, values)
     T_b_c = values.atPose3(data.extrinsic_key).matrix() if data.extrinsic_key is not None else data.T_b_c
     tags = [values.atPose3(k).matrix() if k is not None else T for T, k in zip(data.tag_T_w_t, data.tag_keys)]
     p_w = corner_points_w(data, [t if t is not None else np.eye(4) for t in tags])
     r, _, _, _, valid = tag_corner_residuals(data, T_w_b, T_b_c, p_w, 1.0, False)
     e = np.sqrt(np.sum(r * r, axis=1))
     return np.where(valid, e, np.nan)
+
+
+@dataclass(frozen=True)
+class MarginalConditional:
+    """The Gaussian conditional p(frontals | parents) that eliminating ``frontals`` left, with the
+    linearization point of every key it involves: given final values of the parents, the
+    frontals' estimate follows by back-substitution (what a full smoother does after elimination)."""
+
+    bayes_net: gtsam.GaussianBayesNet
+    frontals: tuple[int, ...]
+    parents: tuple[int, ...]
+    linearization: gtsam.Values
+
+    def solve(self, parent_values: gtsam.Values) -> gtsam.Values:
+        """The frontals' values given the parents' (``parent_values`` holds every parent)."""
+        given = gtsam.VectorValues()
+        if self.parents:
+            lin = subset(self.linearization, self.parents)
+            given = lin.localCoordinates(subset(parent_values, self.parents))
+        delta = self.bayes_net.optimize(given)
+        frontal_delta = gtsam.VectorValues()
+        for k in self.frontals:
+            frontal_delta.insert(k, delta.at(k))
+        return subset(self.linearization, self.frontals).retract(frontal_delta)
+
+
+def subset(values: gtsam.Values, keys: tuple[int, ...] | list[int]) -> gtsam.Values:
+    """A copy of ``values`` restricted to ``keys`` (all present)."""
+    keep = set(keys)
+    out = gtsam.Values(values)
+    for k in list(out.keys()):
+        if k not in keep:
+            out.erase(k)
+    return out
+
+
+def _conditional(
+    bn: gtsam.GaussianBayesNet, frontals: list[int], values: gtsam.Values
+) -> MarginalConditional:
+    fset = set(frontals)
+    parents = tuple(sorted({int(k) for k in bn.keyVector()} - fset))
+    return MarginalConditional(bn, tuple(frontals), parents, subset(values, list(frontals) + list(parents)))
+
+
+_EMPTY = MarginalConditional(gtsam.GaussianBayesNet(), (), (), gtsam.Values())
 
 
 class Window:
@@ -119,6 +174,15 @@ class Window:
     def marginalize(self, keys: list[int]) -> list[FactorRecord]:
         """Remove ``keys`` (present in the values) and the factors touching them, adding their
         marginal as linear prior(s) on the remaining keys. Returns the removed records."""
+        return self._eliminate(keys)[0]
+
+    def marginalize_with_conditional(self, keys: list[int]) -> tuple[list[FactorRecord], MarginalConditional]:
+        """:meth:`marginalize`, also returning the conditional of ``keys`` given the rest."""
+        return self._eliminate(keys, conditional=True)
+
+    def _eliminate(
+        self, keys: list[int], conditional: bool = False
+    ) -> tuple[list[FactorRecord], MarginalConditional]:
         kset = set(keys)
         out = [r for r in self.records if r.keys & kset]
         self.records = [r for r in self.records if not (r.keys & kset)]
@@ -129,16 +193,22 @@ class Window:
         ordering = gtsam.Ordering()
         for k in keys:
             ordering.push_back(k)
-        _, remaining = gfg.eliminatePartialMultifrontal(ordering)
+        # QR elimination: the marginal comes out as a JacobianFactor ([A | b], also when rank
+        # deficient), which marginal_factor() uses directly for priors on gravity
+        if conditional:
+            bn, remaining = gfg.eliminatePartialSequential(ordering, gtsam.EliminateQR)
+        else:
+            bn, remaining = None, gfg.eliminatePartialMultifrontal(ordering, gtsam.EliminateQR)[1]
+        cond = _conditional(bn, keys, self.values) if bn is not None else _EMPTY
         for j in range(remaining.size()):
             f = remaining.at(j)
             if f is None or len(f.keys()) == 0:
                 continue
-            lcf = gtsam.LinearContainerFactor(f, self.values)
+            lcf = marginal_factor(f, self.values)
             self.records.append(FactorRecord(lcf, frozenset(int(k) for k in lcf.keys()), "marginal"))
         for k in keys:
             self.values.erase(k)
-        return out
+        return out, cond
 
     def covariance(self, keys: list[int]) -> FloatArray:
         """Joint marginal covariance of ``keys`` (in their order, each in gtsam's local coordinates)."""

@@ -233,9 +233,21 @@ class PinholeCamera:
 
     def _distort_n(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Undistorted normalized ``(x, y)`` -> distorted normalized ``(xd, yd)`` and d(xd,yd)/d(x,y)."""
+        return self._distort(x, y, True)  # type: ignore[return-value]
+
+    def _distort_only(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`_distort_n` without the Jacobian (the optimizer's error evaluations)."""
+        xd, yd, _ = self._distort(x, y, False)
+        return xd, yd
+
+    def _distort(
+        self, x: FloatArray, y: FloatArray, jac: bool
+    ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
         n = x.shape[0]
-        J = np.zeros((n, 2, 2))
         if self.distortion == "none":
+            if not jac:
+                return x.copy(), y.copy(), None
+            J = np.zeros((n, 2, 2))
             J[:, 0, 0] = 1.0
             J[:, 1, 1] = 1.0
             return x.copy(), y.copy(), J
@@ -245,13 +257,16 @@ class PinholeCamera:
             k3 = c[4] if len(c) == 5 else 0.0
             r2 = x * x + y * y
             radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
             xy = x * y
             xd = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x)
             yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy
+            if not jac:
+                return xd, yd, None
+            drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+            J = np.empty((n, 2, 2))
             J[:, 0, 0] = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
             J[:, 0, 1] = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y
-            J[:, 1, 0] = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y
+            J[:, 1, 0] = J[:, 0, 1]
             J[:, 1, 1] = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
             return xd, yd, J
         # equidistant (OpenCV fisheye): theta = atan(r), theta_d = theta (1 + k1 t^2 + ... + k4 t^8)
@@ -260,18 +275,21 @@ class PinholeCamera:
         th = np.arctan(r)
         t2 = th * th
         th_d = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-        dthd_dth = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
         small = r < 1e-8
         rs = np.where(small, 1.0, r)
         scale = np.where(small, 1.0, th_d / rs)
+        xd = scale * x
+        yd = scale * y
+        if not jac:
+            return xd, yd, None
+        dthd_dth = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
         # d scale / d r divided by r, for the rank-one part of the Jacobian; series at r -> 0
         ds_over_r = np.where(
             small,
             2.0 * (k1 - 1.0 / 3.0),
             (dthd_dth / (1.0 + rs * rs) * rs - th_d) / (rs * rs * rs),
         )
-        xd = scale * x
-        yd = scale * y
+        J = np.empty((n, 2, 2))
         J[:, 0, 0] = scale + ds_over_r * x * x
         J[:, 0, 1] = ds_over_r * x * y
         J[:, 1, 0] = J[:, 0, 1]
@@ -287,7 +305,7 @@ class PinholeCamera:
     def distort(self, xn: ArrayLike) -> FloatArray:
         """Normalized undistorted coordinates (N, 2) -> raw pixel coordinates (N, 2)."""
         a = _check_points(xn, 2, "PinholeCamera.distort")
-        xd, yd, _ = self._distort_n(a[:, 0], a[:, 1])
+        xd, yd = self._distort_only(a[:, 0], a[:, 1])
         return np.stack([self.fx * xd + self.cx, self.fy * yd + self.cy], axis=-1)
 
     def undistort(self, uv: ArrayLike) -> FloatArray:
@@ -413,12 +431,15 @@ class PinholeCamera:
         inv_z = 1.0 / zs
         x = p[:, 0] * inv_z
         y = p[:, 1] * inv_z
-        xd, yd, Jd = self._distort_n(x, y)
-        uv = np.stack([self.fx * xd + self.cx, self.fy * yd + self.cy], axis=-1)
+        xd, yd, Jd = self._distort(x, y, jac)
+        uv = np.empty((p.shape[0], 2))
+        uv[:, 0] = self.fx * xd + self.cx
+        uv[:, 1] = self.fy * yd + self.cy
         valid = front & self._in_range(x, y)
         uv[~front] = np.nan
         J_uv_p: FloatArray | None = None
         if jac:
+            assert Jd is not None
             # d xn / d p = [[1/z, 0, -x/z], [0, 1/z, -y/z]]
             Jn = np.zeros((p.shape[0], 2, 3))
             Jn[:, 0, 0] = inv_z

@@ -235,13 +235,18 @@ class RunOutputs:
 
     def write_static(self, static: StaticParameters, tag_sizes: Mapping[TagKey, float] | None = None,
                      default_tag_size: float | None = None) -> None:
-        """calibration.yaml (Kalibr camchain: the estimated T_b_c, intrinsics from the rig) and
-        tags_estimated.yaml (every tag pose of ``static``), each replaced atomically."""
+        """calibration.yaml (Kalibr camchain: the estimated T_b_c, intrinsics from the rig, and
+        ``timeshift_cam_imu`` = the calibrated shift plus the estimated time offset, where it is
+        estimated) and tags_estimated.yaml (every tag pose of ``static``), each replaced atomically."""
         cams = []
         for name in self.cameras:
             cal = self.rig.camera(name)
             T = static.T_b_c.get(name)
-            cams.append(replace(cal, T_b_c=np.asarray(T, dtype=np.float64)) if T is not None else cal)
+            cal = replace(cal, T_b_c=np.asarray(T, dtype=np.float64)) if T is not None else cal
+            t_d = static.time_offset_s.get(name)
+            if t_d is not None:
+                cal = replace(cal, timeshift_ns=int(cal.timeshift_ns) + round(t_d * 1e9))
+            cams.append(cal)
         write_kalibr_camchain(self.out_dir / "calibration.yaml", tuple(cams))
         tags = estimated_tag_map(static, self.tag_map, tag_sizes or {}, default_tag_size)
         frame = "the input tag map's frame m" if static.T_w_m is not None else "the world frame of the run"
@@ -271,7 +276,9 @@ class RunOutputs:
 
 
 def static_to_json(static: StaticParameters, estimated_extrinsics: Sequence[str] = ()) -> dict[str, Any]:
-    """The static parameters for summary.json: T_b_c per camera, tag poses T_w_t, T_w_m, gravity."""
+    """The static parameters for summary.json: T_b_c per camera, tag poses T_w_t, T_w_m, gravity,
+    and the estimated camera-IMU time offset per camera (s, beyond the calibrated shift; empty when
+    not estimated)."""
 
     def mat(T: NDArray[np.float64]) -> list[list[float]]:
         return [[float(v) for v in row] for row in np.asarray(T)]
@@ -286,4 +293,5 @@ def static_to_json(static: StaticParameters, estimated_extrinsics: Sequence[str]
         ],
         "T_w_m": mat(static.T_w_m) if static.T_w_m is not None else None,
         "gravity_w": [float(v) for v in np.asarray(static.gravity_w).reshape(3)],
+        "time_offset_s": {name: float(v) for name, v in sorted(static.time_offset_s.items())},
     }

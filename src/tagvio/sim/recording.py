@@ -36,6 +36,10 @@ _STREAM_IMU, _STREAM_DETECTIONS, _STREAM_IMAGE = 0, 1, 2
 class Recording:
     """A simulated recording. Frames: world w (gravity-aligned, z up), body b = IMU, cameras c.
 
+    Camera stamps (``frame_times_ns``, detection messages, images) are on the camera clock: with a
+    camera's ``time_offset_s`` they show the scene at IMU time ``t + time_offset_s``
+    (``t_imu = t_cam + offset``); the truth and the IMU are on the IMU clock.
+
     ``imu`` holds the measured samples (biases, noise, scale errors), ``imu_clean`` the exact angular
     velocity and specific force. ``ground_truth`` has a state at every IMU sample. ``T_w_m`` is the
     pose of the tag map frame (identity unless the scenario puts the map on a plane).
@@ -86,7 +90,7 @@ class Recording:
         rs = self.scenario.render
         n = max(1, rs.blur_samples)
         offs = np.zeros(1) if n == 1 else (np.arange(n) / (n - 1) - 0.5) * rs.exposure_time_s
-        t_s = float(seconds(self.scenario, np.array([t_ns]))[0])
+        t_s = float(seconds(self.scenario, np.array([t_ns]))[0]) + spec.time_offset_s
         poses = self.motion.evaluate(t_s + offs).T_w_b() @ spec.T_b_c
         idx = [c.name for c in self.scenario.cameras].index(camera)
         rng = np.random.default_rng([self.seed, _STREAM_IMAGE, idx, int(t_ns)]) if noise else None
@@ -206,7 +210,8 @@ def generate(scenario: Scenario, seed: int = 0, duration_s: float | None = None)
     for i, c in enumerate(scenario.cameras):
         ft = frame_times_ns(scenario, c.rate_hz)
         frames[c.name] = ft
-        T_w_c = motion.evaluate(seconds(scenario, ft)).T_w_b() @ c.T_b_c
+        # an image stamped t (camera clock) shows the scene at IMU time t + time_offset_s
+        T_w_c = motion.evaluate(seconds(scenario, ft) + c.time_offset_s).T_w_b() @ c.T_b_c
         dets[c.name] = _true_detections(
             world, c, T_w_c, ft, scenario, np.random.default_rng([seed, _STREAM_DETECTIONS, i])
         )

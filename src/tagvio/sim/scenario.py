@@ -284,6 +284,7 @@ def _camera(d: Any, i: int, ctx: FieldReader, imu_rate: float) -> CameraSpec:
         "distortion_coefficients",
         "T_b_c",
         "rate_hz",
+        "time_offset_s",
     }
     m = ctx.mapping(d, w, keys)
     preset = m.pop("preset", None)
@@ -329,7 +330,8 @@ def _camera(d: Any, i: int, ctx: FieldReader, imu_rate: float) -> CameraSpec:
             f"camera rate {rate:g} Hz exceeds the IMU rate {imu_rate:g} Hz; "
             f"frames must lie between IMU samples",
         )
-    return CameraSpec(name, cam, T_b_c, rate)
+    offset = ctx.num(m, "time_offset_s", w, 0.0, lo=-0.5, hi=0.5)
+    return CameraSpec(name, cam, T_b_c, rate, offset)
 
 
 def _dataclass_from(cls: type, d: Any, where: str, ctx: FieldReader) -> Any:

@@ -132,10 +132,15 @@ class ImuSpec:
 
 @dataclass(frozen=True)
 class CameraSpec:
+    """One camera. ``time_offset_s``: the true camera-IMU clock offset in Kalibr's convention
+    (``t_imu = t_cam + offset``): an image stamped ``t_cam`` shows the scene at IMU time
+    ``t_cam + offset``. The written calibration does not know it (``timeshift_cam_imu`` 0)."""
+
     name: str
     camera: PinholeCamera
     T_b_c: FloatArray  # (4, 4)
     rate_hz: float = 20.0
+    time_offset_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,8 @@ Besides what the writers store (calibration ``sensor.yaml``/camchain, ``tags.yam
 (the dataset root, or the bag's ``<bag>.calibration/`` side-car folder):
 
 - ``sim_truth.yaml``: scenario name and source, seed, duration, gravity, ``T_w_m`` (the tag map frame
-  in the world), ``T_b_c`` per camera, the initial biases;
+  in the world), ``T_b_c`` and the true camera-IMU ``time_offset_s`` (t_imu = t_cam + offset) per
+  camera, the initial biases;
 - ``landmarks.csv``: ``#x [m],y [m],z [m]`` texture corner points in the world frame.
 
 Everything is written in time order (IMU and ground truth up to a frame, then its tag detections and
@@ -57,6 +58,7 @@ def _truth_files(rec: Recording, folder: Path) -> None:
         "gravity_w": [0.0, 0.0, -rec.scenario.gravity],
         "T_w_m": rec.T_w_m.tolist(),
         "T_b_c": {c.name: c.T_b_c.tolist() for c in rec.rig.cameras},
+        "time_offset_s": {c.name: c.time_offset_s for c in rec.scenario.cameras},
         "initial_gyro_bias": gt.b_gyro[0].tolist(),
         "initial_accel_bias": gt.b_accel[0].tolist(),
         "landmarks": "landmarks.csv",

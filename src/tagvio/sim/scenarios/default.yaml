@@ -60,6 +60,8 @@ imu:
   initial_accel_bias_sigma: 0.03          # m/s^2
 
 cameras:
+  # optional per camera: time_offset_s, the true camera-IMU clock offset (t_imu = t_cam + offset,
+  # Kalibr's timeshift_cam_imu; the written calibration keeps 0, so an estimator must find it)
   - {name: cam0, preset: euroc_cam0, rate_hz: 20.0}
 
 render:

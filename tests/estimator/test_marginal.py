@@ -1,0 +1,62 @@
+"""Marginal priors on the gravity direction: Jacobians in the current tangent basis of the Unit3,
+where gtsam's LinearContainerFactor keeps those of the linearization point (wrong after the
+basis turns: for gravity near -z whenever |g_x| and |g_y| swap order)."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from tagvio.estimator.keys import GRAVITY, X
+from tagvio.estimator.marginal import marginal_factor
+
+
+def _unit(x: float, y: float) -> gtsam.Unit3:
+    return gtsam.Unit3(np.array([x, y, -1.0]) / np.linalg.norm([x, y, -1.0]))
+
+
+def _linear_prior(lin: gtsam.Values) -> gtsam.JacobianFactor:
+    rng = np.random.default_rng(0)
+    A_g = rng.normal(size=(8, 2))
+    A_x = rng.normal(size=(8, 6))
+    return gtsam.JacobianFactor(GRAVITY, A_g, X(0), A_x, rng.normal(size=8), gtsam.noiseModel.Unit.Create(8))
+
+
+def _numeric_jacobian_g(f: gtsam.NonlinearFactor, v: gtsam.Values) -> np.ndarray:
+    J = np.empty((8, 2))
+    g = v.atUnit3(GRAVITY)
+    for i in range(2):
+        e = np.zeros(2)
+        e[i] = 1e-6
+        vp, vm = gtsam.Values(v), gtsam.Values(v)
+        vp.update(GRAVITY, g.retract(e))
+        vm.update(GRAVITY, g.retract(-e))
+        J[:, i] = (f.unwhitenedError(vp) - f.unwhitenedError(vm)) / 2e-6
+    return J
+
+
+def test_gravity_prior_jacobian_follows_the_current_basis() -> None:
+    lin = gtsam.Values()
+    lin.insert(GRAVITY, _unit(0.002, 0.001))  # |x| > |y|: basis from the y axis
+    lin.insert(X(0), gtsam.Pose3())
+    cur = gtsam.Values(lin)
+    cur.update(GRAVITY, _unit(0.001, 0.002))  # |x| < |y|: basis from the x axis (turned ~90 deg)
+    ours = marginal_factor(_linear_prior(lin), lin)
+    theirs = gtsam.LinearContainerFactor(_linear_prior(lin), lin)
+    assert isinstance(ours, gtsam.CustomFactor)
+    # same residual (same linear model) ...
+    np.testing.assert_allclose(ours.unwhitenedError(cur), theirs.linearize(cur).jacobian()[1] * -1, atol=1e-9)
+    # ... but only ours has the derivative of that residual along the optimizer's step
+    J_num = _numeric_jacobian_g(ours, cur)
+    J_ours = ours.linearize(cur).jacobian()[0][:, :2]
+    J_theirs = theirs.linearize(cur).jacobian()[0][:, :2]
+    np.testing.assert_allclose(J_ours, J_num, atol=1e-6)
+    assert np.abs(J_theirs - J_num).max() > 0.3
+
+
+def test_priors_without_gravity_stay_linear_container_factors() -> None:
+    lin = gtsam.Values()
+    lin.insert(X(0), gtsam.Pose3())
+    lin.insert(X(1), gtsam.Pose3())
+    jf = gtsam.JacobianFactor(X(0), np.eye(6), X(1), -np.eye(6), np.zeros(6), gtsam.noiseModel.Unit.Create(6))
+    assert isinstance(marginal_factor(jf, lin), gtsam.LinearContainerFactor)
