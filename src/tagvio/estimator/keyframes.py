@@ -159,23 +159,23 @@ class DeferredStates:
         while progress and self._pending:
             progress = False
             for p in reversed(list(self._pending)):
-                given = gtsam.Values()
-                ready = True
+                sources: list[tuple[gtsam.Values, int]] = []
                 for k in p.conditional.parents:
                     if self._final.exists(k):
-                        given.insert(subset(self._final, [k]))
+                        sources.append((self._final, k))
                     elif k in pending_frontals:
-                        ready = False
-                    elif window.exists(k) and (force or not is_state_key(k)):
-                        given.insert(subset(window, [k]))
-                    elif window.exists(k):
-                        ready = False
-                    else:  # gone without a final value (a map point marginalized since)
-                        given.insert(subset(p.conditional.linearization, [k]))
-                    if not ready:
                         break
-                if not ready:
+                    elif window.exists(k) and (force or not is_state_key(k)):
+                        sources.append((window, k))
+                    elif window.exists(k):
+                        break
+                    else:  # gone without a final value (a map point marginalized since)
+                        sources.append((p.conditional.linearization, k))
+                if len(sources) < len(p.conditional.parents):
                     continue
+                given = gtsam.Values()
+                for src, k in sources:
+                    given.insert(subset(src, [k]))
                 vals = p.conditional.solve(given)
                 done.append(self._to_state(p.provisional, vals))
                 self._pending.remove(p)

@@ -514,6 +514,9 @@ class MovingHorizonEstimator:
         (``static_settle_s``, ``extrinsic_settle_s``): its marginalization then waits, so that the
         prior is not linearized at a first guess of that parameter."""
         t_new = self._slots[-1][1]
+        longest = max(self.config.extrinsic_settle_s, self.config.static_settle_s)
+        if not any((t_new - b) * 1e-9 < longest for b in self._birth.values()):
+            return False  # every static variable has settled (the common case): no record scan
         xk = X(i)
         ext = set(self.statics.extrinsic_keys.values())
         for r in self.window.records:

@@ -42,6 +42,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from tagvio.estimator.tag_fast import fused_error, fused_linearization
 from tagvio.geometry.camera import PinholeCamera
 
 __all__ = [
@@ -219,9 +220,22 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
     # world points of the constant tags, computed once; rows of variable tags are overwritten
     p_w_const = corner_points_w(data, [T if T is not None else np.eye(4) for T in const_tags])
     var_rows = [(m, k, data.tag_slot == m) for m, k in var_tags]
+    simple = ext_key is None and not var_rows
+    args = (data.camera, data.uv, p_w_const, const_T_b_c, sigma_px, huber_k)
+    fast = fused_error(*args) if simple else None
+    fast_lin = fused_linearization(*args) if simple else None
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
         T_w_b = values.atPose3(data.pose_key).matrix()
+        if H is None and fast is not None:
+            out = fast(T_w_b)
+            if out is not None:
+                return out
+        elif H is not None and fast_lin is not None:
+            res = fast_lin(T_w_b)
+            if res is not None:
+                H[0] = res[1]
+                return res[0]
         T_b_c = values.atPose3(ext_key).matrix() if ext_key is not None else const_T_b_c
         p_w = p_w_const
         rots: dict[int, FloatArray] = {}

@@ -99,13 +99,25 @@ class MarginalConditional:
         return subset(self.linearization, self.frontals).retract(frontal_delta)
 
 
+_GETTERS = {
+    "x": "atPose3", "e": "atPose3", "t": "atPose3", "v": "atVector", "d": "atVector",
+    "b": "atConstantBias", "g": "atUnit3", "l": "atPoint3",
+}  # fmt: skip
+
+
 def subset(values: gtsam.Values, keys: tuple[int, ...] | list[int]) -> gtsam.Values:
     """A copy of ``values`` restricted to ``keys`` (all present)."""
-    keep = set(keys)
-    out = gtsam.Values(values)
-    for k in list(out.keys()):
-        if k not in keep:
-            out.erase(k)
+    out = gtsam.Values()
+    for k in keys:
+        getter = _GETTERS.get(chr(gtsam.Symbol(k).chr()))
+        if getter is None:  # a variable type this module does not know: copy and filter
+            one = gtsam.Values(values)
+            for j in list(one.keys()):
+                if j != k:
+                    one.erase(j)
+            out.insert(one)
+        else:
+            out.insert(k, getattr(values, getter)(k))
     return out
 
 

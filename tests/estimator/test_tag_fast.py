@@ -1,0 +1,98 @@
+"""The fused error evaluation of the tag corner factor equals the general path (Huber on and
+off, radtan and undistorted cameras) and defers to it for corners it does not handle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tagvio.estimator.tag_factor import (
+    TagCornerFactorData,
+    corner_points_w,
+    huber_scale,
+    tag_corner_residuals,
+)
+from tagvio.estimator.tag_fast import fused_error, fused_linearization
+from tagvio.geometry.camera import PinholeCamera
+from tagvio.geometry.lie import se3_exp
+from tagvio.io.tagmap import tag_corners
+
+RADTAN = PinholeCamera(752, 480, 458.0, 457.0, 367.0, 248.0, "radtan", (-0.28, 0.07, 2e-4, 1.8e-5, 0.01))
+NONE = PinholeCamera(640, 480, 400.0, 401.0, 320.0, 240.0)
+EQUI = PinholeCamera(752, 480, 460.0, 459.0, 370.0, 250.0, "equidistant", (0.01, -0.003, 0.002, -0.0005))
+
+
+def _data(
+    camera: PinholeCamera, rng: np.random.Generator, depth: float = 1.5
+) -> tuple[TagCornerFactorData, np.ndarray]:
+    T_w_b = se3_exp(np.r_[rng.normal(0, 0.1, 3), rng.normal(0, 0.2, 3)])
+    T_b_c = se3_exp(np.r_[0.02, -0.01, 0.03, 0.05, 0.01, -0.02])
+    T_w_c = T_w_b @ T_b_c
+    tags = []
+    for k in range(6):
+        T_c_t = se3_exp(np.r_[np.pi + rng.normal(0, 0.2), rng.normal(0, 0.2), 0.0, 0.0, 0.0, 0.0])
+        T_c_t[:3, 3] = [0.3 * (k % 3 - 1), 0.25 * (k // 3) - 0.1, depth + 0.1 * k]
+        tags.append(T_w_c @ T_c_t)
+    P = np.concatenate([tag_corners(0.16)] * len(tags))
+    slot = np.repeat(np.arange(len(tags)), 4)
+    data0 = TagCornerFactorData(camera, np.zeros((24, 2)), P, slot, tuple(tags), (None,) * 6, T_b_c, None, 0)
+    p_w = corner_points_w(data0, tags)
+    T_c_w = np.linalg.inv(T_w_c)
+    uv, _ = camera.project(p_w @ T_c_w[:3, :3].T + T_c_w[:3, 3])
+    uv = uv + rng.normal(0, 1.0, uv.shape)
+    uv[3] += [25.0, -10.0]  # an outlier for the Huber loss
+    data = TagCornerFactorData(camera, uv, P, slot, tuple(tags), (None,) * 6, T_b_c, None, 0)
+    return data, T_w_b
+
+
+def _general(data: TagCornerFactorData, T_w_b: np.ndarray, sigma: float, k: float) -> np.ndarray:
+    p_w = corner_points_w(data, [T for T in data.tag_T_w_t if T is not None])
+    r, _, _, _, _ = tag_corner_residuals(data, T_w_b, data.T_b_c, p_w, sigma, False)
+    _, se = huber_scale(np.sqrt(np.sum(r * r, axis=1)), k)
+    return (r * se[:, None]).reshape(-1)
+
+
+@pytest.mark.parametrize("camera", [RADTAN, NONE], ids=["radtan", "none"])
+@pytest.mark.parametrize("huber_k", [1e9, 2.0])
+def test_fused_error_equals_the_general_path(camera: PinholeCamera, huber_k: float) -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        data, T_w_b = _data(camera, rng)
+        p_w = corner_points_w(data, [T for T in data.tag_T_w_t if T is not None])
+        f = fused_error(camera, data.uv, p_w, data.T_b_c, 0.7, huber_k)
+        assert f is not None
+        T = T_w_b @ se3_exp(rng.normal(0, 0.01, 6))
+        out = f(T)
+        assert out is not None
+        np.testing.assert_allclose(out, _general(data, T, 0.7, huber_k), rtol=1e-12, atol=1e-10)
+        if huber_k < 10:
+            assert np.abs(out[6:8]).max() < np.abs(_general(data, T, 0.7, 1e9)[6:8]).max()  # outlier scaled
+
+
+def test_fused_error_defers_for_corners_behind_the_camera_and_equidistant_cameras() -> None:
+    rng = np.random.default_rng(1)
+    data, T_w_b = _data(RADTAN, rng)
+    p_w = corner_points_w(data, [T for T in data.tag_T_w_t if T is not None])
+    f = fused_error(RADTAN, data.uv, p_w, data.T_b_c, 1.0, 2.0)
+    assert f is not None
+    flipped = T_w_b @ se3_exp(np.r_[0.0, np.pi, 0.0, 0.0, 0.0, 0.0])  # looks away: corners behind
+    assert f(flipped) is None
+    assert fused_error(EQUI, data.uv, p_w, data.T_b_c, 1.0, 2.0) is None
+
+
+@pytest.mark.parametrize("camera", [RADTAN, NONE], ids=["radtan", "none"])
+@pytest.mark.parametrize("huber_k", [1e9, 2.0])
+def test_fused_linearization_equals_the_general_path(camera: PinholeCamera, huber_k: float) -> None:
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        data, T_w_b = _data(camera, rng)
+        p_w = corner_points_w(data, [T for T in data.tag_T_w_t if T is not None])
+        f = fused_linearization(camera, data.uv, p_w, data.T_b_c, 0.7, huber_k)
+        assert f is not None
+        T = T_w_b @ se3_exp(rng.normal(0, 0.01, 6))
+        res = f(T)
+        assert res is not None
+        r, H, _, _, _ = tag_corner_residuals(data, T, data.T_b_c, p_w, 0.7, True)
+        sw, _ = huber_scale(np.sqrt(np.sum(r * r, axis=1)), huber_k)
+        np.testing.assert_allclose(res[0], (r * sw[:, None]).reshape(-1), rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(res[1], (H * sw[:, None, None]).reshape(-1, 6), rtol=1e-10, atol=1e-9)
