@@ -147,44 +147,65 @@ def main() -> int:
     ap.add_argument("--rtf-duration", type=float, default=30.0, help="seconds of data of the real-time runs")
     ap.add_argument("--windows", default="4,8,16,32")
     ap.add_argument("--tags", default="1,4,36")
+    ap.add_argument(
+        "--policies",
+        default="keyframes,frames",
+        help="window policies: keyframes (the default configuration: N keyframes 0.2 s apart) and/or "
+        "frames (keyframe_interval_s: 0, the last N frames)",
+    )
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "estimator_bench.json"))
     args = ap.parse_args()
-    base = EstimatorConfig(pixel_sigma_px=0.3)
+    policies = {
+        "keyframes": EstimatorConfig(pixel_sigma_px=0.3),
+        "frames": EstimatorConfig(pixel_sigma_px=0.3, keyframe_interval_s=0.0),
+    }
+    chosen = [p for p in args.policies.split(",") if p]
+    base = policies[chosen[0]]
     rec = recording(args.duration)
     rows = []
-    print(f"{'N':>3} {'tags':>4} {'update med':>10} {'p95':>7} {'optimize':>8} {'marg.':>6} {'RTF':>6}  (ms)")
-    for n_tags in [int(x) for x in args.tags.split(",")]:
-        fr = frames(rec, n_tags)
-        for n in [int(x) for x in args.windows.split(",")]:
-            res, wall = run(rec, fr, replace(base, batch_size=n))
-            skip = 2 * n + 25  # past initialization and the first window fill
-            upd = stats(res, "total", skip)
-            opt = stats(res, "optimize", skip)
-            mar = stats(res, "marginalize", skip)
-            rtf = args.duration / wall
-            rows.append(
-                {
-                    "N": n,
-                    "tags": n_tags,
-                    "corners": 4 * n_tags,
-                    "update_median_ms": upd[0],
-                    "update_p95_ms": upd[1],
-                    "optimize_median_ms": opt[0],
-                    "marginalize_median_ms": mar[0],
-                    "marginalize_p95_ms": mar[1],
-                    "real_time_factor": rtf,
-                    "frames": len(fr),
-                }
-            )
-            print(
-                f"{n:>3} {n_tags:>4} {upd[0]:>10.2f} {upd[1]:>7.2f} {opt[0]:>8.2f} {mar[0]:>6.2f} {rtf:>6.1f}"
-            )
+    print(
+        f"{'policy':>9} {'N':>3} {'tags':>4} {'update med':>10} {'p95':>7} {'optimize':>8} {'marg.':>6} "
+        f"{'RTF':>6}  (ms)"
+    )
+    for policy in chosen:
+        for n_tags in [int(x) for x in args.tags.split(",")]:
+            fr = frames(rec, n_tags)
+            for n in [int(x) for x in args.windows.split(",")]:
+                cfg = replace(policies[policy], batch_size=n)
+                res, wall = run(rec, fr, cfg)
+                # past initialization, the start-up settling and the first window fill
+                fill = n * round(cfg.keyframe_interval_s * 20) if cfg.keyframe_interval_s > 0 else n
+                skip = min(round(cfg.init_settle_s * 20) + fill + 10, len(res) - 20)
+                upd = stats(res, "total", skip)
+                opt = stats(res, "optimize", skip)
+                mar = stats(res, "marginalize", skip)
+                rtf = args.duration / wall
+                rows.append(
+                    {
+                        "policy": policy,
+                        "N": n,
+                        "tags": n_tags,
+                        "corners": 4 * n_tags,
+                        "update_median_ms": upd[0],
+                        "update_p95_ms": upd[1],
+                        "optimize_median_ms": opt[0],
+                        "marginalize_median_ms": mar[0],
+                        "marginalize_p95_ms": mar[1],
+                        "real_time_factor": rtf,
+                        "frames": len(fr),
+                    }
+                )
+                print(
+                    f"{policy:>9} {n:>3} {n_tags:>4} {upd[0]:>10.2f} {upd[1]:>7.2f} {opt[0]:>8.2f} "
+                    f"{mar[0]:>6.2f} {rtf:>6.1f}"
+                )
     rtf_rows = []
     long = recording(args.rtf_duration, seed=1)
-    for n_tags in (4, 36):
-        res, wall = run(long, frames(long, n_tags), base)
+    for policy, n_tags in [(p, t) for p in chosen for t in (4, 36)]:
+        res, wall = run(long, frames(long, n_tags), policies[policy])
         rtf_rows.append(
             {
+                "policy": policy,
                 "tags": n_tags,
                 "N": base.batch_size,
                 "duration_s": args.rtf_duration,
@@ -194,7 +215,8 @@ def main() -> int:
             }
         )
         print(
-            f"whole run {args.rtf_duration:.0f} s, N={base.batch_size}, {n_tags} tags: wall {wall:.1f} s, "
+            f"whole run {args.rtf_duration:.0f} s, {policy}, N={base.batch_size}, {n_tags} tags: "
+            f"wall {wall:.1f} s, "
             f"real-time factor {args.rtf_duration / wall:.1f}x"
         )
     fl_rows = []
