@@ -26,7 +26,15 @@ from tagvio.errors import EstimatorError
 from tagvio.io.calibration import ImuCalibration
 from tagvio.io.records import ImuData, ImuSample
 
-__all__ = ["ImuBuffer", "ImuInterval", "make_imu_factor", "predict", "preintegration_params"]
+__all__ = [
+    "ImuBuffer",
+    "ImuInterval",
+    "imu_behind",
+    "imu_gap_reason",
+    "make_imu_factor",
+    "predict",
+    "preintegration_params",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -208,3 +216,22 @@ def make_imu_factor(
     return gtsam.CombinedImuFactorWithGravityDirection(
         xi, vi, xj, vj, bi, bj, gravity_key, pim, float(gravity_magnitude)
     )
+
+
+def imu_behind(buffer: ImuBuffer, t_ns: int, rate_hz: float) -> bool:
+    """Whether the newest IMU sample is more than 3 sample periods (at least 20 ms) older than
+    ``t_ns``: the frame is then skipped rather than predicted by holding a stale sample."""
+    last = buffer.t_last_ns
+    tol = max(3.0 / max(rate_hz, 1.0), 0.02)
+    return last is None or (t_ns - last) * 1e-9 > tol
+
+
+def imu_gap_reason(buffer: ImuBuffer, t0: int, t1: int, max_gap_s: float) -> str | None:
+    """Why the IMU cannot bridge ``t0`` .. ``t1`` (no data, or a hole longer than ``max_gap_s``),
+    None when it can."""
+    iv = buffer.interval(t0, t1)
+    if iv is None:
+        return f"no IMU data between {t0} and {t1} ns"
+    if iv.max_gap_s > max_gap_s:
+        return f"IMU gap of {iv.max_gap_s:.3f} s before t = {t1} ns (limit max_imu_gap_s = {max_gap_s} s)"
+    return None

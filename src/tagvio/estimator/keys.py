@@ -10,8 +10,22 @@ Vector1 camera-IMU time offset ``t_d`` (s; one shared by the cameras).
 from __future__ import annotations
 
 import gtsam
+import numpy as np
 
-__all__ = ["GRAVITY", "TIME_OFFSET", "B", "E", "T", "V", "X", "is_state_key", "state_index"]
+from tagvio.estimator.types import State
+
+__all__ = [
+    "GRAVITY",
+    "TIME_OFFSET",
+    "B",
+    "E",
+    "T",
+    "V",
+    "X",
+    "imu_state_from_values",
+    "is_state_key",
+    "state_index",
+]
 
 
 def X(i: int) -> int:
@@ -45,3 +59,15 @@ def state_index(key: int) -> int:
 
 def is_state_key(key: int) -> bool:
     return chr(gtsam.Symbol(key).chr()) in "xvb"
+
+
+def imu_state_from_values(values: gtsam.Values, i: int, t_ns: int) -> State:
+    """The state ``i`` (pose, velocity, biases) at ``t_ns`` from ``values``."""
+    b = values.atConstantBias(B(i))
+    return State(
+        t_ns,
+        values.atPose3(X(i)).matrix(),
+        np.asarray(values.atVector(V(i))).reshape(3),
+        np.asarray(b.gyroscope()).reshape(3),
+        np.asarray(b.accelerometer()).reshape(3),
+    )

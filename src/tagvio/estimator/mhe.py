@@ -34,10 +34,26 @@ from numpy.typing import NDArray
 
 from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
-from tagvio.estimator.imu import ImuBuffer, make_imu_factor, predict, preintegration_params
+from tagvio.estimator.imu import (
+    ImuBuffer,
+    imu_behind,
+    imu_gap_reason,
+    make_imu_factor,
+    predict,
+    preintegration_params,
+)
 from tagvio.estimator.init import known_tags_rms_px, pose_from_known_tags
 from tagvio.estimator.keyframes import DeferredStates, KeyframePolicy, OrderedRelease
-from tagvio.estimator.keys import GRAVITY, TIME_OFFSET, B, V, X, is_state_key, state_index
+from tagvio.estimator.keys import (
+    GRAVITY,
+    TIME_OFFSET,
+    B,
+    V,
+    X,
+    imu_state_from_values,
+    is_state_key,
+    state_index,
+)
 from tagvio.estimator.measurements import MeasurementModel, TagMeasurementModel
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult, TagKey
@@ -101,6 +117,7 @@ class MovingHorizonEstimator:
         self.history_slots: list[tuple[int, int]] = []
         self._next_index = 0
         self._step_counts: Counter[str] = Counter()
+        self._imu_rate_hz = float(rig.imu.rate_hz) if rig.imu is not None else 200.0
         self._release = OrderedRelease()  # states that left the window, until older ones have too
         self._deferred = DeferredStates(self._resolved_state)  # non-keyframes awaiting their separator
         self._finished: bool = False
@@ -136,7 +153,7 @@ class MovingHorizonEstimator:
             )
         if self._initialized and self.use_imu:
             assert self._last_t is not None
-            gap = self._imu_gap(self._last_t, frame.t_ns)
+            gap = imu_gap_reason(self.imu, self._last_t, frame.t_ns, self.config.max_imu_gap_s)
             if gap is not None:
                 marginalized = self._flush()
                 self.counts["reinitializations"] += 1
@@ -157,7 +174,7 @@ class MovingHorizonEstimator:
             return self._result(
                 state, marginalized, timing, status if status != "ok" else "ok: initialized", counts, t_start
             )
-        if self.use_imu and self._imu_behind(frame.t_ns):
+        if self.use_imu and imu_behind(self.imu, frame.t_ns, self._imu_rate_hz):
             counts["skipped_frames_imu_behind"] += 1
             last = self.imu.t_last_ns or 0
             return self._result(
@@ -322,14 +339,7 @@ class MovingHorizonEstimator:
         T = self.window.values.atPose3(X(i)).matrix()
         if not np.all(np.isfinite(T)):
             return "the estimate is not finite"
-        e = [
-            corner_errors_px(r.tag_data, self.window.values)
-            for r in self.window.records
-            if r.tag_data is not None and r.tag_data.pose_key == X(i)
-        ]
-        ee = np.concatenate(e) if e else np.zeros(0)
-        ee = ee[np.isfinite(ee)]
-        rms = float(np.sqrt(np.mean(ee**2))) if ee.size else 0.0
+        rms = self.window.corner_rms_px(X(i))
         self._bad_updates = self._bad_updates + 1 if rms > self.config.divergence_reproj_px else 0
         if self._bad_updates >= 3:
             return f"diverged (newest corners reproject with {rms:.1f} px RMS for 3 frames)"
@@ -347,38 +357,12 @@ class MovingHorizonEstimator:
             g = g - np.asarray(self.window.values.atConstantBias(b).gyroscope()).reshape(3)
         return g
 
-    def _imu_behind(self, t_ns: int) -> bool:
-        """Whether the newest IMU sample is more than 3 sample periods (at least 20 ms) older than
-        ``t_ns``: the frame is then skipped rather than predicted by holding a stale sample."""
-        last = self.imu.t_last_ns
-        rate = self.rig.imu.rate_hz if self.rig.imu is not None else 200.0
-        tol = max(3.0 / max(rate, 1.0), 0.02)
-        return last is None or (t_ns - last) * 1e-9 > tol
-
-    def _imu_gap(self, t0: int, t1: int) -> str | None:
-        iv = self.imu.interval(t0, t1)
-        if iv is None:
-            return f"no IMU data between {t0} and {t1} ns"
-        if iv.max_gap_s > self.config.max_imu_gap_s:
-            return (
-                f"IMU gap of {iv.max_gap_s:.3f} s before t = {t1} ns (limit max_imu_gap_s = "
-                f"{self.config.max_imu_gap_s} s)"
-            )
-        return None
-
     def _state(self, slot: tuple[int, int]) -> State:
         i, t = slot
         v = self.window.values
-        T = v.atPose3(X(i)).matrix()
         if self.use_imu:
-            b = v.atConstantBias(B(i))
-            return State(
-                t,
-                T,
-                np.asarray(v.atVector(V(i))).reshape(3),
-                np.asarray(b.gyroscope()).reshape(3),
-                np.asarray(b.accelerometer()).reshape(3),
-            )
+            return imu_state_from_values(v, i, t)
+        T = v.atPose3(X(i)).matrix()
         vel = np.zeros(3)
         idx = [s[0] for s in self._slots]
         k = idx.index(i) if i in idx else -1
@@ -441,17 +425,10 @@ class MovingHorizonEstimator:
 
     def _resolved_state(self, provisional: State, vals: gtsam.Values) -> State:
         i = state_index(next(k for k in vals.keys() if is_state_key(k)))
-        T = vals.atPose3(X(i)).matrix()
         if not self.use_imu:
+            T = vals.atPose3(X(i)).matrix()
             return State(provisional.t_ns, T, provisional.v_w_b, provisional.b_gyro, provisional.b_accel)
-        b = vals.atConstantBias(B(i))
-        return State(
-            provisional.t_ns,
-            T,
-            np.asarray(vals.atVector(V(i))).reshape(3),
-            np.asarray(b.gyroscope()).reshape(3),
-            np.asarray(b.accelerometer()).reshape(3),
-        )
+        return imu_state_from_values(vals, i, provisional.t_ns)
 
     def _marginalize_oldest(self) -> State:
         slot = self._slots.popleft()

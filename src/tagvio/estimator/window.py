@@ -222,6 +222,17 @@ class Window:
             self.values.erase(k)
         return out, cond
 
+    def corner_rms_px(self, pose_key: int) -> float:
+        """RMS pixel error of the corners seen from the state ``pose_key`` (0 without corners)."""
+        e = [
+            corner_errors_px(r.tag_data, self.values)
+            for r in self.records
+            if r.tag_data is not None and r.tag_data.pose_key == pose_key
+        ]
+        ee = np.concatenate(e) if e else np.zeros(0)
+        ee = ee[np.isfinite(ee)]
+        return float(np.sqrt(np.mean(ee**2))) if ee.size else 0.0
+
     def covariance(self, keys: list[int]) -> FloatArray:
         """Joint marginal covariance of ``keys`` (in their order, each in gtsam's local coordinates)."""
         m = gtsam.Marginals(self.graph(), self.values)
