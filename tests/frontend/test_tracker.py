@@ -52,3 +52,18 @@ def test_empty_input_and_leaving_the_image() -> None:
     moved = shift_image(img, 20.0, 0.0)
     res = track_klt(img, moved, np.array([[745.0, 200.0], [300.0, 200.0]]))
     assert res.ok.tolist() == [False, True]
+
+
+def test_without_the_backward_check_the_forward_track_is_the_same() -> None:
+    img = textured_image(seed=2)
+    other = textured_image(seed=9)
+    moved = shift_image(img, 2.0, 0.0)
+    moved[:, 376:] = other[:, 376:]
+    uv = np.array([[u, v] for u in range(60, 700, 40) for v in range(60, 420, 40)], dtype=float)
+    both = track_klt(img, moved, uv)
+    fwd = track_klt(img, moved, uv, KltConfig(backward_check=False))
+    assert fwd.counts["lost_fb"] == 0 and np.all(fwd.fb_error_px[fwd.ok] == 0.0)
+    np.testing.assert_array_equal(fwd.uv[both.ok], both.uv[both.ok])  # same forward pass
+    right = uv[:, 0] > 400
+    # the backward track is what rejects the changed half: without it a caller must check tracks
+    assert fwd.ok[right].sum() > both.ok[right].sum()

@@ -4,6 +4,9 @@ Pixels: raw image coordinates, OpenCV convention. A point is kept when the forwa
 succeeds, the backward track (from the new position into the previous image) succeeds and lands
 within ``max_fb_error_px`` of where it started, and the new position lies inside the image by
 ``border_px``. Predicted positions (from an IMU-propagated pose) seed the forward search.
+``backward_check=False`` skips the backward track (half the cost): for callers that verify each
+track otherwise, as the visual frontend does against the track's reference patch
+(:mod:`tagvio.frontend.patches`).
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ __all__ = ["KltConfig", "KltResult", "track_klt"]
 @dataclass(frozen=True)
 class KltConfig:
     """``window_px`` (odd) search window, ``levels`` pyramid levels above the base, iteration
-    limits, ``max_fb_error_px`` forward-backward tolerance, ``border_px`` margin inside the image."""
+    limits, ``max_fb_error_px`` forward-backward tolerance (``backward_check``: whether to run the
+    backward track at all), ``border_px`` margin inside the image."""
 
     window_px: int = 21
     levels: int = 3
@@ -33,6 +37,7 @@ class KltConfig:
     max_fb_error_px: float = 1.0
     border_px: float = 2.0
     min_eig_threshold: float = 1e-4
+    backward_check: bool = True
 
     def __post_init__(self) -> None:
         if self.window_px < 5 or self.window_px % 2 == 0:
@@ -94,21 +99,24 @@ def track_klt(
         flags=flags,
         minEigThreshold=cfg.min_eig_threshold,
     )
-    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
-        curr,
-        prev,
-        p1,
-        src.copy(),
-        winSize=win,
-        maxLevel=cfg.levels,
-        criteria=crit,
-        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-        minEigThreshold=cfg.min_eig_threshold,
-    )
     uv = p1.reshape(-1, 2).astype(np.float64)
-    back = p0b.reshape(-1, 2).astype(np.float64)
-    fb = np.linalg.norm(back - p0, axis=1)
-    klt_ok = (st1.ravel() == 1) & (st2.ravel() == 1) & np.all(np.isfinite(uv), axis=1)
+    klt_ok = (st1.ravel() == 1) & np.all(np.isfinite(uv), axis=1)
+    if cfg.backward_check:
+        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
+            curr,
+            prev,
+            p1,
+            src.copy(),
+            winSize=win,
+            maxLevel=cfg.levels,
+            criteria=crit,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            minEigThreshold=cfg.min_eig_threshold,
+        )
+        fb = np.linalg.norm(p0b.reshape(-1, 2).astype(np.float64) - p0, axis=1)
+        klt_ok &= st2.ravel() == 1
+    else:
+        fb = np.zeros(n)
     fb_ok = klt_ok & (fb <= cfg.max_fb_error_px)
     h, w = curr.shape[:2]
     b = cfg.border_px

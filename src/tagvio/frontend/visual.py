@@ -8,7 +8,10 @@ Per image (:meth:`VisualFrontend.process`):
 2. Pyramidal KLT with a forward-backward check from the previous image, seeded by predicted
    pixels where the caller gives a predicted pose ``T_w_c`` and a point has a position; or, with
    ``matcher="projection"``, points with a position are searched in a window around their
-   predicted pixel among the image's ORB corners (descriptor distance and ratio test).
+   predicted pixel among the image's ORB corners (descriptor distance and ratio test). Then each
+   track is refined against its reference patch (the patch where it was created or last
+   re-anchored; :mod:`tagvio.frontend.patches`), so that frame-to-frame errors do not accumulate
+   into a slide along the texture; tracks the reference no longer matches are lost.
 3. Outlier rejection: RANSAC on the essential matrix between the previous and this image
    (normalized coordinates), then RANSAC PnP on the points with positions. Rejected tracks leave
    the map (reason ``outlier``).
@@ -45,9 +48,11 @@ from numpy.typing import ArrayLike, NDArray
 from tagvio.errors import ConfigError, DatasetError
 from tagvio.frontend.epipolar import essential_inliers, pnp_inliers
 from tagvio.frontend.features import FeatureConfig, build_mask, compute_orb, detect_corners
+from tagvio.frontend.image_checks import check_image, image_quality
 from tagvio.frontend.keyframes import KeyframePolicy
 from tagvio.frontend.matcher import match_by_projection, predict_pixels
 from tagvio.frontend.messages import FrontendResult
+from tagvio.frontend.patches import STATUS_BORDER, PatchConfig, ReferencePatches
 from tagvio.frontend.tracker import KltConfig, track_klt
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.io.records import TagDetectionsMessage
@@ -63,7 +68,10 @@ class FrontendConfig:
     """Composed configuration of the visual frontend (pixels, intensities 0..255, nanoseconds)."""
 
     features: FeatureConfig = field(default_factory=FeatureConfig)
-    klt: KltConfig = field(default_factory=KltConfig)
+    # KLT without the backward track: the refinement against reference patches checks every track
+    # (ZNCC, shift); with ``patches.enabled=False`` give ``klt=KltConfig()`` for the old check.
+    klt: KltConfig = field(default_factory=lambda: KltConfig(backward_check=False))
+    patches: PatchConfig = field(default_factory=PatchConfig)  # refinement against reference patches
     keyframes: KeyframePolicy = field(default_factory=KeyframePolicy)
     new_points: NewPointConfig = field(default_factory=NewPointConfig)
     essential_threshold_px: float = 1.5
@@ -117,6 +125,7 @@ class VisualFrontend:
         self._xn = np.zeros((0, 2))  # normalized coordinates of self._uv (undistorted once)
         self._kf_xn = np.zeros((0, 2))  # normalized coordinates of self._kf_uv
         self._kf_obs: dict[int, list[tuple[int, NDArray[np.float64]]]] = {}  # id -> [(t_ns, xn)]
+        self._refs = ReferencePatches(self.config.patches)  # aligned with self._ids
         self._poses: OrderedDict[int, NDArray[np.float64]] = OrderedDict()
         self._orb = cv2.ORB.create(edgeThreshold=19, patchSize=31)
         self._totals: dict[str, int] = {}
@@ -156,7 +165,7 @@ class VisualFrontend:
     ) -> FrontendResult:
         """Process one image (grayscale uint8 (H, W) of this camera) taken at ``t_ns``."""
         t0 = time.perf_counter()
-        img = self._check(image, t_ns)
+        img = check_image(image, self.camera, self.camera_name, t_ns)
         counts: dict[str, int] = {}
         timing: dict[str, float] = {}
         T = None if T_w_c is None else np.asarray(T_w_c, dtype=np.float64)
@@ -166,7 +175,8 @@ class VisualFrontend:
             [d.corners for d in tags.detections] if isinstance(tags, TagDetectionsMessage) else list(tags)
         )
 
-        skip = self._quality(img)
+        cfg = self.config
+        skip = image_quality(img, self._prev, cfg.black_mean, cfg.saturated_mean, cfg.min_texture_std)
         if self._prev_t is not None and int(t_ns) <= self._prev_t:
             skip = "out_of_order_frame"  # a repeated or late message: never step back in time
         if skip is not None:
@@ -227,32 +237,6 @@ class VisualFrontend:
         uv, valid = self.camera.project(np.where(np.isfinite(rays), rays, [0.0, 0.0, 1.0]))
         return np.where((valid & np.all(np.isfinite(rays), axis=1))[:, None], uv, kf)
 
-    def _check(self, image: NDArray[np.uint8], t_ns: int) -> NDArray[np.uint8]:
-        a = np.asarray(image)
-        where = f"VisualFrontend {self.camera_name}: image at t_ns={t_ns}"
-        if a.ndim != 2 or a.dtype != np.uint8:
-            raise DatasetError(f"{where} is {a.dtype} {a.shape}; give a grayscale uint8 (H, W) image")
-        if a.shape != (self.camera.height, self.camera.width):
-            raise DatasetError(
-                f"{where} is {a.shape[1]}x{a.shape[0]} but the calibration says "
-                f"{self.camera.width}x{self.camera.height}; check the camera's resolution"
-            )
-        return a
-
-    def _quality(self, img: NDArray[np.uint8]) -> str | None:
-        cfg = self.config
-        sub = img[::4, ::4]
-        mean = float(sub.mean())
-        if mean < cfg.black_mean:
-            return "black_frame"
-        if mean > cfg.saturated_mean:
-            return "saturated_frame"
-        if float(sub.std()) < cfg.min_texture_std:
-            return "no_texture"
-        if self._prev is not None and np.array_equal(img, self._prev):
-            return "frozen_frame"
-        return None
-
     def _track(
         self,
         img: NDArray[np.uint8],
@@ -282,10 +266,22 @@ class VisualFrontend:
         ok[rest] = klt.ok
         for k, v in klt.counts.items():
             counts[k] = v
+        timing["klt_ms" if cfg.matcher == "klt" else "matching_ms"] = 1e3 * (time.perf_counter() - ts)
+        tr = time.perf_counter()
+        if cfg.patches.enabled:  # against each track's reference patch: no accumulated drift
+            ref = self._refs.refine(img, uv_new)
+            border = ref.status == STATUS_BORDER  # the patch leaves the image: keep the KLT pixel
+            lost_ref = ok & ~ref.ok & ~border
+            uv_new = np.where((ok & ref.ok)[:, None], ref.uv, uv_new)
+            ok &= ref.ok | border
+            self._refs.reanchor(img, uv_new, ref.reanchor & ok)
+            for k, v in ref.counts.items():
+                counts[k] = v
+            counts["lost_patch"] = int(lost_ref.sum())
+        timing["refine_ms"] = 1e3 * (time.perf_counter() - tr)
         self._drop_lost(~ok, has)
         xn_prev = self._xn[ok]
         self._keep(ok, uv_new[ok], self._undistort(uv_new[ok]))
-        timing["klt_ms" if cfg.matcher == "klt" else "matching_ms"] = 1e3 * (time.perf_counter() - ts)
 
         ts = time.perf_counter()
         xn = self._xn
@@ -296,6 +292,7 @@ class VisualFrontend:
         self.map.remove(self._ids[~inl], RemovalReason.OUTLIER)
         self._keep(inl, self._uv[inl], self._xn[inl])
         if refound_ids.size:  # re-identified points join the tracks (checked by PnP below)
+            self._refs.append(img, refound_uv)
             self._ids = np.r_[self._ids, refound_ids]
             self._uv = np.r_[self._uv, refound_uv]
             self._xn = np.r_[self._xn, self._undistort(refound_uv)]
@@ -377,6 +374,7 @@ class VisualFrontend:
         for i in self._ids[~mask].tolist():
             self._kf_obs.pop(int(i), None)
         self._ids = self._ids[mask]
+        self._refs.select(mask)
         self._kf_uv = self._kf_uv[mask]
         self._kf_xn = self._kf_xn[mask]
         self._uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
@@ -415,6 +413,7 @@ class VisualFrontend:
                     self.map.add_candidates(t_ns, self.camera_name, uv_new, desc), dtype=np.int64
                 )
                 xn_new = self._undistort(uv_new)
+                self._refs.append(img, uv_new)
                 self._ids = np.r_[self._ids, new_ids]
                 self._uv = np.r_[self._uv, uv_new]
                 self._xn = np.r_[self._xn, xn_new]

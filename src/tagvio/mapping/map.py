@@ -50,6 +50,7 @@ class _Record:
     reproj_err_px: deque[float] = field(default_factory=deque)
     position_history: deque[tuple[int, NDArray[np.float64]]] = field(default_factory=deque)
     n_obs_at_update: deque[int] = field(default_factory=deque)
+    first: Observation | None = None
 
     def freeze(self, reason: RemovalReason | None = None) -> MapPoint:
         p = None if self.p_w_l is None else _ro(self.p_w_l.copy())
@@ -66,6 +67,8 @@ class _Record:
             position_history=tuple(self.position_history),
             n_obs_at_update=tuple(self.n_obs_at_update),
             removal_reason=reason,
+            first_observation=self.first if self.first is not None else (
+                self.observations[0] if self.observations else None),
         )
 
 
@@ -173,6 +176,7 @@ class Map:
                     reproj_err_px=deque(maxlen=self.max_history),
                     position_history=deque(maxlen=self.max_history),
                     n_obs_at_update=deque(maxlen=self.max_history),
+                    first=obs,
                 )
                 self._points[rec.id] = rec
             self._version += 1

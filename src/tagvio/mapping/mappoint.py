@@ -54,7 +54,9 @@ class MapPoint:
     """Immutable view of one map point at the time of the snapshot.
 
     ``observations`` keeps the most recent ones (bounded by the map's ``max_observations``);
-    ``n_obs`` counts all observations ever added. ``reproj_err_px`` and ``position_history``
+    ``first_observation`` is the one the point was created from (kept whatever the bound: it
+    defines the point, e.g. its truth in a simulation); ``n_obs`` counts all observations ever
+    added. ``reproj_err_px`` and ``position_history``
     (``(t_ns, p_w_l)`` pairs, one per position update) are bounded histories for the map point
     refinement plot (error against truth versus number of observations).
     """
@@ -71,6 +73,7 @@ class MapPoint:
     position_history: tuple[tuple[int, NDArray[np.float64]], ...]
     n_obs_at_update: tuple[int, ...]  # n_obs when each position_history entry was recorded
     removal_reason: RemovalReason | None = None
+    first_observation: Observation | None = None  # None only for hand-made snapshots
 
     @property
     def has_position(self) -> bool:

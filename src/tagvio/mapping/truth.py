@@ -2,7 +2,7 @@
 
 Two ways to find the true point of a map point:
 
-- :func:`truth_by_ray` (exact for a rendered scene): its first stored observation's ray, cast
+- :func:`truth_by_ray` (exact for a rendered scene): its first observation's ray, cast
   from the true camera pose, intersected with the scene (``Recording.world.intersect``). This is
   the scene point the feature was detected on.
 - :func:`associate_points` (with only a list of true points, e.g. ``landmarks.csv``): a map point
@@ -16,6 +16,11 @@ depend on the estimate, so a wrong estimate is measured, not hidden.
 :func:`refinement_errors` gives, for every position update of every associated point, the number
 of observations at that update and the error (m): the data of the map point refinement plot
 (``tagvio.evaluation.plots.plot_map_point_refinement``).
+
+:func:`track_drift` measures the tracks themselves: for every stored observation, the distance
+(px) between the observed pixel and the true projection of the point's true scene point (its
+first observation's ray, as :func:`truth_by_ray`), against the observation's age (observations
+since the first). A track that slides on the texture shows a distance growing with age.
 """
 
 from __future__ import annotations
@@ -28,9 +33,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.geometry.camera import PinholeCamera
-from tagvio.mapping.mappoint import MapPoint
+from tagvio.mapping.mappoint import MapPoint, Observation
 
-__all__ = ["RefinementData", "associate_points", "refinement_errors", "truth_by_ray"]
+__all__ = [
+    "RefinementData",
+    "TrackDrift",
+    "associate_points",
+    "refinement_errors",
+    "track_drift",
+    "truth_by_ray",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -81,15 +93,16 @@ def truth_by_ray(
     T_w_c_at: Callable[[int], FloatArray],
     intersect: Callable[[FloatArray, FloatArray], tuple[FloatArray, NDArray[np.int64]]],
 ) -> dict[int, FloatArray]:
-    """Map point id -> true scene point (3,) hit by the ray of its first stored observation
+    """Map point id -> true scene point (3,) hit by the ray of its first observation (the one it
+    was created from: ``MapPoint.first_observation``, else the oldest stored one)
     (``intersect(origins (N, 3), dirs (N, 3)) -> (s (N,), index (N,))``, inf where nothing is hit)."""
-    pts = [p for p in points if p.observations]
+    pts = [p for p in points if p.first_observation is not None or p.observations]
     if not pts:
         return {}
     o = np.empty((len(pts), 3))
     d = np.empty((len(pts), 3))
     for k, p in enumerate(pts):
-        ob = p.observations[0]
+        ob = p.first_observation if p.first_observation is not None else p.observations[0]
         T = T_w_c_at(ob.t_ns)
         ray = camera.unproject(np.asarray(ob.uv, dtype=np.float64).reshape(1, 2))[0]
         o[k] = T[:3, 3]
@@ -139,4 +152,80 @@ def refinement_errors(points: Sequence[MapPoint], truth: Mapping[int, FloatArray
         fe.append(float(np.linalg.norm(p.p_w_l - q)))
     return RefinementData(
         np.asarray(n, dtype=np.int64), np.asarray(e), np.asarray(fn, dtype=np.int64), np.asarray(fe), len(fn)
+    )
+
+
+@dataclass(frozen=True)
+class TrackDrift:
+    """Per stored observation (K,): ``age`` (observations since the point's first; 0 is the first
+    itself, left out), ``err_px`` (observed pixel minus the true projection, norm), ``depth_m``
+    (true depth in the observing camera), ``point_id``."""
+
+    age: NDArray[np.int64]
+    err_px: FloatArray
+    depth_m: FloatArray
+    point_id: NDArray[np.int64]
+
+    def by_age(
+        self, bins: Sequence[int] = (1, 2, 5, 10, 20, 40, 80, 160)
+    ) -> list[tuple[str, int, float, float]]:
+        """(label, count, median px, 90th percentile px) of the observations with age in
+        ``[b_k, b_k+1)``."""
+        rows = []
+        edges = [*bins, np.iinfo(np.int64).max]
+        for lo, hi in itertools.pairwise(edges):
+            m = (self.age >= lo) & (self.age < hi)
+            label = f"{lo}-{hi - 1}" if hi != np.iinfo(np.int64).max else f">={lo}"
+            if m.any():
+                rows.append((label, int(m.sum()), float(np.median(self.err_px[m])),
+                             float(np.percentile(self.err_px[m], 90))))
+            else:
+                rows.append((label, 0, float("nan"), float("nan")))
+        return rows
+
+
+def track_drift(
+    points: Sequence[MapPoint],
+    camera: PinholeCamera,
+    T_w_c_at: Callable[[int], FloatArray],
+    intersect: Callable[[FloatArray, FloatArray], tuple[FloatArray, NDArray[np.int64]]],
+) -> TrackDrift:
+    """Drift of every stored observation of ``points`` against the true projection of the scene
+    point their first observation was detected on (see the module docstring). Observations the
+    true point does not project into (behind the camera) are left out; occlusion is not checked
+    (the scene point may be hidden in a later view, which shows as a large error)."""
+    truth = truth_by_ray(points, camera, T_w_c_at, intersect)
+    ages: list[NDArray[np.int64]] = []
+    errs: list[FloatArray] = []
+    depths: list[FloatArray] = []
+    pids: list[NDArray[np.int64]] = []
+    poses: dict[int, FloatArray] = {}  # T_w_c by image time, computed once
+    for p in points:
+        q = truth.get(p.id)
+        obs: tuple[Observation, ...] = p.observations
+        if q is None or not obs:
+            continue
+        first_age = p.n_obs - len(obs)  # the age of the oldest stored observation
+        age = first_age + np.arange(len(obs), dtype=np.int64)
+        keep = age >= 1
+        if not keep.any():
+            continue
+        sel = [o for o, k in zip(obs, keep) if k]
+        for o in sel:
+            if o.t_ns not in poses:
+                poses[o.t_ns] = np.asarray(T_w_c_at(o.t_ns), dtype=np.float64)
+        T = np.stack([poses[o.t_ns] for o in sel])
+        p_c = np.einsum("kji,kj->ki", T[:, :3, :3], q[None, :] - T[:, :3, 3])
+        uv, valid = camera.project(p_c)
+        ok = valid & (p_c[:, 2] > 0)
+        obs_uv = np.stack([np.asarray(o.uv, dtype=np.float64) for o in sel])
+        ages.append(age[keep][ok])
+        errs.append(np.linalg.norm(obs_uv[ok] - uv[ok], axis=1))
+        depths.append(p_c[ok, 2])
+        pids.append(np.full(int(ok.sum()), p.id, dtype=np.int64))
+    if not ages:
+        z = np.zeros(0)
+        return TrackDrift(np.zeros(0, np.int64), z, z.copy(), np.zeros(0, np.int64))
+    return TrackDrift(
+        np.concatenate(ages), np.concatenate(errs), np.concatenate(depths), np.concatenate(pids)
     )
