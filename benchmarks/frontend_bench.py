@@ -10,11 +10,14 @@ keypoints), triangulation of 100 three-view tracks, the whole ``VisualFrontend.p
 (with ground-truth poses), and AprilTag detection at full resolution and ``quad_decimate=2``.
 
 ``--whole-run``: the whole-run real-time factor of ``tags+vo`` on the simulator's 30 s ``default``
-scenario (rendered first; rendering is not part of the run), matching and tracking threads on
-and, for the speed-up, the deterministic (sequential) mode; tag detection is part of the run.
+scenario (rendered first; rendering is not part of the run) with the matching side in a process
+of its own, in a thread and in sequence (the speed-ups), and through ``tagvio run``; tag detection
+is part of the run (benchmarks/vo_whole_run.py, benchmarks/results/vo_whole_run.json).
 ``--acceptance``: tags vs tags+vo on ``default`` and ``tags-sparse``, vo on ``no-tags`` (ATE, RPE,
-drift) and the map point refinement plot (benchmarks/results/map_point_refinement.png); results
-in benchmarks/results/vo_runs.json.
+drift), with the estimator's defaults, 0.5 px map point observations and the ``keep`` landmark
+policy, and the map point refinement plots (benchmarks/results/map_point_refinement.png: every
+update; map_point_refinement_bins.png: medians per observation-count bin); results in
+benchmarks/results/vo_runs.json.
 
 Runs on the real moving EuRoC frames in ../shared/data/euroc_V1_01_frontend_jpg (skipped with a
 message if absent) and on a synthetic textured frame with one rendered tag. Prints a table
@@ -389,75 +392,42 @@ def run_mode(rec: Any, frames: list[tuple[int, np.ndarray]], mode: str, threaded
 
 
 def whole_run(duration: float) -> None:
-    import sys
+    """tags+vo real-time factor with the matching side in a process, a thread and in sequence
+    (benchmarks/vo_whole_run.py; results in benchmarks/results/vo_whole_run.json)."""
+    from vo_whole_run import whole_run as run_whole
 
-    if os.environ.get("TAGVIO_SWITCH_INTERVAL"):
-        sys.setswitchinterval(float(os.environ["TAGVIO_SWITCH_INTERVAL"]))
-    rec, frames = render_scenario("default", duration)
-    rows = [run_mode(rec, frames, "tags+vo", threaded=thr) for thr in (True, False)]
-    rows.append(run_mode(rec, frames, "tags", threaded=True))
-    for r in rows:
-        print(f"{r['mode']:8s} threaded={r['threaded']!s:5s}: {r['frames']} frames in {r['wall_s']:.1f} s, "
-              f"{r['real_time_factor']:.2f}x real time; ATE {1e3 * r['ate_rmse_m']:.2f} mm; update median "
-              f"{r['update_median_ms']:.1f} ms, matching median {r['matching_median_ms']:.1f} ms")
-    speedup = rows[1]['wall_s'] / rows[0]['wall_s']
-    print(f"threaded speed-up (tags+vo): {speedup:.2f}x; load {os.getloadavg()}")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    slim = [{k: v for k, v in r.items() if not k.startswith("_") and k not in ("err_m", "t_s")} for r in rows]
-    doc: dict[str, Any] = {"duration_s": duration, "load_average": os.getloadavg(), "runs": slim}
-    doc["tagvio_run"] = whole_run_pipeline(duration)
-    (RESULTS / "vo_whole_run.json").write_text(json.dumps(doc, indent=2, default=str))
-
-
-def whole_run_pipeline(duration: float) -> list[dict[str, Any]]:
-    """The same through ``tagvio run`` on a simulated EuRoC folder (PNG images written first):
-    image decoding, tag detection (full resolution), visual frontend and MHE, files written."""
-    import tempfile
-
-    from tagvio.pipeline.config import RunConfig
-    from tagvio.pipeline.runner import run
-    from tagvio.sim import load_scenario, simulate
-
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        data = Path(tmp) / "data"
-        t0 = time.perf_counter()
-        simulate(load_scenario("default"), data, duration_s=duration, render=True, detections=False)
-        print(f"tagvio run: simulated and wrote {duration:g} s in {time.perf_counter() - t0:.1f} s "
-              "(not timed)")
-        for mode, thr in (("tags+vo", True), ("tags+vo", False), ("tags", True)):
-            cfg = RunConfig.from_dict({"mode": mode, "frontend": {"threaded": thr},
-                                       "evaluation": {"align": "none"}})
-            s = run(data, Path(tmp) / f"{mode}_{thr}", cfg).summary
-            ate = s["ate"]["translation_m"]["rmse"] if s.get("ate") else float("nan")
-            rows.append({"mode": mode, "threaded": thr, "wall_s": s["wall_time_s"],
-                         "real_time_factor": s["real_time_factor"], "ate_rmse_m": ate,
-                         "timing_ms": s["timing_ms"]})
-            print(f"tagvio run --mode {mode:8s} threaded={thr!s:5s}: {s['wall_time_s']:.1f} s, "
-                  f"{s['real_time_factor']:.2f}x real time, ATE {1e3 * ate:.2f} mm")
-    return rows
+    run_whole(duration)
 
 
 def acceptance(duration: float | None) -> None:
     from tagvio.evaluation.plots import plot_map_point_refinement
 
     table = []
-    cases = [("default", "tags", None), ("default", "tags+vo", None),
-             ("tags-sparse", "tags", None), ("tags-sparse", "tags+vo", None), ("no-tags", "vo", None),
-             ("default", "tags", 20.0), ("default", "tags+vo", 20.0)]
+    # estimator defaults; 0.5 px map point observations (the tracks are refined against reference
+    # patches, docs/frontend.md); and with landmarks kept while observed (``keep``)
+    px: dict[str, Any] = {"vo_pixel_sigma_px": 0.5}
+    keep: dict[str, Any] = {"vo_marginalization": "keep", "vo_pixel_sigma_px": 0.5}
+    cases: list[tuple[str, str, float | None, dict[str, Any]]] = [
+        ("default", "tags", None, {}), ("default", "tags+vo", None, {}), ("default", "tags+vo", None, px),
+        ("default", "tags+vo", None, keep), ("tags-sparse", "tags", None, {}),
+        ("tags-sparse", "tags+vo", None, {}), ("tags-sparse", "tags+vo", None, px),
+        ("tags-sparse", "tags+vo", None, keep), ("no-tags", "vo", None, {}), ("no-tags", "vo", None, px),
+        ("default", "tags", 20.0, {}), ("default", "tags+vo", 20.0, {}), ("default", "tags+vo", 20.0, px)]
     cache: dict[str, Any] = {}
     refs = []
-    for name, mode, cut in cases:
+    for name, mode, cut, est_kw in cases:
         if name not in cache:
             cache.clear()
             cache[name] = render_scenario(name, duration)
         rec, frames = cache[name]
-        r = run_mode(rec, frames, mode, threaded=False, tags_until_s=cut)
-        r["scenario"], r["tags_until_s"] = name, cut
+        r = run_mode(rec, frames, mode, threaded=False, tags_until_s=cut, **est_kw)
+        r["scenario"], r["tags_until_s"], r["estimator_options"] = name, cut, est_kw
+        label = mode + (" keep" if "vo_marginalization" in est_kw else "") + (
+            f" {est_kw['vo_pixel_sigma_px']:g}px" if "vo_pixel_sigma_px" in est_kw else "")
         if "_refinement" in r and cut is None:
-            refs.append((f"{name} {mode}", r["_refinement"]))
+            refs.append((f"{name} {label}", r["_refinement"]))
         table.append(r)
-        print(f"{name:12s} {mode:8s} tags until {cut!s:5s}: ATE {1e3 * r['ate_rmse_m']:7.2f} mm, RPE(1 s) "
+        print(f"{name:12s} {label:17s} tags until {cut!s:5s}: ATE {1e3 * r['ate_rmse_m']:7.2f} mm, RPE(1 s) "
               f"{1e3 * (r['rpe_1s_rmse_m'] or float('nan')):6.2f} mm, max {1e3 * r['max_err_m']:7.1f} mm, "
               f"final {1e3 * r['final_err_m']:7.1f} mm over {r['distance_m']:.1f} m "
               f"({r['drift_final_pct']:.2f} % final, {r['drift_max_pct']:.2f} % max)")
@@ -472,7 +442,38 @@ def acceptance(duration: float | None) -> None:
     slim = [{k: v for k, v in r.items() if not k.startswith("_")} for r in table]
     doc = {"duration_s": duration, "runs": slim}
     (RESULTS / "vo_runs.json").write_text(json.dumps(doc, indent=2, default=str))
-    print(f"wrote {RESULTS / 'vo_runs.json'} and map_point_refinement.png")
+    plot_refinement_bins(slim, RESULTS / "map_point_refinement_bins.png")
+    print(f"wrote {RESULTS / 'vo_runs.json'}, map_point_refinement.png and map_point_refinement_bins.png")
+
+
+def plot_refinement_bins(runs: list[dict[str, Any]], path: Path,
+                         compare: list[dict[str, Any]] | None = None, compare_label: str = "before") -> None:
+    """Median map point error per observation-count bin, one line per run with a map (whole runs
+    only), log scale; ``compare``: runs of an earlier ``vo_runs.json`` drawn dashed."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.5, 5.0))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    for rows, style, suffix in ((runs, "-o", ""), (compare or [], "--x", f" ({compare_label})")):
+        for r in rows:
+            if "map" not in r or r.get("tags_until_s") is not None:
+                continue
+            bins = r["map"]["refinement_median_by_obs"]  # (label, updates, median m), fixed bins
+            opts = r.get("estimator_options") or {}
+            label = f"{r['scenario']} {r['mode']}" + (" keep" if "vo_marginalization" in opts else "") + (
+                f" {opts['vo_pixel_sigma_px']:g}px" if "vo_pixel_sigma_px" in opts else "") + suffix
+            ax.plot(range(len(bins)), [1e3 * b[2] if b[1] > 0 else np.nan for b in bins], style, label=label)
+            ax.set_xticks(range(len(bins)), [b[0] for b in bins])
+    ax.set_yscale("log")
+    ax.set_xlabel("number of observations of the map point at the update")
+    ax.set_ylabel("median map point error (mm)")
+    ax.set_title("Map point error against the truth by number of observations")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 if __name__ == "__main__":

@@ -27,8 +27,8 @@ def rendered(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def _cfg(mode: str, threaded: bool = False) -> RunConfig:
-    return RunConfig.from_dict({"mode": mode, "frontend": {"threaded": threaded},
+def _cfg(mode: str, threaded: bool = False) -> RunConfig:  # threaded: the matching thread
+    return RunConfig.from_dict({"mode": mode, "frontend": {"threaded": threaded, "matching": "thread"},
                                 "evaluation": {"align": "none"}, "estimator": {"pixel_sigma_px": 0.3}})
 
 

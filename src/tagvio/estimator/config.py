@@ -115,7 +115,7 @@ class EstimatorConfig:
     prior_sigma_pos_m: float = 1e-3
     prior_sigma_vel: float = 1.0
     init_without_tags: bool = False
-    vo_pixel_sigma_px: float = 1.5
+    vo_pixel_sigma_px: float = 0.5
     vo_huber_k: float = 1.345
     vo_chi2_gate: float = 9.21
     vo_min_views: int = 2

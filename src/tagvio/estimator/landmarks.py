@@ -23,40 +23,61 @@ gated, or left with fewer than two, leaves the problem, and in the first case th
 :class:`~tagvio.mapping.map.Map` (``set_positions(..., state=TRACKED)``, with the RMS pixel
 error), so the frontend and ``map.ply`` see them and each point keeps its history.
 
+Budget (``vo_max_landmarks``): when more points are ready to become variables than the budget
+leaves room for, the longest tracks (most observing states in the window) go first; the others
+wait (``vo_landmarks_over_budget``) while their observations stay in the window.
+
 Marginalization policy (``vo_marginalization``) when a state leaves the window:
 
-- ``"drop"`` (default): the leaving state's landmark observations are dropped before the state
-  is marginalized, so the prior stays over the states and static parameters only (sparse);
+- ``"marginalize"`` (default): landmarks whose first observation in the window is the leaving
+  state are eliminated with it; all their observations enter the prior, which then links every
+  state that saw them (denser). Later observations of the same map point start a new variable.
+  When a state other than the oldest leaves (a non-keyframe under the estimator's keyframe
+  policy), its landmark observations are dropped as under ``"drop"`` (``vo_obs_dropped``), also
+  for landmarks it observed first: only keyframes bring landmarks into the prior.
+- ``"keep"``: the leaving state's observations enter the prior, the landmark stays while observed.
+- ``"drop"``: the leaving state's landmark observations are dropped before the state is
+  marginalized, so the prior stays over the states and static parameters only (sparse);
   landmarks left with fewer than two observations leave the problem (re-entering later with new
   observations as a new variable at their last estimate).
-- ``"marginalize"``: landmarks whose first observation in the window is the leaving state are
-  eliminated with it; all their observations enter the prior, which then links every state that
-  saw them (denser). Later observations of the same map point start a new variable.
 
-Map points not observed since the leaving state are removed from the map (``left_window``).
+Map points not observed since the oldest state left are removed from the map (``left_window``).
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import gtsam
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.measurements import BuiltFactor
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.types import FrameMeasurements
 from tagvio.geometry.gtsam_adapter import calibration_from_camera
-from tagvio.mapping.map import Map
 from tagvio.mapping.mappoint import PointState, RemovalReason
 
-__all__ = ["L", "MapPointModel"]
+__all__ = ["L", "MapPointModel", "PointStore"]
 
 FloatArray = NDArray[np.float64]
+
+
+class PointStore(Protocol):
+    """What the model needs of the map: :class:`~tagvio.mapping.map.Map` itself, or
+    :class:`~tagvio.pipeline.map_mirror.MapMirror` when the map lives in the matching process."""
+
+    def positions(self, ids: ArrayLike) -> tuple[FloatArray, NDArray[np.bool_]]: ...
+
+    def set_positions(self, ids: ArrayLike, p_w_l: ArrayLike, t_ns: int,
+                      reproj_err_px: ArrayLike | None = ..., state: PointState = ...) -> int: ...
+
+    def remove(self, ids: ArrayLike, reason: RemovalReason) -> int: ...
+
+    def remove_older_than(self, t_ns: int) -> NDArray[np.int64]: ...
 
 
 def L(n: int) -> int:
@@ -101,7 +122,7 @@ class MapPointModel:
 
     name = "points"
 
-    def __init__(self, map_: Map, config: EstimatorConfig) -> None:
+    def __init__(self, map_: PointStore, config: EstimatorConfig) -> None:
         self.map = map_
         self.config = config
         self._noise = gtsam.noiseModel.Robust.Create(
@@ -215,17 +236,23 @@ class MapPointModel:
             cosang = np.sum(r0 * r1, axis=1) / (np.linalg.norm(r0, axis=1) * np.linalg.norm(r1, axis=1))
         par = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
         good = ok & np.all(np.isfinite(pos), axis=1)
+        ready = good & (par >= self.config.vo_min_parallax_deg)
+        budget = self.config.vo_max_landmarks - len(self._lm)
+        n_ready = int(ready.sum())
+        if n_ready > budget:  # over budget: the longest tracks (most views in the window) first
+            order = sorted(np.flatnonzero(ready).tolist(), key=lambda k: (-len(pend[k]), k))
+            over = order[max(budget, 0):]
+            ready[over] = False
+            counts["vo_landmarks_over_budget"] += len(over)
         makers: dict[str, Any] = {}
         for k, pid in enumerate(new_ids):
             if not good[k]:
                 del self._pending[pid]
                 continue
-            if not par[k] >= self.config.vo_min_parallax_deg:
-                counts["vo_pending_low_parallax"] += 1
-                continue  # waits for more parallax (while its observations stay in the window)
-            if len(self._lm) >= self.config.vo_max_landmarks:
-                counts["vo_landmarks_over_budget"] += 1
-                continue
+            if not ready[k]:
+                if not par[k] >= self.config.vo_min_parallax_deg:
+                    counts["vo_pending_low_parallax"] += 1
+                continue  # waits (for more parallax, or room in the budget) while in the window
             obs = self._pending.pop(pid)
             lm = _Landmark(pid, L(self._next))
             self._next += 1
@@ -248,31 +275,26 @@ class MapPointModel:
 
     # ----------------------------------------------------------------------- after update
 
-    def _residuals(self, values: gtsam.Values, statics: StaticRegistry) -> tuple[list[_Obs], FloatArray]:
-        """Pixel error norms of every observation in the problem (inf where it does not project)."""
-        obs = [o for lm in self._lm.values() for o in lm.obs]
+    def _residuals(self, values: gtsam.Values,
+                   statics: StaticRegistry) -> tuple[list[_Obs], FloatArray, FloatArray]:
+        """Pixel error norms of every observation in the problem (inf where it does not project),
+        in landmark order (``self._lm``, then each landmark's observations), and the landmark
+        positions (L, 3) in the same order. Vectorized: one gtsam lookup per pose and landmark."""
+        lms = list(self._lm.values())
+        obs = [o for lm in lms for o in lm.obs]
         if not obs:
-            return obs, np.zeros(0)
+            return obs, np.zeros(0), np.zeros((len(lms), 3))
         n = len(obs)
-        pose_cache: dict[int, FloatArray] = {}
-        T_w_b = np.empty((n, 4, 4))
-        p_w = np.empty((n, 3))
-        k = 0
-        for lm in self._lm.values():
-            p = np.asarray(values.atPoint3(lm.key), dtype=np.float64)
-            for o in lm.obs:
-                T = pose_cache.get(o.pose_key)
-                if T is None:
-                    T = values.atPose3(o.pose_key).matrix()
-                    pose_cache[o.pose_key] = T
-                T_w_b[k] = T
-                p_w[k] = p
-                k += 1
+        P_l = np.array([values.atPoint3(lm.key) for lm in lms], dtype=np.float64).reshape(-1, 3)
+        p_w = np.repeat(P_l, [len(lm.obs) for lm in lms], axis=0)
+        slot: dict[int, int] = {}
+        idx = np.fromiter((slot.setdefault(o.pose_key, len(slot)) for o in obs), dtype=np.intp, count=n)
+        T_w_b = np.stack([values.atPose3(k).matrix() for k in slot])[idx]
         err = np.full(n, np.inf)
-        cams = np.array([o.camera for o in obs])
-        uv = np.stack([o.uv for o in obs])
-        for cam in np.unique(cams).tolist():
-            m = cams == cam
+        cams = [o.camera for o in obs]
+        uv = np.array([o.uv for o in obs], dtype=np.float64).reshape(n, 2)
+        for cam in sorted(set(cams)):
+            m = np.fromiter((c == cam for c in cams), dtype=bool, count=n)
             cal = statics.camera(cam)
             assert cal is not None
             ext_key, T_b_c = statics.extrinsic(cam)
@@ -284,58 +306,73 @@ class MapPointModel:
             px, valid = cal.camera.project(p_c)
             e = np.linalg.norm(px - uv[m], axis=1)
             err[np.flatnonzero(m)] = np.where(valid, e, np.inf)
-        return obs, err
+        return obs, err, P_l
 
     def after_update(self, window: Any, t_ns: int, statics: StaticRegistry, counts: Counter[str]) -> None:
         """Chi-square gate, then write the refined positions back to the map."""
         if not self._lm:
             return
         values = window.values
-        obs, err = self._residuals(values, statics)
+        pids = np.fromiter(self._lm, dtype=np.int64, count=len(self._lm))
+        n_obs = np.array([len(lm.obs) for lm in self._lm.values()], dtype=np.intp)
+        obs, err, P_l = self._residuals(values, statics)
         gate = np.sqrt(self.config.vo_chi2_gate) * self.config.vo_pixel_sigma_px
         bad = ~(err <= gate)
-        drop: set[int] = set()
-        if np.any(bad):
-            bad_ids = {id(o) for o, b in zip(obs, bad) if b}
-            outliers: list[int] = []
-            for pid in list(self._lm):
-                lm = self._lm[pid]
-                gated = [o for o in lm.obs if id(o) in bad_ids]
-                if not gated:
-                    continue
-                seen = len(lm.obs) + lm.n_gated  # every observation it had in the problem
-                lm.n_gated += len(gated)
-                if 2 * lm.n_gated >= seen:
-                    outliers.append(pid)
-                    self._remove_landmark(pid, window)
-                    continue
-                counts["vo_obs_gated"] += len(gated)
-                drop |= {id(o.factor) for o in gated}
-                lm.obs = [o for o in lm.obs if id(o) not in bad_ids]
-                if len({o.pose_key for o in lm.obs}) < 2 and not lm.in_prior:
-                    drop -= {id(o.factor) for o in gated}
-                    window.remove_factors({id(o.factor) for o in gated})
-                    self._remove_landmark(pid, window)
-                    counts["vo_landmarks_underconstrained"] += 1
-            if outliers:
-                counts["vo_landmarks_outlier"] += len(outliers)
-                self.map.remove(np.asarray(outliers, dtype=np.int64), RemovalReason.OUTLIER)
-        if drop:
-            window.remove_factors(drop)
         ok = np.isfinite(err) & ~bad
+        if np.any(bad):
+            self._gate(obs, bad, n_obs, window, counts)
         if not self._lm:
             return
-        ids = np.fromiter(self._lm, dtype=np.int64, count=len(self._lm))
-        pos = np.stack([np.asarray(values.atPoint3(self._lm[int(i)].key), dtype=np.float64) for i in ids])
-        sq: dict[int, list[float]] = {}
-        owner = {id(o): pid for pid, lm in self._lm.items() for o in lm.obs}
-        for o, e, good in zip(obs, err, ok):
-            pid_o = owner.get(id(o))
-            if pid_o is not None and good:
-                sq.setdefault(pid_o, []).append(float(e) ** 2)
-        rms = np.array([np.sqrt(np.mean(sq[int(i)])) if int(i) in sq else np.nan for i in ids])
+        # RMS pixel error of each landmark over its observations that passed the gate
+        starts = np.r_[0, np.cumsum(n_obs)[:-1]]
+        e2 = np.where(ok, err, 0.0) ** 2
+        nonempty = n_obs > 0
+        sums = np.zeros(len(n_obs))
+        cnt = np.zeros(len(n_obs))
+        if err.size:
+            sums[nonempty] = np.add.reduceat(e2, starts[nonempty])
+            cnt[nonempty] = np.add.reduceat(ok.astype(np.float64), starts[nonempty])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms_all = np.where(cnt > 0, np.sqrt(sums / np.maximum(cnt, 1.0)), np.nan)
+        still = np.fromiter((int(i) in self._lm for i in pids), dtype=bool, count=pids.size)
+        ids, pos, rms = pids[still], P_l[still], rms_all[still]
         fin = np.all(np.isfinite(pos), axis=1)
         self.map.set_positions(ids[fin], pos[fin], t_ns, rms[fin], state=PointState.TRACKED)
+
+    def _gate(self, obs: list[_Obs], bad: NDArray[np.bool_], n_obs: NDArray[np.intp], window: Any,
+              counts: Counter[str]) -> None:
+        """Take the gated observations (``bad``, in :meth:`_residuals` order) out of the problem; a
+        landmark with half or more of its observations gated leaves the problem and the map
+        (outlier), one left with fewer than two observing states leaves the problem."""
+        owners = np.repeat(np.arange(len(n_obs)), n_obs)
+        pid_list = list(self._lm)
+        outliers: list[int] = []
+        drop: set[int] = set()
+        for j in np.unique(owners[bad]).tolist():
+            pid = pid_list[j]
+            lm = self._lm[pid]
+            lo = int(n_obs[:j].sum())
+            mine = bad[lo:lo + len(lm.obs)]
+            gated = [o for o, b in zip(lm.obs, mine) if b]
+            seen = len(lm.obs) + lm.n_gated  # every observation it had in the problem
+            lm.n_gated += len(gated)
+            if 2 * lm.n_gated >= seen:
+                outliers.append(pid)
+                self._remove_landmark(pid, window)
+                continue
+            counts["vo_obs_gated"] += len(gated)
+            lm.obs = [o for o, b in zip(lm.obs, mine) if not b]
+            if len({o.pose_key for o in lm.obs}) < 2 and not lm.in_prior:
+                window.remove_factors({id(o.factor) for o in gated})
+                self._remove_landmark(pid, window)
+                counts["vo_landmarks_underconstrained"] += 1
+            else:
+                drop |= {id(o.factor) for o in gated}
+        if outliers:
+            counts["vo_landmarks_outlier"] += len(outliers)
+            self.map.remove(np.asarray(outliers, dtype=np.int64), RemovalReason.OUTLIER)
+        if drop:
+            window.remove_factors(drop)
 
     def _remove_landmark(self, pid: int, window: Any) -> None:
         """Take a landmark out of the problem now: its factors leave the window and its value is
@@ -355,6 +392,8 @@ class MapPointModel:
         """Apply the marginalization policy for the leaving state ``pose_key``; returns landmark
         keys to eliminate with it (``marginalize`` policy) — their factors go into the prior."""
         t_leave = self._alive.pop(pose_key, None)
+        # the oldest state of the window leaves, or a newer one (a non-keyframe, keyframe policy)
+        oldest = t_leave is None or all(t > t_leave for t in self._alive.values())
         for pid in list(self._pending):
             pend = [p for p in self._pending[pid] if p.pose_key != pose_key]
             if pend:
@@ -368,12 +407,13 @@ class MapPointModel:
             lm = self._lm[pid]
             if not any(o.pose_key == pose_key for o in lm.obs):
                 continue
-            if policy == "marginalize":
-                if lm.obs[0].pose_key == pose_key:
-                    extra.append(lm.key)
-                    del self._lm[pid]
-                    counts["vo_landmarks_marginalized"] += 1
+            if policy == "marginalize" and oldest and lm.obs[0].pose_key == pose_key:
+                extra.append(lm.key)
+                del self._lm[pid]
+                counts["vo_landmarks_marginalized"] += 1
                 continue
+            # "marginalize" and a non-keyframe leaving: its observations are dropped as under
+            # "drop" below, so that only keyframes bring landmarks into the prior (docs/vo.md)
             if policy == "keep":
                 lm.obs = [o for o in lm.obs if o.pose_key != pose_key]
                 lm.in_prior = True
@@ -399,7 +439,9 @@ class MapPointModel:
                     self._pending[pid] = rest
         if drop:
             window.remove_factors(drop)
-        if t_leave is not None:
+        if t_leave is not None and oldest:
+            # the oldest state left: points not observed since have no observation in the window
+            # (a newer state leaving first, a non-keyframe, leaves older observations behind)
             gone = self.map.remove_older_than(t_leave + 1)
             counts["vo_map_points_left_window"] += int(gone.size)
             for pid in gone.tolist():

@@ -90,12 +90,18 @@ class SourceConfig:
 class FrontendConfig:
     """Tag detection. ``families`` None: the tag map's families, else ``("tag36h11",)``.
     ``threaded``: detect tags in images in a thread of its own, overlapping with the estimator
-    (same results; only used when some camera's tags are detected in its images)."""
+    (same results; only used when some camera's tags are detected in its images).
+    Visual odometry modes: ``threaded`` runs the matching side (reading, decoding, tag detection,
+    visual frontend) beside the estimator, in a process of its own (``matching: process``,
+    deterministic, with the estimator's feedback ``feedback_lag`` frames old) or in a thread
+    (``matching: thread``); ``threaded: false`` runs it in sequence (docs/vo.md)."""
 
     detections: str = "auto"
     families: tuple[str, ...] | None = None
     quad_decimate: float = 1.0
     threaded: bool = True
+    matching: str = "process"
+    feedback_lag: int = 1
 
 
 @dataclass(frozen=True)
@@ -209,6 +215,8 @@ class RunConfig:
                 "families": list(self.frontend.families) if self.frontend.families is not None else None,
                 "quad_decimate": self.frontend.quad_decimate,
                 "threaded": self.frontend.threaded,
+                "matching": self.frontend.matching,
+                "feedback_lag": self.frontend.feedback_lag,
             },
             "estimator": est,
             "evaluation": {"align": self.evaluation.align, "max_diff_ms": self.evaluation.max_diff_ms},
@@ -377,7 +385,8 @@ def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfi
 
 def _parse_frontend(value: Any, source: str) -> FrontendConfig:
     d = _mapping(value, source, "frontend")
-    _check_keys(d, ("detections", "families", "quad_decimate", "threaded"), source, "frontend.")
+    _check_keys(d, ("detections", "families", "quad_decimate", "threaded", "matching", "feedback_lag"),
+                source, "frontend.")
     dflt = FrontendConfig()
     fam = d.get("families")
     families: tuple[str, ...] | None = None
@@ -394,6 +403,9 @@ def _parse_frontend(value: Any, source: str) -> FrontendConfig:
         quad_decimate=_number(d.get("quad_decimate", dflt.quad_decimate), source, "frontend.quad_decimate",
                               1.0, 8.0),
         threaded=_bool(d.get("threaded", dflt.threaded), source, "frontend.threaded"),
+        matching=_choice(d.get("matching", dflt.matching), ("process", "thread"), source,
+                         "frontend.matching"),
+        feedback_lag=_int(d.get("feedback_lag", dflt.feedback_lag), source, "frontend.feedback_lag", 0),
     )
 
 

@@ -45,13 +45,25 @@ class FrameFrontend:
 
     def __init__(self, setup: RunSetup) -> None:
         self.counts: dict[str, int] = {"images_unreadable": 0}
-        self._detector: Any = None
-        if any(v == "images" for v in setup.detections.values()):
+        self._detects = any(v == "images" for v in setup.detections.values())
+        self._families = setup.families
+        self._quad_decimate = setup.config.frontend.quad_decimate
+        self._detector_obj: Any = None
+        self.errors: list[str] = []
+
+    @property
+    def _detector(self) -> Any:
+        """The AprilTag detector (created on first use: where frames are measured, which is
+        another process for :class:`~tagvio.pipeline.vo_process.ProcessVoFrontend`), or None
+        when no camera's tags are detected in its images."""
+        if self._detector_obj is None and self._detects:
             from tagvio.frontend.tags import TagDetector
 
-            self._detector = TagDetector(families=setup.families,
-                                         quad_decimate=setup.config.frontend.quad_decimate)
-        self.errors: list[str] = []
+            self._detector_obj = TagDetector(families=self._families, quad_decimate=self._quad_decimate)
+        return self._detector_obj
+
+    def close(self) -> None:
+        """Release what the frontend holds (a matching process); nothing here. Idempotent."""
 
     #: whether every frame's images are needed (the visual odometry frontend), not just for tags
     needs_images = False
@@ -60,7 +72,8 @@ class FrameFrontend:
         """Hook for frontends that predict with the IMU (visual odometry); nothing here."""
 
     def detector_counts(self) -> dict[str, int]:
-        return dict(self._detector.counts) if self._detector is not None else {}
+        det = self._detector
+        return dict(det.counts) if det is not None else {}
 
     def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
         t0 = time.perf_counter()

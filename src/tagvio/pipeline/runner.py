@@ -43,7 +43,8 @@ from tagvio.pipeline.outputs import RunOutputs
 from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
 from tagvio.pipeline.summary import SummaryBuilder
-from tagvio.pipeline.vo import VoFrameFrontend, feedback_from, for_mode, vo_estimator
+from tagvio.pipeline.vo import VoFrontend, feedback_from, for_mode, vo_estimator
+from tagvio.pipeline.vo_sides import make_vo_frontend
 
 __all__ = ["Estimator", "EstimatorFactory", "ProgressInfo", "RunResult", "run", "run_setup"]
 
@@ -138,21 +139,17 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
     if vo and setup.config.mode == "vo" and not setup.estimator.init_without_tags:
         from dataclasses import replace as _replace
         setup = _replace(setup, estimator=_replace(setup.estimator, init_without_tags=True))
-    map_ = None
-    if vo:
-        from tagvio.mapping.map import Map
-
-        map_ = Map()
-    frontend: FrameFrontend = VoFrameFrontend(setup, map_) if map_ is not None else FrameFrontend(setup)
+    # visual odometry: matching in this process (threaded or sequential) or in one of its own
+    frontend: FrameFrontend = make_vo_frontend(setup) if vo else FrameFrontend(setup)
     span = _expected_span(setup) if progress is not None else (None, None)
     summary = SummaryBuilder(setup, Path(out_dir))
     est: Estimator | None = None
     if not cfg.full_batch:  # created before any file is written: a refusal leaves no output
-        if map_ is not None and estimator_factory is None:
-            est = vo_estimator(setup.rig, setup.tag_map, setup.estimator, map_)
+        if isinstance(frontend, VoFrontend) and estimator_factory is None:
+            est = vo_estimator(setup.rig, setup.tag_map, setup.estimator, frontend.point_store)
         else:
             est = (estimator_factory or _default_estimator)(setup.rig, setup.tag_map, setup.estimator)
-    with RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras, vo=map_ is not None) as out:
+    with RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras, vo=vo) as out:
         wall0 = time.perf_counter()
         summary.write_progress(out, assembler, frontend, 0.0)  # status "running" from the start
         try:
@@ -165,6 +162,7 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
                 _collect(summary, est)
                 _collect_vo(summary, frontend, out)
         except BaseException as exc:
+            frontend.close()  # a matching process stops here (its counts so far stay)
             interrupted = isinstance(exc, KeyboardInterrupt)
             if est is not None:
                 # After Ctrl-C the window's states are finished and written; after a failure the
@@ -187,10 +185,8 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
 def _items(setup: RunSetup, assembler: FrameAssembler,
            frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
     """The measurement stream, in a thread of its own where there are images to detect tags in."""
-    if isinstance(frontend, VoFrameFrontend):
-        vo_items = measurement_stream(setup, assembler, frontend)
-        # the matching thread; deterministic (sequential) when frontend.threaded is false
-        return threaded(vo_items, name="tagvio-matching") if setup.config.frontend.threaded else vo_items
+    if isinstance(frontend, VoFrontend):  # matching thread, matching process or in sequence
+        return frontend.items(setup, assembler)
     items = measurement_stream(setup, assembler, frontend)
     if setup.config.frontend.threaded and "images" in setup.detections.values():
         return threaded(items)
@@ -215,18 +211,12 @@ def _collect(summary: SummaryBuilder, est: Estimator) -> None:
 
 def _collect_vo(summary: SummaryBuilder, frontend: FrameFrontend, out: RunOutputs) -> None:
     """``map.ply`` and the map / visual frontend counts of the summary (VO modes)."""
-    if not isinstance(frontend, VoFrameFrontend):
+    if not isinstance(frontend, VoFrontend):
         return
     from tagvio.mapping.ply import write_map_ply
 
-    m = frontend.visual.map
-    write_map_ply(out.out_dir / "map.ply", m.snapshot())
-    summary.vo = {
-        "map": {"points": len(m), "by_state": dict(m.state_counts()),
-                "removed_by_reason": dict(m.removal_counts)},
-        "visual_frontend": {"frame_status": dict(frontend.visual.status_counts),
-                            "counts": frontend.visual.totals()},
-    }
+    snapshot, summary.vo = frontend.map_summary()
+    write_map_ply(out.out_dir / "map.ply", snapshot)
 
 
 def _finite_or_none(x: Any) -> float | None:
@@ -260,12 +250,12 @@ def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFront
             continue
         fm, frontend_ms = item.measurements, item.frontend_ms
         timing_fe: dict[str, float] = {}
-        if isinstance(frontend, VoFrameFrontend):
+        if isinstance(frontend, VoFrontend):
             fm = for_mode(setup.config.mode, fm, bool(getattr(est, "initialized", True)))
             matching = sum(float(r.timing_ms.get("total_ms", 0.0)) for r in item.measurements.points.values())
             timing_fe = {"frontend_matching": matching, "frontend_tags": max(frontend_ms - matching, 0.0)}
         result = est.add_frame(fm)
-        if isinstance(frontend, VoFrameFrontend) and isinstance(est, MovingHorizonEstimatorType):
+        if isinstance(frontend, VoFrontend) and isinstance(est, MovingHorizonEstimatorType):
             frontend.post_feedback(feedback_from(est))
         summary.step(fm, result, frontend_ms)
         summary.add_smoothed(out.add_states(result.marginalized))

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import queue
 import time
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,7 +29,7 @@ from numpy.typing import NDArray
 from tagvio.errors import ConfigError, TagvioError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.imu import ImuBuffer, predict, preintegration_params
-from tagvio.estimator.landmarks import MapPointModel
+from tagvio.estimator.landmarks import MapPointModel, PointStore
 from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.estimator.types import FrameMeasurements, State, StepResult
 from tagvio.frontend.messages import FrontendResult
@@ -37,9 +38,9 @@ from tagvio.frontend.visual import FrontendConfig, VisualFrontend
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuSample, TagDetectionsMessage
 from tagvio.io.tagmap import TagMap
-from tagvio.mapping.map import Map
-from tagvio.pipeline.frames import PendingFrame
-from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame
+from tagvio.mapping.map import Map, MapSnapshot
+from tagvio.pipeline.frames import FrameAssembler, PendingFrame
+from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream
 from tagvio.pipeline.measure import threaded as run_threaded
 from tagvio.pipeline.setup import RunSetup
 
@@ -51,9 +52,12 @@ __all__ = [
     "PoseFeedback",
     "VisualMeasurer",
     "VoFrameFrontend",
+    "VoFrontend",
     "drive",
     "feedback_from",
     "for_mode",
+    "match_items",
+    "track",
     "vo_estimator",
 ]
 
@@ -142,6 +146,9 @@ class VisualMeasurer:
         self.predictor = ImuPredictor(rig, integration_sigma)
         self.status_counts: dict[str, int] = {}
         self._feedback: queue.SimpleQueue[PoseFeedback] = queue.SimpleQueue()
+        #: called at the start of every :meth:`measure`, before the feedback is applied (the
+        #: matching process waits there for the tracking side's feedback of an earlier frame)
+        self.before_measure: Callable[[], None] | None = None
 
     def post_feedback(self, fb: PoseFeedback | None) -> None:
         """Thread-safe: queue refined states for the next :meth:`measure` (any thread)."""
@@ -176,6 +183,8 @@ class VisualMeasurer:
     ) -> tuple[dict[str, FrontendResult], dict[str, float]]:
         """The frontend results of one frame's images and the stage times (ms, summed over
         cameras: ``klt``, ``extract``, ... as the frontend names them, and ``matching`` in all)."""
+        if self.before_measure is not None:
+            self.before_measure()
         t0 = time.perf_counter()
         self._drain()
         T_w_b = self.predictor.predict(int(t_ns))
@@ -204,9 +213,11 @@ class VisualMeasurer:
 
 
 def vo_estimator(
-    rig: SensorRig, tag_map: TagMap | None, config: EstimatorConfig, map_: Map
+    rig: SensorRig, tag_map: TagMap | None, config: EstimatorConfig, map_: PointStore
 ) -> MovingHorizonEstimator:
-    """A moving horizon estimator with map point reprojection factors on ``map_``."""
+    """A moving horizon estimator with map point reprojection factors on ``map_`` (the
+    :class:`~tagvio.mapping.map.Map`, or the :class:`~tagvio.pipeline.map_mirror.MapMirror` of a
+    map in the matching process)."""
     est = MovingHorizonEstimator(rig, tag_map, config)
     est.add_model(MapPointModel(map_, config))
     return est
@@ -224,22 +235,62 @@ def for_mode(mode: str, fm: FrameMeasurements, initialized: bool) -> FrameMeasur
     return fm
 
 
-class VoFrameFrontend(FrameFrontend):
-    """The run's frame frontend with visual odometry: tag measurements as
+class VoFrontend(FrameFrontend):
+    """What the run loop needs of a visual odometry frame frontend, in this process
+    (:class:`VoFrameFrontend`) or in a process of its own
+    (:class:`~tagvio.pipeline.vo_process.ProcessVoFrontend`)."""
+
+    needs_images = True
+    #: the map as the estimator's :class:`~tagvio.estimator.landmarks.MapPointModel` sees it
+    point_store: PointStore
+
+    def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
+        """The measurement stream of the run (IMU samples and measured frames, in order)."""
+        raise NotImplementedError
+
+    def post_feedback(self, fb: PoseFeedback | None) -> None:
+        """The tracking side's refined states after a frame (any thread)."""
+        raise NotImplementedError
+
+    def map_summary(self) -> tuple[MapSnapshot, dict[str, Any]]:
+        """At the end of the run: the map (for ``map.ply``) and the summary's ``map`` and
+        ``visual_frontend`` sections."""
+        raise NotImplementedError
+
+
+def vo_summary(m: Map, measurer: VisualMeasurer) -> dict[str, Any]:
+    """The summary's ``map`` / ``visual_frontend`` sections of a map and its frontends."""
+    return {
+        "map": {"points": len(m), "by_state": dict(m.state_counts()),
+                "removed_by_reason": dict(m.removal_counts)},
+        "visual_frontend": {"frame_status": dict(measurer.status_counts), "counts": measurer.totals()},
+    }
+
+
+class VoFrameFrontend(VoFrontend):
+    """The run's frame frontend with visual odometry, in this process: tag measurements as
     :class:`~tagvio.pipeline.measure.FrameFrontend` makes them (recorded or detected), plus the
     visual frontend on every decoded image. Feedback from the tracking side arrives through
     :meth:`post_feedback` (thread-safe, any thread) and is applied before the next frame."""
 
     def __init__(self, setup: RunSetup, map_: Map, config: FrontendConfig | None = None) -> None:
         super().__init__(setup)
-        self.needs_images = True
+        self.point_store = map_
         self.visual = VisualMeasurer(setup.rig, setup.cameras, map_, config,
                                      setup.estimator.integration_sigma)
         self.last_timing: dict[str, float] = {}
         self.tag_ms = 0.0
 
+    def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
+        """In the matching thread (``frontend.threaded``) or in sequence (deterministic)."""
+        stream = measurement_stream(setup, assembler, self)
+        return run_threaded(stream, name="tagvio-matching") if setup.config.frontend.threaded else stream
+
     def post_feedback(self, fb: PoseFeedback | None) -> None:
         self.visual.post_feedback(fb)
+
+    def map_summary(self) -> tuple[MapSnapshot, dict[str, Any]]:
+        return self.visual.map.snapshot(), vo_summary(self.visual.map, self.visual)
 
     def add_imu(self, sample: ImuSample) -> None:
         self.visual.add_imu(sample)
@@ -289,6 +340,32 @@ class DrivenFrame:
     matching_ms: float
 
 
+def match_items(
+    items: Iterable[ImuSample | CameraFrame],
+    measurer: VisualMeasurer | None,
+    mode: str,
+    detector: TagDetector | None = None,
+) -> Iterator[ImuSample | MeasuredFrame]:
+    """The matching side of :func:`drive`: IMU samples as they come (after the measurer's
+    predictor has them) and each frame measured (tags detected if ``detector``, visual frontend
+    unless ``mode`` is ``tags``)."""
+    for item in items:
+        if isinstance(item, ImuSample):
+            if measurer is not None:
+                measurer.add_imu(item)
+            yield item
+            continue
+        t0 = time.perf_counter()
+        tags = dict(item.tags)
+        if detector is not None:
+            tags = {c: detector.detect(img, item.t_ns, c) for c, img in item.images.items()}
+        points: dict[str, FrontendResult] = {}
+        if measurer is not None and mode != "tags":
+            points, _ = measurer.measure(item.t_ns, item.images, tags)
+        fm = FrameMeasurements(item.t_ns, tags, points)
+        yield MeasuredFrame(fm, 1e3 * (time.perf_counter() - t0))
+
+
 def drive(
     items: Iterable[ImuSample | CameraFrame],
     est: MovingHorizonEstimator,
@@ -308,31 +385,26 @@ def drive(
     """
     if mode not in VO_MODES:
         raise ConfigError(f"mode {mode!r} is not one of {', '.join(VO_MODES)}")
+    matching = match_items(items, measurer, mode, detector)
+    stream = run_threaded(matching, maxsize=queue_size, name="tagvio-matching") if threaded else matching
+    post = measurer.post_feedback if measurer is not None and mode != "tags" else None
+    yield from track(stream, est, mode, post)
 
-    def matching() -> Iterator[ImuSample | MeasuredFrame]:
-        for item in items:
-            if isinstance(item, ImuSample):
-                if measurer is not None:
-                    measurer.add_imu(item)
-                yield item
-                continue
-            t0 = time.perf_counter()
-            tags = dict(item.tags)
-            if detector is not None:
-                tags = {c: detector.detect(img, item.t_ns, c) for c, img in item.images.items()}
-            points: dict[str, FrontendResult] = {}
-            if measurer is not None and mode != "tags":
-                points, _ = measurer.measure(item.t_ns, item.images, tags)
-            fm = FrameMeasurements(item.t_ns, tags, points)
-            yield MeasuredFrame(fm, 1e3 * (time.perf_counter() - t0))
 
-    stream = run_threaded(matching(), maxsize=queue_size, name="tagvio-matching") if threaded else matching()
+def track(
+    stream: Iterable[ImuSample | MeasuredFrame],
+    est: MovingHorizonEstimator,
+    mode: str,
+    post_feedback: Callable[[PoseFeedback | None], None] | None,
+) -> Iterator[DrivenFrame]:
+    """The tracking side of :func:`drive`: IMU samples and frames into the estimator; after each
+    frame the window's states go to ``post_feedback`` (the matching side)."""
     for got in stream:
         if isinstance(got, ImuSample):
             est.add_imu(got)
             continue
         fm = for_mode(mode, got.measurements, est.initialized)
         res = est.add_frame(fm)
-        if measurer is not None and mode != "tags":
-            measurer.post_feedback(feedback_from(est))
+        if post_feedback is not None:
+            post_feedback(feedback_from(est))
         yield DrivenFrame(fm, res, got.frontend_ms)

@@ -1,0 +1,401 @@
+"""The matching side of visual odometry in a process of its own.
+
+Why: gtsam's Python wrapper holds the GIL in ``optimize()`` and the tag corner factor calls back
+into Python, so a matching *thread* and the tracking thread mostly alternate instead of running
+in parallel (docs/vo.md, Speed). A child process has its own interpreter: image decoding, tag
+detection and the visual frontends run there, on the other core, beside the estimator.
+
+What runs where:
+
+- **child** (``tagvio-matching``): reads the source itself (the run's :class:`RunSetup` or a
+  picklable item source), assembles and decodes frames, detects tags, runs the visual frontends
+  on its own :class:`~tagvio.mapping.map.Map`, and predicts with its own copy of the IMU stream.
+  Per frame it sends one message: the frame's IMU samples, the measured frame, the frame's
+  :class:`~tagvio.pipeline.map_mirror.MapDelta` and small counters.
+- **parent**: the estimator with a :class:`~tagvio.pipeline.map_mirror.MapMirror` as its map,
+  the output files. After each frame it sends one acknowledgement: the estimator's map writes
+  (replayed on the real map) and the :class:`~tagvio.pipeline.vo.PoseFeedback`.
+
+Determinism: the child measures frame ``j`` only after it has applied the acknowledgements of
+frames ``0 .. j - 1 - lag`` and no later ones, so the feedback a frame sees does not depend on
+timing: the results are identical run after run for any ``lag``. ``lag=0`` is the sequential
+mode (bit-identical to ``drive(..., threaded=False)``, tested) with no overlap; ``lag=1`` (the
+default) lets the child match frame k+1 while the parent tracks frame k: the frontend's
+prediction and keyframe poses then come from the refined window one frame older. ``lag=None``:
+the child never waits (applies whatever feedback has arrived; timing-dependent like the threaded
+mode; it runs ahead by at most ``max_ahead`` frames).
+
+Errors: an exception in the child is sent to the parent and raised there with its type and
+message (pickled when it can be), with the child's traceback as a note. The parent stops the child
+when it stops early (its own exception, Ctrl-C: the child ignores SIGINT and is told to stop) and
+always joins it (:meth:`MatchingProcess.close`; terminated if it does not stop in time), so no
+child outlives its run.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import pickle
+import signal
+import time
+import traceback
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from multiprocessing.reduction import ForkingPickler
+from types import MappingProxyType
+from typing import Any, Protocol
+
+from tagvio.errors import ConfigError, TagvioError
+from tagvio.estimator.mhe import MovingHorizonEstimator
+from tagvio.io.records import ImuSample
+from tagvio.mapping.map import Map, MapSnapshot
+from tagvio.mapping.mappoint import MapPoint
+from tagvio.pipeline.map_mirror import DeltaTracker, MapMirror, apply_ops
+from tagvio.pipeline.measure import MeasuredFrame
+from tagvio.pipeline.vo import (
+    VO_MODES,
+    DrivenFrame,
+    PoseFeedback,
+    VisualMeasurer,
+    track,
+)
+
+__all__ = ["MatchingFinal", "MatchingProcess", "Side", "Spec", "drive_process"]
+
+def _mappingproxy(d: dict[Any, Any]) -> Mapping[Any, Any]:
+    return MappingProxyType(d)
+
+
+def _reduce_mappingproxy(m: Mapping[Any, Any]) -> tuple[Any, tuple[dict[Any, Any]]]:
+    return _mappingproxy, (dict(m),)
+
+
+# The messages' read-only mappings (FrontendResult.counts, ...) cross the pipes as what they are.
+ForkingPickler.register(MappingProxyType, _reduce_mappingproxy)
+
+
+@dataclass(frozen=True)
+class MatchingFinal:
+    """The matching side's state at the end: the map and the frontends' counts."""
+
+    snapshot: MapSnapshot
+    summary: dict[str, Any]  # the run summary's ``map`` and ``visual_frontend`` sections
+    status_counts: dict[str, int]
+    points: tuple[MapPoint, ...] | None = None  # live and retired points (DriveSpec(keep_points=True))
+
+
+class Side(Protocol):
+    """The matching side built in the child: its map, its measurer (whose ``before_measure`` the
+    child sets to the feedback gate), the item stream, small per-frame counters, the final state."""
+
+    map: Map
+    measurer: VisualMeasurer
+
+    def items(self) -> Iterator[ImuSample | MeasuredFrame]: ...
+
+    def stats(self) -> dict[str, Any]: ...
+
+    def final(self) -> MatchingFinal: ...
+
+
+class Spec(Protocol):
+    """What the child builds its matching side from (picklable):
+    :class:`~tagvio.pipeline.vo_sides.DriveSpec` or :class:`~tagvio.pipeline.vo_sides.RunSpec`."""
+
+    def build(self) -> Side: ...
+
+
+# ------------------------------------------------------------------------ the child
+
+
+class _Stop(Exception):
+    """The parent said stop, or it is gone."""
+
+
+class _Link:
+    """The child's ends of the two pipes; a closed pipe means the parent is gone."""
+
+    def __init__(self, data: Any, ctl: Any) -> None:
+        self.data, self.ctl = data, ctl
+
+    def send(self, msg: tuple[Any, ...]) -> None:
+        try:
+            self.data.send(msg)
+        except (BrokenPipeError, EOFError, ConnectionError) as exc:
+            raise _Stop from exc
+
+    def recv(self) -> tuple[Any, ...]:
+        try:
+            msg: tuple[Any, ...] = self.ctl.recv()
+        except (EOFError, ConnectionError) as exc:
+            raise _Stop from exc
+        if msg[0] == "stop":
+            raise _Stop
+        return msg
+
+    def poll(self) -> bool:
+        try:
+            return bool(self.ctl.poll())
+        except (EOFError, ConnectionError) as exc:
+            raise _Stop from exc
+
+
+class _Gate:
+    """Before frame j is measured: apply exactly the acknowledgements of frames < j - lag."""
+
+    def __init__(self, link: _Link, lag: int | None, side: Side) -> None:
+        self.link, self.lag, self.side = link, lag, side
+        self.frames = 0  # frames measured so far
+        self.acked = 0  # acknowledgements applied
+        self.wait_ms = 0.0
+
+    def wait(self) -> None:
+        j, self.frames = self.frames, self.frames + 1
+        t0 = time.perf_counter()
+        if self.lag is None:
+            while self.link.poll():
+                self.apply(self.link.recv())
+        else:
+            while self.acked < j - self.lag:
+                self.apply(self.link.recv())
+        self.wait_ms += 1e3 * (time.perf_counter() - t0)
+
+    def apply(self, msg: tuple[Any, ...]) -> None:
+        if msg[0] != "ack":
+            raise TagvioError(f"matching process: unexpected message {msg[0]!r} during the run")
+        _, ops, fb = msg
+        apply_ops(self.side.map, ops)
+        self.side.measurer.post_feedback(fb)
+        self.acked += 1
+
+
+def _child_main(data: Any, ctl: Any, lag: int | None, max_ahead: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it stops us
+    link = _Link(data, ctl)
+    try:
+        msg = link.recv()  # the spec comes through the pipe: a dead child makes the send fail
+        if msg[0] != "spec":
+            raise TagvioError(f"matching process: expected its spec first, got {msg[0]!r}")
+        side = msg[1].build()
+        gate = _Gate(link, lag, side)
+        side.measurer.before_measure = gate.wait
+        tracker = DeltaTracker(side.map)
+        imus: list[ImuSample] = []
+        sent = 0
+        for item in side.items():
+            if isinstance(item, ImuSample):
+                imus.append(item)
+                continue
+            fm = item.measurements
+            stats = side.stats()
+            stats["gate_wait_ms"] = gate.wait_ms
+            link.send(("frame", imus, item, tracker.delta(fm.t_ns, fm.points), stats))
+            imus = []
+            sent += 1
+            while lag is None and gate.acked < sent - max_ahead:  # bounded when free-running
+                gate.apply(link.recv())
+        stats = side.stats()
+        stats["gate_wait_ms"] = gate.wait_ms
+        stats["cpu_s"] = time.process_time()  # the child's CPU time (all of it is matching)
+        link.send(("end", imus, stats))
+        while True:  # late acknowledgements, then the estimator's last writes and the final map
+            msg = link.recv()
+            if msg[0] == "ack":
+                gate.apply(msg)
+            elif msg[0] == "finish":
+                apply_ops(side.map, msg[1])
+                link.send(("final", side.final()))
+                return
+    except _Stop:
+        return
+    except BaseException as exc:  # to the parent, which raises it
+        tb = traceback.format_exc()
+        blob: bytes | None
+        try:
+            blob = pickle.dumps(exc)
+            pickle.loads(blob)
+        except Exception:
+            blob = None
+        try:
+            link.send(("error", blob, type(exc).__name__, str(exc), tb))
+        except _Stop:
+            pass
+    finally:
+        for c in (data, ctl):
+            c.close()
+
+
+# ------------------------------------------------------------------------ the parent
+
+
+def _refreeze(mf: MeasuredFrame) -> MeasuredFrame:
+    """Unpickled arrays are writable: make the messages' arrays read-only again."""
+    for r in mf.measurements.points.values():
+        for name in ("point_ids", "uv", "xn", "has_position", "new_ids"):
+            getattr(r, name).setflags(write=False)
+    for msg in mf.measurements.tags.values():
+        for d in msg.detections:
+            d.corners.setflags(write=False)
+    return mf
+
+
+def _child_error(msg: tuple[Any, ...]) -> BaseException:
+    """The exception of an ``("error", ...)`` message: the child's own (type and message) when it
+    unpickles, else a :class:`TagvioError` with its type name and message; the child's traceback
+    as a note."""
+    _, blob, name, text, tb = msg
+    err: Any = None
+    if blob is not None:
+        try:
+            err = pickle.loads(blob)
+        except Exception:
+            err = None
+    if not isinstance(err, BaseException):
+        err = TagvioError(f"{name}: {text}")
+    err.add_note(f"raised in the matching process (tagvio-matching):\n{tb}")
+    return err
+
+
+class MatchingProcess:
+    """The parent's handle on the matching process (see the module docstring).
+
+    Use as a context manager (or call :meth:`close`): :meth:`items` yields the IMU samples and
+    measured frames in order; after each frame :meth:`post_feedback` takes the estimator's
+    feedback, sent with the mirror's recorded writes when the next item is asked for;
+    :meth:`finish` (after the estimator's own ``finish``) sends the last writes and returns the
+    :class:`MatchingFinal`."""
+
+    def __init__(self, spec: Spec, lag: int | None = 1, *, mirror: MapMirror | None = None,
+                 start_method: str = "spawn", max_ahead: int = 4) -> None:
+        if lag is not None and (not isinstance(lag, int) or lag < 0):
+            raise ConfigError(f"MatchingProcess: lag must be a frame count >= 0 or None, got {lag!r}")
+        self.mirror = mirror if mirror is not None else MapMirror()
+        self.lag = lag
+        ctx: Any = mp.get_context(start_method)
+        self._data, data_child = ctx.Pipe(duplex=False)
+        ctl_child, self._ctl = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_child_main, args=(data_child, ctl_child, lag, max_ahead),
+                                 name="tagvio-matching", daemon=True)
+        self._closed = False
+        self._proc.start()
+        data_child.close()
+        ctl_child.close()
+        self._fb: PoseFeedback | None = None
+        self.stats: dict[str, Any] = {}
+        self.wait_ms = 0.0  # time the parent waited for the child's messages
+        self.frames = 0
+        self._ended = False
+        self._final: MatchingFinal | None = None
+        try:
+            self._send(("spec", spec))
+        except BaseException:
+            self.close()
+            raise
+
+    def __enter__(self) -> MatchingProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    def post_feedback(self, fb: PoseFeedback | None) -> None:
+        self._fb = fb
+
+    def _recv(self) -> tuple[Any, ...]:
+        t0 = time.perf_counter()
+        try:
+            while not self._data.poll(0.5):
+                if not self._proc.is_alive() and not self._data.poll():
+                    raise TagvioError(f"the matching process ended without a word (exit code "
+                                      f"{self._proc.exitcode}); the run cannot go on")
+            msg: tuple[Any, ...] = self._data.recv()
+        except (EOFError, ConnectionError) as exc:
+            self._proc.join(timeout=5.0)
+            raise TagvioError(f"the matching process ended without a word (exit code {self._proc.exitcode}); "
+                              "the run cannot go on") from exc
+        finally:
+            self.wait_ms += 1e3 * (time.perf_counter() - t0)
+        if msg[0] == "error":
+            self.close()
+            raise _child_error(msg)
+        return msg
+
+    def _send(self, msg: tuple[Any, ...]) -> None:
+        try:
+            self._ctl.send(msg)
+        except (BrokenPipeError, ConnectionError):
+            self._recv()  # the child is gone: its error message, if it sent one, says why
+            raise TagvioError("the matching process stopped listening") from None
+
+    def items(self) -> Iterator[ImuSample | MeasuredFrame]:
+        """IMU samples and measured frames in stream order (once)."""
+        try:
+            while not self._ended:
+                msg = self._recv()
+                if msg[0] == "end":
+                    self._ended = True
+                    self.stats = msg[2]
+                    yield from msg[1]
+                    return
+                _, imus, mf, delta, stats = msg
+                self.mirror.apply(delta)
+                self.stats = stats
+                yield from imus
+                self.frames += 1
+                yield _refreeze(mf)
+                self._send(("ack", self.mirror.take_ops(), self._fb))
+                self._fb = None
+        except BaseException:
+            self.close()
+            raise
+
+    def finish(self) -> MatchingFinal:
+        """After the stream's end (and the estimator's ``finish``): the estimator's last map
+        writes to the child, the final map back; the child then exits and is joined."""
+        if self._final is not None:
+            return self._final
+        if not self._ended:
+            raise TagvioError("MatchingProcess.finish: the stream has not ended (read items() to the end)")
+        self._send(("finish", self.mirror.take_ops()))
+        msg = self._recv()
+        if msg[0] != "final":
+            raise TagvioError(f"matching process: expected the final map, got {msg[0]!r}")
+        self._final = msg[1]
+        self.close()
+        return msg[1]
+
+    def close(self) -> None:
+        """Stop the child (if still running) and join it. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._proc.is_alive():
+                self._ctl.send(("stop",))
+        except (BrokenPipeError, ConnectionError, OSError):
+            pass
+        for c in (self._ctl, self._data):
+            c.close()  # a child blocked sending gets a broken pipe
+        self._proc.join(timeout=10.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+
+
+def drive_process(proc: MatchingProcess, est: MovingHorizonEstimator,
+                  mode: str = "tags+vo") -> Iterator[DrivenFrame]:
+    """:func:`~tagvio.pipeline.vo.drive` with the matching side in ``proc``: ``est`` must use
+    ``proc.mirror`` as its map (``vo_estimator(rig, tag_map, config, proc.mirror)``). After the
+    last frame call ``est.finish()``, then ``proc.finish()`` for the final map."""
+    if mode not in VO_MODES or mode == "tags":
+        raise ConfigError(f"drive_process: mode must be 'tags+vo' or 'vo', got {mode!r}")
+    yield from track(proc.items(), est, mode, proc.post_feedback)
+
+

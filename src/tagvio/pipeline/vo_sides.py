@@ -1,0 +1,215 @@
+"""The two matching sides the matching process can run, and the run's frontend that uses it.
+
+- :class:`DriveSpec` (with a picklable item source such as :class:`ArrayFrames`): the in-memory
+  driver's matching side (``drive_process``): items read in the child, tags detected there, one
+  :class:`~tagvio.pipeline.vo.VisualMeasurer`.
+- :class:`RunSpec`: ``tagvio run``'s measurement stream (source, frame assembly, decoding, tag
+  detection, visual frontends) on the pickled setup and assembler.
+- :class:`ProcessVoFrontend`: the run's visual odometry frontend with that stream in a
+  :class:`~tagvio.pipeline.vo_process.MatchingProcess` (``frontend.matching: process``);
+  :func:`make_vo_frontend` chooses it or the in-process :class:`~tagvio.pipeline.vo.VoFrameFrontend`.
+"""
+
+from __future__ import annotations
+
+import pickle
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.errors import ConfigError, TagvioError
+from tagvio.estimator.types import FrameMeasurements
+from tagvio.frontend.visual import FrontendConfig
+from tagvio.io.calibration import SensorRig
+from tagvio.io.records import ImuSample
+from tagvio.mapping.map import Map, MapSnapshot
+from tagvio.pipeline.frames import FrameAssembler
+from tagvio.pipeline.map_mirror import MapMirror
+from tagvio.pipeline.measure import MeasuredFrame, measurement_stream
+from tagvio.pipeline.setup import RunSetup
+from tagvio.pipeline.vo import (
+    CameraFrame,
+    PoseFeedback,
+    VisualMeasurer,
+    VoFrameFrontend,
+    VoFrontend,
+    match_items,
+    vo_summary,
+)
+from tagvio.pipeline.vo_process import MatchingFinal, MatchingProcess, Side
+
+__all__ = ["ArrayFrames", "DriveSpec", "ProcessVoFrontend", "RunSpec", "make_vo_frontend"]
+
+ItemSource = Callable[[], Iterable[ImuSample | CameraFrame]]
+
+
+@dataclass(frozen=True)
+class ArrayFrames:
+    """A picklable item source for :func:`drive_process`: one camera's grayscale frames in an
+    ``.npy`` file (N, H, W) uint8 (memory-mapped where it is read), their times, and the IMU.
+    Yields, per frame, the IMU samples up to its time, then the frame (no recorded tags)."""
+
+    images_path: str
+    t_ns: NDArray[np.int64]
+    imu_t_ns: NDArray[np.int64]
+    gyro: NDArray[np.float64]
+    accel: NDArray[np.float64]
+    camera: str = "cam0"
+
+    def __call__(self) -> Iterator[ImuSample | CameraFrame]:
+        images = np.load(self.images_path, mmap_mode="r")
+        if images.ndim != 3 or images.shape[0] != len(self.t_ns):
+            raise TagvioError(f"{self.images_path}: expected {len(self.t_ns)} images (N, H, W), "
+                              f"got shape {images.shape}")
+        j = 0
+        for k, t in enumerate(self.t_ns.tolist()):
+            while j < len(self.imu_t_ns) and self.imu_t_ns[j] <= t:
+                yield ImuSample(int(self.imu_t_ns[j]), self.gyro[j], self.accel[j])
+                j += 1
+            yield CameraFrame(int(t), {self.camera: np.asarray(images[k])}, {})
+
+
+@dataclass(frozen=True)
+class DriveSpec:
+    """What the child of :func:`drive_process` builds: ``source()`` gives the items (read in the
+    child), one :class:`VisualMeasurer` on ``cameras`` and, if ``detector`` (a picklable factory
+    such as ``functools.partial(TagDetector, quad_decimate=2.0)``), tags detected in the child."""
+
+    source: ItemSource
+    rig: SensorRig
+    cameras: tuple[str, ...]
+    mode: str = "tags+vo"
+    frontend: FrontendConfig | None = None
+    detector: Callable[[], Any] | None = None
+    integration_sigma: float = 1e-4
+    keep_points: bool = False  # send every live and retired map point at the end (statistics)
+
+    def build(self) -> Side:
+        return _DriveSide(self)
+
+
+class _DriveSide:
+    def __init__(self, spec: DriveSpec) -> None:
+        self.spec = spec
+        self.map = Map()
+        self.measurer = VisualMeasurer(spec.rig, spec.cameras, self.map, spec.frontend,
+                                       spec.integration_sigma)
+
+    def items(self) -> Iterator[ImuSample | MeasuredFrame]:
+        det = self.spec.detector() if self.spec.detector is not None else None
+        return match_items(self.spec.source(), self.measurer, self.spec.mode, det)
+
+    def stats(self) -> dict[str, Any]:
+        return {}
+
+    def final(self) -> MatchingFinal:
+        pts = (*self.map.points(), *self.map.retired()) if self.spec.keep_points else None
+        return MatchingFinal(self.map.snapshot(), vo_summary(self.map, self.measurer),
+                             dict(self.measurer.status_counts), pts)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What the child of a ``tagvio run`` builds: the run's measurement stream (source, frame
+    assembly, decoding, tag detection, visual frontends) on the pickled setup and assembler."""
+
+    setup: RunSetup
+    assembler: FrameAssembler
+
+    def build(self) -> Side:
+        return _RunSide(self.setup, self.assembler)
+
+
+class _RunSide:
+    def __init__(self, setup: RunSetup, assembler: FrameAssembler) -> None:
+        self.setup, self.assembler = setup, assembler
+        self.map = Map()
+        self.frontend = VoFrameFrontend(setup, self.map)
+        self.measurer = self.frontend.visual
+
+    def items(self) -> Iterator[ImuSample | MeasuredFrame]:
+        return measurement_stream(self.setup, self.assembler, self.frontend)
+
+    def stats(self) -> dict[str, Any]:
+        a = self.assembler
+        return {"assembler_counts": dict(a.counts), "first_t_ns": a.first_t_ns, "last_t_ns": a.last_t_ns,
+                "counts": dict(self.frontend.counts), "errors": list(self.frontend.errors),
+                "detector_counts": self.frontend.detector_counts()}
+
+    def final(self) -> MatchingFinal:
+        return MatchingFinal(self.map.snapshot(), vo_summary(self.map, self.measurer),
+                             dict(self.measurer.status_counts))
+
+
+class ProcessVoFrontend(VoFrontend):
+    """The run's visual odometry frontend with the matching side in a process of its own
+    (``frontend.matching: process``). The parent holds the counts the summary reads, updated from
+    the child with every frame; :meth:`close` stops the child."""
+
+    def __init__(self, setup: RunSetup, lag: int | None = 1, start_method: str = "spawn") -> None:
+        super().__init__(setup)  # counts and errors; its detector is never created here
+        self.point_store: MapMirror = MapMirror()
+        self.lag, self.start_method = lag, start_method
+        self._proc: MatchingProcess | None = None
+        self._detector_counts: dict[str, int] = {}
+
+    def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
+        try:
+            spec = RunSpec(setup, assembler)
+            pickle.dumps(spec)
+        except Exception as exc:
+            raise ConfigError(f"frontend.matching: process: the input {setup.path} cannot be handed to a "
+                              f"matching process ({type(exc).__name__}: {exc}); set frontend.matching: "
+                              "thread") from exc
+        self._proc = MatchingProcess(spec, self.lag, mirror=self.point_store, start_method=self.start_method)
+        for item in self._proc.items():
+            if isinstance(item, MeasuredFrame):
+                self._sync(assembler)
+            yield item
+        self._sync(assembler)
+
+    def _sync(self, assembler: FrameAssembler) -> None:
+        s = self._proc.stats if self._proc is not None else {}
+        if not s:
+            return
+        assembler.counts.update(s["assembler_counts"])
+        assembler.first_t_ns, assembler.last_t_ns = s["first_t_ns"], s["last_t_ns"]
+        self.counts.update(s["counts"])
+        self.errors[:] = s["errors"]
+        self._detector_counts = dict(s["detector_counts"])
+
+    def measure(self, frame: Any) -> tuple[FrameMeasurements, float]:
+        raise TagvioError("ProcessVoFrontend measures in its matching process; iterate items()")
+
+    def add_imu(self, sample: ImuSample) -> None:
+        """The child has its own copy of the IMU stream."""
+
+    def detector_counts(self) -> dict[str, int]:
+        return dict(self._detector_counts)
+
+    def post_feedback(self, fb: PoseFeedback | None) -> None:
+        if self._proc is not None:
+            self._proc.post_feedback(fb)
+
+    def map_summary(self) -> tuple[MapSnapshot, dict[str, Any]]:
+        if self._proc is None:
+            raise TagvioError("ProcessVoFrontend.map_summary before the run")
+        final = self._proc.finish()
+        return final.snapshot, final.summary
+
+    def close(self) -> None:
+        if self._proc is not None:
+            self._proc.close()
+
+
+def make_vo_frontend(setup: RunSetup) -> VoFrontend:
+    """The run's visual odometry frontend: with ``frontend.threaded``, in a process of its own
+    (``frontend.matching: process``, the default) or in a thread of this one (``thread``);
+    without, in sequence."""
+    fc = setup.config.frontend
+    if fc.threaded and fc.matching == "process":
+        return ProcessVoFrontend(setup, lag=fc.feedback_lag)
+    return VoFrameFrontend(setup, Map())
