@@ -1,19 +1,21 @@
-"""A fused error evaluation of the tag corner factor for its common case.
+"""A fused evaluation of the tag corner factor for its common case.
 
 Levenberg-Marquardt evaluates the error of every factor after each trial step, more often than
 it linearizes (measured: 45 error evaluations and 27 linearizations of corner factors per update
 of the default window). For a factor whose tags are constants and whose extrinsics are fixed,
-without a time offset, and a camera without distortion or with radtan, :func:`fused_error`
-computes the whitened, Huber-scaled residual of :func:`tagvio.estimator.tag_factor.make_tag_corner_factor`
-in a few array operations (the camera transform folded into one rotation, the projection
-inlined). It returns None, and the caller takes the general path, whenever a corner needs the
-general path's care: behind the camera or outside the distortion's valid range. Tested equal to
-the general path to 1e-12 (tests/estimator/test_tag_fast.py).
+without a time offset, and a camera without distortion or with radtan, :func:`fused_error` and
+:func:`fused_linearization` compute the whitened, Huber-scaled residual (and the pose Jacobian)
+of :func:`tagvio.estimator.tag_factor.make_tag_corner_factor` in a few array operations, with
+the projection inlined (:class:`_Corners` holds what both share). They return None, and the
+caller takes the general path, whenever a corner needs the general path's care: behind the
+camera or outside the distortion's valid range. Tested equal to the general path to 1e-12
+(tests/estimator/test_tag_fast.py).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,6 +25,103 @@ from tagvio.geometry.camera import PinholeCamera
 __all__ = ["fused_error", "fused_linearization"]
 
 FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class _Corners:
+    """The constants of one factor's fused evaluation."""
+
+    radtan: bool
+    k: tuple[float, float, float, float, float]  # k1, k2, p1, p2, k3 (zeros without distortion)
+    f: tuple[float, float, float, float]  # fx, fy, cx, cy
+    r2max: float
+    inv_s: float
+    R_bc: FloatArray
+    t_bc: FloatArray
+    u_m: FloatArray
+    v_m: FloatArray
+    p_w: FloatArray
+    huber_k: float
+
+    @staticmethod
+    def make(
+        camera: PinholeCamera,
+        uv: FloatArray,
+        p_w: FloatArray,
+        T_b_c: FloatArray,
+        sigma: float,
+        huber_k: float,
+    ) -> _Corners | None:
+        if camera.distortion not in ("none", "radtan"):
+            return None
+        radtan = camera.distortion == "radtan"
+        c = (tuple(float(v) for v in camera.dist_coeffs) + (0.0,) * 5)[:5] if radtan else (0.0,) * 5
+        return _Corners(
+            radtan,
+            (c[0], c[1], c[2], c[3], c[4]),
+            (camera.fx, camera.fy, camera.cx, camera.cy),
+            camera.max_radius2,
+            1.0 / sigma,
+            np.ascontiguousarray(T_b_c[:3, :3]),
+            np.ascontiguousarray(T_b_c[:3, 3]),
+            np.ascontiguousarray(uv[:, 0]),
+            np.ascontiguousarray(uv[:, 1]),
+            np.ascontiguousarray(p_w),
+            huber_k,
+        )
+
+    def residuals(
+        self, T_w_b: FloatArray, jac: bool
+    ) -> tuple[FloatArray, FloatArray | None, FloatArray | None] | None:
+        """Whitened residuals (N, 2) and, with ``jac``, d r / d p_b (N, 2, 3) and ``p_b`` (N, 3);
+        None when a corner is behind the camera or outside the distortion's valid range."""
+        R_wb = T_w_b[:3, :3]
+        p_b = (self.p_w - T_w_b[:3, 3]) @ R_wb
+        p = (p_b - self.t_bc) @ self.R_bc
+        z = p[:, 2]
+        if z.min() <= 1e-6:
+            return None
+        iz = 1.0 / z
+        x = p[:, 0] * iz
+        y = p[:, 1] * iz
+        r2 = x * x + y * y
+        if r2.max() >= self.r2max:
+            return None
+        k1, k2, p1, p2, k3 = self.k
+        fx, fy, cx, cy = self.f
+        inv_s = self.inv_s
+        n = x.shape[0]
+        r = np.empty((n, 2))
+        if self.radtan:
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xy = x * y
+            r[:, 0] = (fx * (x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x)) + cx - self.u_m) * inv_s
+            r[:, 1] = (fy * (y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy) + cy - self.v_m) * inv_s
+        else:
+            r[:, 0] = (fx * x + cx - self.u_m) * inv_s
+            r[:, 1] = (fy * y + cy - self.v_m) * inv_s
+        if not jac:
+            return r, None, None
+        if self.radtan:
+            drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+            j00 = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
+            j01 = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y
+            j11 = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
+        else:
+            j00 = np.ones(n)
+            j01 = np.zeros(n)
+            j11 = j00
+        a = fx * inv_s * iz
+        b = fy * inv_s * iz
+        P = np.empty((n, 2, 3))  # d pi / d p_c, whitened
+        P[:, 0, 0] = a * j00
+        P[:, 0, 1] = a * j01
+        P[:, 0, 2] = -a * (j00 * x + j01 * y)
+        P[:, 1, 0] = b * j01
+        P[:, 1, 1] = b * j11
+        P[:, 1, 2] = -b * (j01 * x + j11 * y)
+        A = (P.reshape(2 * n, 3) @ self.R_bc.T).reshape(n, 2, 3)  # d r / d p_b
+        return r, A, p_b
 
 
 def fused_error(
@@ -35,51 +134,22 @@ def fused_error(
 ) -> Callable[[FloatArray], FloatArray | None] | None:
     """``error(T_w_b) -> r (2N,) | None`` for corners ``p_w`` (N, 3) seen at ``uv`` (N, 2), or
     None when the camera model has no fused form (equidistant)."""
-    if camera.distortion not in ("none", "radtan"):
+    c = _Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k)
+    if c is None:
         return None
-    radtan = camera.distortion == "radtan"
-    c = tuple(camera.dist_coeffs) + (0.0,) * 5
-    k1, k2, p1, p2, k3 = c[:5] if radtan else (0.0,) * 5
-    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
-    r2max = camera.max_radius2
-    inv_s = 1.0 / sigma_px
-    R_bc = np.ascontiguousarray(T_b_c[:3, :3])
-    t_bc = np.ascontiguousarray(T_b_c[:3, 3])
-    u_m = np.ascontiguousarray(uv[:, 0])
-    v_m = np.ascontiguousarray(uv[:, 1])
-    pw = np.ascontiguousarray(p_w)
-    n = pw.shape[0]
     kk = huber_k * huber_k
 
     def error(T_w_b: FloatArray) -> FloatArray | None:
-        R = T_w_b[:3, :3]
-        R_wc = R @ R_bc
-        t_wc = R @ t_bc + T_w_b[:3, 3]
-        p = (pw - t_wc) @ R_wc
-        z = p[:, 2]
-        if z.min() <= 1e-6:
+        out = c.residuals(T_w_b, False)
+        if out is None:
             return None
-        iz = 1.0 / z
-        x = p[:, 0] * iz
-        y = p[:, 1] * iz
-        r2 = x * x + y * y
-        if r2.max() >= r2max:
-            return None
-        r = np.empty((n, 2))
-        if radtan:
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xy = x * y
-            r[:, 0] = (fx * (x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x)) + cx - u_m) * inv_s
-            r[:, 1] = (fy * (y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy) + cy - v_m) * inv_s
-        else:
-            r[:, 0] = (fx * x + cx - u_m) * inv_s
-            r[:, 1] = (fy * y + cy - v_m) * inv_s
+        r = out[0]
         e2 = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
         big = e2 > kk
         if big.any():  # Huber: r * sqrt(2 rho(e)) / e on the corners beyond k sigmas
             q = huber_k / np.sqrt(e2[big])
             r[big] *= np.sqrt(np.maximum(2.0 * q - q * q, 0.0))[:, None]
-        return r.reshape(2 * n)
+        return r.reshape(-1)
 
     return error
 
@@ -95,68 +165,24 @@ def fused_linearization(
     """``lin(T_w_b) -> (sqrt(w) r (2N,), sqrt(w) dr/dxi_wb (2N, 6)) | None``: the IRLS-weighted
     residual and pose Jacobian of the general path (``J R_b_c^T [[p_b]x, -I]``), same cases as
     :func:`fused_error`."""
-    if camera.distortion not in ("none", "radtan"):
+    c = _Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k)
+    if c is None:
         return None
-    radtan = camera.distortion == "radtan"
-    c = tuple(camera.dist_coeffs) + (0.0,) * 5
-    k1, k2, p1, p2, k3 = c[:5] if radtan else (0.0,) * 5
-    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
-    r2max = camera.max_radius2
-    inv_s = 1.0 / sigma_px
-    R_bc = np.ascontiguousarray(T_b_c[:3, :3])
-    R_cb = np.ascontiguousarray(R_bc.T)
-    t_bc = np.ascontiguousarray(T_b_c[:3, 3])
-    u_m = np.ascontiguousarray(uv[:, 0])
-    v_m = np.ascontiguousarray(uv[:, 1])
-    pw = np.ascontiguousarray(p_w)
-    n = pw.shape[0]
     kk = huber_k * huber_k
 
     def lin(T_w_b: FloatArray) -> tuple[FloatArray, FloatArray] | None:
-        R_wb = T_w_b[:3, :3]
-        p_b = (pw - T_w_b[:3, 3]) @ R_wb
-        p = (p_b - t_bc) @ R_bc
-        z = p[:, 2]
-        if z.min() <= 1e-6:
+        out = c.residuals(T_w_b, True)
+        if out is None:
             return None
-        iz = 1.0 / z
-        x = p[:, 0] * iz
-        y = p[:, 1] * iz
-        r2 = x * x + y * y
-        if r2.max() >= r2max:
-            return None
-        r = np.empty((n, 2))
-        q0, q1, q2 = p_b[:, 0], p_b[:, 1], p_b[:, 2]
-        if radtan:
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-            xy = x * y
-            r[:, 0] = (fx * (x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x)) + cx - u_m) * inv_s
-            r[:, 1] = (fy * (y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy) + cy - v_m) * inv_s
-            j00 = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
-            j01 = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y
-            j11 = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
-        else:
-            r[:, 0] = (fx * x + cx - u_m) * inv_s
-            r[:, 1] = (fy * y + cy - v_m) * inv_s
-            j00 = np.ones(n)
-            j01 = np.zeros(n)
-            j11 = j00
-        a = fx * inv_s * iz
-        b = fy * inv_s * iz
-        P = np.empty((n, 2, 3))  # d pi / d p_c, whitened
-        P[:, 0, 0] = a * j00
-        P[:, 0, 1] = a * j01
-        P[:, 0, 2] = -a * (j00 * x + j01 * y)
-        P[:, 1, 0] = b * j01
-        P[:, 1, 1] = b * j11
-        P[:, 1, 2] = -b * (j01 * x + j11 * y)
-        A = (P.reshape(2 * n, 3) @ R_cb).reshape(n, 2, 3)  # d r / d p_b
+        r, A, p_b = out
+        assert A is not None and p_b is not None
+        n = r.shape[0]
         H = np.empty((n, 2, 6))
         a0, a1, a2 = A[:, :, 0], A[:, :, 1], A[:, :, 2]
-        H[:, :, 0] = a1 * q2[:, None] - a2 * q1[:, None]
-        H[:, :, 1] = a2 * q0[:, None] - a0 * q2[:, None]
-        H[:, :, 2] = a0 * q1[:, None] - a1 * q0[:, None]
+        q0, q1, q2 = p_b[:, 0:1], p_b[:, 1:2], p_b[:, 2:3]
+        H[:, :, 0] = a1 * q2 - a2 * q1
+        H[:, :, 1] = a2 * q0 - a0 * q2
+        H[:, :, 2] = a0 * q1 - a1 * q0
         H[:, :, 3:] = -A
         e2 = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
         big = e2 > kk
