@@ -28,7 +28,9 @@ class EstimatorConfig:
         newest states and marginalized once ``non_keyframe_lag`` newer states exist (its
         information stays in the prior); only keyframes count towards ``batch_size``, so the
         window spans about ``batch_size * keyframe_interval_s``. Every state, keyframe or not, is
-        output once in ``StepResult.marginalized``, in time order.
+        output once in ``StepResult.marginalized``, in time order. ``vo_keyframe_interval_s``:
+        the interval used instead when map points are in the estimator (``pipeline.vo.vo_estimator``;
+        0, every frame a keyframe, by default: a keyframe window with landmarks cost 2.5x).
     Tag corners
         ``pixel_sigma_px``: corner noise (1 sigma, px). ``huber_k``: Huber threshold in sigmas,
         applied per corner. ``min_tag_side_px``: shorter detections are degenerate and skipped.
@@ -83,6 +85,7 @@ class EstimatorConfig:
 
     batch_size: int = 8
     keyframe_interval_s: float = 0.2
+    vo_keyframe_interval_s: float = 0.0
     non_keyframe_lag: int = 12
     max_iterations: int = 5
     batch_max_iterations: int = 50
@@ -181,7 +184,7 @@ class EstimatorConfig:
         if not all(isinstance(s, str) for s in ext):
             raise ConfigError(f"estimator.estimate_extrinsics must be camera names, got {ext!r}")
         object.__setattr__(self, "estimate_extrinsics", tuple(ext))
-        for name in ("keyframe_interval_s", "init_settle_s"):
+        for name in ("keyframe_interval_s", "vo_keyframe_interval_s", "init_settle_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"estimator.{name} must be a number >= 0 (s), got {v!r}")

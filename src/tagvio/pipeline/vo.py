@@ -217,7 +217,9 @@ def vo_estimator(
 ) -> MovingHorizonEstimator:
     """A moving horizon estimator with map point reprojection factors on ``map_`` (the
     :class:`~tagvio.mapping.map.Map`, or the :class:`~tagvio.pipeline.map_mirror.MapMirror` of a
-    map in the matching process)."""
+    map in the matching process). Its keyframe interval is ``vo_keyframe_interval_s`` (map points
+    make a keyframe window costly: docs/estimator.md)."""
+    config = replace(config, keyframe_interval_s=config.vo_keyframe_interval_s)
     est = MovingHorizonEstimator(rig, tag_map, config)
     est.add_model(MapPointModel(map_, config))
     return est
