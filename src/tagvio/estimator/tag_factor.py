@@ -197,6 +197,25 @@ def _skew(a: FloatArray) -> FloatArray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
+def _world_points(
+    values: gtsam.Values,
+    P_t: FloatArray,
+    p_w_const: FloatArray,
+    var_rows: list[tuple[int, int, NDArray[np.bool_]]],
+) -> tuple[FloatArray, dict[int, FloatArray]]:
+    """The corners in the world frame (constant tags precomputed in ``p_w_const``, the variable
+    tags' rows at ``values``) and the variable tags' rotations by slot."""
+    rots: dict[int, FloatArray] = {}
+    if not var_rows:
+        return p_w_const, rots
+    p_w = p_w_const.copy()
+    for m, k, sel in var_rows:
+        Tt = values.atPose3(k).matrix()
+        p_w[sel] = P_t[sel] @ Tt[:3, :3].T + Tt[:3, 3]
+        rots[m] = Tt[:3, :3]
+    return p_w, rots
+
+
 def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: float) -> gtsam.CustomFactor:
     """The CustomFactor for ``data`` (unit noise model: whitening and robust weights inside).
 
@@ -237,14 +256,7 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
                 H[0] = res[1]
                 return res[0]
         T_b_c = values.atPose3(ext_key).matrix() if ext_key is not None else const_T_b_c
-        p_w = p_w_const
-        rots: dict[int, FloatArray] = {}
-        if var_rows:
-            p_w = p_w_const.copy()
-            for m, k, sel in var_rows:
-                Tt = values.atPose3(k).matrix()
-                p_w[sel] = data.P_t[sel] @ Tt[:3, :3].T + Tt[:3, 3]
-                rots[m] = Tt[:3, :3]
+        p_w, rots = _world_points(values, data.P_t, p_w_const, var_rows)
         r, H_wb, H_bc, H_wt, _ = tag_corner_residuals(data, T_w_b, T_b_c, p_w, sigma_px, H is not None, rots)
         e = np.sqrt(np.einsum("ni,ni->n", r, r))
         sw, se = huber_scale(e, huber_k)
@@ -295,14 +307,7 @@ def _make_time_offset_factor(
         E = gtsam.Pose3.Expmap(xi)
         T_e = T_w_b @ E.matrix()
         T_b_c = values.atPose3(ext_key).matrix() if ext_key is not None else const_T_b_c
-        p_w = p_w_const
-        rots: dict[int, FloatArray] = {}
-        if var_rows:
-            p_w = p_w_const.copy()
-            for m, k, sel in var_rows:
-                Tt = values.atPose3(k).matrix()
-                p_w[sel] = data.P_t[sel] @ Tt[:3, :3].T + Tt[:3, 3]
-                rots[m] = Tt[:3, :3]
+        p_w, rots = _world_points(values, data.P_t, p_w_const, var_rows)
         r, H_e, H_bc, H_wt, _ = tag_corner_residuals(data, T_e, T_b_c, p_w, sigma_px, H is not None, rots)
         e = np.sqrt(np.einsum("ni,ni->n", r, r))
         sw, se = huber_scale(e, huber_k)
