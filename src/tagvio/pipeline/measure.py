@@ -17,6 +17,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from tagvio.errors import TagvioError
 from tagvio.estimator.types import FrameMeasurements
 from tagvio.io.records import ImageMessage, ImuSample, TagDetectionsMessage
@@ -77,20 +80,9 @@ class FrameFrontend:
 
     def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
         t0 = time.perf_counter()
-        tags: dict[str, TagDetectionsMessage] = {}
-        for cam, rec in frame.records.items():
-            if isinstance(rec, TagDetectionsMessage):
-                tags[cam] = rec
-                continue
-            assert isinstance(rec, ImageMessage)
-            try:
-                image = rec.image()
-            except (TagvioError, OSError, ValueError) as exc:
-                self.counts["images_unreadable"] += 1
-                if len(self.errors) < 20:
-                    self.errors.append(f"{rec.source or cam}: {exc}")
-                continue
-            tags[cam] = self._detector.detect(image, rec.t_ns, cam)
+        tags, images = decode_frame(frame, self.counts, self.errors)
+        for cam, image in images.items():
+            tags[cam] = self._detector.detect(image, frame.t_ns, cam)
         return FrameMeasurements(t_ns=frame.t_ns, tags=tags), (time.perf_counter() - t0) * 1e3
 
 
@@ -170,3 +162,24 @@ def threaded(items: Iterator[ImuSample | MeasuredFrame], maxsize: int = 16,
     finally:
         stop.set()
         worker.join(timeout=10.0)
+
+
+def decode_frame(
+    frame: PendingFrame, counts: dict[str, int], errors: list[str]
+) -> tuple[dict[str, TagDetectionsMessage], dict[str, NDArray[np.uint8]]]:
+    """A frame's recorded tag detections and decoded images, by camera. An image that cannot be
+    decoded is counted (``images_unreadable``) and its message kept in ``errors`` (at most 20)."""
+    tags: dict[str, TagDetectionsMessage] = {}
+    images: dict[str, NDArray[np.uint8]] = {}
+    for cam, rec in frame.records.items():
+        if isinstance(rec, TagDetectionsMessage):
+            tags[cam] = rec
+            continue
+        assert isinstance(rec, ImageMessage)
+        try:
+            images[cam] = rec.image()
+        except (TagvioError, OSError, ValueError) as exc:
+            counts["images_unreadable"] = counts.get("images_unreadable", 0) + 1
+            if len(errors) < 20:
+                errors.append(f"{rec.source or cam}: {exc}")
+    return tags, images

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.errors import ConfigError, TagvioError
+from tagvio.errors import ConfigError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.imu import ImuBuffer, predict, preintegration_params
 from tagvio.estimator.landmarks import MapPointModel, PointStore
@@ -40,7 +40,7 @@ from tagvio.io.records import ImuSample, TagDetectionsMessage
 from tagvio.io.tagmap import TagMap
 from tagvio.mapping.map import Map, MapSnapshot
 from tagvio.pipeline.frames import FrameAssembler, PendingFrame
-from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream
+from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, decode_frame, measurement_stream
 from tagvio.pipeline.measure import threaded as run_threaded
 from tagvio.pipeline.setup import RunSetup
 
@@ -299,22 +299,10 @@ class VoFrameFrontend(VoFrontend):
 
     def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
         t0 = time.perf_counter()
-        tags: dict[str, TagDetectionsMessage] = {}
-        images: dict[str, NDArray[np.uint8]] = {}
-        for cam, rec in frame.records.items():
-            if isinstance(rec, TagDetectionsMessage):
-                tags[cam] = rec
-                continue
-            try:
-                image = rec.image()
-            except (TagvioError, OSError, ValueError) as exc:
-                self.counts["images_unreadable"] += 1
-                if len(self.errors) < 20:
-                    self.errors.append(f"{rec.source or cam}: {exc}")
-                continue
-            images[cam] = image
-            if self._detector is not None:
-                tags[cam] = self._detector.detect(image, rec.t_ns, cam)
+        tags, images = decode_frame(frame, self.counts, self.errors)
+        if self._detector is not None:
+            for cam, image in images.items():
+                tags[cam] = self._detector.detect(image, frame.t_ns, cam)
         t1 = time.perf_counter()
         points, timing = self.visual.measure(frame.t_ns, images, tags)
         self.tag_ms = 1e3 * (t1 - t0)
