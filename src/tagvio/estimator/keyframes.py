@@ -78,9 +78,6 @@ class KeyframePolicy:
         old = list(slots)[: max(len(slots) - self.lag, 0)]
         return [s for s in old if s[0] not in self._keyframes and not hold(s[0])]
 
-    def forget(self, index: int) -> None:
-        self._keyframes.discard(index)
-
 
 class OrderedRelease:
     """Holds states that left the window until every older state has left too."""

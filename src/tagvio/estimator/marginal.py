@@ -25,6 +25,8 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from tagvio.estimator.keys import GRAVITY
+
 __all__ = ["marginal_factor"]
 
 FloatArray = NDArray[np.float64]
@@ -54,12 +56,10 @@ def _chart(key: int, lin: gtsam.Values) -> tuple[int, Callable[[gtsam.Values], F
 def marginal_factor(linear: gtsam.GaussianFactor, values: gtsam.Values) -> gtsam.NonlinearFactor:
     """The nonlinear factor for a marginal (linear) factor linearized at ``values``."""
     keys = [int(k) for k in linear.keys()]
-    if GRAVITY_CHAR not in {chr(gtsam.Symbol(k).chr()) for k in keys}:
+    if GRAVITY not in keys:
         return gtsam.LinearContainerFactor(linear, values)
     return UnitAwareMarginal.create(linear, values, keys)
 
-
-GRAVITY_CHAR = "g"
 
 
 class UnitAwareMarginal:
