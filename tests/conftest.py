@@ -7,6 +7,13 @@ from pathlib import Path
 
 import pytest
 
+from tagvio.threads import limit_blas_threads
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The suite runs as the pipeline does: one BLAS thread per process (tagvio.threads)."""
+    limit_blas_threads()
+
 _ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("TAGVIO_SHARED_DATA", _ROOT.parent / "shared" / "data"))
 

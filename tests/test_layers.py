@@ -9,6 +9,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "tagvio"
 
 RANK = {
     "errors": 0,
+    "threads": 0,
     "geometry": 0,
     "io": 1,
     "sim": 2,

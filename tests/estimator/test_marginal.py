@@ -60,3 +60,31 @@ def test_priors_without_gravity_stay_linear_container_factors() -> None:
     lin.insert(X(1), gtsam.Pose3())
     jf = gtsam.JacobianFactor(X(0), np.eye(6), X(1), -np.eye(6), np.zeros(6), gtsam.noiseModel.Unit.Create(6))
     assert isinstance(marginal_factor(jf, lin), gtsam.LinearContainerFactor)
+
+
+def _cost_hessian_vs_jacobian(rows: int) -> tuple[float, float]:
+    """Cost at a perturbed point of the gravity prior from a HessianFactor (what Cholesky
+    elimination leaves) and from the JacobianFactor it was made of; ``rows`` < 8 is rank deficient."""
+    rng = np.random.default_rng(1)
+    A_g, A_x, b = rng.normal(size=(rows, 2)), rng.normal(size=(rows, 6)), rng.normal(size=rows)
+    jf = gtsam.JacobianFactor(GRAVITY, A_g, X(0), A_x, b, gtsam.noiseModel.Unit.Create(rows))
+    lin = gtsam.Values()
+    lin.insert(GRAVITY, _unit(0.002, 0.001))
+    lin.insert(X(0), gtsam.Pose3())
+    cur = gtsam.Values(lin)
+    cur.update(GRAVITY, _unit(0.0025, 0.0012))
+    cur.update(X(0), gtsam.Pose3.Expmap(0.01 * rng.normal(size=6)))
+    from_hessian = marginal_factor(gtsam.HessianFactor(jf), lin)
+    from_jacobian = marginal_factor(jf, lin)
+    # the constant of the Hessian form drops: compare the cost differences to the linearization point
+    def rise(f: gtsam.NonlinearFactor) -> float:
+        return float(f.error(cur) - f.error(lin))
+
+    return rise(from_hessian), rise(from_jacobian)
+
+
+def test_gravity_prior_from_a_hessian_factor_has_the_same_cost() -> None:
+    h, j = _cost_hessian_vs_jacobian(12)  # full rank: the Cholesky square root
+    assert abs(h - j) < 1e-9 * max(1.0, abs(j)) and abs(j) > 1e-3
+    h, j = _cost_hessian_vs_jacobian(5)  # rank 5 of 8: the eigendecomposition drops the null space
+    assert abs(h - j) < 1e-9 * max(1.0, abs(j)) and abs(j) > 1e-3

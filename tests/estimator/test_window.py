@@ -80,3 +80,47 @@ def test_back_substitution_recovers_the_full_smoother() -> None:
     err_left = np.linalg.norm(gtsam.Pose3.Logmap(gtsam.Pose3(T1_full_inv @ T1_left)))
     assert err_now < 1e-4 < err_left
     assert len(deferred) == 0
+
+
+def test_gauss_newton_reaches_the_levenberg_marquardt_optimum() -> None:
+    """The default solver (Gauss-Newton steps) ends where gtsam's LM ends, in fewer iterations
+    than LM needs on this mildly nonlinear problem, without falling back."""
+    rng = np.random.default_rng(5)
+    gn = _problem(rng)
+    lm = Window(max_iterations=10, optimizer="levenberg-marquardt")
+    lm.records, lm.values = list(gn.records), gtsam.Values(gn.values)
+    _, e_gn, it_gn = gn.optimize(20, relative_tol=1e-10)
+    _, e_lm, it_lm = lm.optimize(20, relative_tol=1e-10)
+    assert gn.fallbacks == 0
+    assert abs(e_gn - e_lm) <= 1e-9 * max(e_lm, 1.0)
+    for k in (X(0), X(4), E(0)):
+        np.testing.assert_allclose(gn.values.atPose3(k).matrix(), lm.values.atPose3(k).matrix(), atol=1e-7)
+    assert it_gn <= it_lm
+
+
+def test_gauss_newton_falls_back_when_a_step_raises_the_cost() -> None:
+    """Trilateration from three ranges, started far away on the wrong side: an undamped step
+    raises the cost, so LM takes over from the last good values (counted) and ends where LM
+    alone ends."""
+    from tagvio.estimator.landmarks import L
+
+    anchors = [[0.13, -0.13, 0.64], [0.1, -0.54, 0.36], [1.3, 0.95, -0.7]]
+    ranges = [1.9, 1.72, 0.5]
+    ends = []
+    for optimizer in ("gauss-newton", "levenberg-marquardt"):
+        w = Window(max_iterations=20, optimizer=optimizer)
+        v = gtsam.Values()
+        v.insert(L(9), np.array([-2.33, -0.22, -1.25]))
+        for j, (a, r) in enumerate(zip(anchors, ranges)):
+            tight = gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)
+            w.add(gtsam.PriorFactorPoint3(L(j), np.array(a), tight), "prior")
+            w.add(gtsam.RangeFactor3(L(9), L(j), r, gtsam.noiseModel.Isotropic.Sigma(1, 0.1)), "motion")
+            v.insert(L(j), np.array(a))
+        w.insert(v)
+        e0, e1, _ = w.optimize()
+        assert w.failures == 0 and e1 < 2e-3 * e0
+        ends.append((w.fallbacks, e1, np.asarray(w.values.atPoint3(L(9)))))
+    (fb_gn, e_gn, p_gn), (fb_lm, e_lm, p_lm) = ends
+    assert fb_gn == 1 and fb_lm == 0
+    assert abs(e_gn - e_lm) < 1e-6
+    np.testing.assert_allclose(p_gn, p_lm, atol=1e-6)

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from tagvio import __version__
 from tagvio.errors import TagvioError
+from tagvio.threads import limit_blas_threads
 
 # Each module defines ``register(subparsers)``, which adds its parser and sets ``func`` (a callable
 # taking the parsed namespace and returning an exit code).
@@ -40,6 +41,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        limit_blas_threads()  # one BLAS thread per process unless the environment sets one
         return int(args.func(args))
     except TagvioError as exc:
         print(f"tagvio {args.command}: error: {exc}", file=sys.stderr)

@@ -88,6 +88,7 @@ class EstimatorConfig:
     vo_keyframe_interval_s: float = 0.0
     non_keyframe_lag: int = 12
     max_iterations: int = 5
+    optimizer: str = "gauss-newton"
     batch_max_iterations: int = 50
     pixel_sigma_px: float = 1.0
     huber_k: float = 2.0
@@ -199,6 +200,10 @@ class EstimatorConfig:
             if not isinstance(v, int) or isinstance(v, bool) or v < (2 if name == "vo_min_views" else 1):
                 raise ConfigError(f"estimator.{name} must be an integer >= "
                                   f"{2 if name == 'vo_min_views' else 1}, got {v!r}")
+        if self.optimizer not in ("gauss-newton", "levenberg-marquardt"):
+            raise ConfigError(
+                f"estimator.optimizer must be 'gauss-newton' or 'levenberg-marquardt', got {self.optimizer!r}"
+            )
         if self.vo_marginalization not in ("drop", "marginalize", "keep"):
             raise ConfigError(
                 "estimator.vo_marginalization must be 'drop', 'marginalize' or 'keep', "

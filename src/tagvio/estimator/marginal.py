@@ -98,9 +98,19 @@ class UnitAwareMarginal:
 
 def _square_root(info: FloatArray) -> tuple[FloatArray, FloatArray]:
     """``A``, ``b`` with ``A^T A = G`` and ``A^T b = g`` for the augmented information
-    ``[[G, g], [g^T, c]]`` (a marginal may be rank deficient: the null space is dropped)."""
+    ``[[G, g], [g^T, c]]``: Cholesky (``A = L^T``, ``b = L^-1 g``); a marginal may be rank
+    deficient, then an eigendecomposition whose null space is dropped (eigh is ~40x slower)."""
     G, g = info[:-1, :-1], info[:-1, -1]
-    s, U = np.linalg.eigh(0.5 * (G + G.T))
+    G = 0.5 * (G + G.T)
+    try:
+        Lc = np.linalg.cholesky(G)
+    except np.linalg.LinAlgError:
+        Lc = None
+    if Lc is not None and np.min(np.diag(Lc)) > 1e-6 * np.max(np.diag(Lc)):
+        A: FloatArray = np.ascontiguousarray(Lc.T)
+        b: FloatArray = np.linalg.solve(Lc, g)
+        return A, b
+    s, U = np.linalg.eigh(G)
     keep = s > 1e-12 * max(float(s.max(initial=0.0)), 1e-300)
     r = np.sqrt(s[keep])
     Uk = U[:, keep]

@@ -192,10 +192,12 @@ class MovingHorizonEstimator:
         if not ok:
             return self._result(None, marginalized, timing, "skipped: no usable measurement", counts, t_start)
         t1 = time.perf_counter()
-        failures = self.window.failures
+        failures, fallbacks = self.window.failures, self.window.fallbacks
         self.window.optimize()
         if self.window.failures > failures:
             counts["optimizer_failures"] += 1
+        if self.window.fallbacks > fallbacks:
+            counts["optimizer_fallbacks"] += 1
         timing["optimize"] = 1e3 * (time.perf_counter() - t1)
         self.statics.refresh(self.window.values)
         for model in self.models:
@@ -298,7 +300,7 @@ class MovingHorizonEstimator:
     # ------------------------------------------------------------------------ internals
 
     def _reset(self) -> None:
-        self.window = Window(self.config.max_iterations)
+        self.window = Window(self.config.max_iterations, self.config.optimizer)
         self._slots: deque[tuple[int, int]] = deque()  # (index, t_ns)
         self._kf = KeyframePolicy(self.config.keyframe_interval_s, self.config.non_keyframe_lag)
         self._t_first: int | None = None  # the first state's time (start-up settling)

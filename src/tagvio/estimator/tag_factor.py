@@ -37,6 +37,7 @@ distortion's valid range) contribute zero rows and are counted by :func:`reproje
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -244,11 +245,19 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
     fast = fused_error(*args) if simple else None
     fast_lin = fused_linearization(*args) if simple else None
 
+    # the last error evaluation: each update starts with the cost at the values the previous
+    # update ended on, which it had just evaluated (the pose is the only variable of this path)
+    last: list[Any] = [None, None]
+
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
         T_w_b = values.atPose3(data.pose_key).matrix()
         if H is None and fast is not None:
+            pose = T_w_b.tobytes()
+            if pose == last[0]:
+                return last[1]  # type: ignore[no-any-return]
             out = fast(T_w_b)
             if out is not None:
+                last[0], last[1] = pose, out
                 return out
         elif H is not None and fast_lin is not None:
             res = fast_lin(T_w_b)

@@ -45,6 +45,7 @@ from tagvio.pipeline.setup import RunSetup, prepare_run
 from tagvio.pipeline.summary import SummaryBuilder
 from tagvio.pipeline.vo import VoFrontend, feedback_from, for_mode, vo_estimator
 from tagvio.pipeline.vo_sides import make_vo_frontend
+from tagvio.threads import limit_blas_threads
 
 __all__ = ["Estimator", "EstimatorFactory", "ProgressInfo", "RunResult", "run", "run_setup"]
 
@@ -126,6 +127,7 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
               estimator_factory: EstimatorFactory | None = None,
               batch_solver: BatchSolver | None = None) -> RunResult:
     """Like :func:`run` on an already prepared input."""
+    limit_blas_threads()  # many small matrices: one BLAS thread per process (tagvio.threads)
     cfg = setup.config
     timeshift = {c.name: int(c.timeshift_ns) for c in setup.rig.cameras if c.name in setup.cameras}
     assembler = FrameAssembler(setup.cameras, [c for c, v in setup.detections.items() if v == "file"],

@@ -59,6 +59,7 @@ from tagvio.pipeline.vo import (
     VisualMeasurer,
     track,
 )
+from tagvio.threads import limit_blas_threads
 
 __all__ = ["MatchingFinal", "MatchingProcess", "Side", "Spec", "drive_process"]
 
@@ -171,6 +172,7 @@ class _Gate:
 
 def _child_main(data: Any, ctl: Any, lag: int | None, max_ahead: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it stops us
+    limit_blas_threads()  # a spawned process starts with the libraries' defaults again
     link = _Link(data, ctl)
     try:
         msg = link.recv()  # the spec comes through the pipe: a dead child makes the send fail
