@@ -254,4 +254,7 @@ def main() -> int:
 
 
 if __name__ == "__main__":
+    from tagvio.threads import limit_blas_threads
+
+    limit_blas_threads()  # as tagvio run does (tagvio.threads)
     raise SystemExit(main())

@@ -209,4 +209,7 @@ if __name__ == "__main__":
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--no-pipeline", action="store_true", help="skip the tagvio run rows")
     a = ap.parse_args()
+    from tagvio.threads import limit_blas_threads
+
+    limit_blas_threads()  # as tagvio run does (tagvio.threads); the matching process sets its own
     whole_run(a.duration, pipeline=not a.no_pipeline)

@@ -38,11 +38,8 @@ from tagvio.estimator.imu import (
     ImuBuffer,
     imu_behind,
     imu_gap_reason,
-    make_imu_factor,
-    predict,
     preintegration_params,
 )
-from tagvio.estimator.init import known_tags_rms_px, pose_from_known_tags
 from tagvio.estimator.keyframes import DeferredStates, KeyframePolicy, OrderedRelease
 from tagvio.estimator.keys import (
     GRAVITY,
@@ -55,6 +52,8 @@ from tagvio.estimator.keys import (
     state_index,
 )
 from tagvio.estimator.measurements import MeasurementModel, TagMeasurementModel
+from tagvio.estimator.propagation import add_state
+from tagvio.estimator.settling import Settling
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult, TagKey
 from tagvio.estimator.window import FactorRecord, ReprojectionStats, Window, corner_errors_px
@@ -187,7 +186,7 @@ class MovingHorizonEstimator:
                 t_start,
             )
         t0 = time.perf_counter()
-        ok = self._add_state(frame, counts)
+        ok = add_state(self, frame, counts)
         timing["build"] = 1e3 * (time.perf_counter() - t0)
         if not ok:
             return self._result(None, marginalized, timing, "skipped: no usable measurement", counts, t_start)
@@ -213,12 +212,13 @@ class MovingHorizonEstimator:
             self._reset()
             return self._result(None, marginalized, timing, f"reinitialized: {why}", counts, t_start)
         t2 = time.perf_counter()
-        for slot in self._kf.leaving_non_keyframes(self._slots, self._settling):
+        settling = self._settle.holder(self._slots, self.window, set(self.statics.extrinsic_keys.values()))
+        for slot in self._kf.leaving_non_keyframes(self._slots, settling):
             self._slots.remove(slot)
             self._marginalize_slot(slot, defer=True)
             counts["non_keyframes_marginalized"] += 1
         while self._kf.n_keyframes(self._slots) > self.config.batch_size:
-            if len(self._slots) < MAX_WINDOW and self._settling(self._slots[0][0]):
+            if len(self._slots) < MAX_WINDOW and settling(self._slots[0][0]):
                 counts["marginalizations_deferred"] += 1
                 break
             self._release.hold([self._marginalize_oldest()])
@@ -303,7 +303,7 @@ class MovingHorizonEstimator:
         self.window = Window(self.config.max_iterations, self.config.optimizer)
         self._slots: deque[tuple[int, int]] = deque()  # (index, t_ns)
         self._kf = KeyframePolicy(self.config.keyframe_interval_s, self.config.non_keyframe_lag)
-        self._t_first: int | None = None  # the first state's time (start-up settling)
+        self._settle = Settling(self.config, self.use_imu)  # which states must stay for now
         self._initialized = False
         self._last_t: int | None = None
         self._bias = gtsam.imuBias.ConstantBias()
@@ -312,7 +312,6 @@ class MovingHorizonEstimator:
         self._anchor: TagKey | None = None
         self._prev_pose: tuple[int, FloatArray] | None = None
         self._last_opt_ms = 0.0
-        self._birth: dict[int, int] = {}  # static variable key -> t_ns of its first use
         self._bad_updates = 0
         for model in getattr(self, "models", []):
             reset = getattr(model, "reset", None)
@@ -476,44 +475,10 @@ class MovingHorizonEstimator:
         if self.keep_history:
             self.history_factors.append(self.window.records[-1])
 
-    def _settling(self, i: int) -> bool:
-        """Whether state i must stay in the window for now: during the start-up settling
-        (``init_settle_s`` after the first state, with an IMU: biases and gravity take seconds to
-        settle, and states marginalized before that carry a prior linearized at poor values), or
-        while it observes a young static parameter."""
-        if self.use_imu and self._slots:
-            if self._t_first is None:
-                self._t_first = self._slots[0][1]
-            if (self._slots[-1][1] - self._t_first) * 1e-9 < self.config.init_settle_s:
-                return True
-        return self._observes_young_statics(i)
-
-    def _observes_young_statics(self, i: int) -> bool:
-        """Whether state i is tied to a static variable younger than its settling time
-        (``static_settle_s``, ``extrinsic_settle_s``): its marginalization then waits, so that the
-        prior is not linearized at a first guess of that parameter."""
-        t_new = self._slots[-1][1]
-        longest = max(self.config.extrinsic_settle_s, self.config.static_settle_s)
-        if not any((t_new - b) * 1e-9 < longest for b in self._birth.values()):
-            return False  # every static variable has settled (the common case): no record scan
-        xk = X(i)
-        ext = set(self.statics.extrinsic_keys.values())
-        for r in self.window.records:
-            if xk not in r.keys:
-                continue
-            for k in r.keys:
-                b = self._birth.get(k)
-                if b is None:
-                    continue
-                settle = self.config.extrinsic_settle_s if k in ext else self.config.static_settle_s
-                if (t_new - b) * 1e-9 < settle:
-                    return True
-        return False
-
     def _insert_pending(self) -> None:
         vals, facs = self.statics.take_pending()
         for k in vals.keys():
-            self._birth[int(k)] = self._current_t
+            self._settle.born(int(k), self._current_t)
         if vals.size():
             self.window.insert(vals)
             if self.keep_history:
@@ -544,85 +509,3 @@ class MovingHorizonEstimator:
         from tagvio.estimator.initializer import try_initialize
 
         return try_initialize(self, frame, counts)
-
-    def _add_state(self, frame: FrameMeasurements, counts: Counter[str]) -> bool:
-        """A new state at the frame: IMU factor (or motion model) from the previous state, the
-        measurement factors, initial values from the IMU prediction (or extrapolation/PnP)."""
-        assert self._last_t is not None
-        i_prev, t_prev = self._slots[-1]
-        i = self._next_index
-        v = self.window.values
-        T_prev = v.atPose3(X(i_prev)).matrix()
-        new = gtsam.Values()
-        if self.use_imu:
-            assert self._params is not None
-            iv = self.imu.interval(t_prev, frame.t_ns)
-            assert iv is not None
-            bias = v.atConstantBias(B(i_prev))
-            pim = iv.integrate(self._params, bias)
-            T_pred, v_pred = predict(
-                T_prev, np.asarray(v.atVector(V(i_prev))).reshape(3), pim, self.gravity_w()
-            )
-            new.insert(X(i), gtsam.Pose3(T_pred))
-            new.insert(V(i), v_pred)
-            new.insert(B(i), bias)
-            self.window.insert(new)
-            self._add(
-                make_imu_factor(
-                    (X(i_prev), V(i_prev), B(i_prev)),
-                    (X(i), V(i), B(i)),
-                    pim,
-                    GRAVITY if self.estimate_gravity else None,
-                    self.g_mag,
-                ),
-                "imu",
-            )
-            n = self._build_measurements(frame, i, T_pred, counts)
-            self.imu.drop_before(self._slots[0][1])
-        else:
-            T_pred = self._extrapolate(frame.t_ns)
-            # PnP only when the constant-velocity prediction does not explain the tags of known pose
-            if known_tags_rms_px(frame, self.statics, T_pred) > 3.0 * self.config.init_max_reproj_px:
-                fix, _ = pose_from_known_tags(
-                    frame, self.statics, self.config.min_tag_side_px, self.config.init_max_reproj_px
-                )
-                if fix is not None:
-                    T_pred = fix.T_a_b
-            new.insert(X(i), gtsam.Pose3(T_pred))
-            self.window.insert(new)
-            n = self._build_measurements(frame, i, T_pred, counts)
-            if n == 0:
-                self.window.values.erase(X(i))
-                counts["skipped_frames_without_measurements"] += 1
-                return False
-            dt = max((frame.t_ns - t_prev) * 1e-9, 1e-6)
-            sig = np.sqrt(dt) * np.r_[[self.config.motion_sigma_rot] * 3, [self.config.motion_sigma_pos] * 3]
-            self._add(
-                gtsam.BetweenFactorPose3(
-                    X(i_prev), X(i), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)
-                ),
-                "motion",
-            )
-        self._next_index += 1
-        self._kf.mark(i, frame.t_ns, self._slots)
-        self._slots.append((i, frame.t_ns))
-        if self.keep_history:
-            self.history_slots.append((i, frame.t_ns))
-        self._last_t = frame.t_ns
-        counts["states"] += 1
-        if n == 0:
-            counts["frames_without_tags"] += 1
-        return True
-
-    def _extrapolate(self, t_ns: int) -> FloatArray:
-        """Constant-velocity extrapolation of the last two poses (no IMU)."""
-        v = self.window.values
-        i1, t1 = self._slots[-1]
-        T1 = v.atPose3(X(i1)).matrix()
-        if len(self._slots) < 2:
-            return np.asarray(T1)
-        i0, t0 = self._slots[-2]
-        T0 = v.atPose3(X(i0)).matrix()
-        a = (t_ns - t1) / max(t1 - t0, 1)
-        xi = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T0) @ T1))
-        return np.asarray(T1 @ gtsam.Pose3.Expmap(a * xi).matrix())

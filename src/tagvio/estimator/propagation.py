@@ -1,0 +1,113 @@
+"""A new state of the moving horizon estimator: its process cost from the previous state and its
+measurement factors.
+
+With an IMU the new state (pose, velocity, biases) is predicted by preintegrating the samples
+since the previous state (its bias guess carried over) and joined to it by the combined IMU
+factor. Without one, the pose is extrapolated at constant velocity from the last two states (or
+re-found by PnP when that prediction does not explain the tags of known pose) and joined by the
+random-walk motion model; a frame without measurements then gets no state.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import TYPE_CHECKING
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.estimator.imu import make_imu_factor, predict
+from tagvio.estimator.init import known_tags_rms_px, pose_from_known_tags
+from tagvio.estimator.keys import GRAVITY, B, V, X
+from tagvio.estimator.types import FrameMeasurements
+
+if TYPE_CHECKING:
+    from tagvio.estimator.mhe import MovingHorizonEstimator
+
+__all__ = ["add_state", "extrapolate"]
+
+FloatArray = NDArray[np.float64]
+
+
+def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Counter[str]) -> bool:
+    """A new state at the frame: IMU factor (or motion model) from the previous state, the
+    measurement factors, initial values from the IMU prediction (or extrapolation/PnP)."""
+    assert est._last_t is not None
+    i_prev, t_prev = est._slots[-1]
+    i = est._next_index
+    v = est.window.values
+    T_prev = v.atPose3(X(i_prev)).matrix()
+    new = gtsam.Values()
+    if est.use_imu:
+        assert est._params is not None
+        iv = est.imu.interval(t_prev, frame.t_ns)
+        assert iv is not None
+        bias = v.atConstantBias(B(i_prev))
+        pim = iv.integrate(est._params, bias)
+        T_pred, v_pred = predict(
+            T_prev, np.asarray(v.atVector(V(i_prev))).reshape(3), pim, est.gravity_w()
+        )
+        new.insert(X(i), gtsam.Pose3(T_pred))
+        new.insert(V(i), v_pred)
+        new.insert(B(i), bias)
+        est.window.insert(new)
+        est._add(
+            make_imu_factor(
+                (X(i_prev), V(i_prev), B(i_prev)),
+                (X(i), V(i), B(i)),
+                pim,
+                GRAVITY if est.estimate_gravity else None,
+                est.g_mag,
+            ),
+            "imu",
+        )
+        n = est._build_measurements(frame, i, T_pred, counts)
+        est.imu.drop_before(est._slots[0][1])
+    else:
+        T_pred = extrapolate(est, frame.t_ns)
+        # PnP only when the constant-velocity prediction does not explain the tags of known pose
+        if known_tags_rms_px(frame, est.statics, T_pred) > 3.0 * est.config.init_max_reproj_px:
+            fix, _ = pose_from_known_tags(
+                frame, est.statics, est.config.min_tag_side_px, est.config.init_max_reproj_px
+            )
+            if fix is not None:
+                T_pred = fix.T_a_b
+        new.insert(X(i), gtsam.Pose3(T_pred))
+        est.window.insert(new)
+        n = est._build_measurements(frame, i, T_pred, counts)
+        if n == 0:
+            est.window.values.erase(X(i))
+            counts["skipped_frames_without_measurements"] += 1
+            return False
+        dt = max((frame.t_ns - t_prev) * 1e-9, 1e-6)
+        sig = np.sqrt(dt) * np.r_[[est.config.motion_sigma_rot] * 3, [est.config.motion_sigma_pos] * 3]
+        est._add(
+            gtsam.BetweenFactorPose3(
+                X(i_prev), X(i), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)
+            ),
+            "motion",
+        )
+    est._next_index += 1
+    est._kf.mark(i, frame.t_ns, est._slots)
+    est._slots.append((i, frame.t_ns))
+    if est.keep_history:
+        est.history_slots.append((i, frame.t_ns))
+    est._last_t = frame.t_ns
+    counts["states"] += 1
+    if n == 0:
+        counts["frames_without_tags"] += 1
+    return True
+
+def extrapolate(est: MovingHorizonEstimator, t_ns: int) -> FloatArray:
+    """Constant-velocity extrapolation of the last two poses (no IMU)."""
+    v = est.window.values
+    i1, t1 = est._slots[-1]
+    T1 = v.atPose3(X(i1)).matrix()
+    if len(est._slots) < 2:
+        return np.asarray(T1)
+    i0, t0 = est._slots[-2]
+    T0 = v.atPose3(X(i0)).matrix()
+    a = (t_ns - t1) / max(t1 - t0, 1)
+    xi = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T0) @ T1))
+    return np.asarray(T1 @ gtsam.Pose3.Expmap(a * xi).matrix())
