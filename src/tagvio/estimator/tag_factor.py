@@ -217,6 +217,54 @@ def _world_points(
     return p_w, rots
 
 
+@dataclass(frozen=True)
+class _Layout:
+    """What both corner factors derive from their data: keys, constant world points of the
+    tags of known pose, and the rows of the tags estimated online."""
+
+    keys: list[int]
+    n: int
+    T_b_c: FloatArray
+    ext_key: int | None
+    var_tags: list[tuple[int, int]]
+    p_w_const: FloatArray
+    var_rows: list[tuple[int, int, NDArray[np.bool_]]]
+
+    @staticmethod
+    def of(data: TagCornerFactorData, leading: list[int]) -> _Layout:
+        """Keys ``leading`` (the pose, ...), then the extrinsics (when estimated), then the tags
+        estimated online."""
+        keys = list(leading)
+        if data.extrinsic_key is not None:
+            keys.append(data.extrinsic_key)
+        var_tags = [(m, k) for m, k in enumerate(data.tag_keys) if k is not None]
+        keys.extend(k for _, k in var_tags)
+        const_tags = list(data.tag_T_w_t)
+        if sum(T is not None for T in const_tags) + len(var_tags) != len(const_tags):
+            raise ValueError("tag corner factor: every tag needs a constant pose or a key")
+        # world points of the constant tags, computed once; rows of variable tags are overwritten
+        p_w_const = corner_points_w(data, [T if T is not None else np.eye(4) for T in const_tags])
+        return _Layout(
+            keys, data.n_corners, np.asarray(data.T_b_c, dtype=np.float64), data.extrinsic_key, var_tags,
+            p_w_const, [(m, k, data.tag_slot == m) for m, k in var_tags],
+        )
+
+    def T_b_c_at(self, values: gtsam.Values) -> FloatArray:
+        return values.atPose3(self.ext_key).matrix() if self.ext_key is not None else self.T_b_c
+
+    def static_jacobians(
+        self, H: list[FloatArray], first: int, H_bc: FloatArray, H_wt: dict[int, FloatArray], sw3: FloatArray
+    ) -> None:
+        """The IRLS-weighted Jacobians of the extrinsics and the online tags, from ``H[first]`` on."""
+        i = first
+        if self.ext_key is not None:
+            H[i] = (H_bc * sw3).reshape(2 * self.n, 6)
+            i += 1
+        for m, _k in self.var_tags:
+            H[i] = (H_wt[m] * sw3).reshape(2 * self.n, 6)
+            i += 1
+
+
 def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: float) -> gtsam.CustomFactor:
     """The CustomFactor for ``data`` (unit noise model: whitening and robust weights inside).
 
@@ -224,27 +272,12 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
     estimated) and the tags estimated online."""
     if data.time_offset is not None:
         return _make_time_offset_factor(data, data.time_offset, sigma_px, huber_k)
-    keys: list[int] = [data.pose_key]
-    if data.extrinsic_key is not None:
-        keys.append(data.extrinsic_key)
-    var_tags = [(m, k) for m, k in enumerate(data.tag_keys) if k is not None]
-    keys.extend(k for _, k in var_tags)
-    n = data.n_corners
-    const_T_b_c = np.asarray(data.T_b_c, dtype=np.float64)
-    const_tags = list(data.tag_T_w_t)
-    ext_key = data.extrinsic_key
-
-    const_slots = [m for m, T in enumerate(const_tags) if T is not None]
-    if len(const_slots) + len(var_tags) != len(const_tags):
-        raise ValueError("tag corner factor: every tag needs a constant pose or a key")
-    # world points of the constant tags, computed once; rows of variable tags are overwritten
-    p_w_const = corner_points_w(data, [T if T is not None else np.eye(4) for T in const_tags])
-    var_rows = [(m, k, data.tag_slot == m) for m, k in var_tags]
-    simple = ext_key is None and not var_rows
-    args = (data.camera, data.uv, p_w_const, const_T_b_c, sigma_px, huber_k)
+    lay = _Layout.of(data, [data.pose_key])
+    n = lay.n
+    simple = lay.ext_key is None and not lay.var_rows
+    args = (data.camera, data.uv, lay.p_w_const, lay.T_b_c, sigma_px, huber_k)
     fast = fused_error(*args) if simple else None
     fast_lin = fused_linearization(*args) if simple else None
-
     # the last error evaluation: each update starts with the cost at the values the previous
     # update ended on, which it had just evaluated (the pose is the only variable of this path)
     last: list[Any] = [None, None]
@@ -264,25 +297,20 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
             if res is not None:
                 H[0] = res[1]
                 return res[0]
-        T_b_c = values.atPose3(ext_key).matrix() if ext_key is not None else const_T_b_c
-        p_w, rots = _world_points(values, data.P_t, p_w_const, var_rows)
-        r, H_wb, H_bc, H_wt, _ = tag_corner_residuals(data, T_w_b, T_b_c, p_w, sigma_px, H is not None, rots)
+        p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
+        r, H_wb, H_bc, H_wt, _ = tag_corner_residuals(
+            data, T_w_b, lay.T_b_c_at(values), p_w, sigma_px, H is not None, rots
+        )
         e = np.sqrt(np.einsum("ni,ni->n", r, r))
         sw, se = huber_scale(e, huber_k)
         if H is None:
             return (r * se[:, None]).reshape(2 * n)
         sw3 = sw[:, None, None]
         H[0] = (H_wb * sw3).reshape(2 * n, 6)
-        i = 1
-        if ext_key is not None:
-            H[i] = (H_bc * sw3).reshape(2 * n, 6)
-            i += 1
-        for m, _k in var_tags:
-            H[i] = (H_wt[m] * sw3).reshape(2 * n, 6)
-            i += 1
+        lay.static_jacobians(H, 1, H_bc, H_wt, sw3)
         return (r * sw[:, None]).reshape(2 * n)
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), keys, error)
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), lay.keys, error)
 
 
 def _make_time_offset_factor(
@@ -290,21 +318,10 @@ def _make_time_offset_factor(
 ) -> gtsam.CustomFactor:
     """The corner factor with the camera-IMU time offset (module docstring): keys pose, velocity,
     ``t_d``, then the extrinsics and variable tags as in :func:`make_tag_corner_factor`."""
-    keys: list[int] = [data.pose_key, to.velocity_key, to.key]
-    if data.extrinsic_key is not None:
-        keys.append(data.extrinsic_key)
-    var_tags = [(m, k) for m, k in enumerate(data.tag_keys) if k is not None]
-    keys.extend(k for _, k in var_tags)
-    n = data.n_corners
-    const_T_b_c = np.asarray(data.T_b_c, dtype=np.float64)
-    const_tags = list(data.tag_T_w_t)
-    ext_key = data.extrinsic_key
-    if sum(T is not None for T in const_tags) + len(var_tags) != len(const_tags):
-        raise ValueError("tag corner factor: every tag needs a constant pose or a key")
-    p_w_const = corner_points_w(data, [T if T is not None else np.eye(4) for T in const_tags])
-    var_rows = [(m, k, data.tag_slot == m) for m, k in var_tags]
-    omega_b = np.asarray(to.omega_b, dtype=np.float64).reshape(3)
     pose_key, vel_key, td_key = data.pose_key, to.velocity_key, to.key
+    lay = _Layout.of(data, [pose_key, vel_key, td_key])
+    n = lay.n
+    omega_b = np.asarray(to.omega_b, dtype=np.float64).reshape(3)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
         T_w_b = values.atPose3(pose_key).matrix()
@@ -315,9 +332,10 @@ def _make_time_offset_factor(
         xi = t_d * w
         E = gtsam.Pose3.Expmap(xi)
         T_e = T_w_b @ E.matrix()
-        T_b_c = values.atPose3(ext_key).matrix() if ext_key is not None else const_T_b_c
-        p_w, rots = _world_points(values, data.P_t, p_w_const, var_rows)
-        r, H_e, H_bc, H_wt, _ = tag_corner_residuals(data, T_e, T_b_c, p_w, sigma_px, H is not None, rots)
+        p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
+        r, H_e, H_bc, H_wt, _ = tag_corner_residuals(
+            data, T_e, lay.T_b_c_at(values), p_w, sigma_px, H is not None, rots
+        )
         e = np.sqrt(np.einsum("ni,ni->n", r, r))
         sw, se = huber_scale(e, huber_k)
         if H is None:
@@ -330,13 +348,7 @@ def _make_time_offset_factor(
         H[0] = He @ A
         H[1] = He @ (t_d * (Jr[:, 3:] @ R_wb.T))
         H[2] = (He @ (Jr @ w)).reshape(2 * n, 1)
-        i = 3
-        if ext_key is not None:
-            H[i] = (H_bc * sw3).reshape(2 * n, 6)
-            i += 1
-        for m, _k in var_tags:
-            H[i] = (H_wt[m] * sw3).reshape(2 * n, 6)
-            i += 1
+        lay.static_jacobians(H, 3, H_bc, H_wt, sw3)
         return (r * sw[:, None]).reshape(2 * n)
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), keys, error)
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), lay.keys, error)
