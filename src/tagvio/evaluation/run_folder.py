@@ -48,6 +48,7 @@ class RunFolder:
     states: FloatArray | None
     map_points: FloatArray | None
     notes: list[str] = field(default_factory=list)
+    timing_t_ns: NDArray[np.int64] | None = None  # the frame time of each timing.csv row
 
     @property
     def best_trajectory(self) -> Trajectory:
@@ -93,16 +94,26 @@ def _read_traj(path: Path, notes: list[str]) -> Trajectory | None:
     return traj
 
 
-def _read_timing(path: Path, notes: list[str]) -> dict[str, FloatArray] | None:
+def _read_timing(
+    path: Path, notes: list[str]
+) -> tuple[dict[str, FloatArray] | None, NDArray[np.int64] | None]:
+    """The ``*_ms`` columns (named without the suffix) and the ``t_ns`` column, if any."""
     if not path.is_file():
         notes.append("timing.csv: not present")
-        return None
+        return None, None
     with open(path, newline="", encoding="utf-8") as f:
         rows = list(csv.reader(f))
     if len(rows) < 2:
         notes.append("timing.csv: no rows")
-        return None
+        return None, None
     header = [h.strip().lstrip("#").strip() for h in rows[0]]
+    t_ns = None
+    if "t_ns" in header:
+        k = header.index("t_ns")
+        try:
+            t_ns = np.array([int(r[k]) for r in rows[1:] if len(r) > k], dtype=np.int64)
+        except ValueError as exc:
+            notes.append(f"timing.csv: column 't_ns' is not integer ({exc})")
     cols: dict[str, FloatArray] = {}
     for k, name in enumerate(header):
         if not name.endswith("_ms"):
@@ -115,8 +126,10 @@ def _read_timing(path: Path, notes: list[str]) -> dict[str, FloatArray] | None:
         cols[name.removesuffix("_ms")] = vals
     if not cols:
         notes.append("timing.csv: no columns ending in _ms")
-        return None
-    return cols
+        return None, None
+    if t_ns is not None and any(len(v) != len(t_ns) for v in cols.values()):
+        t_ns = None  # ragged rows: times of the stage columns unknown
+    return cols, t_ns
 
 
 def _read_states(path: Path, notes: list[str]) -> FloatArray | None:
@@ -228,14 +241,16 @@ def read_run_folder(path: str | Path) -> RunFolder:
         except (EvaluationError, ValueError) as exc:
             notes.append(f"map.ply: unreadable: {exc}")
     name = str(summary.get("name") or p.name)
+    timing, timing_t = _read_timing(p / "timing.csv", notes)
     return RunFolder(
         path=p,
         name=name,
         trajectory=traj,
         trajectory_online=online,
         summary=summary,
-        timing=_read_timing(p / "timing.csv", notes),
+        timing=timing,
         states=_read_states(p / "states.csv", notes),
         map_points=map_points,
         notes=notes,
+        timing_t_ns=timing_t,
     )
