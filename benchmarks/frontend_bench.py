@@ -7,7 +7,10 @@ Stages: corner extraction (FAST + grid + sub-pixel, 200 corners), ORB descriptio
 tracking with the forward-backward check (consecutive frames), essential-matrix RANSAC, stereo
 epipolar matching (cam0 -> cam1, extraction included), projection matching (200 map points, 400
 keypoints), triangulation of 100 three-view tracks, the whole ``VisualFrontend.process`` per frame
-(with ground-truth poses), and AprilTag detection at full resolution and ``quad_decimate=2``.
+(with ground-truth poses) and the stage times it reports itself (``process: klt_ms`` ...; the
+keyframe-only stages over keyframes), the frontend's own KLT (forward only, 15 px window) and
+reference-patch refinement of 200 corners, and AprilTag detection at full resolution and
+``quad_decimate=2``.
 
 ``--whole-run``: the whole-run real-time factor of ``tags+vo`` on the simulator's 30 s ``default``
 scenario (rendered first; rendering is not part of the run) with the matching side in a process
@@ -43,10 +46,11 @@ import numpy as np
 from tagvio.frontend.epipolar import essential_inliers
 from tagvio.frontend.features import FeatureConfig, build_mask, compute_orb, detect_corners
 from tagvio.frontend.matcher import match_by_projection
+from tagvio.frontend.patches import ReferencePatches, as_float_image
 from tagvio.frontend.stereo import stereo_match
 from tagvio.frontend.tags import TagDetector
 from tagvio.frontend.tracker import track_klt
-from tagvio.frontend.visual import VisualFrontend
+from tagvio.frontend.visual import FrontendConfig, VisualFrontend
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.lie import (
     interpolate_poses,
@@ -162,6 +166,14 @@ def bench_frames(
         if k + 1 < len(frames):
             nxt = frames[k + 1]
             add(stage("KLT + fwd-bwd (200)"), timed(partial(track_klt, img, nxt, uv), reps))
+            fcfg = FrontendConfig()
+            add(stage("KLT forward, frontend default (200)"),
+                timed(partial(track_klt, img, nxt, uv, fcfg.klt), reps))
+            fwd = track_klt(img, nxt, uv, fcfg.klt)
+            refs = ReferencePatches(fcfg.patches)
+            refs.append(img, uv)
+            nxtf = as_float_image(nxt)
+            add(stage("reference-patch refinement (200)"), timed(partial(refs.refine, nxtf, fwd.uv), reps))
             res = track_klt(img, nxt, uv)
             xa, xb = CAM.undistort(uv[res.ok]), CAM.undistort(res.uv[res.ok])
             add(stage("essential RANSAC"), timed(partial(essential_inliers, xa, xb, 1.0, 458.0), reps))
@@ -202,8 +214,11 @@ def bench_frames(
             for k, img in enumerate(frames):
                 c0 = time.process_time()
                 t0 = time.perf_counter()
-                fe.process(img, int(times[k]), T_w_c[k])
+                r = fe.process(img, int(times[k]), T_w_c[k])
                 full.append(1e3 * (time.perf_counter() - t0))
+                for sk, sv in r.timing_ms.items():  # the frame's own stage times (keyframes only:
+                    if sk != "total_ms":  # extraction, triangulation)
+                        samples.setdefault(f"  process: {sk}", []).append(float(sv))
                 CPU.setdefault(f"{name}|VisualFrontend.process (whole frame)", []).append(
                     1e3 * (time.process_time() - c0)
                 )
@@ -270,7 +285,10 @@ def main() -> int:
             cell = (
                 "-"
                 if v is None
-                else "{:.2f} / {:.2f} / {:.2f}".format(v["median_ms"], v["p95_ms"], v["cpu_median_ms"])
+                else "{:.2f} / {:.2f} / {}".format(
+                    v["median_ms"], v["p95_ms"],
+                    "-" if np.isnan(v["cpu_median_ms"]) else f"{v['cpu_median_ms']:.2f}",
+                )
             )
             row += f"{cell:>32s}"
         print(row)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tagvio.errors import ConfigError, GeometryError
-from tagvio.frontend.patches import STATUS_NAMES, PatchConfig, ReferencePatches
+from tagvio.frontend.patches import STATUS_NAMES, PatchConfig, ReferencePatches, as_float_image
 
 W, H = 320, 240
 _RNG = np.random.default_rng(7)
@@ -137,6 +137,20 @@ def test_bookkeeping_follows_the_tracks(scene) -> None:  # type: ignore[no-untyp
         rp.refine(cur_img, truth)
     empty = ReferencePatches()
     assert empty.refine(cur_img, np.zeros((0, 2))).uv.shape == (0, 2)
+
+
+def test_float_images_give_the_same_result_as_uint8(scene) -> None:  # type: ignore[no-untyped-def]
+    ref_img, cur_img, M, uv = scene
+    truth = uv @ M[:, :2].T + M[:, 2]
+    a, b = ReferencePatches(), ReferencePatches()
+    a.append(ref_img, uv)
+    b.append(as_float_image(ref_img), uv)
+    ra, rb = a.refine(cur_img, truth + 0.3), b.refine(as_float_image(cur_img), truth + 0.3)
+    np.testing.assert_array_equal(ra.uv, rb.uv)
+    np.testing.assert_array_equal(ra.zncc, rb.zncc)
+    assert ra.ok.all()
+    with pytest.raises(GeometryError, match="uint8 or float32, got uint16"):
+        a.refine(cur_img.astype(np.uint16), truth)
 
 
 def test_config_is_validated() -> None:

@@ -124,6 +124,30 @@ def test_quad_degeneracy_reasons() -> None:
     assert quad_degeneracy(nan, 1.0, 0.1) == "non-finite corners"
 
 
+def test_quad_degeneracy_on_random_quadrilaterals() -> None:
+    """Convex quads pass in either winding; swapping two neighbouring corners (a bow tie) and
+    pulling one corner inside the triangle of the others (a dart) fail; exact messages."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        c = rng.uniform(50, 600, 2)
+        ang = np.sort(rng.uniform(0, 2 * np.pi, 4))
+        if np.min(np.diff(np.r_[ang, ang[0] + 2 * np.pi])) < 0.5:  # keep every angle well open
+            continue
+        q = c + rng.uniform(20, 60) * np.c_[np.cos(ang), np.sin(ang)]
+        assert quad_degeneracy(q, 64.0, 0.1) is None and quad_degeneracy(q[::-1], 64.0, 0.1) is None
+        bow = q[[1, 0, 2, 3]]
+        assert quad_degeneracy(bow, 0.0, 0.0) == "non-convex or self-intersecting quadrilateral"
+        dart = q.copy()
+        dart[2] = (q[0] + q[1] + q[3]) / 3  # the centroid of the other three: a reflex angle
+        assert quad_degeneracy(dart, 1.0, 0.0) == "non-convex or self-intersecting quadrilateral"
+    tiny = np.array([[0.0, 0.0], [0.5, 0.0], [0.5, 0.5], [0.0, 0.5]])
+    assert quad_degeneracy(tiny, 0.0, 0.1) == "edge of 0.50 px"
+    square = np.array([[0.0, 10.0], [10.0, 10.0], [10.0, 0.0], [0.0, 0.0]])
+    assert quad_degeneracy(square, 150.0, 0.1) == "area 100.0 px^2 < 150.0"
+    assert quad_degeneracy(np.where(square == 0.0, np.inf, square), 1.0, 0.1) == "non-finite corners"
+    assert quad_degeneracy(square[:3], 1.0, 0.1) == "non-finite corners"
+
+
 def test_min_area_and_margin_filters_count_by_reason(bitmap7: np.ndarray) -> None:
     img = render_tag(bitmap7, tag_homography(10, (60.0, 60.0), 40.0, 0.2), (120, 120))
     det = TagDetector(min_area_px2=40.0**2 * 1.5)

@@ -63,6 +63,36 @@ def test_snapshots_are_immutable_copies() -> None:
     assert has.tolist() == [False, True, False] and p[1, 2] == 6.0
 
 
+def test_stored_pixels_and_positions_are_private_read_only_copies() -> None:
+    m = Map()
+    uv = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    ids = m.add_candidates(0, "cam0", uv)
+    obs = uv + 10.0
+    assert m.add_observations([ids[2], 77, ids[0]], 5, "cam0", obs) == 2  # 77: unknown, skipped
+    p = np.array([[0.0, 0.0, 4.0], [1.0, 1.0, 5.0]])
+    assert m.set_positions([ids[1], ids[2]], p, 5, reproj_err_px=[0.3, 0.1]) == 2
+    uv[:] = -1.0  # the caller's arrays may change afterwards: the map keeps what it was given
+    obs[:] = -1.0
+    p[:] = -1.0
+    pt0, pt2 = m.point(int(ids[0])), m.point(int(ids[2]))
+    np.testing.assert_array_equal(pt0.observations[0].uv, [1.0, 2.0])
+    np.testing.assert_array_equal(pt0.observations[1].uv, [15.0, 16.0])  # row 2 of obs
+    np.testing.assert_array_equal(pt2.observations[1].uv, [11.0, 12.0])  # row 0
+    assert pt2.last_t_ns == 5 and pt2.n_obs == 2 and pt2.reproj_err_px == (0.1,)
+    np.testing.assert_array_equal(pt2.p_w_l, [1.0, 1.0, 5.0])
+    np.testing.assert_array_equal(pt2.position_history[0][1], [1.0, 1.0, 5.0])
+    with pytest.raises(ValueError, match="read-only"):
+        pt2.position_history[0][1][0] = 0.0
+    pos, has = m.positions([ids[2], 99, ids[0], ids[1]])
+    assert has.tolist() == [True, False, False, True]
+    np.testing.assert_array_equal(pos[[0, 3]], [[1.0, 1.0, 5.0], [0.0, 0.0, 4.0]])
+    assert np.isnan(pos[[1, 2]]).all()
+    pos[0] = 7.0  # a copy: the map's point is unchanged
+    np.testing.assert_array_equal(m.positions([ids[2]])[0], [[1.0, 1.0, 5.0]])
+    m.add_observations([ids[2]], 3, "cam0", [[0.0, 0.0]])  # a late observation: last_t_ns stays
+    assert m.point(int(ids[2])).last_t_ns == 5
+
+
 def test_bounded_size_evicts_candidates_first_then_least_recent() -> None:
     m = Map(max_points=4)
     a = m.add_candidates(0, "cam0", np.zeros((2, 2)))

@@ -6,6 +6,8 @@ so any distortion model works; several tags are refined jointly with OpenCV's LM
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -26,17 +28,22 @@ _IPPE_ORDER = np.array([3, 2, 1, 0])
 def check_corners(corners: FloatArray, min_side_px: float) -> str | None:
     """Why a detection's corners (4, 2) are unusable, or None: ``"nan_corners"`` (non-finite),
     ``"degenerate"`` (a side shorter than ``min_side_px``, or collinear / self-intersecting: the
-    quadrilateral's area below 5% of its longest side squared)."""
+    quadrilateral's area below 5% of its longest side squared).
+
+    Scalar arithmetic on the eight coordinates (called for every detection of every frame)."""
     c = np.asarray(corners, dtype=np.float64)
-    if c.shape != (4, 2) or not np.all(np.isfinite(c)):
+    if c.shape != (4, 2):
         return "nan_corners"
-    d = np.roll(c, -1, axis=0) - c
-    sides = np.hypot(d[:, 0], d[:, 1])
-    if float(sides.min()) < min_side_px or float(sides.max()) <= 0.0:
+    x0, y0, x1, y1, x2, y2, x3, y3 = c.ravel().tolist()
+    if not all(map(math.isfinite, (x0, y0, x1, y1, x2, y2, x3, y3))):
+        return "nan_corners"
+    sides = (math.hypot(x1 - x0, y1 - y0), math.hypot(x2 - x1, y2 - y1),
+             math.hypot(x3 - x2, y3 - y2), math.hypot(x0 - x3, y0 - y3))
+    longest = max(sides)
+    if min(sides) < min_side_px or longest <= 0.0:
         return "degenerate"
-    x, y = c[:, 0], c[:, 1]
-    area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-    if area < 0.05 * float(sides.max()) ** 2:
+    area = 0.5 * abs((x0 * y1 + x1 * y2 + x2 * y3 + x3 * y0) - (y0 * x1 + y1 * x2 + y2 * x3 + y3 * x0))
+    if area < 0.05 * longest**2:
         return "degenerate"
     return None
 

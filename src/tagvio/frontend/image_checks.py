@@ -9,6 +9,7 @@ not tell the estimator "no motion").
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -40,14 +41,24 @@ def image_quality(
     min_texture_std: float,
 ) -> str | None:
     """The status of a frame to skip (see the module docstring), or None for a usable frame."""
-    sub = img[::4, ::4]
-    mean = float(sub.mean())
+    sub = np.ascontiguousarray(img[::4, ::4])
+    m, sd = cv2.meanStdDev(sub)  # one pass (numpy's mean and std: three, and slower)
+    mean, std = float(m[0, 0]), float(sd[0, 0])
     if mean < black_mean:
         return "black_frame"
     if mean > saturated_mean:
         return "saturated_frame"
-    if float(sub.std()) < min_texture_std:
+    if std < min_texture_std:
         return "no_texture"
-    if prev is not None and np.array_equal(img, prev):
+    if prev is not None and _identical(img, prev):
         return "frozen_frame"
     return None
+
+
+def _identical(a: NDArray[np.uint8], b: NDArray[np.uint8]) -> bool:
+    """Bit-identical images (a memory compare for contiguous buffers)."""
+    if a.shape != b.shape:
+        return False
+    if a.flags.c_contiguous and b.flags.c_contiguous:
+        return bool(a.data == b.data)
+    return bool(np.array_equal(a, b))

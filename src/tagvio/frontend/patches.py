@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from tagvio.errors import ConfigError, GeometryError
 
-__all__ = ["PatchConfig", "ReferencePatches", "RefineResult"]
+__all__ = ["PatchConfig", "ReferencePatches", "RefineResult", "as_float_image"]
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
@@ -137,7 +137,7 @@ class ReferencePatches:
 
     # ------------------------------------------------------------------ bookkeeping
 
-    def append(self, img: NDArray[np.uint8], uv: ArrayLike) -> None:
+    def append(self, img: NDArray[np.uint8] | F32, uv: ArrayLike) -> None:
         """References for new tracks at pixels ``uv`` (M, 2) of ``img``, appended at the end."""
         new = _Refs.build(self, img, np.asarray(uv, dtype=np.float64).reshape(-1, 2))
         self._tmpl = np.r_[self._tmpl, new.tmpl]
@@ -158,7 +158,7 @@ class ReferencePatches:
         self._A, self._gb, self._textured = self._A[m], self._gb[m], self._textured[m]
         self._n = int(self._A.shape[0])
 
-    def reanchor(self, img: NDArray[np.uint8], uv: ArrayLike, mask: ArrayLike) -> None:
+    def reanchor(self, img: NDArray[np.uint8] | F32, uv: ArrayLike, mask: ArrayLike) -> None:
         """New references at pixels ``uv`` (N, 2) of ``img`` for the tracks of ``mask`` (N,)."""
         m = np.asarray(mask, dtype=bool)
         if not m.any():
@@ -172,9 +172,13 @@ class ReferencePatches:
 
     # ------------------------------------------------------------------ refinement
 
-    def refine(self, img: NDArray[np.uint8], uv_klt: ArrayLike) -> RefineResult:
+    def refine(self, img: NDArray[np.uint8] | F32, uv_klt: ArrayLike) -> RefineResult:
         """Align every reference with ``img`` starting at the KLT pixels ``uv_klt`` (N, 2) (rows
-        with NaN are not refined and come back not ok, status ``diverged``, not counted)."""
+        with NaN are not refined and come back not ok, status ``diverged``, not counted).
+
+        Images are grayscale (H, W), uint8 or float32 with the same 0..255 intensities (a caller
+        that also re-anchors or appends on the same image converts it once with
+        :func:`as_float_image`)."""
         cfg = self.config
         start = np.asarray(uv_klt, dtype=np.float64).reshape(-1, 2)
         if start.shape[0] != self._n:
@@ -189,7 +193,7 @@ class ReferencePatches:
         uv = start.copy()
         reanchor = np.zeros(n, dtype=bool)
         if idx.size:
-            st, zn, A, t, gb = self._align(img.astype(np.float32), idx, start[idx])
+            st, zn, A, t, gb = self._align(as_float_image(img), idx, start[idx])
             status[idx], zncc[idx], uv[idx] = st, zn, t
             good = st == STATUS_OK
             self._A[idx[good]], self._gb[idx[good]] = A[good], gb[good]
@@ -209,8 +213,10 @@ class ReferencePatches:
         cfg = self.config
         h, w = imgf.shape[:2]
         k = idx.size
-        tmpl, tx, ty = self._tmpl[idx], self._tx[idx], self._ty[idx]
-        Hinv = self._Hinv[idx]
+        if k == self._n:  # every track (the common case): no copies of the references
+            tmpl, tx, ty, Hinv = self._tmpl, self._tx, self._ty, self._Hinv
+        else:
+            tmpl, tx, ty, Hinv = self._tmpl[idx], self._tx[idx], self._ty[idx], self._Hinv[idx]
         A, gb = self._A[idx].copy(), self._gb[idx].copy()
         t = start.copy()
         status = np.full(k, STATUS_OK, dtype=np.int8)
@@ -242,7 +248,8 @@ class ReferencePatches:
             ok = np.all(np.isfinite(d), axis=1) & (np.abs(det) > 1e-6) & inside
             status[a[~inside]] = STATUS_BORDER
             status[a[~ok & inside]] = STATUS_DIVERGED
-            a, d, det, warped, tm = a[ok], d[ok], det[ok], warped[ok], tm[ok]
+            rows = np.flatnonzero(ok)  # rows of warped still iterating
+            a, d, det = a[ok], d[ok], det[ok]
             Di = np.empty((a.size, 2, 2))  # (I + D)^-1
             Di[:, 0, 0], Di[:, 0, 1] = (1.0 + d[:, 3]) / det, -d[:, 2] / det
             Di[:, 1, 0], Di[:, 1, 1] = -d[:, 1] / det, (1.0 + d[:, 0]) / det
@@ -255,12 +262,10 @@ class ReferencePatches:
             gb[a] += d[:, 6:8]
             step = np.hypot(np.abs(move[:, 0]) + corner[:, 0], np.abs(move[:, 1]) + corner[:, 1])
             done = (step < cfg.epsilon_px) | (it == cfg.max_iterations - 1)
-            last[a[done]] = warped[done]
+            last[a[done]] = warped[rows[done]]
             a = a[~done]
         zncc = np.where(status == STATUS_OK, _zncc(last, tmpl), np.nan)
-        reach = cfg.radius_px * np.abs(A).sum(axis=2)  # the patch's extent about its centre
-        inside = np.all(t - reach >= 0, axis=1) & (t[:, 0] + reach[:, 0] <= w - 1)
-        inside &= t[:, 1] + reach[:, 1] <= h - 1
+        inside = _inside(t, cfg.radius_px * np.abs(A).sum(axis=2), w, h)
         status[(status == STATUS_OK) & ~inside] = STATUS_BORDER
         smax, smin = _sv2(A)
         status[(status == STATUS_OK) & ~((smin >= 0.5) & (smax <= 2.0))] = STATUS_DIVERGED
@@ -275,17 +280,32 @@ class ReferencePatches:
         The grid is separable: ``u[i, j] = A00 g_j + (A01 g_i + t0)``, one broadcast sum per axis."""
         g = self._g32
         A32 = A.astype(np.float32)
-        t32 = t.astype(np.float32)
-        ux, uy = A32[:, 0, 0, None] * g, A32[:, 0, 1, None] * g + t32[:, 0, None]  # (K, 2r+1)
-        vx, vy = A32[:, 1, 0, None] * g, A32[:, 1, 1, None] * g + t32[:, 1, None]
+        gx = A32[:, :, 0, None] * g  # (K, 2, 2r+1): A00 g_j (u), A10 g_j (v)
+        gy = A32[:, :, 1, None] * g + t.astype(np.float32)[:, :, None]  # A01 g_i + t0, A11 g_i + t1
         k = A.shape[0]
-        u = (uy[:, :, None] + ux[:, None, :]).reshape(k, -1)  # rows i (y), columns j (x)
-        v = (vy[:, :, None] + vx[:, None, :]).reshape(k, -1)
-        reach = self.config.radius_px * np.abs(A).sum(axis=2)  # (K, 2): extent of u, v about t
-        inside = np.all(t - reach >= 0, axis=1) & (t[:, 0] + reach[:, 0] <= w - 1)
-        inside &= t[:, 1] + reach[:, 1] <= h - 1
-        out = cv2.remap(imgf, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        uv = (gy[:, :, :, None] + gx[:, :, None, :]).reshape(k, 2, -1)  # rows i (y), columns j (x)
+        u, v = uv[:, 0], uv[:, 1]
+        inside = _inside(t, self.config.radius_px * np.abs(A).sum(axis=2), w, h)
+        # samples outside the image only occur in rows that are not ``inside`` (their track gets
+        # ``border``; up to float32 rounding at the edge): a constant border is cheaper than
+        # replicating it and changes no refined track (the same results on the whole default run)
+        out = cv2.remap(imgf, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         return np.asarray(out, dtype=np.float32), inside
+
+
+def _inside(t: F64, reach: F64, w: int, h: int) -> NDArray[np.bool_]:
+    """Whether patches centred at ``t`` (K, 2) with extents ``reach`` (K, 2) (the farthest sample
+    from the centre along u and v) lie in a ``w`` x ``h`` image (pixel centres 0 .. w - 1)."""
+    return np.all(t - reach >= 0, axis=1) & np.all(t + reach <= [w - 1, h - 1], axis=1)
+
+
+def as_float_image(img: NDArray[np.uint8] | F32) -> F32:
+    """A grayscale image as float32 (0..255): uint8 converted, float32 as it is."""
+    if img.dtype == np.float32:
+        return np.asarray(img, dtype=np.float32)
+    if img.dtype != np.uint8:
+        raise GeometryError(f"ReferencePatches: images must be uint8 or float32, got {img.dtype}")
+    return img.astype(np.float32)
 
 
 def _sv2(A: F64) -> tuple[F64, F64]:
@@ -306,7 +326,7 @@ class _Refs:
     textured: NDArray[np.bool_]
 
     @staticmethod
-    def build(owner: ReferencePatches, img: NDArray[np.uint8], uv: F64) -> _Refs:
+    def build(owner: ReferencePatches, img: NDArray[np.uint8] | F32, uv: F64) -> _Refs:
         n = uv.shape[0]
         r = owner.config.radius_px
         s = 2 * r + 3
@@ -317,7 +337,7 @@ class _Refs:
         vv = np.broadcast_to(vv, (n, s, s)).reshape(n, s * s)
         if n:
             big = np.asarray(
-                cv2.remap(img.astype(np.float32), uu, vv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+                cv2.remap(as_float_image(img), uu, vv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
                 dtype=np.float32,
             ).reshape(n, s, s)
         else:

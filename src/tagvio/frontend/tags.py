@@ -68,26 +68,32 @@ def quad_degeneracy(corners: NDArray[np.float64], min_area_px2: float, min_sin_a
     Checks, in pixels: every edge longer than 1 px; area at least ``min_area_px2``; convex with a
     consistent winding (all four cross products of consecutive edges of the same sign); every
     interior angle's sine at least ``min_sin_angle`` (no three nearly collinear corners).
+
+    Scalar arithmetic on the eight coordinates (every detection of every frame goes through
+    here: numpy's per-call overhead on 4x2 arrays cost more than the whole check).
     """
     c = np.asarray(corners, dtype=np.float64)
-    if c.shape != (4, 2) or not np.all(np.isfinite(c)):
+    if c.shape != (4, 2):
         return "non-finite corners"
-    e = np.roll(c, -1, axis=0) - c  # edge k: corner k -> k+1
-    lengths = np.hypot(e[:, 0], e[:, 1])
-    if float(lengths.min()) <= 1.0:
-        return f"edge of {lengths.min():.2f} px"
-    x, y = c[:, 0], c[:, 1]
-    area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    x0, y0, x1, y1, x2, y2, x3, y3 = c.ravel().tolist()
+    if not all(map(math.isfinite, (x0, y0, x1, y1, x2, y2, x3, y3))):
+        return "non-finite corners"
+    ex = (x1 - x0, x2 - x1, x3 - x2, x0 - x3)  # edge k: corner k -> k+1
+    ey = (y1 - y0, y2 - y1, y3 - y2, y0 - y3)
+    lengths = [math.hypot(ex[k], ey[k]) for k in range(4)]
+    shortest = min(lengths)
+    if shortest <= 1.0:
+        return f"edge of {shortest:.2f} px"
+    area = 0.5 * ((x0 * y1 + x1 * y2 + x2 * y3 + x3 * y0) - (x1 * y0 + x2 * y1 + x3 * y2 + x0 * y3))
     if abs(area) < min_area_px2:
         return f"area {abs(area):.1f} px^2 < {min_area_px2}"
-    e_next = np.roll(e, -1, axis=0)
-    cross = e[:, 0] * e_next[:, 1] - e[:, 1] * e_next[:, 0]
+    cross = [ex[k] * ey[(k + 1) % 4] - ey[k] * ex[(k + 1) % 4] for k in range(4)]
     sign = math.copysign(1.0, area)
-    if np.any(cross * sign <= 0.0):
+    if any(cr * sign <= 0.0 for cr in cross):
         return "non-convex or self-intersecting quadrilateral"
-    sin_angle = np.abs(cross) / (lengths * np.roll(lengths, -1))
-    if float(sin_angle.min()) < min_sin_angle:
-        return f"nearly collinear corners (sin angle {sin_angle.min():.3f})"
+    sin_angle = min(abs(cross[k]) / (lengths[k] * lengths[(k + 1) % 4]) for k in range(4))
+    if sin_angle < min_sin_angle:
+        return f"nearly collinear corners (sin angle {sin_angle:.3f})"
     return None
 
 
@@ -244,7 +250,7 @@ class TagDetector:
         candidates: list[tuple[TagDetection, float, int]] = []
         for d in raw:
             corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2) - APRILTAG_PIXEL_OFFSET
-            if not np.all(np.isfinite(corners)):
+            if not math.isfinite(float(corners.sum())):  # NaN or inf anywhere
                 rejected["nan_corners"] += 1
                 continue
             if int(d.hamming) > self.max_hamming:

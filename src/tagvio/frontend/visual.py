@@ -52,7 +52,7 @@ from tagvio.frontend.image_checks import check_image, image_quality
 from tagvio.frontend.keyframes import KeyframePolicy
 from tagvio.frontend.matcher import match_by_projection, predict_pixels
 from tagvio.frontend.messages import FrontendResult
-from tagvio.frontend.patches import STATUS_BORDER, PatchConfig, ReferencePatches
+from tagvio.frontend.patches import STATUS_BORDER, PatchConfig, ReferencePatches, as_float_image
 from tagvio.frontend.tracker import KltConfig, track_klt
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.io.records import TagDetectionsMessage
@@ -269,18 +269,20 @@ class VisualFrontend:
         timing["klt_ms" if cfg.matcher == "klt" else "matching_ms"] = 1e3 * (time.perf_counter() - ts)
         tr = time.perf_counter()
         if cfg.patches.enabled:  # against each track's reference patch: no accumulated drift
-            ref = self._refs.refine(img, uv_new)
+            imgf = as_float_image(img)  # converted once for the refinement and the re-anchoring
+            ref = self._refs.refine(imgf, uv_new)
             border = ref.status == STATUS_BORDER  # the patch leaves the image: keep the KLT pixel
             lost_ref = ok & ~ref.ok & ~border
             uv_new = np.where((ok & ref.ok)[:, None], ref.uv, uv_new)
             ok &= ref.ok | border
-            self._refs.reanchor(img, uv_new, ref.reanchor & ok)
+            self._refs.reanchor(imgf, uv_new, ref.reanchor & ok)
             for k, v in ref.counts.items():
                 counts[k] = v
             counts["lost_patch"] = int(lost_ref.sum())
         timing["refine_ms"] = 1e3 * (time.perf_counter() - tr)
         self._drop_lost(~ok, has)
         xn_prev = self._xn[ok]
+        p, has = p[ok], has[ok]  # the positions of the tracks kept (read once per frame)
         self._keep(ok, uv_new[ok], self._undistort(uv_new[ok]))
 
         ts = time.perf_counter()
@@ -291,6 +293,7 @@ class VisualFrontend:
         counts["outlier_essential"] = int((~inl).sum())
         self.map.remove(self._ids[~inl], RemovalReason.OUTLIER)
         self._keep(inl, self._uv[inl], self._xn[inl])
+        p, has = p[inl], has[inl]
         if refound_ids.size:  # re-identified points join the tracks (checked by PnP below)
             self._refs.append(img, refound_uv)
             self._ids = np.r_[self._ids, refound_ids]
@@ -298,7 +301,8 @@ class VisualFrontend:
             self._xn = np.r_[self._xn, self._undistort(refound_uv)]
             self._kf_uv = np.r_[self._kf_uv, np.full((refound_ids.size, 2), np.nan)]
             self._kf_xn = np.r_[self._kf_xn, np.full((refound_ids.size, 2), np.nan)]
-        p, has = self.map.positions(self._ids)
+            p_re, has_re = self.map.positions(refound_ids)
+            p, has = np.r_[p, p_re], np.r_[has, has_re]
         xn = self._xn
         use = has & np.all(np.isfinite(xn), axis=1)
         pnp_ok = np.ones(self._ids.size, dtype=bool)

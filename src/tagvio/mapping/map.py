@@ -163,8 +163,9 @@ class Map:
             self._make_room(n)
             ids = np.arange(self._next_id, self._next_id + n, dtype=np.int64)
             self._next_id += n
+            rows = _ro_rows(px)
             for k in range(n):
-                obs = Observation(int(t_ns), str(camera), _ro(px[k].copy()))
+                obs = Observation(int(t_ns), str(camera), rows[k])
                 rec = _Record(
                     id=int(ids[k]),
                     state=PointState.CANDIDATE,
@@ -191,15 +192,19 @@ class Map:
         px = _as_uv(uv, "Map.add_observations")
         if px.shape[0] != pid.shape[0]:
             raise GeometryError(f"Map.add_observations: {pid.shape[0]} ids but {px.shape[0]} pixels")
+        t, cam = int(t_ns), str(camera)
+        rows = _ro_rows(px)
         added = 0
         with self._lock:
-            for k in range(pid.shape[0]):
-                rec = self._points.get(int(pid[k]))
+            get = self._points.get
+            for i, row in zip(pid.tolist(), rows):
+                rec = get(i)
                 if rec is None:
                     continue
-                rec.observations.append(Observation(int(t_ns), str(camera), _ro(px[k].copy())))
+                rec.observations.append(Observation(t, cam, row))
                 rec.n_obs += 1
-                rec.last_t_ns = max(rec.last_t_ns, int(t_ns))
+                if t > rec.last_t_ns:
+                    rec.last_t_ns = t
                 added += 1
             self._version += 1
         return added
@@ -227,19 +232,24 @@ class Map:
             raise GeometryError(f"Map.set_positions: {pid.shape[0]} ids but {err.shape[0]} errors")
         if state not in (PointState.TRIANGULATED, PointState.TRACKED):
             raise GeometryError(f"Map.set_positions: state must be triangulated or tracked, got {state}")
+        t = int(t_ns)
+        rows = _ro_rows(p)  # one private read-only copy: the position and its history entry
+        errs = [None] * len(rows) if err is None else err.tolist()
+        keep_tracked = state == PointState.TRIANGULATED
         n = 0
         with self._lock:
-            for k in range(pid.shape[0]):
-                rec = self._points.get(int(pid[k]))
+            get = self._points.get
+            for i, row, e in zip(pid.tolist(), rows, errs):
+                rec = get(i)
                 if rec is None:
                     continue
-                rec.p_w_l = p[k].copy()
-                if not (state == PointState.TRIANGULATED and rec.state == PointState.TRACKED):
+                rec.p_w_l = row
+                if not (keep_tracked and rec.state == PointState.TRACKED):
                     rec.state = state
-                rec.position_history.append((int(t_ns), _ro(p[k].copy())))
+                rec.position_history.append((t, row))
                 rec.n_obs_at_update.append(rec.n_obs)
-                if err is not None:
-                    rec.reproj_err_px.append(float(err[k]))
+                if e is not None:
+                    rec.reproj_err_px.append(e)
                 n += 1
             self._version += 1
         return n
@@ -306,12 +316,20 @@ class Map:
         the mask of those that have one. Cheap: touches only the given ids."""
         pid = np.asarray(ids, dtype=np.int64).ravel()
         out = np.full((pid.shape[0], 3), np.nan)
+        has = np.zeros(pid.shape[0], dtype=bool)
+        rows: list[int] = []
+        vals: list[NDArray[np.float64]] = []
         with self._lock:
+            get = self._points.get
             for k, i in enumerate(pid.tolist()):
-                rec = self._points.get(i)
+                rec = get(i)
                 if rec is not None and rec.p_w_l is not None:
-                    out[k] = rec.p_w_l
-        return out, np.all(np.isfinite(out), axis=1)
+                    rows.append(k)
+                    vals.append(rec.p_w_l)
+        if rows:
+            out[rows] = vals
+            has[rows] = True
+        return out, has
 
     def descriptors(self, ids: ArrayLike) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
         """Descriptors (N, descriptor_bytes) of the given ids (zero rows where a point is not live
@@ -383,6 +401,13 @@ class Map:
         for a in (ids, states, p, desc, has, n_obs, last):
             a.setflags(write=False)
         return MapSnapshot(version, ids, states, p, n_obs, last, desc, has)
+
+
+def _ro_rows(a: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """The rows of a private read-only copy of ``a`` (views: one buffer for all of them)."""
+    c = np.array(a, dtype=np.float64, copy=True)
+    c.setflags(write=False)
+    return list(c)
 
 
 def _as_uv(uv: ArrayLike, what: str) -> NDArray[np.float64]:
