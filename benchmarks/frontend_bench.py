@@ -319,7 +319,11 @@ def render_scenario(name: str, duration: float | None) -> tuple[Any, list[tuple[
     """The recording and its rendered cam0 images (rendering is not part of any timed run)."""
     from tagvio.sim import generate, load_scenario
 
-    rec = generate(load_scenario(name), seed=0, duration_s=duration)
+    if name == "no-tags-moving":  # the no-tags scene without its still start
+        rec = generate(load_scenario("no-tags", {"trajectory.static_s": 0.0, "trajectory.ramp_s": 0.0}),
+                       seed=0, duration_s=duration)
+    else:
+        rec = generate(load_scenario(name), seed=0, duration_s=duration)
     t0 = time.perf_counter()
     frames = [(int(t), rec.render("cam0", int(t))) for t in rec.frame_times_ns["cam0"].tolist()]
     print(f"{name}: rendered {len(frames)} frames in {time.perf_counter() - t0:.1f} s (not timed below)")
@@ -421,16 +425,15 @@ def acceptance(duration: float | None) -> None:
     from tagvio.evaluation.plots import plot_map_point_refinement
 
     table = []
-    # estimator defaults; 0.5 px map point observations (the tracks are refined against reference
-    # patches, docs/frontend.md); and with landmarks kept while observed (``keep``)
-    px: dict[str, Any] = {"vo_pixel_sigma_px": 0.5}
-    keep: dict[str, Any] = {"vo_marginalization": "keep", "vo_pixel_sigma_px": 0.5}
+    # estimator defaults (map points: `condition`, 0.25 px); the previous default (`marginalize`,
+    # 0.5 px) for comparison; `no-tags` also started while moving (the closed-form start)
+    marg: dict[str, Any] = {"vo_marginalization": "marginalize", "vo_pixel_sigma_px": 0.5}
     cases: list[tuple[str, str, float | None, dict[str, Any]]] = [
-        ("default", "tags", None, {}), ("default", "tags+vo", None, {}), ("default", "tags+vo", None, px),
-        ("default", "tags+vo", None, keep), ("tags-sparse", "tags", None, {}),
-        ("tags-sparse", "tags+vo", None, {}), ("tags-sparse", "tags+vo", None, px),
-        ("tags-sparse", "tags+vo", None, keep), ("no-tags", "vo", None, {}), ("no-tags", "vo", None, px),
-        ("default", "tags", 20.0, {}), ("default", "tags+vo", 20.0, {}), ("default", "tags+vo", 20.0, px)]
+        ("default", "tags", None, {}), ("default", "tags+vo", None, {}), ("default", "tags+vo", None, marg),
+        ("default", "tags", 20.0, {}), ("default", "tags+vo", 20.0, {}), ("default", "tags+vo", 20.0, marg),
+        ("tags-sparse", "tags", None, {}), ("tags-sparse", "tags+vo", None, {}),
+        ("tags-sparse", "tags+vo", None, marg), ("no-tags", "vo", None, {}), ("no-tags", "vo", None, marg),
+        ("no-tags-moving", "vo", None, {})]
     cache: dict[str, Any] = {}
     refs = []
     for name, mode, cut, est_kw in cases:
@@ -440,7 +443,7 @@ def acceptance(duration: float | None) -> None:
         rec, frames = cache[name]
         r = run_mode(rec, frames, mode, threaded=False, tags_until_s=cut, **est_kw)
         r["scenario"], r["tags_until_s"], r["estimator_options"] = name, cut, est_kw
-        label = mode + (" keep" if "vo_marginalization" in est_kw else "") + (
+        label = mode + (f" {est_kw['vo_marginalization']}" if "vo_marginalization" in est_kw else "") + (
             f" {est_kw['vo_pixel_sigma_px']:g}px" if "vo_pixel_sigma_px" in est_kw else "")
         if "_refinement" in r and cut is None:
             refs.append((f"{name} {label}", r["_refinement"]))
@@ -480,8 +483,9 @@ def plot_refinement_bins(runs: list[dict[str, Any]], path: Path,
                 continue
             bins = r["map"]["refinement_median_by_obs"]  # (label, updates, median m), fixed bins
             opts = r.get("estimator_options") or {}
-            label = f"{r['scenario']} {r['mode']}" + (" keep" if "vo_marginalization" in opts else "") + (
-                f" {opts['vo_pixel_sigma_px']:g}px" if "vo_pixel_sigma_px" in opts else "") + suffix
+            policy = f" {opts['vo_marginalization']}" if "vo_marginalization" in opts else ""
+            px = f" {opts['vo_pixel_sigma_px']:g}px" if "vo_pixel_sigma_px" in opts else ""
+            label = f"{r['scenario']} {r['mode']}{policy}{px}{suffix}"
             ax.plot(range(len(bins)), [1e3 * b[2] if b[1] > 0 else np.nan for b in bins], style, label=label)
             ax.set_xticks(range(len(bins)), [b[0] for b in bins])
     ax.set_yscale("log")

@@ -54,10 +54,11 @@ def limit_blas_threads(n: int | None = None) -> int | None:
             return None
     if n < 1:
         raise ConfigError(f"BLAS threads must be a positive integer, got {n}")
-    import cv2  # noqa: F401  (load the libraries whose pools are limited)
+    import cv2  # (load the libraries whose pools are limited)
     import numpy  # noqa: F401
     import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     _KEEP[:] = [threadpool_limits(limits=n, user_api="blas")]
+    cv2.setNumThreads(n)  # OpenCV's own pool (parallel_for in remap, pyramids, KLT), likewise
     return n

@@ -89,7 +89,7 @@ def _run(rec, config: EstimatorConfig, *, tags_until_s: float | None, outlier_id
     return est, m, map_ids, lm_ids, err, p0
 
 
-@pytest.mark.parametrize("policy", ["marginalize", "drop", "keep"])
+@pytest.mark.parametrize("policy", ["marginalize", "drop", "keep", "condition"])
 def test_points_refine_and_keep_tracking_without_tags(rec, policy: str) -> None:  # type: ignore[no-untyped-def]
     """Tags only for the first 1.5 s: with map points the estimate stays within centimetres,
     without them it drifts on the IMU alone; map positions are refined toward the truth."""
@@ -98,8 +98,15 @@ def test_points_refine_and_keep_tracking_without_tags(rec, policy: str) -> None:
     _, _, _, _, err_imu, _ = _run(rec, cfg, tags_until_s=2.0, use_points=False)
     assert est.counts["reinitializations"] == 0
     assert est.counts["vo_observations"] > 5000
-    # measured: max 6 mm (marginalize), 25 mm (drop), 2.3 mm (keep), IMU alone 44 mm
-    assert np.max(err) < {"marginalize": 0.012, "drop": 0.035, "keep": 0.005}[policy], np.max(err)
+    # measured: max 6 mm (marginalize), 25 mm (drop), 2.3 mm (keep), 1.1 mm (condition), IMU alone 44 mm
+    assert np.max(err) < {"marginalize": 0.012, "drop": 0.035, "keep": 0.005, "condition": 0.005}[policy], \
+        np.max(err)
+    if policy in ("drop", "condition"):  # the states' prior stays without landmarks (sparse)
+        lm_keys = [k for r in est.window.records if r.kind == "marginal" for k in r.keys
+                   if gtsam.Symbol(k).chr() == ord("l")]
+        assert not lm_keys
+    if policy == "condition":
+        assert est.counts["vo_obs_conditioned"] > 5000
     assert np.max(err_imu) > 1.25 * np.max(err), (np.max(err_imu), np.max(err))
     pts = {p.id: p for p in m.points() if p.has_position}
     tracked = [i for i, pid in enumerate(map_ids) if pid in pts and pts[pid].state == PointState.TRACKED]
@@ -108,7 +115,7 @@ def test_points_refine_and_keep_tracking_without_tags(rec, policy: str) -> None:
     e_final = np.array([np.linalg.norm(pts[map_ids[i]].p_w_l - rec.landmarks_w[lm_ids[i]]) for i in tracked])
     # perturbed by 10 cm RMS (median 9 cm); refined (measured: median 4.8 cm marginalize, 2 mm keep)
     assert np.median(e_final) < 0.7 * np.median(e0), (np.median(e_final), np.median(e0))
-    if policy == "keep":
+    if policy in ("keep", "condition"):  # landmarks keep the information of their whole track
         assert np.median(e_final) < 0.01
 
 
@@ -188,8 +195,11 @@ def test_factor_kinds_fixed_and_estimated_extrinsics(rec) -> None:  # type: igno
 
 
 def test_config_rejects_bad_vo_options() -> None:
-    with pytest.raises(ConfigError, match="vo_marginalization must be 'drop', 'marginalize' or 'keep'"):
+    with pytest.raises(ConfigError,
+                       match="vo_marginalization must be 'drop', 'marginalize', 'keep' or 'condition'"):
         EstimatorConfig(vo_marginalization="sometimes")
+    with pytest.raises(ConfigError, match=r"estimator\.vo_conditioned_sigma_px must be a positive number"):
+        EstimatorConfig(vo_conditioned_sigma_px=0.0)
     with pytest.raises(ConfigError, match="vo_min_views must be an integer >= 2"):
         EstimatorConfig(vo_min_views=1)
     assert replace(EstimatorConfig(), vo_chi2_gate=9.21).vo_chi2_gate == 9.21

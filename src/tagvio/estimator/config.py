@@ -21,8 +21,10 @@ class EstimatorConfig:
     """Options of the moving horizon estimator and the full batch.
 
     Window and solver
-        ``batch_size``: states in the window (2..50). ``max_iterations``: Levenberg-Marquardt
-        iterations per update; ``batch_max_iterations``: for the full batch.
+        ``batch_size``: states in the window (2..50). ``max_iterations``: solver iterations per
+        update; ``batch_max_iterations``: for the full batch. ``optimizer``: ``gauss-newton``
+        (default: Gauss-Newton steps while they lower the cost, then Levenberg-Marquardt) or
+        ``levenberg-marquardt`` (gtsam's LM throughout).
         ``keyframe_interval_s``: keyframe policy (0, the default: every frame is a keyframe). A
         frame less than this after the previous keyframe gets a state that is updated as the
         newest states and marginalized once ``non_keyframe_lag`` newer states exist (its
@@ -70,7 +72,9 @@ class EstimatorConfig:
         ``init_max_reproj_px``: the PnP pose of the first frame must reproject this well.
         ``prior_sigma_rot_rad`` / ``prior_sigma_pos_m`` / ``prior_sigma_vel``: the gauge and
         initial state priors. ``init_without_tags``: with an IMU, start without any tag once the
-        IMU is still (world: the first pose, gravity-aligned, yaw 0, origin at the body).
+        IMU is still (world: the first pose, gravity-aligned, yaw 0, origin at the body), or,
+        moving, from the visual frontend's tracks over ``init_vi_window_s`` (closed form,
+        :mod:`tagvio.estimator.vi_init`; the world then is the first pose of that stretch).
     Map points (visual odometry; :mod:`tagvio.estimator.landmarks`)
         ``vo_pixel_sigma_px``: observation noise (px); ``vo_huber_k``: Huber threshold (sigmas,
         per observation); ``vo_chi2_gate``: squared error over sigma^2 beyond which an observation
@@ -79,8 +83,10 @@ class EstimatorConfig:
         ``vo_landmark_prior_sigma_m``: a weak prior at the point's map position (well-posedness);
         ``vo_max_landmarks``: bound on landmark variables;
         ``vo_marginalization``: ``marginalize`` (landmarks leave with their first observing state,
-        into the prior), ``keep`` (landmarks stay while observed in the window) or ``drop`` (their
-        observations of the leaving state are dropped: sparse prior).
+        into the prior), ``keep`` (landmarks stay while observed in the window), ``drop`` (their
+        observations of the leaving state are dropped: sparse prior) or ``condition`` (those
+        observations join a prior on the landmark alone, the state held at its estimate);
+        ``vo_conditioned_sigma_px``: their pixel sigma there (``condition``).
     """
 
     batch_size: int = 8
@@ -119,14 +125,16 @@ class EstimatorConfig:
     prior_sigma_pos_m: float = 1e-3
     prior_sigma_vel: float = 1.0
     init_without_tags: bool = False
-    vo_pixel_sigma_px: float = 0.5
+    init_vi_window_s: float = 1.5
+    vo_pixel_sigma_px: float = 0.25
     vo_huber_k: float = 1.345
     vo_chi2_gate: float = 9.21
     vo_min_views: int = 2
     vo_max_landmarks: int = 400
-    vo_marginalization: str = "marginalize"
+    vo_marginalization: str = "condition"
     vo_min_parallax_deg: float = 1.0
     vo_landmark_prior_sigma_m: float = 1.0
+    vo_conditioned_sigma_px: float = 0.5
     estimate_time_offset: bool = False
     time_offset_s: float = 0.0
     time_offset_sigma_s: float = 0.01
@@ -155,6 +163,7 @@ class EstimatorConfig:
             "init_still_accel_std",
             "init_still_window_s",
             "init_max_reproj_px",
+            "init_vi_window_s",
             "prior_sigma_rot_rad",
             "prior_sigma_pos_m",
             "prior_sigma_vel",
@@ -166,6 +175,7 @@ class EstimatorConfig:
             "vo_chi2_gate",
             "vo_min_parallax_deg",
             "vo_landmark_prior_sigma_m",
+            "vo_conditioned_sigma_px",
             "time_offset_sigma_s",
         )
         for name in positive:
@@ -204,9 +214,9 @@ class EstimatorConfig:
             raise ConfigError(
                 f"estimator.optimizer must be 'gauss-newton' or 'levenberg-marquardt', got {self.optimizer!r}"
             )
-        if self.vo_marginalization not in ("drop", "marginalize", "keep"):
+        if self.vo_marginalization not in ("drop", "marginalize", "keep", "condition"):
             raise ConfigError(
-                "estimator.vo_marginalization must be 'drop', 'marginalize' or 'keep', "
+                "estimator.vo_marginalization must be 'drop', 'marginalize', 'keep' or 'condition', "
                 f"got {self.vo_marginalization!r}"
             )
         v = self.time_offset_s

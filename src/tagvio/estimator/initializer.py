@@ -16,6 +16,7 @@ pose (tight yaw and position, loose roll and pitch with IMU; tight everywhere wi
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections import Counter
 from typing import TYPE_CHECKING
@@ -33,6 +34,8 @@ from tagvio.estimator.init import (
 )
 from tagvio.estimator.keys import GRAVITY, B, V, X
 from tagvio.estimator.types import FrameMeasurements, State
+from tagvio.estimator.vi_init import MAX_VELOCITY_SIGMA, TrackFrame, solve_vi_init
+from tagvio.io.calibration import CameraCalibration
 
 if TYPE_CHECKING:
     from tagvio.estimator.mhe import MovingHorizonEstimator
@@ -169,22 +172,111 @@ def try_initialize(
 def _start_still_without_tags(
     est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Counter[str]
 ) -> tuple[State | None, str]:
-    """Start without tags (``init_without_tags``, no tag map): once the IMU is still, the world
-    is the first body pose, gravity-aligned (yaw 0, origin at the body); velocity 0."""
+    """Start without tags (``init_without_tags``, no tag map). Still: the world is the first
+    body pose, gravity-aligned (yaw 0, origin at the body), velocity 0. Moving: the closed-form
+    visual-inertial start from the frontend's tracks (:mod:`tagvio.estimator.vi_init`) once they
+    span ``init_vi_window_s``; the world is then the first body pose of that stretch, likewise
+    gravity-aligned, and the tracks' points enter the map with their positions.
+
+    "Still" needs both the IMU (its rates' spread below the thresholds) and, where there are
+    tracks, the image: a constant velocity looks like rest to an IMU, not to the tracks (median
+    flow above ``STILL_MAX_FLOW_PX`` per frame over the last frames: moving)."""
     cfg = est.config
     first = est.imu.t_first_ns
     if first is None or first > frame.t_ns:
         return None, "waiting for IMU data"
+    cam = _buffer_tracks(est, frame)
     still, gm, am, why = still_imu(
         est.imu, frame.t_ns, cfg.init_still_window_s, cfg.init_still_gyro_std, cfg.init_still_accel_std
     )
+    if still and cam is not None:
+        since = frame.t_ns - round(cfg.init_still_window_s * 1e9)
+        flow = _median_flow_px(est._vi_frames, cam.camera.fx, since)
+        if flow is not None and flow > STILL_MAX_FLOW_PX:
+            still = False
+            why = (f"the IMU looks still but the image moves ({flow:.2f} px per frame: a constant "
+                   "velocity)")
+            counts["init_still_imu_moving_image"] += 1
     if not still:
-        counts["init_not_still"] += 1
-        return None, f"{why}; without tags the start needs the IMU still"
+        return _start_moving_without_tags(est, frame, cam, why, counts)
+    est._vi_frames.clear()
     T_w_b = np.eye(4)
     T_w_b[:3, :3] = zero_yaw_tilt(am / np.linalg.norm(am))
     return _start(est, frame, T_w_b, np.zeros(3), gm, np.zeros(3), np.array([0.0, 0.0, -1.0]), True,
                   False, counts)
+
+
+VI_INIT_EVERY = 4  # frames between two attempts of the closed-form start (each ~0.1 s of CPU)
+STILL_MAX_FLOW_PX = 0.3  # median track motion per frame (px) below which the image is still
+VI_INIT_NOISE_PX = 1.0  # track noise assumed by the closed-form start's velocity uncertainty
+
+
+def _buffer_tracks(est: MovingHorizonEstimator, frame: FrameMeasurements) -> CameraCalibration | None:
+    """Keep the frame's tracks of the first camera with a frontend result (``init_vi_window_s``
+    of them); returns that camera, or None without tracks."""
+    cam = next((c for c in est.rig.cameras if c.name in frame.points), None)
+    if cam is None:
+        return None
+    res = frame.points[cam.name]
+    buf = est._vi_frames
+    if buf and buf[-1][0] != cam.name:
+        buf.clear()
+    buf.append((cam.name, TrackFrame(frame.t_ns, np.asarray(res.point_ids, dtype=np.int64),
+                                     np.asarray(res.xn, dtype=np.float64))))
+    window_ns = round(est.config.init_vi_window_s * 1e9)
+    while len(buf) > 2 and frame.t_ns - buf[1][1].t_ns >= window_ns:
+        buf.pop(0)
+    return cam
+
+
+def _median_flow_px(buf: list[tuple[str, TrackFrame]], fx: float, since_ns: int) -> float | None:
+    """Median motion (px per frame) of the tracks between consecutive buffered frames since
+    ``since_ns``; None with fewer than 10 matched tracks."""
+    frames = [f for _, f in buf if f.t_ns >= since_ns]
+    moves: list[FloatArray] = []
+    for a, b in itertools.pairwise(frames):
+        _, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
+        if ia.size:
+            moves.append(np.linalg.norm(b.xn[ib] - a.xn[ia], axis=1) * fx)
+    if not moves or sum(m.size for m in moves) < 10:
+        return None
+    return float(np.median(np.concatenate(moves)))
+
+
+def _start_moving_without_tags(
+    est: MovingHorizonEstimator, frame: FrameMeasurements, cam: CameraCalibration | None, why_moving: str,
+    counts: Counter[str],
+) -> tuple[State | None, str]:
+    cfg = est.config
+    if cam is None or est._params is None:
+        counts["init_not_still"] += 1
+        return None, f"{why_moving}; without tags the start needs the IMU still or feature tracks"
+    buf = est._vi_frames
+    span_s = (frame.t_ns - buf[0][1].t_ns) * 1e-9
+    if span_s < 0.999 * cfg.init_vi_window_s:
+        counts["init_collecting_tracks"] += 1
+        return None, f"{why_moving}; collecting tracks for the visual-inertial start ({span_s:.1f}/" \
+                     f"{cfg.init_vi_window_s:g} s)"
+    est._vi_attempt += 1
+    if (est._vi_attempt - 1) % VI_INIT_EVERY:
+        return None, f"{why_moving}; visual-inertial start: next attempt in a few frames"
+    fx = cam.camera.fx
+    sol, why = solve_vi_init([f for _, f in buf], est.imu, est._params, np.asarray(cam.T_b_c),
+                             est.g_mag, cfg.init_max_reproj_px / fx, VI_INIT_NOISE_PX / fx)
+    if sol is None:
+        counts["init_vi_rejected"] += 1
+        return None, f"{why_moving}; visual-inertial start: {why}"
+    buf.clear()
+    R_w_b0 = zero_yaw_tilt(-sol.g_b0)
+    T_w_b0 = np.eye(4)
+    T_w_b0[:3, :3] = R_w_b0
+    for model in est.models:
+        seed = getattr(model, "seed_points", None)
+        if callable(seed):
+            seed(sol.point_ids, sol.p_b0 @ R_w_b0.T, frame.t_ns)
+    counts["init_visual_inertial_without_tags"] += 1
+    return _start(est, frame, T_w_b0 @ sol.T_b0_bk, R_w_b0 @ sol.v_b0, np.zeros(3), np.zeros(3),
+                  np.array([0.0, 0.0, -1.0]), False, False, counts, velocity_sigma=MAX_VELOCITY_SIGMA)
 
 
 def _start(
@@ -198,6 +290,7 @@ def _start(
     still: bool,
     has_known: bool,
     counts: Counter[str],
+    velocity_sigma: float | None = None,
 ) -> tuple[State | None, str]:
     cfg = est.config
     i = est._next_index
@@ -217,7 +310,7 @@ def _start(
     if est.keep_history and vals.exists(GRAVITY) and not est.history_values.exists(GRAVITY):
         est.history_values.insert(GRAVITY, vals.atUnit3(GRAVITY))
     if est.use_imu:
-        sv = STILL_VELOCITY_SIGMA if still else cfg.prior_sigma_vel
+        sv = STILL_VELOCITY_SIGMA if still else (velocity_sigma or cfg.prior_sigma_vel)
         est._add(
             gtsam.PriorFactorVector(
                 V(i), np.asarray(v_w, dtype=np.float64), gtsam.noiseModel.Isotropic.Sigma(3, sv)

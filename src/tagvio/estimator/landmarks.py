@@ -36,6 +36,12 @@ Marginalization policy (``vo_marginalization``) when a state leaves the window:
   policy), its landmark observations are dropped as under ``"drop"`` (``vo_obs_dropped``), also
   for landmarks it observed first: only keyframes bring landmarks into the prior.
 - ``"keep"``: the leaving state's observations enter the prior, the landmark stays while observed.
+- ``"condition"``: the leaving state's observations leave the problem, their information
+  (linearized at the current estimate, the state held there: conditioned on it) joins a Gaussian
+  prior on the landmark alone (``PriorFactorPoint3``, replaced at every step; the observations'
+  sigma there ``vo_conditioned_sigma_px``); the landmark keeps its whole track's information while
+  the states' prior stays as sparse as under ``"drop"``; it leaves (erased: nothing to
+  marginalize) with its last observation in the window.
 - ``"drop"``: the leaving state's landmark observations are dropped before the state is
   marginalized, so the prior stays over the states and static parameters only (sparse);
   landmarks left with fewer than two observations leave the problem (re-entering later with new
@@ -115,6 +121,9 @@ class _Landmark:
     n_gated: int = 0
     prior: Any = None
     in_prior: bool = False  # ("keep" policy) some of its factors were marginalized into the prior
+    conditioned: bool = False  # ("condition") its prior holds observations of states that left
+    prior_info: Any = None  # ("condition") the prior's information (3, 3) and mean (3,)
+    prior_mean: Any = None
 
 
 class MapPointModel:
@@ -130,7 +139,10 @@ class MapPointModel:
             gtsam.noiseModel.Isotropic.Sigma(2, config.vo_pixel_sigma_px),
         )
         self._prior = gtsam.noiseModel.Isotropic.Sigma(3, config.vo_landmark_prior_sigma_m)
+        # ("condition") weight of an observation's information once its state left the window
+        self._cond_scale = (config.vo_pixel_sigma_px / config.vo_conditioned_sigma_px) ** 2
         self._cal: dict[str, Any] = {}
+        self._cams: dict[str, tuple[Any, int | None, FloatArray]] = {}  # camera, extrinsic key, T_b_c
         self._next = 0
         self.counts: Counter[str] = Counter()
         self.reset()
@@ -159,6 +171,14 @@ class MapPointModel:
     def _factor(self, o: _Obs, key: int, statics: StaticRegistry) -> Any:
         """The projection factor of one observation on landmark ``key``."""
         return self._maker(o.camera, statics)(np.asarray(o.uv, dtype=np.float64).reshape(2), o.pose_key, key)
+
+    def seed_points(self, ids: ArrayLike, p_w: ArrayLike, t_ns: int) -> int:
+        """Positions (N, 3) of map points found by the estimator's start without tags
+        (:mod:`tagvio.estimator.vi_init`): written to the map as triangulated, so that the frontend
+        and this model use them from the next frame on. Returns how many points took them."""
+        n = self.map.set_positions(ids, p_w, t_ns, state=PointState.TRIANGULATED)
+        self.counts["vo_points_seeded"] += n
+        return n
 
     def build(
         self,
@@ -212,6 +232,9 @@ class MapPointModel:
         and extrinsics looked up once)."""
         K = self._calibration(cam, statics)
         ext_key, T_b_c = statics.extrinsic(cam)
+        cal = statics.camera(cam)
+        assert cal is not None
+        self._cams[cam] = (cal.camera, ext_key, np.asarray(T_b_c, dtype=np.float64))
         kind = type(K).__name__
         noise = self._noise
         if ext_key is None:
@@ -260,6 +283,8 @@ class MapPointModel:
             vals = gtsam.Values()
             vals.insert(lm.key, p)
             lm.prior = gtsam.PriorFactorPoint3(lm.key, p, self._prior)
+            lm.prior_info = np.eye(3) / self.config.vo_landmark_prior_sigma_m**2
+            lm.prior_mean = p
             out.append(BuiltFactor(lm.prior, values=vals))
             for o in obs:
                 make = makers.get(o.camera)
@@ -362,7 +387,7 @@ class MapPointModel:
                 continue
             counts["vo_obs_gated"] += len(gated)
             lm.obs = [o for o, b in zip(lm.obs, mine) if not b]
-            if len({o.pose_key for o in lm.obs}) < 2 and not lm.in_prior:
+            if len({o.pose_key for o in lm.obs}) < 2 and not (lm.in_prior or lm.conditioned):
                 window.remove_factors({id(o.factor) for o in gated})
                 self._remove_landmark(pid, window)
                 counts["vo_landmarks_underconstrained"] += 1
@@ -378,7 +403,9 @@ class MapPointModel:
         """Take a landmark out of the problem now: its factors leave the window and its value is
         erased, or, when the prior already involves it (``keep`` policy), it is marginalized."""
         lm = self._lm.pop(pid)
-        window.remove_factors({id(o.factor) for o in lm.obs} | {id(lm.prior)})
+        # in the prior: its weak prior stays for the elimination, which the prior alone may leave
+        # rank deficient (one observation there: rank 2; Cholesky then fails as indeterminate)
+        window.remove_factors({id(o.factor) for o in lm.obs} | (set() if lm.in_prior else {id(lm.prior)}))
         if not window.values.exists(lm.key):
             return
         if lm.in_prior:
@@ -387,6 +414,55 @@ class MapPointModel:
             window.values.erase(lm.key)
 
     # ---------------------------------------------------------------------- marginalizing
+
+    def _condition(self, lms: list[_Landmark], pose_key: int, window: Any, counts: Counter[str]) -> set[int]:
+        """("condition") The leaving state's observations of ``lms`` leave the problem and their
+        information, linearized at the current estimate with the state held there, joins each
+        landmark's own prior (a Gaussian on its position alone, replacing the previous one): the
+        landmark keeps what its whole track measured while the states' prior stays sparse.
+
+        Vectorized over the observations (the camera model's analytic Jacobian, gtsam's Huber
+        weight): per observation ``w J^T J`` and ``w J^T (J p0 - e)`` with ``J = d r / d p_w``
+        and ``e`` the whitened error, scaled by ``(vo_pixel_sigma_px / vo_conditioned_sigma_px)^2``."""
+        values = window.values
+        T_w_b = values.atPose3(pose_key).matrix()
+        leaving = [[o for o in lm.obs if o.pose_key == pose_key] for lm in lms]
+        rows = [(j, o) for j, obs in enumerate(leaving) for o in obs]
+        p0 = np.stack([np.asarray(values.atPoint3(lm.key), dtype=np.float64) for lm in lms])
+        info = np.stack([lm.prior_info for lm in lms])
+        vec = np.einsum("nij,nj->ni", info, np.stack([lm.prior_mean for lm in lms]))
+        sigma, k = self.config.vo_pixel_sigma_px, self.config.vo_huber_k
+        for cam in sorted({o.camera for _, o in rows}):
+            sel = [(j, o) for j, o in rows if o.camera == cam]
+            camera, ext_key, T_b_c = self._cams[cam]
+            if ext_key is not None:
+                T_b_c = values.atPose3(ext_key).matrix()
+            T_w_c = T_w_b @ T_b_c
+            idx = np.array([j for j, _ in sel], dtype=np.int64)
+            p_c = (p0[idx] - T_w_c[:3, 3]) @ T_w_c[:3, :3]
+            uv_hat, J, valid = camera.project_with_jacobian(p_c)
+            e = (uv_hat - np.stack([o.uv for _, o in sel])) / sigma
+            en = np.linalg.norm(e, axis=1)
+            w = np.where(en > k, k / np.maximum(en, 1e-12), 1.0) * valid * self._cond_scale
+            Jw = np.einsum("nij,kj->nik", J, T_w_c[:3, :3]) / sigma  # d e / d p_w (N, 2, 3)
+            Jw[~valid] = 0.0
+            e[~valid] = 0.0
+            np.add.at(info, idx, w[:, None, None] * np.einsum("nki,nkj->nij", Jw, Jw))
+            lin = np.einsum("nij,nj->ni", Jw, p0[idx]) - e
+            np.add.at(vec, idx, w[:, None] * np.einsum("nki,nk->ni", Jw, lin))
+        counts["vo_obs_conditioned"] += len(rows)
+        gone: set[int] = set()
+        info = 0.5 * (info + np.transpose(info, (0, 2, 1)))
+        mean = np.linalg.solve(info, vec[:, :, None])[:, :, 0]
+        for j, lm in enumerate(lms):
+            gone |= {id(o.factor) for o in leaving[j]} | {id(lm.prior)}
+            lm.obs = [o for o in lm.obs if o.pose_key != pose_key]
+            lm.conditioned = True
+            lm.prior_info, lm.prior_mean = info[j], mean[j]
+            noise = gtsam.noiseModel.Gaussian.Information(info[j])
+            lm.prior = gtsam.PriorFactorPoint3(lm.key, mean[j], noise)
+            window.add(lm.prior, self.name)
+        return gone  # the factors to take out of the window (the caller does, once for all)
 
     def before_marginalize(self, pose_key: int, window: Any, counts: Counter[str]) -> list[int]:
         """Apply the marginalization policy for the leaving state ``pose_key``; returns landmark
@@ -402,6 +478,7 @@ class MapPointModel:
                 del self._pending[pid]
         extra: list[int] = []
         drop: set[int] = set()
+        to_condition: list[int] = []
         policy = self.config.vo_marginalization
         for pid in list(self._lm):
             lm = self._lm[pid]
@@ -411,6 +488,9 @@ class MapPointModel:
                 extra.append(lm.key)
                 del self._lm[pid]
                 counts["vo_landmarks_marginalized"] += 1
+                continue
+            if policy == "condition":
+                to_condition.append(pid)
                 continue
             # "marginalize" and a non-keyframe leaving: its observations are dropped as under
             # "drop" below, so that only keyframes bring landmarks into the prior (docs/vo.md)
@@ -437,6 +517,15 @@ class MapPointModel:
                     for o in rest:
                         o.factor = None
                     self._pending[pid] = rest
+        if to_condition:
+            drop |= self._condition([self._lm[pid] for pid in to_condition], pose_key, window, counts)
+            for pid in to_condition:
+                lm = self._lm[pid]
+                if not lm.obs:  # its information is its own: nothing to marginalize
+                    drop.add(id(lm.prior))
+                    del self._lm[pid]
+                    window.values.erase(lm.key)
+                    counts["vo_landmarks_left_window"] += 1
         if drop:
             window.remove_factors(drop)
         if t_leave is not None and oldest:
@@ -446,6 +535,6 @@ class MapPointModel:
             counts["vo_map_points_left_window"] += int(gone.size)
             for pid in gone.tolist():
                 self._pending.pop(int(pid), None)
-                if int(pid) in self._lm and policy == "drop":
+                if int(pid) in self._lm and policy in ("drop", "condition"):
                     self._remove_landmark(int(pid), window)
         return extra

@@ -309,6 +309,8 @@ class MovingHorizonEstimator:
         self._bias = gtsam.imuBias.ConstantBias()
         self._g_init = np.array([0.0, 0.0, -self.g_mag])
         self._align: list[tuple[int, FloatArray]] = []
+        self._vi_frames: list[tuple[str, Any]] = []  # (camera, TrackFrame) for a start without tags
+        self._vi_attempt = 0
         self._anchor: TagKey | None = None
         self._prev_pose: tuple[int, FloatArray] | None = None
         self._last_opt_ms = 0.0

@@ -193,7 +193,8 @@ class Window:
             try:
                 linear = graph.linearize(values)
                 step = linear.optimize()
-                predicted = float(linear.error(gtsam.VectorValues.Zero(step)) - linear.error(step))
+                # the quadratic model's decrease at its minimum: -g.step / 2 (g the gradient at 0)
+                predicted = -0.5 * float(step.dot(linear.gradientAtZero()))
             except RuntimeError:
                 step = None
             trial = values.retract(step) if step is not None else None
