@@ -60,6 +60,7 @@ import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tagvio.estimator.conditioning import condition_priors
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.measurements import BuiltFactor
 from tagvio.estimator.statics import StaticRegistry
@@ -421,39 +422,24 @@ class MapPointModel:
         landmark's own prior (a Gaussian on its position alone, replacing the previous one): the
         landmark keeps what its whole track measured while the states' prior stays sparse.
 
-        Vectorized over the observations (the camera model's analytic Jacobian, gtsam's Huber
-        weight): per observation ``w J^T J`` and ``w J^T (J p0 - e)`` with ``J = d r / d p_w``
-        and ``e`` the whitened error, scaled by ``(vo_pixel_sigma_px / vo_conditioned_sigma_px)^2``."""
+        Vectorized over the observations (:func:`~tagvio.estimator.conditioning.condition_priors`)."""
         values = window.values
         T_w_b = values.atPose3(pose_key).matrix()
         leaving = [[o for o in lm.obs if o.pose_key == pose_key] for lm in lms]
-        rows = [(j, o) for j, obs in enumerate(leaving) for o in obs]
-        p0 = np.stack([np.asarray(values.atPoint3(lm.key), dtype=np.float64) for lm in lms])
-        info = np.stack([lm.prior_info for lm in lms])
-        vec = np.einsum("nij,nj->ni", info, np.stack([lm.prior_mean for lm in lms]))
-        sigma, k = self.config.vo_pixel_sigma_px, self.config.vo_huber_k
-        for cam in sorted({o.camera for _, o in rows}):
-            sel = [(j, o) for j, o in rows if o.camera == cam]
-            camera, ext_key, T_b_c = self._cams[cam]
-            if ext_key is not None:
-                T_b_c = values.atPose3(ext_key).matrix()
-            T_w_c = T_w_b @ T_b_c
-            idx = np.array([j for j, _ in sel], dtype=np.int64)
-            p_c = (p0[idx] - T_w_c[:3, 3]) @ T_w_c[:3, :3]
-            uv_hat, J, valid = camera.project_with_jacobian(p_c)
-            e = (uv_hat - np.stack([o.uv for _, o in sel])) / sigma
-            en = np.linalg.norm(e, axis=1)
-            w = np.where(en > k, k / np.maximum(en, 1e-12), 1.0) * valid * self._cond_scale
-            Jw = np.einsum("nij,kj->nik", J, T_w_c[:3, :3]) / sigma  # d e / d p_w (N, 2, 3)
-            Jw[~valid] = 0.0
-            e[~valid] = 0.0
-            np.add.at(info, idx, w[:, None, None] * np.einsum("nki,nkj->nij", Jw, Jw))
-            lin = np.einsum("nij,nj->ni", Jw, p0[idx]) - e
-            np.add.at(vec, idx, w[:, None] * np.einsum("nki,nk->ni", Jw, lin))
+        rows = [(j, o.camera, np.asarray(o.uv, dtype=np.float64))
+                for j, obs in enumerate(leaving) for o in obs]
+        T_w_c = {}
+        for cam in {c for _, c, _ in rows}:
+            _, ext_key, T_b_c = self._cams[cam]
+            T_w_c[cam] = T_w_b @ (values.atPose3(ext_key).matrix() if ext_key is not None else T_b_c)
+        info, mean = condition_priors(
+            np.stack([lm.prior_info for lm in lms]), np.stack([lm.prior_mean for lm in lms]),
+            np.stack([np.asarray(values.atPoint3(lm.key), dtype=np.float64) for lm in lms]), rows, T_w_c,
+            {c: v[0] for c, v in self._cams.items()}, self.config.vo_pixel_sigma_px, self.config.vo_huber_k,
+            self._cond_scale,
+        )
         counts["vo_obs_conditioned"] += len(rows)
         gone: set[int] = set()
-        info = 0.5 * (info + np.transpose(info, (0, 2, 1)))
-        mean = np.linalg.solve(info, vec[:, :, None])[:, :, 0]
         for j, lm in enumerate(lms):
             gone |= {id(o.factor) for o in leaving[j]} | {id(lm.prior)}
             lm.obs = [o for o in lm.obs if o.pose_key != pose_key]
