@@ -150,7 +150,7 @@ class Window:
     def add(
         self, factor: gtsam.NonlinearFactor, kind: str, tag_data: TagCornerFactorData | None = None
     ) -> None:
-        self.records.append(FactorRecord(factor, frozenset(int(k) for k in factor.keys()), kind, tag_data))
+        self.records.append(FactorRecord(factor, frozenset(factor.keys()), kind, tag_data))
 
     def remove_factors(self, factor_ids: set[int]) -> int:
         """Remove the records whose factor object's ``id()`` is in ``factor_ids`` (gated or dropped
