@@ -124,3 +124,22 @@ def test_gauss_newton_falls_back_when_a_step_raises_the_cost() -> None:
     assert fb_gn == 1 and fb_lm == 0
     assert abs(e_gn - e_lm) < 1e-6
     np.testing.assert_allclose(p_gn, p_lm, atol=1e-6)
+
+
+def test_covariance_from_the_last_step_equals_a_fresh_linearization() -> None:
+    """After a Gauss-Newton update the covariance comes from the last step's system (no new
+    linearization); it equals the full one at the optimum, also after marginalizing other keys,
+    and any change of the window's factors or values falls back to a fresh linearization."""
+    w = _problem(np.random.default_rng(7))
+    w.optimize(20, relative_tol=1e-12)
+    assert w._linear is not None
+    cached = w.covariance([X(3), X(4), E(0)])
+    w._linear, saved = None, w._linear
+    fresh = w.covariance([X(3), X(4), E(0)])
+    np.testing.assert_allclose(cached, fresh, rtol=1e-6, atol=1e-14)
+    w._linear = saved
+    w.marginalize([X(0), X(1)])
+    np.testing.assert_allclose(w.covariance([X(3), X(4), E(0)]), fresh, rtol=1e-6, atol=1e-14)
+    w.add(gtsam.PriorFactorPose3(X(4), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 0.01)), "prior")
+    assert w._linear is None  # the new factor counts
+    assert np.trace(w.covariance([X(4)])) < np.trace(fresh[6:12, 6:12])

@@ -146,21 +146,25 @@ class Window:
         self.optimizer = optimizer
         self.failures = 0
         self.fallbacks = 0  # Gauss-Newton steps that did not lower the cost (Levenberg-Marquardt took over)
+        self._linear: tuple[gtsam.GaussianFactorGraph, gtsam.VectorValues] | None = None
 
     def add(
         self, factor: gtsam.NonlinearFactor, kind: str, tag_data: TagCornerFactorData | None = None
     ) -> None:
         self.records.append(FactorRecord(factor, frozenset(factor.keys()), kind, tag_data))
+        self._linear = None  # the last step's system no longer is the window's
 
     def remove_factors(self, factor_ids: set[int]) -> int:
         """Remove the records whose factor object's ``id()`` is in ``factor_ids`` (gated or dropped
         observations); returns how many were removed."""
         n = len(self.records)
         self.records = [r for r in self.records if id(r.factor) not in factor_ids]
+        self._linear = None
         return n - len(self.records)
 
     def insert(self, values: gtsam.Values) -> None:
         self.values.insert(values)
+        self._linear = None
 
     def graph(self) -> gtsam.NonlinearFactorGraph:
         g = gtsam.NonlinearFactorGraph()
@@ -184,6 +188,7 @@ class Window:
         VO window of 724 projection factors. ``levenberg-marquardt``: gtsam's LM throughout."""
         n_max = int(max_iterations or self.max_iterations)
         graph = self.graph()
+        self._linear = None
         if self.optimizer == "levenberg-marquardt":
             return self._levenberg_marquardt(graph, self.values, n_max, relative_tol, 0, None)
         values = self.values
@@ -203,9 +208,11 @@ class Window:
                 self.fallbacks += 1
                 return self._levenberg_marquardt(graph, values, n_max - it, relative_tol, it, e0)
             values, e_prev, e = trial, e, e_new
+            assert step is not None
             # converged when the cost hardly fell, or when the quadratic model predicted the fall
             # to within the tolerance: the step reached the model's minimum, and a further
             # iteration could only gain about the model's error
+            self._linear = (linear, step)
             if (
                 e_prev - e <= relative_tol * e_prev
                 or abs((e_prev - e) - predicted) <= relative_tol * e
@@ -289,7 +296,21 @@ class Window:
         return float(np.sqrt(np.mean(ee**2))) if ee.size else 0.0
 
     def covariance(self, keys: list[int]) -> FloatArray:
-        """Joint marginal covariance of ``keys`` (in their order, each in gtsam's local coordinates)."""
+        """Joint marginal covariance of ``keys`` (in their order, each in gtsam's local coordinates).
+
+        After a Gauss-Newton update it comes from the system of its last step (linearized at the
+        values before that step, a step the update found converged), not from a new linearization
+        of every factor (5 ms per frame on the demo scene, 3 of them the corner factors' Python
+        callbacks): the marginal of keys still in the window is the same after marginalizing
+        others (the Schur complement at the same linearization point)."""
+        if self._linear is not None:
+            linear, step = self._linear
+            if all(step.exists(k) for k in keys):
+                m = gtsam.Marginals(linear, step)
+                kv = gtsam.KeyVector()
+                for k in keys:
+                    kv.append(k)
+                return np.asarray(m.jointMarginalCovariance(kv).fullMatrix())
         m = gtsam.Marginals(self.graph(), self.values)
         kv = gtsam.KeyVector()
         for k in keys:
