@@ -202,4 +202,6 @@ def test_config_rejects_bad_vo_options() -> None:
         EstimatorConfig(vo_conditioned_sigma_px=0.0)
     with pytest.raises(ConfigError, match="vo_min_views must be an integer >= 2"):
         EstimatorConfig(vo_min_views=1)
+    with pytest.raises(ConfigError, match=r"estimator\.vo_gate_sigma_px must be a positive number"):
+        EstimatorConfig(vo_gate_sigma_px=-1.0)
     assert replace(EstimatorConfig(), vo_chi2_gate=9.21).vo_chi2_gate == 9.21

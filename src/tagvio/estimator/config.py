@@ -77,7 +77,8 @@ class EstimatorConfig:
         :mod:`tagvio.estimator.vi_init`; the world then is the first pose of that stretch).
     Map points (visual odometry; :mod:`tagvio.estimator.landmarks`)
         ``vo_pixel_sigma_px``: observation noise (px); ``vo_huber_k``: Huber threshold (sigmas,
-        per observation); ``vo_chi2_gate``: squared error over sigma^2 beyond which an observation
+        per observation); ``vo_chi2_gate``: squared error over ``vo_gate_sigma_px``^2 (0.5 px: wider than the
+        window's 0.25 px, for real tracks noisier than the simulator's) beyond which an observation
         is gated out (2 DoF; 9.21 = 99 %); ``vo_min_views``: states observing a point before it
         becomes a variable; ``vo_min_parallax_deg``: the angle their rays must span;
         ``vo_landmark_prior_sigma_m``: a weak prior at the point's map position (well-posedness);
@@ -129,6 +130,7 @@ class EstimatorConfig:
     vo_pixel_sigma_px: float = 0.25
     vo_huber_k: float = 1.345
     vo_chi2_gate: float = 9.21
+    vo_gate_sigma_px: float = 0.5
     vo_min_views: int = 2
     vo_max_landmarks: int = 400
     vo_marginalization: str = "condition"
@@ -173,6 +175,7 @@ class EstimatorConfig:
             "vo_pixel_sigma_px",
             "vo_huber_k",
             "vo_chi2_gate",
+            "vo_gate_sigma_px",
             "vo_min_parallax_deg",
             "vo_landmark_prior_sigma_m",
             "vo_conditioned_sigma_px",

@@ -16,7 +16,7 @@ weight is per observation):
   ``Cal3_S2`` on (``T_w_b``, ``T_b_c``, ``p_w_l``).
 
 Chi-square gate (after every update, vectorized numpy over all observations of the window):
-an observation whose squared pixel error over sigma^2 exceeds ``vo_chi2_gate`` (2 DoF, 9.21 =
+an observation whose squared pixel error over ``vo_gate_sigma_px``^2 exceeds ``vo_chi2_gate`` (2 DoF, 9.21 =
 99 %) leaves the problem (``vo_obs_gated``); a landmark with half or more of its observations
 gated, or left with fewer than two, leaves the problem, and in the first case the map too
 (reason ``outlier``, ``vo_landmarks_outlier``). The refined positions are written back to the
@@ -342,7 +342,7 @@ class MapPointModel:
         pids = np.fromiter(self._lm, dtype=np.int64, count=len(self._lm))
         n_obs = np.array([len(lm.obs) for lm in self._lm.values()], dtype=np.intp)
         obs, err, P_l = self._residuals(values, statics)
-        gate = np.sqrt(self.config.vo_chi2_gate) * self.config.vo_pixel_sigma_px
+        gate = np.sqrt(self.config.vo_chi2_gate) * self.config.vo_gate_sigma_px
         bad = ~(err <= gate)
         ok = np.isfinite(err) & ~bad
         if np.any(bad):
