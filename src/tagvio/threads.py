@@ -1,4 +1,4 @@
-"""Thread pools of the numerical libraries: one BLAS thread per process by default.
+"""Thread pools of the numerical libraries: one BLAS and one OpenCV thread per process by default.
 
 tagvio's linear algebra is many small matrices (a marginal prior of 30-150 columns, a corner
 factor's 112 x 6 Jacobians, 2 x 2 KLT systems). OpenBLAS (numpy's, and OpenCV's own copy) splits
@@ -8,10 +8,12 @@ machine at load ~4: ``numpy.linalg.eigh`` of a 32 x 32 marginal 12 ms with two B
 ms with one; a tags-only MHE update 39 ms -> 12.6 ms (``docs/estimator.md``, "Speed").
 
 :func:`limit_blas_threads` applies the limit through ``threadpoolctl`` to every BLAS library
-loaded in the process. An explicit ``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS`` or
-``MKL_NUM_THREADS`` in the environment wins (nothing is changed); ``TAGVIO_BLAS_THREADS`` sets
-the number tagvio uses. The pipeline (``tagvio run``, ``tagvio demo``, the matching process)
-calls it; library users call it themselves if they want it.
+loaded in the process, and to OpenCV's own pool (``cv2.setNumThreads``: in the matching process
+it competed with the estimator for the two cores, 1.00x -> 1.20x real time on 10 s). An explicit
+``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS`` or ``MKL_NUM_THREADS`` in the environment wins
+(nothing is changed); ``TAGVIO_BLAS_THREADS`` sets the number tagvio uses. The pipeline
+(``tagvio run``, ``tagvio demo``, the matching process) calls it; library users call it
+themselves if they want it.
 """
 
 from __future__ import annotations
@@ -45,9 +47,9 @@ def blas_threads_from_env(environ: dict[str, str] | None = None) -> int | None:
 
 
 def limit_blas_threads(n: int | None = None) -> int | None:
-    """Limit the BLAS libraries loaded in this process (numpy's, OpenCV's, scipy's) to ``n``
-    threads (default: :func:`blas_threads_from_env`). Returns the limit applied, or None when
-    the environment already sets one (then nothing changes)."""
+    """Limit the BLAS libraries loaded in this process (numpy's, OpenCV's, scipy's) and OpenCV's
+    thread pool to ``n`` threads (default: :func:`blas_threads_from_env`). Returns the limit
+    applied, or None when the environment already sets one (then nothing changes)."""
     if n is None:
         n = blas_threads_from_env()
         if n is None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tagvio.errors import GeometryError
 from tagvio.frontend.messages import FrontendResult
 from tagvio.mapping.map import Map
 from tagvio.mapping.mappoint import PointState, RemovalReason
@@ -53,3 +54,18 @@ def test_mirror_matches_the_map_through_frontend_and_estimator_writes(max_retire
     # the next delta reports the replayed removals; the mirror stays consistent
     mirror.apply(tracker.delta(300, {"cam0": _result(m, 300, ids[1:3])}))
     assert sorted(int(i) for i in ids if i in mirror) == sorted(m.snapshot().ids.tolist())
+
+
+@pytest.mark.parametrize("owner", ["Map", "MapMirror"])
+def test_bad_position_updates_are_refused_alike(owner: str) -> None:
+    """The mirror refuses what the map would, at the call (not later, in the other process)."""
+    store = Map() if owner == "Map" else MapMirror()
+    ids = np.array([1, 2])
+    with pytest.raises(GeometryError, match=rf"{owner}\.set_positions: 2 ids but 1 positions"):
+        store.set_positions(ids, np.zeros((1, 3)), 0)
+    with pytest.raises(GeometryError, match=rf"{owner}\.set_positions: positions must be finite"):
+        store.set_positions(ids, np.full((2, 3), np.nan), 0)
+    with pytest.raises(GeometryError, match=rf"{owner}\.set_positions: 2 ids but 3 errors"):
+        store.set_positions(ids, np.zeros((2, 3)), 0, reproj_err_px=np.zeros(3))
+    with pytest.raises(GeometryError, match=rf"{owner}\.set_positions: state must be triangulated or"):
+        store.set_positions(ids, np.zeros((2, 3)), 0, state=PointState.CANDIDATE)

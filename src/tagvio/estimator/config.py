@@ -13,7 +13,9 @@ from typing import Any
 
 from tagvio.errors import ConfigError
 
-__all__ = ["EstimatorConfig"]
+__all__ = ["OPTIMIZERS", "EstimatorConfig"]
+
+OPTIMIZERS = ("gauss-newton", "levenberg-marquardt")  # estimator.window.Window.optimize
 
 
 @dataclass(frozen=True)
@@ -213,7 +215,7 @@ class EstimatorConfig:
             if not isinstance(v, int) or isinstance(v, bool) or v < (2 if name == "vo_min_views" else 1):
                 raise ConfigError(f"estimator.{name} must be an integer >= "
                                   f"{2 if name == 'vo_min_views' else 1}, got {v!r}")
-        if self.optimizer not in ("gauss-newton", "levenberg-marquardt"):
+        if self.optimizer not in OPTIMIZERS:
             raise ConfigError(
                 f"estimator.optimizer must be 'gauss-newton' or 'levenberg-marquardt', got {self.optimizer!r}"
             )

@@ -445,9 +445,10 @@ class MapPointModel:
             lm.obs = [o for o in lm.obs if o.pose_key != pose_key]
             lm.conditioned = True
             lm.prior_info, lm.prior_mean = info[j], mean[j]
-            noise = gtsam.noiseModel.Gaussian.Information(info[j])
-            lm.prior = gtsam.PriorFactorPoint3(lm.key, mean[j], noise)
-            window.add(lm.prior, self.name)
+            if lm.obs:  # else it leaves now (the caller): no prior to add and take out again
+                noise = gtsam.noiseModel.Gaussian.Information(info[j])
+                lm.prior = gtsam.PriorFactorPoint3(lm.key, mean[j], noise)
+                window.add(lm.prior, self.name)
         return gone  # the factors to take out of the window (the caller does, once for all)
 
     def before_marginalize(self, pose_key: int, window: Any, counts: Counter[str]) -> list[int]:
@@ -508,7 +509,6 @@ class MapPointModel:
             for pid in to_condition:
                 lm = self._lm[pid]
                 if not lm.obs:  # its information is its own: nothing to marginalize
-                    drop.add(id(lm.prior))
                     del self._lm[pid]
                     window.values.erase(lm.key)
                     counts["vo_landmarks_left_window"] += 1

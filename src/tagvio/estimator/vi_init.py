@@ -179,15 +179,10 @@ def solve_vi_init(
     if not ids:
         return None, "no tracked features"
     k_obs, id_obs, d_obs = np.concatenate(ks), np.concatenate(ids), np.concatenate(ds)
-    uniq, track, count = np.unique(id_obs, return_inverse=True, return_counts=True)
-    # parallax of each track: angle between its first and last ray (rotations compensated)
-    first = np.full(uniq.size, -1)
-    last = np.full(uniq.size, -1)
-    order = np.argsort(k_obs, kind="stable")
-    for j in order[::-1]:
-        first[track[j]] = j
-    for j in order:
-        last[track[j]] = j
+    uniq, first, track, count = np.unique(id_obs, return_index=True, return_inverse=True, return_counts=True)
+    # parallax of each track: angle between its first and last ray (rotations compensated); the
+    # observations are in frame order, so those are each id's first and last occurrence
+    last = id_obs.size - 1 - np.unique(id_obs[::-1], return_index=True)[1]
     cosang = np.einsum("ni,ni->n", d_obs[first], d_obs[last])
     parallax_deg = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
     good = (count >= MIN_OBSERVATIONS) & (parallax_deg >= MIN_PARALLAX_DEG)

@@ -19,6 +19,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from tagvio.estimator.config import OPTIMIZERS
 from tagvio.estimator.marginal import marginal_factor
 from tagvio.estimator.tag_factor import (
     TagCornerFactorData,
@@ -27,9 +28,7 @@ from tagvio.estimator.tag_factor import (
     tag_corner_residuals,
 )
 
-__all__ = ["OPTIMIZERS", "FactorRecord", "MarginalConditional", "Window"]
-
-OPTIMIZERS = ("gauss-newton", "levenberg-marquardt")
+__all__ = ["FactorRecord", "MarginalConditional", "Window"]
 
 FloatArray = NDArray[np.float64]
 
@@ -206,6 +205,7 @@ class Window:
             e_new = float(graph.error(trial)) if trial is not None else float("inf")
             if trial is None or not e_new <= e:  # no descent (or NaN): damped steps from the last good values
                 self.fallbacks += 1
+                self._linear = None  # LM moves on from here: an earlier step's system is stale
                 return self._levenberg_marquardt(graph, values, n_max - it, relative_tol, it, e0)
             values, e_prev, e = trial, e, e_new
             assert step is not None
@@ -303,15 +303,10 @@ class Window:
         of every factor (5 ms per frame on the demo scene, 3 of them the corner factors' Python
         callbacks): the marginal of keys still in the window is the same after marginalizing
         others (the Schur complement at the same linearization point)."""
-        if self._linear is not None:
-            linear, step = self._linear
-            if all(step.exists(k) for k in keys):
-                m = gtsam.Marginals(linear, step)
-                kv = gtsam.KeyVector()
-                for k in keys:
-                    kv.append(k)
-                return np.asarray(m.jointMarginalCovariance(kv).fullMatrix())
-        m = gtsam.Marginals(self.graph(), self.values)
+        if self._linear is not None and all(self._linear[1].exists(k) for k in keys):
+            m = gtsam.Marginals(*self._linear)
+        else:
+            m = gtsam.Marginals(self.graph(), self.values)
         kv = gtsam.KeyVector()
         for k in keys:
             kv.append(k)

@@ -129,14 +129,14 @@ def scene_of_run(run: RunFolder, reference: Trajectory | None = None, align: str
 def _tags(run: RunFolder, notes: list[str]) -> list[tuple[str, FloatArray]]:
     from tagvio.io.tagmap import read_tag_map
 
-    named = run.summary.get("tag_map")
-    path: Path | None = run.path / "tags_estimated.yaml"
-    if not (path is not None and path.is_file()):
-        path = Path(named) if isinstance(named, str) and named else None
-        if path is not None and not path.is_absolute():
-            path = run.path / path
-    if path is None or not path.is_file():
-        return []
+    path = run.path / "tags_estimated.yaml"
+    if not path.is_file():  # else the input tag map named in summary.json
+        named = run.summary.get("tag_map")
+        if not (isinstance(named, str) and named):
+            return []
+        path = run.path / named  # an absolute name stays as it is
+        if not path.is_file():
+            return []
     try:
         tm = read_tag_map(path)
     except TagvioError as exc:

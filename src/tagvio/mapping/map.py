@@ -30,11 +30,31 @@ from numpy.typing import ArrayLike, NDArray
 from tagvio.errors import GeometryError
 from tagvio.mapping.mappoint import MapPoint, Observation, PointState, RemovalReason
 
-__all__ = ["STATE_CODES", "Map", "MapSnapshot"]
+__all__ = ["STATE_CODES", "Map", "MapSnapshot", "position_update"]
 
 STATE_CODES: Mapping[PointState, int] = MappingProxyType(
     {PointState.CANDIDATE: 0, PointState.TRIANGULATED: 1, PointState.TRACKED: 2, PointState.REMOVED: 3}
 )
+
+
+def position_update(
+    ids: ArrayLike, p_w_l: ArrayLike, reproj_err_px: ArrayLike | None, state: PointState, owner: str
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64] | None]:
+    """The checked arguments of a ``set_positions`` call (ids (N,), positions (N, 3), errors (N,)
+    or None) of ``owner`` (the map, or the matching process's mirror of it, which must refuse the
+    same input before it travels to the map); views of the inputs where they already fit."""
+    pid = np.asarray(ids, dtype=np.int64).ravel()
+    p = np.asarray(p_w_l, dtype=np.float64).reshape(-1, 3)
+    if p.shape[0] != pid.shape[0]:
+        raise GeometryError(f"{owner}.set_positions: {pid.shape[0]} ids but {p.shape[0]} positions")
+    if not np.all(np.isfinite(p)):
+        raise GeometryError(f"{owner}.set_positions: positions must be finite (remove the point instead)")
+    err = None if reproj_err_px is None else np.asarray(reproj_err_px, dtype=np.float64).ravel()
+    if err is not None and err.shape[0] != pid.shape[0]:
+        raise GeometryError(f"{owner}.set_positions: {pid.shape[0]} ids but {err.shape[0]} errors")
+    if state not in (PointState.TRIANGULATED, PointState.TRACKED):
+        raise GeometryError(f"{owner}.set_positions: state must be triangulated or tracked, got {state}")
+    return pid, p, err
 
 
 @dataclass
@@ -221,17 +241,7 @@ class Map:
         or the estimator's refinement (``state=TRACKED``). Records each in the point's history
         (with ``t_ns`` and, if given, its reprojection error). Unknown ids are skipped; returns the
         number updated. A TRACKED point does not go back to TRIANGULATED."""
-        pid = np.asarray(ids, dtype=np.int64).ravel()
-        p = np.asarray(p_w_l, dtype=np.float64).reshape(-1, 3)
-        if p.shape[0] != pid.shape[0]:
-            raise GeometryError(f"Map.set_positions: {pid.shape[0]} ids but {p.shape[0]} positions")
-        if not np.all(np.isfinite(p)):
-            raise GeometryError("Map.set_positions: positions must be finite (remove the point instead)")
-        err = None if reproj_err_px is None else np.asarray(reproj_err_px, dtype=np.float64).ravel()
-        if err is not None and err.shape[0] != pid.shape[0]:
-            raise GeometryError(f"Map.set_positions: {pid.shape[0]} ids but {err.shape[0]} errors")
-        if state not in (PointState.TRIANGULATED, PointState.TRACKED):
-            raise GeometryError(f"Map.set_positions: state must be triangulated or tracked, got {state}")
+        pid, p, err = position_update(ids, p_w_l, reproj_err_px, state, "Map")
         t = int(t_ns)
         rows = _ro_rows(p)  # one private read-only copy: the position and its history entry
         errs = [None] * len(rows) if err is None else err.tolist()

@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from tagvio.errors import GeometryError
 from tagvio.frontend.messages import FrontendResult
-from tagvio.mapping.map import Map
+from tagvio.mapping.map import Map, position_update
 from tagvio.mapping.mappoint import PointState, RemovalReason
 
 __all__ = ["DeltaTracker", "MapDelta", "MapMirror", "MapOp", "apply_ops"]
@@ -169,13 +169,9 @@ class MapMirror:
     def set_positions(self, ids: ArrayLike, p_w_l: ArrayLike, t_ns: int,
                       reproj_err_px: ArrayLike | None = None,
                       state: PointState = PointState.TRIANGULATED) -> int:
-        pid = np.array(ids, dtype=np.int64).ravel()
-        p = np.array(p_w_l, dtype=np.float64).reshape(-1, 3)
-        if p.shape[0] != pid.shape[0]:
-            raise GeometryError(f"MapMirror.set_positions: {pid.shape[0]} ids but {p.shape[0]} positions")
-        if not np.all(np.isfinite(p)):
-            raise GeometryError("MapMirror.set_positions: positions must be finite (remove the point)")
-        err = None if reproj_err_px is None else np.array(reproj_err_px, dtype=np.float64).ravel()
+        pid, p, err = position_update(ids, p_w_l, reproj_err_px, state, "MapMirror")
+        pid, p = pid.copy(), p.copy()  # the op travels later: the caller may reuse its arrays
+        err = None if err is None else err.copy()
         self._ops.append(MapOp("set_positions", (pid, p, int(t_ns), err, PointState(state))))
         n = 0
         for i, row in zip(pid.tolist(), p):
