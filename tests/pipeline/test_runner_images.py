@@ -43,12 +43,17 @@ def test_detects_tags_in_images_and_skips_an_unreadable_one(rendered: Path, tmp_
     assert s["ate"]["translation_m"]["rmse"] < 0.01
 
 
-def test_the_frontend_thread_changes_nothing_but_speed(rendered: Path, tmp_path: Path) -> None:
-    outs = {}
-    for threaded in (True, False):
-        out = tmp_path / f"threaded_{threaded}"
-        res = run(rendered, out, RunConfig.from_dict({"frontend": {"threaded": threaded}}))
-        assert res.summary["status"] == "complete"
-        outs[threaded] = out
-    for name in ("trajectory.tum", "trajectory_online.tum", "states.csv", "calibration.yaml"):
-        assert (outs[True] / name).read_bytes() == (outs[False] / name).read_bytes(), name
+def test_detection_in_a_process_or_thread_changes_nothing_but_speed(rendered: Path, tmp_path: Path) -> None:
+    """``tags`` mode: reading, decoding and detection in the matching process (the default), in a
+    thread, or in sequence give the same files."""
+    outs, skips = {}, {}
+    for name, fe in (("process", {}), ("thread", {"matching": "thread"}), ("sequence", {"threaded": False})):
+        out = tmp_path / name
+        res = run(rendered, out, RunConfig.from_dict({"frontend": fe}))
+        assert res.summary["status"] == "complete" and res.summary["frames"] == 21
+        outs[name], skips[name] = out, res.summary["skips"]
+    # the detector's and the assembler's counts reach the summary from the process too
+    assert skips["process"] == skips["thread"] == skips["sequence"]
+    for f in ("trajectory.tum", "trajectory_online.tum", "states.csv", "calibration.yaml"):
+        for other in ("thread", "sequence"):
+            assert (outs["process"] / f).read_bytes() == (outs[other] / f).read_bytes(), (f, other)

@@ -89,12 +89,12 @@ class SourceConfig:
 @dataclass(frozen=True)
 class FrontendConfig:
     """Tag detection. ``families`` None: the tag map's families, else ``("tag36h11",)``.
-    ``threaded``: detect tags in images in a thread of its own, overlapping with the estimator
-    (same results; only used when some camera's tags are detected in its images).
-    Visual odometry modes: ``threaded`` runs the matching side (reading, decoding, tag detection,
-    visual frontend) beside the estimator, in a process of its own (``matching: process``,
-    deterministic, with the estimator's feedback ``feedback_lag`` frames old) or in a thread
-    (``matching: thread``); ``threaded: false`` runs it in sequence (docs/vo.md)."""
+    ``threaded``: where some camera's tags are detected in its images, read, decode and detect
+    beside the estimator, in a process of its own (``matching: process``) or in a thread
+    (``matching: thread``); same results as ``threaded: false`` (in sequence) in ``tags`` mode.
+    Visual odometry modes: ``threaded`` runs the whole matching side (reading, decoding, tag
+    detection, visual frontend) beside the estimator, in a process (deterministic, with the
+    estimator's feedback ``feedback_lag`` frames old) or in a thread (docs/vo.md)."""
 
     detections: str = "auto"
     families: tuple[str, ...] | None = None

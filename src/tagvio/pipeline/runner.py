@@ -1,7 +1,9 @@
 """The run loop of ``tagvio run``: source stream -> frames -> frontend -> estimator -> output files.
 
-One thread, in stream order (the visual odometry work can move the producer of step 2 into a
-matching thread that hands the same immutable items to this tracking loop through a queue):
+In stream order; step 2 (the producer) runs by default in a process of its own, on the other
+core (``frontend.matching: process``: the matching process, also in ``tags`` mode where tags are
+detected in images), else in a thread (``matching: thread``) or in sequence (``threaded: false``),
+handing the same immutable items to this tracking loop:
 
 1. :func:`~tagvio.pipeline.setup.prepare_run` opens and checks the input.
 2. :func:`~tagvio.pipeline.measure.measurement_stream` reads the time-ordered records, groups
@@ -44,7 +46,7 @@ from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
 from tagvio.pipeline.summary import SummaryBuilder
 from tagvio.pipeline.vo import VoFrontend, feedback_from, for_mode, vo_estimator
-from tagvio.pipeline.vo_sides import make_vo_frontend
+from tagvio.pipeline.vo_sides import ProcessTagsFrontend, make_tags_frontend, make_vo_frontend
 from tagvio.threads import limit_blas_threads
 
 __all__ = ["Estimator", "EstimatorFactory", "ProgressInfo", "RunResult", "run", "run_setup"]
@@ -141,8 +143,9 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
     if vo and setup.config.mode == "vo" and not setup.estimator.init_without_tags:
         from dataclasses import replace as _replace
         setup = _replace(setup, estimator=_replace(setup.estimator, init_without_tags=True))
-    # visual odometry: matching in this process (threaded or sequential) or in one of its own
-    frontend: FrameFrontend = make_vo_frontend(setup) if vo else FrameFrontend(setup)
+    # the measuring side (reading, decoding, tags; visual odometry: matching) in this process
+    # (threaded or sequential) or in one of its own
+    frontend: FrameFrontend = make_vo_frontend(setup) if vo else make_tags_frontend(setup)
     span = _expected_span(setup) if progress is not None else (None, None)
     summary = SummaryBuilder(setup, Path(out_dir))
     est: Estimator | None = None
@@ -187,7 +190,7 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
 def _items(setup: RunSetup, assembler: FrameAssembler,
            frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
     """The measurement stream, in a thread of its own where there are images to detect tags in."""
-    if isinstance(frontend, VoFrontend):  # matching thread, matching process or in sequence
+    if isinstance(frontend, (VoFrontend, ProcessTagsFrontend)):  # matching thread or process, in sequence
         return frontend.items(setup, assembler)
     items = measurement_stream(setup, assembler, frontend)
     if setup.config.frontend.threaded and "images" in setup.detections.values():

@@ -87,10 +87,14 @@ class MatchingFinal:
 
 class Side(Protocol):
     """The matching side built in the child: its map, its measurer (whose ``before_measure`` the
-    child sets to the feedback gate), the item stream, small per-frame counters, the final state."""
+    child sets to the feedback gate; None where no visual frontend runs, ``tags`` mode: the
+    child then only reads, decodes and detects), the item stream, small per-frame counters, the
+    final state."""
 
     map: Map
-    measurer: VisualMeasurer
+
+    @property
+    def measurer(self) -> VisualMeasurer | None: ...
 
     def items(self) -> Iterator[ImuSample | MeasuredFrame]: ...
 
@@ -166,7 +170,8 @@ class _Gate:
             raise TagvioError(f"matching process: unexpected message {msg[0]!r} during the run")
         _, ops, fb = msg
         apply_ops(self.side.map, ops)
-        self.side.measurer.post_feedback(fb)
+        if self.side.measurer is not None:
+            self.side.measurer.post_feedback(fb)
         self.acked += 1
 
 
@@ -180,7 +185,8 @@ def _child_main(data: Any, ctl: Any, lag: int | None, max_ahead: int) -> None:
             raise TagvioError(f"matching process: expected its spec first, got {msg[0]!r}")
         side = msg[1].build()
         gate = _Gate(link, lag, side)
-        side.measurer.before_measure = gate.wait
+        if side.measurer is not None:
+            side.measurer.before_measure = gate.wait
         tracker = DeltaTracker(side.map)
         imus: list[ImuSample] = []
         sent = 0

@@ -1,4 +1,4 @@
-"""The two matching sides the matching process can run, and the run's frontend that uses it.
+"""The matching sides the matching process can run, and the run's frontends that use it.
 
 - :class:`DriveSpec` (with a picklable item source such as :class:`ArrayFrames`): the in-memory
   driver's matching side (``drive_process``): items read in the child, tags detected there, one
@@ -8,6 +8,9 @@
 - :class:`ProcessVoFrontend`: the run's visual odometry frontend with that stream in a
   :class:`~tagvio.pipeline.vo_process.MatchingProcess` (``frontend.matching: process``);
   :func:`make_vo_frontend` chooses it or the in-process :class:`~tagvio.pipeline.vo.VoFrameFrontend`.
+- :class:`TagsRunSpec` / :class:`ProcessTagsFrontend`: ``tags`` mode's stream (reading, decoding,
+  tag detection) in the process, with no feedback; :func:`make_tags_frontend` chooses it or the
+  in-process :class:`~tagvio.pipeline.measure.FrameFrontend`.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from tagvio.io.records import ImuSample
 from tagvio.mapping.map import Map, MapSnapshot
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.map_mirror import MapMirror
-from tagvio.pipeline.measure import MeasuredFrame, measurement_stream
+from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream
 from tagvio.pipeline.setup import RunSetup
 from tagvio.pipeline.vo import (
     CameraFrame,
@@ -41,7 +44,16 @@ from tagvio.pipeline.vo import (
 )
 from tagvio.pipeline.vo_process import MatchingFinal, MatchingProcess, Side
 
-__all__ = ["ArrayFrames", "DriveSpec", "ProcessVoFrontend", "RunSpec", "make_vo_frontend"]
+__all__ = [
+    "ArrayFrames",
+    "DriveSpec",
+    "ProcessTagsFrontend",
+    "ProcessVoFrontend",
+    "RunSpec",
+    "TagsRunSpec",
+    "make_tags_frontend",
+    "make_vo_frontend",
+]
 
 ItemSource = Callable[[], Iterable[ImuSample | CameraFrame]]
 
@@ -134,14 +146,90 @@ class _RunSide:
         return measurement_stream(self.setup, self.assembler, self.frontend)
 
     def stats(self) -> dict[str, Any]:
-        a = self.assembler
-        return {"assembler_counts": dict(a.counts), "first_t_ns": a.first_t_ns, "last_t_ns": a.last_t_ns,
-                "counts": dict(self.frontend.counts), "errors": list(self.frontend.errors),
-                "detector_counts": self.frontend.detector_counts()}
+        return _run_stats(self.assembler, self.frontend)
 
     def final(self) -> MatchingFinal:
         return MatchingFinal(self.map.snapshot(), vo_summary(self.map, self.measurer),
                              dict(self.measurer.status_counts))
+
+
+class _TagsRunSide:
+    """``tags`` mode: the run's measurement stream (source, frame assembly, decoding, tag
+    detection) without a visual frontend; the map stays empty."""
+
+    def __init__(self, setup: RunSetup, assembler: FrameAssembler) -> None:
+        self.setup, self.assembler = setup, assembler
+        self.map = Map()
+        self.measurer: VisualMeasurer | None = None
+        self.frontend = FrameFrontend(setup)
+
+    def items(self) -> Iterator[ImuSample | MeasuredFrame]:
+        return measurement_stream(self.setup, self.assembler, self.frontend)
+
+    def stats(self) -> dict[str, Any]:
+        return _run_stats(self.assembler, self.frontend)
+
+    def final(self) -> MatchingFinal:
+        return MatchingFinal(self.map.snapshot(), {}, {})
+
+
+@dataclass(frozen=True)
+class TagsRunSpec:
+    """What the child of a ``tagvio run --mode tags`` builds: reading, frame assembly, decoding
+    and tag detection on the pickled setup and assembler (no feedback: run with ``lag=None``)."""
+
+    setup: RunSetup
+    assembler: FrameAssembler
+
+    def build(self) -> Side:
+        return _TagsRunSide(self.setup, self.assembler)
+
+
+def _run_stats(assembler: FrameAssembler, frontend: FrameFrontend) -> dict[str, Any]:
+    """What the parent's frontend mirrors of the child's after every frame (the summary's counts)."""
+    return {"assembler_counts": dict(assembler.counts), "first_t_ns": assembler.first_t_ns,
+            "last_t_ns": assembler.last_t_ns, "counts": dict(frontend.counts),
+            "errors": list(frontend.errors), "detector_counts": frontend.detector_counts()}
+
+
+class _ProcessStream:
+    """A run's measurement stream from a :class:`MatchingProcess`: starts it on ``spec`` and
+    mirrors the child's counts into the parent's ``frontend`` and ``assembler`` with every frame
+    (what the summary reads), so that nothing counted is lost when the run stops early."""
+
+    def __init__(self, frontend: FrameFrontend, lag: int | None, mirror: MapMirror | None,
+                 start_method: str) -> None:
+        self.frontend, self.lag, self.mirror, self.start_method = frontend, lag, mirror, start_method
+        self.proc: MatchingProcess | None = None
+        self.detector_counts: dict[str, int] = {}
+
+    def items(self, spec: RunSpec | TagsRunSpec) -> Iterator[ImuSample | MeasuredFrame]:
+        try:
+            pickle.dumps(spec)
+        except Exception as exc:
+            raise ConfigError(f"frontend.matching: process: the input {spec.setup.path} cannot be handed "
+                              f"to a matching process ({type(exc).__name__}: {exc}); set frontend.matching: "
+                              "thread") from exc
+        self.proc = MatchingProcess(spec, self.lag, mirror=self.mirror, start_method=self.start_method)
+        for item in self.proc.items():
+            if isinstance(item, MeasuredFrame):
+                self._sync(spec.assembler)
+            yield item
+        self._sync(spec.assembler)
+
+    def _sync(self, assembler: FrameAssembler) -> None:
+        s = self.proc.stats if self.proc is not None else {}
+        if not s:
+            return
+        assembler.counts.update(s["assembler_counts"])
+        assembler.first_t_ns, assembler.last_t_ns = s["first_t_ns"], s["last_t_ns"]
+        self.frontend.counts.update(s["counts"])
+        self.frontend.errors[:] = s["errors"]
+        self.detector_counts = dict(s["detector_counts"])
+
+    def close(self) -> None:
+        if self.proc is not None:
+            self.proc.close()
 
 
 class ProcessVoFrontend(VoFrontend):
@@ -152,34 +240,10 @@ class ProcessVoFrontend(VoFrontend):
     def __init__(self, setup: RunSetup, lag: int | None = 1, start_method: str = "spawn") -> None:
         super().__init__(setup)  # counts and errors; its detector is never created here
         self.point_store: MapMirror = MapMirror()
-        self.lag, self.start_method = lag, start_method
-        self._proc: MatchingProcess | None = None
-        self._detector_counts: dict[str, int] = {}
+        self._stream = _ProcessStream(self, lag, self.point_store, start_method)
 
     def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
-        try:
-            spec = RunSpec(setup, assembler)
-            pickle.dumps(spec)
-        except Exception as exc:
-            raise ConfigError(f"frontend.matching: process: the input {setup.path} cannot be handed to a "
-                              f"matching process ({type(exc).__name__}: {exc}); set frontend.matching: "
-                              "thread") from exc
-        self._proc = MatchingProcess(spec, self.lag, mirror=self.point_store, start_method=self.start_method)
-        for item in self._proc.items():
-            if isinstance(item, MeasuredFrame):
-                self._sync(assembler)
-            yield item
-        self._sync(assembler)
-
-    def _sync(self, assembler: FrameAssembler) -> None:
-        s = self._proc.stats if self._proc is not None else {}
-        if not s:
-            return
-        assembler.counts.update(s["assembler_counts"])
-        assembler.first_t_ns, assembler.last_t_ns = s["first_t_ns"], s["last_t_ns"]
-        self.counts.update(s["counts"])
-        self.errors[:] = s["errors"]
-        self._detector_counts = dict(s["detector_counts"])
+        return self._stream.items(RunSpec(setup, assembler))
 
     def measure(self, frame: Any) -> tuple[FrameMeasurements, float]:
         raise TagvioError("ProcessVoFrontend measures in its matching process; iterate items()")
@@ -188,21 +252,45 @@ class ProcessVoFrontend(VoFrontend):
         """The child has its own copy of the IMU stream."""
 
     def detector_counts(self) -> dict[str, int]:
-        return dict(self._detector_counts)
+        return dict(self._stream.detector_counts)
 
     def post_feedback(self, fb: PoseFeedback | None) -> None:
-        if self._proc is not None:
-            self._proc.post_feedback(fb)
+        if self._stream.proc is not None:
+            self._stream.proc.post_feedback(fb)
 
     def map_summary(self) -> tuple[MapSnapshot, dict[str, Any]]:
-        if self._proc is None:
+        if self._stream.proc is None:
             raise TagvioError("ProcessVoFrontend.map_summary before the run")
-        final = self._proc.finish()
+        final = self._stream.proc.finish()
         return final.snapshot, final.summary
 
     def close(self) -> None:
-        if self._proc is not None:
-            self._proc.close()
+        self._stream.close()
+
+
+class ProcessTagsFrontend(FrameFrontend):
+    """``tags`` mode's frame frontend with reading, decoding and tag detection in a process of
+    its own (``frontend.matching: process`` with ``threaded``, where tags are detected in images):
+    gtsam's optimizer and the tag factor hold the GIL, so a detection thread overlaps little with
+    the estimator. No feedback flows back: the child runs up to a few frames ahead and the
+    measurements are those of the sequential run, in the same order (identical results)."""
+
+    def __init__(self, setup: RunSetup, start_method: str = "spawn") -> None:
+        super().__init__(setup)  # counts and errors; its detector is never created here
+        self._stream = _ProcessStream(self, None, None, start_method)
+
+    def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
+        """The measurement stream of the run (IMU samples and measured frames, in order)."""
+        return self._stream.items(TagsRunSpec(setup, assembler))
+
+    def measure(self, frame: Any) -> tuple[FrameMeasurements, float]:
+        raise TagvioError("ProcessTagsFrontend measures in its process; iterate items()")
+
+    def detector_counts(self) -> dict[str, int]:
+        return dict(self._stream.detector_counts)
+
+    def close(self) -> None:
+        self._stream.close()
 
 
 def make_vo_frontend(setup: RunSetup) -> VoFrontend:
@@ -213,3 +301,13 @@ def make_vo_frontend(setup: RunSetup) -> VoFrontend:
     if fc.threaded and fc.matching == "process":
         return ProcessVoFrontend(setup, lag=fc.feedback_lag)
     return VoFrameFrontend(setup, Map())
+
+
+def make_tags_frontend(setup: RunSetup) -> FrameFrontend:
+    """``tags`` mode's frame frontend: where tags are detected in images and ``frontend.threaded``
+    with ``matching: process`` (the defaults), reading, decoding and detection in a process of
+    their own; else in this process (the run then puts it in a thread with ``threaded``)."""
+    fc = setup.config.frontend
+    if fc.threaded and fc.matching == "process" and "images" in setup.detections.values():
+        return ProcessTagsFrontend(setup)
+    return FrameFrontend(setup)
