@@ -9,9 +9,10 @@ The scenario (30 s, 20 Hz camera 752x480, 200 Hz IMU) is rendered first (not tim
 - in a thread (``drive(threaded=True)``),
 - in sequence (``drive``: the deterministic mode, whose per-stage times give the profile),
 
-and ``tags`` alone (threaded) for reference. Then the same through ``tagvio run`` on a simulated
-EuRoC folder (PNG decoding, tag detection, all output files). Prints a table (wall time, real-time
-factor, ATE against the truth, per-frame stage times) with the machine load, and writes
+and ``tags`` alone (in a process and in a thread) for reference. Then the same through
+``tagvio run`` on a simulated EuRoC folder (PNG decoding, tag detection, all output files).
+Prints a table (wall time, real-time factor, ATE against the truth, per-frame stage times) with
+the machine load, and writes
 benchmarks/results/vo_whole_run.json.
 """
 
@@ -61,7 +62,8 @@ def run_in_memory(
     extra: dict[str, Any] = {}
     if how == "process":
         with MatchingProcess(DriveSpec(src, rec.rig, ("cam0",), mode=mode, detector=det), lag=lag) as proc:
-            est = vo_estimator(rec.rig, rec.tag_map, cfg, proc.mirror)
+            est = (MovingHorizonEstimator(rec.rig, rec.tag_map, cfg) if mode == "tags"
+                   else vo_estimator(rec.rig, rec.tag_map, cfg, proc.mirror))
             out = list(drive_process(proc, est, mode))
             final = est.finish()
             proc.finish()
@@ -164,7 +166,7 @@ def whole_run(duration: float = 30.0, pipeline: bool = True) -> dict[str, Any]:
         )
         src = ArrayFrames(str(path), t, rec.imu.t_ns, rec.imu.gyro, rec.imu.accel)
         rows = [run_in_memory(rec, src, "tags+vo", how) for how in ("process", "thread", "sequential")]
-        rows.append(run_in_memory(rec, src, "tags", "thread"))
+        rows += [run_in_memory(rec, src, "tags", how) for how in ("process", "thread")]
         for r in rows:
             _print(r)
         by = {r["how"]: r for r in rows if r["mode"] == "tags+vo"}
@@ -188,7 +190,9 @@ def whole_run(duration: float = 30.0, pipeline: bool = True) -> dict[str, Any]:
                 ("tags+vo", {"matching": "thread"}),
                 ("tags+vo", {"threaded": False}),
                 ("tags+vo", {"matching": "process", "quad_decimate": 2.0}),
-                ("tags", {"threaded": True}),
+                ("tags", {"matching": "process"}),
+                ("tags", {"matching": "thread"}),
+                ("tags", {"matching": "process", "quad_decimate": 2.0}),
             ):
                 r = run_pipeline(data, Path(tmp) / f"run{len(prow)}", mode, fe)
                 prow.append(r)

@@ -14,6 +14,7 @@ import pytest
 
 from tagvio.errors import DatasetError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.frontend.tags import TagDetector
 from tagvio.mapping.map import Map
 from tagvio.pipeline.config import RunConfig
@@ -81,6 +82,24 @@ def test_lag_one_is_deterministic_and_accurate(scene) -> None:  # type: ignore[n
     err = np.linalg.norm(T1[:, :3, 3] - np.stack([rec.pose_at(int(t))[:3, 3] for t in ts1]), axis=1)
     assert len(ts1) >= 40 and np.sqrt(np.mean(err**2)) < 0.0025  # measured 1.33 mm (lag 0: 1.33 mm)
     assert final.summary["map"]["by_state"]["tracked"] > 20
+
+
+def test_tags_mode_in_a_process_equals_the_sequential_run(scene) -> None:  # type: ignore[no-untyped-def]
+    """``tags``: no visual frontend and no feedback in the child; any lag gives the sequential
+    run's result exactly (the child runs at most a few frames ahead)."""
+    rec, src, det = scene
+    est = MovingHorizonEstimator(rec.rig, rec.tag_map, CFG)
+    ts, T = _smoothed(list(drive(src(), est, None, "tags", detector=det())), est.finish())
+    with MatchingProcess(DriveSpec(src, rec.rig, ("cam0",), mode="tags", detector=det), lag=1) as proc:
+        est = MovingHorizonEstimator(rec.rig, rec.tag_map, CFG)
+        out = list(drive_process(proc, est, "tags"))
+        ts1, T1 = _smoothed(out, est.finish())
+        final = proc.finish()
+    assert not proc._proc.is_alive() and proc._proc.exitcode == 0
+    assert all(not d.measurements.points for d in out) and len(final.snapshot.ids) == 0
+    np.testing.assert_array_equal(ts1, ts)
+    np.testing.assert_array_equal(T1, T)
+    assert len(ts) >= 40
 
 
 def test_an_error_in_the_child_reaches_the_caller_and_the_child_is_gone(scene, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

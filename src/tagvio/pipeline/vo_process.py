@@ -200,7 +200,8 @@ def _child_main(data: Any, ctl: Any, lag: int | None, max_ahead: int) -> None:
             link.send(("frame", imus, item, tracker.delta(fm.t_ns, fm.points), stats))
             imus = []
             sent += 1
-            while lag is None and gate.acked < sent - max_ahead:  # bounded when free-running
+            # bounded when free-running (no lag, or no visual frontend and so no feedback to wait for)
+            while (lag is None or side.measurer is None) and gate.acked < sent - max_ahead:
                 gate.apply(link.recv())
         stats = side.stats()
         stats["gate_wait_ms"] = gate.wait_ms
@@ -402,8 +403,8 @@ def drive_process(proc: MatchingProcess, est: MovingHorizonEstimator,
     """:func:`~tagvio.pipeline.vo.drive` with the matching side in ``proc``: ``est`` must use
     ``proc.mirror`` as its map (``vo_estimator(rig, tag_map, config, proc.mirror)``). After the
     last frame call ``est.finish()``, then ``proc.finish()`` for the final map."""
-    if mode not in VO_MODES or mode == "tags":
-        raise ConfigError(f"drive_process: mode must be 'tags+vo' or 'vo', got {mode!r}")
-    yield from track(proc.items(), est, mode, proc.post_feedback)
+    if mode not in VO_MODES:
+        raise ConfigError(f"drive_process: mode must be one of {', '.join(VO_MODES)}, got {mode!r}")
+    yield from track(proc.items(), est, mode, None if mode == "tags" else proc.post_feedback)
 
 

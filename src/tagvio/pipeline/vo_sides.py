@@ -87,8 +87,9 @@ class ArrayFrames:
 @dataclass(frozen=True)
 class DriveSpec:
     """What the child of :func:`drive_process` builds: ``source()`` gives the items (read in the
-    child), one :class:`VisualMeasurer` on ``cameras`` and, if ``detector`` (a picklable factory
-    such as ``functools.partial(TagDetector, quad_decimate=2.0)``), tags detected in the child."""
+    child), one :class:`VisualMeasurer` on ``cameras`` (none in ``tags`` mode) and, if
+    ``detector`` (a picklable factory such as ``functools.partial(TagDetector,
+    quad_decimate=2.0)``), tags detected in the child."""
 
     source: ItemSource
     rig: SensorRig
@@ -107,8 +108,9 @@ class _DriveSide:
     def __init__(self, spec: DriveSpec) -> None:
         self.spec = spec
         self.map = Map()
-        self.measurer = VisualMeasurer(spec.rig, spec.cameras, self.map, spec.frontend,
-                                       spec.integration_sigma)
+        self.measurer: VisualMeasurer | None = (
+            None if spec.mode == "tags"
+            else VisualMeasurer(spec.rig, spec.cameras, self.map, spec.frontend, spec.integration_sigma))
 
     def items(self) -> Iterator[ImuSample | MeasuredFrame]:
         det = self.spec.detector() if self.spec.detector is not None else None
@@ -118,6 +120,8 @@ class _DriveSide:
         return {}
 
     def final(self) -> MatchingFinal:
+        if self.measurer is None:  # tags mode: no map
+            return MatchingFinal(self.map.snapshot(), {}, {})
         pts = (*self.map.points(), *self.map.retired()) if self.spec.keep_points else None
         return MatchingFinal(self.map.snapshot(), vo_summary(self.map, self.measurer),
                              dict(self.measurer.status_counts), pts)
