@@ -80,7 +80,8 @@ def main() -> int:
         "KLT only (frame to frame)": replace(
             FrontendConfig(), klt=KltConfig(), patches=PatchConfig(enabled=False)  # with the backward check
         ),
-        "KLT + reference patches (default)": FrontendConfig(),
+        "KLT full res. 21 px + ref. patches": replace(FrontendConfig(), klt=KltConfig(backward_check=False)),
+        "KLT + reference patches (default)": FrontendConfig(),  # KLT at half resolution, 11 px
     }
     rows = {name: run(rec, frames, cfg) for name, cfg in configs.items()}
     names = list(rows)

@@ -33,6 +33,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.errors import ConfigError, DatasetError
+from tagvio.frontend.tag_binding import make_raw_detector
+from tagvio.frontend.tag_roi import Rect, RoiConfig, RoiPlanner
 from tagvio.io.records import TagDetection, TagDetectionsMessage
 
 __all__ = [
@@ -117,6 +119,8 @@ class TagDetectionReport:
 class _Counts:
     frames: int = 0
     kept: int = 0
+    full_frames: int = 0  # searched in full (the rest in regions of interest)
+    roi_edge_dropped: int = 0  # detections at a region's edge, dropped (the next frame is full)
     rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECTION_REASONS, 0))
 
 
@@ -136,6 +140,13 @@ class TagDetector:
     tell which: ``"drop"`` (default) rejects every copy (an ambiguous measurement must not reach a
     tightly coupled estimator), ``"keep_best"`` keeps the copy with the highest decision margin,
     ``"keep_all"`` keeps them all (scenes with repeated ids). Copies dropped count as ``duplicate``.
+
+    ``roi``: search only the regions around the previous frame's tags of the same camera, with a
+    full-frame search every ``roi.full_frame_interval`` frames and whenever a region could miss a
+    tag (:mod:`tagvio.frontend.tag_roi`). Default (``None``): ``RoiConfig()``, a full search
+    every 10th frame; ``RoiConfig(full_frame_interval=1)`` searches every frame in full. The
+    state is per camera name: frames of one camera come in time order (a step back, a gap or
+    another image size searches in full).
     """
 
     def __init__(
@@ -151,6 +162,7 @@ class TagDetector:
         min_area_px2: float = 64.0,
         min_sin_angle: float = 0.1,
         duplicates: str = "drop",
+        roi: RoiConfig | None = None,
     ) -> None:
         if isinstance(families, str):
             families = (families,)
@@ -196,6 +208,8 @@ class TagDetector:
         self.min_area_px2 = float(min_area_px2)
         self.min_sin_angle = float(min_sin_angle)
         self.duplicates = duplicates
+        self.roi = roi if roi is not None else RoiConfig()
+        self._planner = RoiPlanner(self.roi, self.quad_decimate)
         self._lock = threading.Lock()
         self._counts = _Counts()
         self._detector = self._create()
@@ -215,21 +229,25 @@ class TagDetector:
         # C field (a double) directly so the requested value takes effect.
         ptr: Any = det.tag_detector_ptr
         ptr.contents.decode_sharpening = self.decode_sharpening
-        return det
+        return make_raw_detector(det)  # the same C calls without pyapriltags' per-detection copies
 
     def __repr__(self) -> str:
         return (
             f"TagDetector(families={self.families}, quad_decimate={self.quad_decimate}, "
             f"quad_sigma={self.quad_sigma}, refine_edges={self.refine_edges}, "
             f"decode_sharpening={self.decode_sharpening}, nthreads={self.nthreads}, "
-            f"min_decision_margin={self.min_decision_margin}, max_hamming={self.max_hamming})"
+            f"min_decision_margin={self.min_decision_margin}, max_hamming={self.max_hamming}, "
+            f"roi={self.roi})"
         )
 
     @property
     def counts(self) -> Mapping[str, int]:
-        """Totals since creation: ``frames``, ``kept`` and ``rejected_<reason>`` for each reason."""
+        """Totals since creation: ``frames``, ``kept``, ``full_frames`` (searched in full; the rest
+        in regions of interest), ``roi_edge_dropped`` and ``rejected_<reason>`` for each reason."""
         with self._lock:
-            out = {"frames": self._counts.frames, "kept": self._counts.kept}
+            out = {"frames": self._counts.frames, "kept": self._counts.kept,
+                   "full_frames": self._counts.full_frames,
+                   "roi_edge_dropped": self._counts.roi_edge_dropped}
             out.update({f"rejected_{k}": v for k, v in self._counts.rejected.items()})
         return MappingProxyType(out)
 
@@ -241,15 +259,25 @@ class TagDetector:
         """Like :meth:`detect`, plus rejection counts by reason, decision margins and a status."""
         img = _check_image(image, camera, t_ns)
         rejected = dict.fromkeys(REJECTION_REASONS, 0)
+        shape = (int(img.shape[0]), int(img.shape[1]))
         if img.size == 0 or int(img.min()) == int(img.max()):
             msg = TagDetectionsMessage(int(t_ns), str(camera), ())
-            self._account(0, rejected)
+            self._account(0, rejected, True, 0)
+            with self._lock:
+                self._planner.update(str(camera), int(t_ns), shape, None, {}, False)
             return TagDetectionReport(msg, MappingProxyType(rejected), (), (), "blank_image")
         with self._lock:
-            raw = self._detector.detect(img)
+            rects = self._planner.plan(str(camera), int(t_ns), shape)
+            raw = self._search(img, rects)
+        edge_dropped = 0
         candidates: list[tuple[TagDetection, float, int]] = []
-        for d in raw:
+        for d, rect in raw:
             corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2) - APRILTAG_PIXEL_OFFSET
+            if rect is not None:
+                corners += (rect[0], rect[1])
+                if self._planner.near_edge(corners, rect, shape):
+                    edge_dropped += 1
+                    continue
             if not math.isfinite(float(corners.sum())):  # NaN or inf anywhere
                 rejected["nan_corners"] += 1
                 continue
@@ -270,7 +298,10 @@ class TagDetector:
         keep = self._resolve_duplicates(candidates, rejected)
         dets = tuple(candidates[i][0] for i in keep)
         msg = TagDetectionsMessage(int(t_ns), str(camera), dets)
-        self._account(len(dets), rejected)
+        self._account(len(dets), rejected, rects is None, edge_dropped)
+        with self._lock:
+            found = {(d.family, d.tag_id): d.corners for d in dets}
+            self._planner.update(str(camera), int(t_ns), shape, rects, found, edge_dropped > 0)
         if dets:
             status = "ok"
         elif sum(rejected.values()):
@@ -308,10 +339,22 @@ class TagDetector:
 
         return sorted(keep, key=order)
 
-    def _account(self, kept: int, rejected: Mapping[str, int]) -> None:
+    def _search(self, img: NDArray[np.uint8], rects: list[Rect] | None) -> list[tuple[Any, Rect | None]]:
+        """The library's raw detections in the whole image (``rects`` None) or in each region,
+        with the region they come from (their corners are relative to its origin)."""
+        if rects is None:
+            return [(d, None) for d in self._detector.detect(img)]
+        out: list[tuple[Any, Rect | None]] = []
+        for r in rects:
+            out.extend((d, r) for d in self._detector.detect(np.ascontiguousarray(img[r[1]:r[3], r[0]:r[2]])))
+        return out
+
+    def _account(self, kept: int, rejected: Mapping[str, int], full: bool, edge_dropped: int) -> None:
         with self._lock:
             self._counts.frames += 1
             self._counts.kept += kept
+            self._counts.full_frames += int(full)
+            self._counts.roi_edge_dropped += edge_dropped
             for k, v in rejected.items():
                 self._counts.rejected[k] += v
 

@@ -68,9 +68,12 @@ class FrontendConfig:
     """Composed configuration of the visual frontend (pixels, intensities 0..255, nanoseconds)."""
 
     features: FeatureConfig = field(default_factory=FeatureConfig)
-    # KLT without the backward track: the refinement against reference patches checks every track
-    # (ZNCC, shift); with ``patches.enabled=False`` give ``klt=KltConfig()`` for the old check.
-    klt: KltConfig = field(default_factory=lambda: KltConfig(backward_check=False))
+    # KLT forward only at half resolution (11 px, 3 levels: the range of 21 px at full resolution,
+    # a third of the cost): the reference patches check every track and refine it at full
+    # resolution; with ``patches.enabled=False`` give ``klt=KltConfig()`` (full, forward-backward).
+    klt: KltConfig = field(
+        default_factory=lambda: KltConfig(window_px=11, backward_check=False, half_resolution=True)
+    )
     patches: PatchConfig = field(default_factory=PatchConfig)  # refinement against reference patches
     keyframes: KeyframePolicy = field(default_factory=KeyframePolicy)
     new_points: NewPointConfig = field(default_factory=NewPointConfig)
@@ -126,6 +129,7 @@ class VisualFrontend:
         self._kf_xn = np.zeros((0, 2))  # normalized coordinates of self._kf_uv
         self._kf_obs: dict[int, list[tuple[int, NDArray[np.float64]]]] = {}  # id -> [(t_ns, xn)]
         self._refs = ReferencePatches(self.config.patches)  # aligned with self._ids
+        self._has: NDArray[np.bool_] | None = None  # tracks with a position, as _track read them
         self._poses: OrderedDict[int, NDArray[np.float64]] = OrderedDict()
         self._orb = cv2.ORB.create(edgeThreshold=19, patchSize=31)
         self._totals: dict[str, int] = {}
@@ -188,6 +192,7 @@ class VisualFrontend:
 
         first = self._prev is None
         n_before = int(self._ids.size)
+        self._has = None
         if not first and self._ids.size:
             self._track(img, T, counts, timing)
         ts = time.perf_counter()
@@ -312,6 +317,7 @@ class VisualFrontend:
         counts["outlier_pnp"] = int((~pnp_ok).sum())
         self.map.remove(self._ids[~pnp_ok], RemovalReason.OUTLIER)
         self._keep(pnp_ok, self._uv[pnp_ok], self._xn[pnp_ok])
+        self._has = has[pnp_ok]
         counts["tracked"] = int(self._ids.size)
         timing["outlier_ms"] = 1e3 * (time.perf_counter() - ts)
 
@@ -472,7 +478,10 @@ class VisualFrontend:
     ) -> FrontendResult:
         if observed:
             ids, uv, xn = self._ids, self._uv, self._xn
-            _, has = self.map.positions(ids)
+            if self._has is not None and not is_kf and self._has.shape == ids.shape:
+                has = self._has  # no step since _track's read changed the tracks' positions
+            else:  # a keyframe triangulated, added (and may have evicted) points: read again
+                _, has = self.map.positions(ids)
         else:
             ids, uv, xn, has = (
                 np.zeros(0, np.int64),

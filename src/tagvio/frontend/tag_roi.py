@@ -1,0 +1,232 @@
+"""Where to search for tags in the next image: regions of interest around the tags of the last one.
+
+AprilTag detection on a 752x480 image costs a fixed part proportional to the image area
+(thresholding, connected components, clustering of the decimated image: about 5 ms of the 7-8 ms
+on the simulator's ``default`` scene) plus a part per tag. Between two frames at 20 Hz the tags
+move little, so most frames need only the regions around the tags of the previous frame.
+:class:`RoiPlanner` keeps, per camera, the tags of the last frame and plans the next frame's
+search:
+
+- **Full frame** on the first frame, every ``full_frame_interval``-th frame (new tags that appear
+  outside the regions are found within that many frames), after a frame without tags, after a gap
+  longer than ``max_gap_ns`` or a step back in time or an image of another size, on the frame
+  after one where a detection touched the edge of a region or where a tag's corner moved more
+  than ``max_motion_px`` since the frame before (fast motion: new tags come into view quickly and
+  the prediction is uncertain; on the simulator's ``fast`` scene corners move 40-80 px a frame, on
+  ``default`` at most 18 px), where most of the tags searched for were not found (a jump) or
+  where most tags found had not been searched for (the view changes: a new tag's motion is not
+  known yet; the first frame with tags is followed by a second full search), and when the
+  regions would cover more than ``max_area_fraction`` of the image (no saving).
+- Otherwise **regions**: each tag's bounding box at its position predicted by constant velocity
+  (its last corner displacement between consecutive frames), together with its last position,
+  grown by ``margin_px`` plus half the displacement; overlapping regions are merged. A tag not
+  found in its region is searched for again at its last position in a region grown by
+  ``3 margin_px``, then ``5 margin_px`` (it may have moved faster than the margin allows; small tags
+  at the detection limit also come and go from frame to frame), until the next full-frame search.
+
+Regions are snapped to the detector's grid: their origin and size are multiples of ``align``
+pixels (one of the library's threshold tiles, 4x4 pixels of the decimated image: 8 px at
+``quad_decimate=2``), so a region sees the same decimated pixels and threshold tiles as the full
+image and, away from its edges, the library finds the same quads: the corners equal the full-frame
+detection's up to floating-point rounding (at most 5e-5 px over 10 s of the ``default`` scene).
+A detection with a corner closer than ``edge_px`` (2 * ``align``: two tiles, the reach of the
+library's tile-neighbourhood threshold) to a region edge inside the image may be cut or
+thresholded differently: it is dropped and the next frame is searched in full.
+
+Pixels: OpenCV convention (corners as the caller stores them); rectangles are half-open pixel
+index ranges ``(x0, y0, x1, y1)``: columns ``x0 .. x1 - 1``, rows ``y0 .. y1 - 1``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.errors import ConfigError
+
+__all__ = ["Rect", "RoiConfig", "RoiPlanner", "grid_alignment", "merge_rects"]
+
+Rect = tuple[int, int, int, int]
+TagKey = tuple[str, int]
+
+
+@dataclass(frozen=True)
+class RoiConfig:
+    """``full_frame_interval``: every this many frames the whole image is searched (1: always,
+    regions off); ``margin_px``: growth of each tag's box; ``max_motion_px``: a tag corner that
+    moved farther between two frames makes the next search a full one; ``max_area_fraction``:
+    above it the whole image is searched; ``max_gap_ns``: a longer gap between frames searches the
+    whole image."""
+
+    full_frame_interval: int = 10
+    margin_px: float = 24.0
+    max_motion_px: float = 24.0
+    max_area_fraction: float = 0.5
+    max_gap_ns: int = 250_000_000
+
+    def __post_init__(self) -> None:
+        if int(self.full_frame_interval) < 1:
+            raise ConfigError(
+                f"RoiConfig: full_frame_interval must be >= 1, got {self.full_frame_interval!r}"
+            )
+        if not (math.isfinite(self.margin_px) and self.margin_px >= 0.0):
+            raise ConfigError(f"RoiConfig: margin_px must be >= 0, got {self.margin_px!r}")
+        if not self.max_motion_px > 0.0:
+            raise ConfigError(f"RoiConfig: max_motion_px must be positive, got {self.max_motion_px!r}")
+        if not 0.0 < self.max_area_fraction <= 1.0:
+            raise ConfigError(
+                f"RoiConfig: max_area_fraction must be in (0, 1], got {self.max_area_fraction!r}"
+            )
+        if int(self.max_gap_ns) <= 0:
+            raise ConfigError(f"RoiConfig: max_gap_ns must be positive, got {self.max_gap_ns!r}")
+
+    @property
+    def enabled(self) -> bool:
+        return int(self.full_frame_interval) > 1
+
+
+def grid_alignment(quad_decimate: float) -> int:
+    """Pixels of the full image that keep the library's decimation and threshold tiles aligned.
+
+    The library decimates by ``int(quad_decimate)`` (3x3 blocks into 2x2 for 1.5) and
+    thresholds in tiles of 4x4 decimated pixels."""
+    block = 6 if quad_decimate == 1.5 else 4 * int(quad_decimate)
+    return max(block, 4)
+
+
+def merge_rects(rects: list[Rect]) -> list[Rect]:
+    """Rectangles merged into their bounding boxes until no two overlap (touching counts)."""
+    out = list(rects)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(out)):
+            a = out[i]
+            for j in range(i + 1, len(out)):
+                b = out[j]
+                if a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                    out[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return sorted(out)
+
+
+@dataclass
+class _CameraState:
+    t_ns: int
+    shape: tuple[int, int]
+    since_full: int  # frames since the last full-frame search (0: this one was full)
+    # the tags to search for: last corners (4, 2), displacement per frame (2,) (0 if unknown) and
+    # the number of frames since it was last found (0: found in this one)
+    tags: dict[TagKey, tuple[NDArray[np.float64], NDArray[np.float64], int]] = field(default_factory=dict)
+    full_next: bool = False
+
+
+class RoiPlanner:
+    """Per-camera plan of the next tag search (:meth:`plan`) and its update (:meth:`update`).
+
+    Not thread-safe: the owner (:class:`~tagvio.frontend.tags.TagDetector`) serializes calls."""
+
+    def __init__(self, config: RoiConfig, quad_decimate: float) -> None:
+        self.config = config
+        self.align = grid_alignment(quad_decimate)
+        self.edge_px = 2.0 * self.align
+        self._state: dict[str, _CameraState] = {}
+
+    def plan(self, camera: str, t_ns: int, shape: tuple[int, int]) -> list[Rect] | None:
+        """The regions to search in the image of ``camera`` at ``t_ns``, or None: the whole image."""
+        cfg = self.config
+        s = self._state.get(camera)
+        if (
+            not cfg.enabled
+            or s is None
+            or s.full_next
+            or not s.tags
+            or s.shape != shape
+            or not 0 < t_ns - s.t_ns <= cfg.max_gap_ns
+            or s.since_full + 1 >= cfg.full_frame_interval
+        ):
+            return None
+        h, w = shape
+        a = self.align
+        rects: list[Rect] = []
+        for corners, disp, missed in s.tags.values():
+            pts = np.r_[corners, corners + disp]
+            grow = cfg.margin_px * (1 + 2 * min(missed, 2)) + 0.5 * float(np.hypot(disp[0], disp[1]))
+            lo = pts.min(axis=0) - grow
+            hi = pts.max(axis=0) + grow + 1.0  # half-open: the pixel of the largest coordinate
+            x0 = max(0, math.floor(lo[0] / a) * a)
+            y0 = max(0, math.floor(lo[1] / a) * a)
+            x1 = min(w, math.ceil(hi[0] / a) * a)
+            y1 = min(h, math.ceil(hi[1] / a) * a)
+            if x1 > x0 and y1 > y0:
+                rects.append((x0, y0, x1, y1))
+        rects = merge_rects(rects)
+        if not rects or sum((r[2] - r[0]) * (r[3] - r[1]) for r in rects) > cfg.max_area_fraction * h * w:
+            return None
+        return rects
+
+    def near_edge(self, corners: NDArray[np.float64], rect: Rect, shape: tuple[int, int]) -> bool:
+        """Whether corners (4, 2) lie within ``edge_px`` of an edge of ``rect`` inside the image."""
+        x0, y0, x1, y1 = rect
+        h, w = shape
+        e = self.edge_px
+        u, v = corners[:, 0], corners[:, 1]
+        return bool(
+            (x0 > 0 and u.min() < x0 + e)
+            or (y0 > 0 and v.min() < y0 + e)
+            or (x1 < w and u.max() > x1 - 1 - e)
+            or (y1 < h and v.max() > y1 - 1 - e)
+        )
+
+    def update(
+        self,
+        camera: str,
+        t_ns: int,
+        shape: tuple[int, int],
+        rects: list[Rect] | None,
+        found: dict[TagKey, NDArray[np.float64]],
+        edge_dropped: bool,
+    ) -> None:
+        """Record a frame's outcome: where it was searched (``rects``, None: the whole image) and
+        the tags kept (corners (4, 2)); ``edge_dropped``: a detection at a region's edge was dropped."""
+        searched_full = rects is None
+        if not self.config.enabled:
+            return
+        prev = self._state.get(camera)
+        consecutive = (
+            prev is not None and prev.shape == shape and 0 < t_ns - prev.t_ns <= self.config.max_gap_ns
+        )
+        tags: dict[TagKey, tuple[NDArray[np.float64], NDArray[np.float64], int]] = {}
+        fast = False
+        new = 0  # tags found that were not searched for: their motion is unknown
+        for key, c in found.items():
+            old = prev.tags.get(key) if prev is not None and consecutive else None
+            disp = np.zeros(2)
+            if old is None:
+                new += 1
+            elif old[2] == 0:
+                disp = (c - old[0]).mean(axis=0)
+                fast = fast or float(np.abs(c - old[0]).max()) > self.config.max_motion_px
+            tags[key] = (np.array(c, dtype=np.float64), disp, 0)
+        lost = 0
+        if not searched_full and prev is not None:  # searched for, not found: again, wider
+            for key, (c, _, missed) in prev.tags.items():
+                if key not in found:
+                    tags[key] = (c, np.zeros(2), missed + 1)
+                    lost += 1
+        jump = prev is not None and 2 * lost > len(prev.tags)  # most of them: search everywhere
+        new_view = 2 * new > len(found)  # mostly new tags: the view changes, motion unknown
+        self._state[camera] = _CameraState(
+            t_ns=int(t_ns),
+            shape=shape,
+            since_full=0 if searched_full or prev is None else prev.since_full + 1,
+            tags=tags,
+            full_next=edge_dropped or fast or jump or new_view,
+        )

@@ -1,0 +1,154 @@
+"""Tag search in regions of interest: the planner's rules, and the same corners as a full search."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from frontend_synth import load_tag_bitmap, render_tag, tag_homography, true_corners
+
+from conftest import shared_dataset
+from tagvio.errors import ConfigError
+from tagvio.frontend.tag_roi import RoiConfig, RoiPlanner, grid_alignment, merge_rects
+from tagvio.frontend.tags import TagDetector
+
+KEY = ("tag36h11", 7)
+SHAPE = (480, 752)
+
+
+def square(x: float, y: float, s: float = 40.0) -> np.ndarray:
+    return np.array([[x, y + s], [x + s, y + s], [x + s, y], [x, y]], dtype=np.float64)
+
+
+def test_alignment_and_merging() -> None:
+    assert [grid_alignment(d) for d in (1.0, 1.5, 2.0, 3.0)] == [4, 6, 8, 12]
+    got = merge_rects([(0, 0, 10, 10), (10, 5, 20, 30), (50, 50, 60, 60)])
+    assert got == [(0, 0, 20, 30), (50, 50, 60, 60)]
+    # a merge can make a box overlap a third one: merged until no two overlap
+    assert merge_rects([(0, 0, 10, 10), (30, 0, 40, 10), (5, 5, 35, 8)]) == [(0, 0, 40, 10)]
+    for bad in (dict(full_frame_interval=0), dict(margin_px=-1.0), dict(max_area_fraction=0.0),
+                dict(max_gap_ns=0)):
+        with pytest.raises(ConfigError, match="RoiConfig"):
+            RoiConfig(**bad)  # type: ignore[arg-type]
+
+
+def test_plan_full_frame_rules_and_aligned_regions() -> None:
+    p = RoiPlanner(RoiConfig(full_frame_interval=4, margin_px=10.0), quad_decimate=2.0)
+    assert p.plan("cam0", 0, SHAPE) is None  # first frame
+    p.update("cam0", 0, SHAPE, None, {KEY: square(100.3, 200.7)}, False)
+    p.update("cam0", 50, SHAPE, [(64, 160, 200, 296)], {KEY: square(104.3, 202.7)}, False)  # moving +4, +2
+    rects = p.plan("cam0", 100, SHAPE)
+    assert rects is not None and len(rects) == 1
+    x0, y0, x1, y1 = rects[0]
+    assert all(v % 8 == 0 for v in (x0, y0, x1, y1))  # the decimation / threshold grid
+    # last box and the predicted one (+4, +2), grown by the margin and half the displacement
+    assert x0 <= 104.3 - 10 and x1 >= 104.3 + 44 + 10 and y0 <= 202.7 - 10 and y1 >= 202.7 + 42 + 10
+    assert p.plan("cam1", 100, SHAPE) is None  # per camera
+    assert p.plan("cam0", 50, SHAPE) is None  # not after the last frame
+    assert p.plan("cam0", 50 + 250_000_001, SHAPE) is None  # gap
+    assert p.plan("cam0", 100, (240, 320)) is None  # another image size
+    p.update("cam0", 100, SHAPE, rects, {KEY: square(108.3, 204.7)}, False)
+    assert p.plan("cam0", 150, SHAPE) is not None
+    p.update("cam0", 150, SHAPE, p.plan("cam0", 150, SHAPE), {KEY: square(112.3, 206.7)}, False)
+    assert p.plan("cam0", 200, SHAPE) is None  # every 4th frame in full
+    # a detection dropped at a region's edge: the next frame in full
+    p.update("cam0", 200, SHAPE, None, {KEY: square(112.3, 206.7)}, False)
+    p.update("cam0", 250, SHAPE, [(64, 160, 200, 296)], {KEY: square(112.3, 206.7)}, True)
+    assert p.plan("cam0", 300, SHAPE) is None
+    # regions covering more than max_area_fraction of the image: in full
+    big = RoiPlanner(RoiConfig(full_frame_interval=4, max_area_fraction=0.01), 2.0)
+    big.update("cam0", 0, SHAPE, None, {KEY: square(100.0, 100.0, 80.0)}, False)
+    assert big.plan("cam0", 50, SHAPE) is None
+
+
+def test_a_tag_not_found_is_searched_for_in_wider_regions() -> None:
+    p = RoiPlanner(RoiConfig(full_frame_interval=10, margin_px=24.0), quad_decimate=2.0)
+    k_a, k_b, k_c = ("tag36h11", 1), ("tag36h11", 2), ("tag36h11", 3)
+    tags = {k_a: square(60.0, 60.0), k_b: square(600.0, 60.0), k_c: square(300.0, 300.0)}
+    p.update("cam0", 0, SHAPE, None, tags, False)
+    assert p.plan("cam0", 50, SHAPE) is None  # all new: their motion is unknown
+    p.update("cam0", 50, SHAPE, None, tags, False)
+    areas = []
+    for k in range(2, 6):
+        rects = p.plan("cam0", 50 * k, SHAPE)
+        assert rects is not None and len(rects) == 3
+        c_rect = next(r for r in rects if r[0] <= 300 < r[2] and r[1] <= 300 < r[3])
+        areas.append((c_rect[2] - c_rect[0]) * (c_rect[3] - c_rect[1]))
+        p.update("cam0", 50 * k, SHAPE, rects, {k_a: tags[k_a], k_b: tags[k_b]}, False)  # not C
+    # margin 24, then 72, then 120 px (and no more) around C's last position
+    assert areas[0] < areas[1] < areas[2] == areas[3]
+    assert 88 * 88 <= areas[0] and 184 * 184 <= areas[1] and 280 * 280 <= areas[2] <= 296 * 296
+
+
+def test_fast_motion_a_jump_or_a_new_view_search_in_full() -> None:
+    def planner_after(moves: list[dict[tuple[str, int], np.ndarray]]) -> RoiPlanner:
+        p = RoiPlanner(RoiConfig(full_frame_interval=10, margin_px=24.0, max_motion_px=24.0), 2.0)
+        for k, found in enumerate(moves):
+            p.update("cam0", 50 * k, SHAPE, None if k < 2 else p.plan("cam0", 50 * k, SHAPE), found, False)
+        return p
+
+    k_a, k_b, k_c = ("tag36h11", 1), ("tag36h11", 2), ("tag36h11", 3)
+    still = {k_a: square(60.0, 60.0), k_b: square(600.0, 60.0), k_c: square(300.0, 300.0)}
+    assert planner_after([still, still, still]).plan("cam0", 150, SHAPE) is not None
+    moved = {k: c + np.array([30.0, 0.0]) for k, c in still.items()}  # 30 px in one frame
+    assert planner_after([still, moved]).plan("cam0", 100, SHAPE) is None
+    slow = {k: c + np.array([10.0, 0.0]) for k, c in still.items()}
+    assert planner_after([still, slow]).plan("cam0", 100, SHAPE) is not None
+    # two of the three not found in their regions: a jump
+    assert planner_after([still, still, {k_a: still[k_a]}]).plan("cam0", 150, SHAPE) is None
+    # mostly tags that were not searched for: the view changes
+    more = {**still, ("tag36h11", 4): square(400.0, 100.0), ("tag36h11", 5): square(500.0, 100.0),
+            ("tag36h11", 6): square(500.0, 200.0), ("tag36h11", 7): square(600.0, 300.0)}
+    assert planner_after([still, still, more]).plan("cam0", 150, SHAPE) is None
+
+
+def tag_frames(det: TagDetector, centres: list[float]) -> list[tuple[int, np.ndarray | None, np.ndarray]]:
+    """Detect tag 7 rendered at each centre u (v = 120) in consecutive frames: (full frames so far,
+    corners or None, true corners) per frame."""
+    bitmap = load_tag_bitmap(shared_dataset("apriltag_tag_bitmaps"), "tag36h11", 7)
+    out = []
+    for k, cx in enumerate(centres):
+        H = tag_homography(10, (cx, 120.0), 60.0, 0.2)
+        got = det.detect(render_tag(bitmap, H, (240, 320)), 1000 + 50 * k, "cam0").detections
+        assert len(got) <= 1
+        out.append((det.counts["full_frames"], got[0].corners if got else None, true_corners(H, 10)))
+    return out
+
+
+def test_a_tag_at_a_region_edge_is_dropped_and_found_in_full_next() -> None:
+    det = TagDetector(roi=RoiConfig(full_frame_interval=10, margin_px=8.0))  # align 4, edge 8 px
+    # new (full twice: its motion is unknown), moving 2 px (in a region), 6 px: detected within
+    # 8 px of the region's edge, dropped; the next frame in full
+    res = tag_frames(det, [100.0, 100.0, 102.0, 108.0, 108.0])
+    assert [r[0] for r in res] == [1, 2, 2, 2, 3]
+    assert res[3][1] is None and det.counts["roi_edge_dropped"] == 1
+    for _, got, want in (res[0], res[1], res[2], res[4]):
+        assert got is not None and np.abs(got - want).max() < 0.1
+
+
+def test_a_tag_that_left_its_region_is_found_again() -> None:
+    det = TagDetector(roi=RoiConfig(full_frame_interval=10, margin_px=8.0))
+    res = tag_frames(det, [100.0, 100.0, 102.0, 130.0, 130.0])  # jumps 28 px: out of its region
+    assert res[3][1] is None and res[3][0] == 2  # searched in the region: not there
+    assert res[4][0] == 3 and res[4][1] is not None  # its only tag lost: a full search finds it
+    assert np.abs(res[4][1] - res[4][2]).max() < 0.1
+
+
+def test_regions_give_the_full_frame_corners_on_rendered_frames() -> None:
+    from tagvio.sim import generate, load_scenario
+
+    rec = generate(load_scenario("default"), seed=0, duration_s=0.8)
+    fams = tuple(sorted({t.family for t in rec.tag_map.tags}))
+    full = TagDetector(families=fams, quad_decimate=2.0, roi=RoiConfig(full_frame_interval=1))
+    roi = TagDetector(families=fams, quad_decimate=2.0, roi=RoiConfig(full_frame_interval=8))
+    n_tags = 0
+    for t in rec.frame_times_ns["cam0"].tolist():
+        img = rec.render("cam0", int(t))
+        a = {(d.family, d.tag_id): d.corners for d in full.detect(img, int(t), "cam0").detections}
+        b = {(d.family, d.tag_id): d.corners for d in roi.detect(img, int(t), "cam0").detections}
+        assert set(b) == set(a)  # no tag enters the view in these frames
+        for k in a:
+            np.testing.assert_allclose(b[k], a[k], atol=1e-3)  # measured: 5e-5 px (rounding)
+        n_tags += len(a)
+    assert n_tags > 20 * 17
+    assert full.counts["full_frames"] == full.counts["frames"] == 17
+    assert roi.counts["full_frames"] <= 5  # the rest in regions
