@@ -33,6 +33,7 @@ frontend:
   detections: images
   families: [tag36h11, tag25h9]
   quad_decimate: 2.0
+  tag_full_frame_interval: 5
 estimator:
   batch_size: 12
   pixel_sigma_px: 0.7
@@ -70,7 +71,7 @@ def test_full_example_is_read_and_paths_resolve_against_the_file(tmp_path: Path)
     )
     assert cfg.source.sync_tolerance_ms == 0.5
     assert cfg.frontend.detections == "images" and cfg.frontend.families == ("tag36h11", "tag25h9")
-    assert cfg.frontend.quad_decimate == 2.0
+    assert cfg.frontend.quad_decimate == 2.0 and cfg.frontend.tag_full_frame_interval == 5
     assert cfg.estimator.batch_size == 12 and cfg.estimator.pixel_sigma_px == 0.7
     assert cfg.estimator.estimate_extrinsics == ("cam1",)
     assert cfg.evaluation.align == "posyaw" and cfg.evaluation.max_diff_ms == 5.0
@@ -118,6 +119,8 @@ def test_unknown_keys_are_rejected_naming_file_and_key(tmp_path: Path, text: str
             "'frontend.detections' = 'sometimes' is not one of: auto, file, images",
         ),
         ("frontend:\n  quad_decimate: 0.5\n", "'frontend.quad_decimate' = 0.5 is out of range"),
+        ("frontend:\n  tag_full_frame_interval: 0\n",
+         "'frontend.tag_full_frame_interval' = 0 must be at least 1"),
         ("evaluation:\n  align: affine\n", "'evaluation.align' = 'affine' is not one of"),
         ("output:\n  static_every_frames: 0\n", "'output.static_every_frames' = 0 must be at least 1"),
         ("cameras: [cam0, cam0]\n", "lists a camera twice"),

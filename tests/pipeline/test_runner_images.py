@@ -57,3 +57,16 @@ def test_detection_in_a_process_or_thread_changes_nothing_but_speed(rendered: Pa
     for f in ("trajectory.tum", "trajectory_online.tum", "states.csv", "calibration.yaml"):
         for other in ("thread", "sequence"):
             assert (outs["process"] / f).read_bytes() == (outs[other] / f).read_bytes(), (f, other)
+
+
+def test_tags_are_searched_around_the_last_ones_and_in_full_where_configured(rendered: Path,
+                                                                            tmp_path: Path) -> None:
+    dets = {}
+    for k in (10, 1):
+        cfg = RunConfig.from_dict({"frontend": {"tag_full_frame_interval": k}})
+        res = run(rendered, tmp_path / f"k{k}", cfg)
+        dets[k] = res.summary["tag_detector"]
+        assert res.summary["config"]["frontend"]["tag_full_frame_interval"] == k
+    assert dets[1]["frames"] == dets[1]["full_frames"] == 21
+    assert dets[10]["frames"] == 21 and 3 <= dets[10]["full_frames"] < 21  # frame 0, 10, 20 at least
+    assert dets[10]["kept"] == dets[1]["kept"]  # the same tags found

@@ -89,6 +89,9 @@ class SourceConfig:
 @dataclass(frozen=True)
 class FrontendConfig:
     """Tag detection. ``families`` None: the tag map's families, else ``("tag36h11",)``.
+    ``tag_full_frame_interval``: tags are searched around the previous frame's tags, the whole
+    image every this many frames and whenever a region could miss one (1: every frame the whole
+    image; :mod:`tagvio.frontend.tag_roi`).
     ``threaded``: where some camera's tags are detected in its images, read, decode and detect
     beside the estimator, in a process of its own (``matching: process``) or in a thread
     (``matching: thread``); same results as ``threaded: false`` (in sequence) in ``tags`` mode.
@@ -99,6 +102,7 @@ class FrontendConfig:
     detections: str = "auto"
     families: tuple[str, ...] | None = None
     quad_decimate: float = 1.0
+    tag_full_frame_interval: int = 10
     threaded: bool = True
     matching: str = "process"
     feedback_lag: int = 1
@@ -214,6 +218,7 @@ class RunConfig:
                 "detections": self.frontend.detections,
                 "families": list(self.frontend.families) if self.frontend.families is not None else None,
                 "quad_decimate": self.frontend.quad_decimate,
+                "tag_full_frame_interval": self.frontend.tag_full_frame_interval,
                 "threaded": self.frontend.threaded,
                 "matching": self.frontend.matching,
                 "feedback_lag": self.frontend.feedback_lag,
@@ -385,8 +390,8 @@ def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfi
 
 def _parse_frontend(value: Any, source: str) -> FrontendConfig:
     d = _mapping(value, source, "frontend")
-    _check_keys(d, ("detections", "families", "quad_decimate", "threaded", "matching", "feedback_lag"),
-                source, "frontend.")
+    _check_keys(d, ("detections", "families", "quad_decimate", "tag_full_frame_interval", "threaded",
+                    "matching", "feedback_lag"), source, "frontend.")
     dflt = FrontendConfig()
     fam = d.get("families")
     families: tuple[str, ...] | None = None
@@ -402,6 +407,8 @@ def _parse_frontend(value: Any, source: str) -> FrontendConfig:
         families=families,
         quad_decimate=_number(d.get("quad_decimate", dflt.quad_decimate), source, "frontend.quad_decimate",
                               1.0, 8.0),
+        tag_full_frame_interval=_int(d.get("tag_full_frame_interval", dflt.tag_full_frame_interval), source,
+                                     "frontend.tag_full_frame_interval", 1),
         threaded=_bool(d.get("threaded", dflt.threaded), source, "frontend.threaded"),
         matching=_choice(d.get("matching", dflt.matching), ("process", "thread"), source,
                          "frontend.matching"),

@@ -51,6 +51,7 @@ class FrameFrontend:
         self._detects = any(v == "images" for v in setup.detections.values())
         self._families = setup.families
         self._quad_decimate = setup.config.frontend.quad_decimate
+        self._full_frame_interval = setup.config.frontend.tag_full_frame_interval
         self._detector_obj: Any = None
         self.errors: list[str] = []
 
@@ -60,9 +61,11 @@ class FrameFrontend:
         another process for :class:`~tagvio.pipeline.vo_process.ProcessVoFrontend`), or None
         when no camera's tags are detected in its images."""
         if self._detector_obj is None and self._detects:
+            from tagvio.frontend.tag_roi import RoiConfig
             from tagvio.frontend.tags import TagDetector
 
-            self._detector_obj = TagDetector(families=self._families, quad_decimate=self._quad_decimate)
+            self._detector_obj = TagDetector(families=self._families, quad_decimate=self._quad_decimate,
+                                             roi=RoiConfig(full_frame_interval=self._full_frame_interval))
         return self._detector_obj
 
     def close(self) -> None:

@@ -23,6 +23,9 @@ Keys (all present in every summary; ``null`` where not applicable):
   estimator's skips (keys starting with one of :data:`SKIP_PREFIXES`) and the tag detector's
   rejections by reason.
 - ``estimator_counts``: all of the estimator's counters (corners, tag observations, states, skips).
+- ``tag_detector``: where tags are detected in images, the detector's ``frames``, ``kept``
+  detections, ``full_frames`` (images searched in full; the others around the previous tags) and
+  ``roi_edge_dropped``; ``null`` otherwise.
 - ``reprojection_rms_px``: RMS tag corner reprojection error (px) of the final estimates.
 - ``batch``: for a full batch, LM iterations, initial and final cost, the MHE time it started from.
 - ``ate`` / ``ate_online``: ATE of ``trajectory.tum`` / ``trajectory_online.tum`` against the
@@ -233,9 +236,12 @@ class SummaryBuilder:
         for k, v in self.estimator_counts.items():
             if k.startswith(SKIP_PREFIXES):
                 skips[k] = skips.get(k, 0) + int(v)
-        for k, v in frontend.detector_counts().items():
+        det_counts = frontend.detector_counts()
+        for k, v in det_counts.items():
             if k.startswith("rejected_"):
                 skips[f"detector_{k}"] = int(v)
+        tag_detector = ({k: int(det_counts[k]) for k in ("frames", "kept", "full_frames", "roi_edge_dropped")
+                         if k in det_counts} or None)
         timing: dict[str, Any] = {"frontend": _stats(self.frontend_ms), "total": _stats(self.total_ms)}
         for stage, values in self.estimator_ms.items():
             timing["estimator" if stage == "total" else stage] = _stats(values)
@@ -290,6 +296,7 @@ class SummaryBuilder:
                                   if self.static is not None else None),
             "skips": skips,
             "estimator_counts": dict(self.estimator_counts),
+            "tag_detector": tag_detector,
             "map": (self.vo or {}).get("map"),
             "visual_frontend": (self.vo or {}).get("visual_frontend"),
             "reprojection_rms_px": self.reprojection_rms_px,

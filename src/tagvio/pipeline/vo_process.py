@@ -184,6 +184,7 @@ def _child_main(data: Any, ctl: Any, lag: int | None, max_ahead: int) -> None:
         if msg[0] != "spec":
             raise TagvioError(f"matching process: expected its spec first, got {msg[0]!r}")
         side = msg[1].build()
+        cpu0 = time.process_time()  # the start (interpreter, imports, the side) is not matching
         gate = _Gate(link, lag, side)
         if side.measurer is not None:
             side.measurer.before_measure = gate.wait
@@ -205,7 +206,8 @@ def _child_main(data: Any, ctl: Any, lag: int | None, max_ahead: int) -> None:
                 gate.apply(link.recv())
         stats = side.stats()
         stats["gate_wait_ms"] = gate.wait_ms
-        stats["cpu_s"] = time.process_time()  # the child's CPU time (all of it is matching)
+        stats["cpu_s"] = time.process_time() - cpu0  # the child's CPU time since its start-up
+        stats["cpu_start_s"] = cpu0
         link.send(("end", imus, stats))
         while True:  # late acknowledgements, then the estimator's last writes and the final map
             msg = link.recv()
