@@ -28,8 +28,12 @@ def test_information_matches_gtsam_linearization() -> None:
     prior_info = np.tile(np.eye(3) * 1e-2, (4, 1, 1))
     prior_mean = p0 + 0.05
     obs = [(j, "cam0", uv[j]) for j in range(4)] + [(0, "cam0", uv[0] + 0.2)]  # landmark 0 twice
-    info, mean = condition_priors(prior_info, prior_mean, p0, obs, {"cam0": T_w_c}, {"cam0": cam}, sigma, k,
-                                  1.0)
+
+    def rows(o: list) -> tuple:  # type: ignore[type-arg]
+        return [j for j, _, _ in o], [c for _, c, _ in o], np.array([z for _, _, z in o])
+
+    info, mean = condition_priors(prior_info, prior_mean, p0, *rows(obs), {"cam0": T_w_c}, {"cam0": cam},
+                                  sigma, k, 1.0)
 
     K = calibration_from_camera(cam)
     noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k),
@@ -52,8 +56,8 @@ def test_information_matches_gtsam_linearization() -> None:
     # the outlier's information is down-weighted by Huber (k / |e| ~ 0.08), the inliers' not; a
     # landmark seen twice gets both observations' information
     args = ({"cam0": T_w_c}, {"cam0": cam}, sigma)
-    plain, _ = condition_priors(prior_info, prior_mean, p0, obs, *args, 1e9, 1.0)
+    plain, _ = condition_priors(prior_info, prior_mean, p0, *rows(obs), *args, 1e9, 1.0)
     gain = np.trace(info - prior_info, axis1=1, axis2=2) / np.trace(plain - prior_info, axis1=1, axis2=2)
     assert gain[2] < 0.2 and np.allclose(gain[[0, 1, 3]], 1.0)
-    once, _ = condition_priors(prior_info, prior_mean, p0, obs[:4], *args, k, 1.0)
+    once, _ = condition_priors(prior_info, prior_mean, p0, *rows(obs[:4]), *args, k, 1.0)
     np.testing.assert_allclose(info[0] - prior_info[0], 2 * (once[0] - prior_info[0]), rtol=1e-9)

@@ -69,6 +69,24 @@ def test_interval_reports_gaps_and_rejects_bad_samples() -> None:
     assert not buf.add(ImuSample(10**12, np.array([np.nan, 0, 0]), np.zeros(3)))
 
 
+def test_interval_is_reused_until_the_samples_change() -> None:
+    """The estimator asks for the same interval twice per frame (gap check, preintegration): the
+    second answer is the first; a new sample, or dropped old ones, make it compute again."""
+    t = np.arange(0, 21) * 5_000_000
+    buf = _buffer(t, lambda s: np.full(3, s))
+    iv = buf.interval(12_000_000, 97_000_000)
+    assert iv is not None and buf.interval(12_000_000, 97_000_000) is iv
+    assert buf.interval(12_000_000, 98_000_000) is not iv
+    held = buf.interval(12_000_000, 103_000_000)  # past the newest sample (100 ms): held
+    assert held is not None and held.gyro[-1, 0] == pytest.approx(0.1)
+    assert buf.add(ImuSample(105_000_000, np.full(3, 1.0), np.full(3, 1.0)))
+    fresh = buf.interval(12_000_000, 103_000_000)
+    assert fresh is not None and fresh is not held and fresh.gyro[-1, 0] > 0.1 + 0.1  # now interpolated
+    buf.drop_before(50_000_000)
+    again = buf.interval(12_000_000, 103_000_000)
+    assert again is not fresh and again is not None and again.t0_ns == 12_000_000
+
+
 def test_gravity_direction_factor_wants_the_direction_of_gravity() -> None:
     """CombinedImuFactorWithGravityDirection: the Unit3 is the direction gravity points to."""
     from gtsam.symbol_shorthand import B, G, V, X

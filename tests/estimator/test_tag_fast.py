@@ -96,3 +96,25 @@ def test_fused_linearization_equals_the_general_path(camera: PinholeCamera, hube
         sw, _ = huber_scale(np.sqrt(np.sum(r * r, axis=1)), huber_k)
         np.testing.assert_allclose(res[0], (r * sw[:, None]).reshape(-1), rtol=1e-12, atol=1e-10)
         np.testing.assert_allclose(res[1], (H * sw[:, None, None]).reshape(-1, 6), rtol=1e-10, atol=1e-9)
+
+
+def test_linearization_reuses_the_error_evaluations_projection_bitwise() -> None:
+    """Gauss-Newton linearizes where it has just evaluated the error: the linearization then
+    reuses that projection, with bitwise the numbers of a fresh one; the error is not changed
+    by a later linearization, and another pose is projected anew."""
+    from tagvio.estimator.tag_fast import fused_pair
+
+    rng = np.random.default_rng(9)
+    data, T_w_b = _data(RADTAN, rng)
+    p_w = corner_points_w(data, [T for T in data.tag_T_w_t if T is not None])
+    args = (RADTAN, data.uv, p_w, data.T_b_c, 0.7, 2.0)
+    fresh, warm = fused_pair(*args), fused_pair(*args)
+    assert fresh is not None and warm is not None
+    e = warm[0](T_w_b)
+    a, b = fresh[1](T_w_b), warm[1](T_w_b)
+    assert e is not None and a is not None and b is not None
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert np.array_equal(e, fresh[0](T_w_b)) and np.array_equal(warm[0](T_w_b), e)
+    T2 = T_w_b @ se3_exp(np.full(6, 1e-3))
+    c, d = fresh[1](T2), warm[1](T2)
+    assert c is not None and d is not None and np.array_equal(c[1], d[1]) and not np.array_equal(c[1], b[1])

@@ -178,10 +178,7 @@ def test_factor_kinds_fixed_and_estimated_extrinsics(rec) -> None:  # type: igno
         cfg = EstimatorConfig(estimate_extrinsics=ext)
         st = StaticRegistry(rec.rig, rec.tag_map, cfg)
         model = MapPointModel(Map(), cfg)
-        from tagvio.estimator.landmarks import _Obs
-
-        o = _Obs(int(gtsam.symbol("x", 0)), t, "cam0", uv[0] + [1.0, -2.0], np.zeros(3))
-        f = model._factor(o, L(0), st)
+        f = model.factor("cam0", uv[0] + [1.0, -2.0], int(gtsam.symbol("x", 0)), L(0), st)
         assert isinstance(f, gtsam_unstable.ProjectionFactorPPPCal3DS2 if ext else
                           gtsam.GenericProjectionFactorCal3DS2)
         v = gtsam.Values()

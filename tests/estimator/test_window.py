@@ -143,3 +143,45 @@ def test_covariance_from_the_last_step_equals_a_fresh_linearization() -> None:
     w.add(gtsam.PriorFactorPose3(X(4), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 0.01)), "prior")
     assert w._linear is None  # the new factor counts
     assert np.trace(w.covariance([X(4)])) < np.trace(fresh[6:12, 6:12])
+
+
+def test_removed_factors_leave_holes_that_change_nothing() -> None:
+    """Factors taken out leave null slots in the window's graph: error, Gauss-Newton steps and
+    marginalization give exactly (bitwise) what a window built from the remaining factors alone
+    gives; compaction keeps the order; a factor object cannot enter twice."""
+    import pytest
+
+    def pair() -> tuple[Window, Window, list[int]]:
+        a, b = _problem(np.random.default_rng(7)), _problem(np.random.default_rng(7))
+        extra = []
+        for k in range(5):  # factors that a then loses (as gated observations leave)
+            f = gtsam.PriorFactorPose3(X(k), gtsam.Pose3(se3_exp(np.full(6, 0.3))),
+                                       gtsam.noiseModel.Isotropic.Sigma(6, 0.5))
+            a.add(f, "points")
+            extra.append(id(f))
+        # interleaved: b's later factors go into a after its doomed ones
+        f_a = gtsam.PriorFactorPose3(X(4), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 2.0))
+        f_b = gtsam.PriorFactorPose3(X(4), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 2.0))
+        a.add(f_a, "prior")
+        b.add(f_b, "prior")
+        return a, b, extra
+
+    a, b, extra = pair()
+    assert a.remove_factors(set(extra) | {12345}) == 5
+    assert a.n_factors == b.n_factors == len(a.records)
+    assert [r.kind for r in a.records] == [r.kind for r in b.records]
+    assert a.graph().error(a.values) == b.graph().error(b.values)
+    ea, eb = a.optimize(20, 1e-12), b.optimize(20, 1e-12)
+    assert ea == eb
+    a.marginalize([X(0)])
+    b.marginalize([X(0)])
+    a.optimize(5, 1e-12)
+    b.optimize(5, 1e-12)
+    for k in (X(1), X(4), E(0)):
+        assert np.array_equal(a.values.atPose3(k).matrix(), b.values.atPose3(k).matrix())
+    np.testing.assert_array_equal(a.covariance([X(4)]), b.covariance([X(4)]))
+    a.records = a.records  # compaction: same factors, same order, no holes
+    assert [id(r.factor) for r in a.records] == [id(r.factor) for r in a._records.values()]
+    assert a._graph.size() == a._size == a.n_factors
+    with pytest.raises(ValueError, match="in the window already"):
+        a.add(a.records[0].factor, "prior")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from tagvio.io.tagmap import read_tag_map
 from tagvio.pipeline.config import RunConfig
 from tagvio.pipeline.runner import run
@@ -37,3 +39,20 @@ def test_euroc_micro_images_without_tags_is_reported_not_a_crash(euroc_micro: Pa
     # V1_01 has no AprilTags: the estimator never starts, and says why
     assert s["states"] == 0
     assert any("produced no state in 95 frames; its last status: initializing" in n for n in s["notes"])
+
+
+def test_euroc_micro_vo_at_rest_holds_still(euroc_micro: Path, tmp_path: Path) -> None:
+    """The real MAV standing on the floor with its rotors on (4.7 s; 0.5-1.5 m/s^2 of accelerometer
+    vibration): ``--mode vo`` starts without tags (no tag map needed) and the zero-velocity updates
+    hold the pose; without them the IMU alone drifts."""
+    moved = {}
+    for zupt in (True, False):
+        cfg = RunConfig.from_dict({"mode": "vo", "estimator": {"zero_velocity_updates": zupt},
+                                   "evaluation": {"align": "none"}})
+        res = run(euroc_micro, tmp_path / f"zupt_{zupt}", cfg)
+        assert res.summary["status"] == "complete" and res.summary["states"] >= 85
+        assert res.summary["estimator_counts"].get("zero_velocity_updates", 0) >= (60 if zupt else 0)
+        tum = np.loadtxt(tmp_path / f"zupt_{zupt}" / "trajectory.tum")
+        moved[zupt] = float(np.max(np.linalg.norm(tum[:, 1:4] - tum[0, 1:4], axis=1)))
+    assert moved[True] < 0.02  # m; measured 5.3 mm (77 updates of 90 states)
+    assert moved[False] > 0.1  # measured 339 mm

@@ -15,10 +15,10 @@ camera model per camera); tested against gtsam's linearization of the projection
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from tagvio.geometry.camera import PinholeCamera
 
@@ -31,7 +31,9 @@ def condition_priors(
     prior_info: FloatArray,
     prior_mean: FloatArray,
     p0: FloatArray,
-    obs: Sequence[tuple[int, str, FloatArray]],
+    lm_index: ArrayLike,
+    camera: ArrayLike,
+    uv: ArrayLike,
     T_w_c: Mapping[str, FloatArray],
     cameras: Mapping[str, PinholeCamera],
     sigma_px: float,
@@ -39,17 +41,21 @@ def condition_priors(
     scale: float,
 ) -> tuple[FloatArray, FloatArray]:
     """New priors (information (L, 3, 3), mean (L, 3)) of L landmarks with priors ``prior_info``
-    / ``prior_mean`` and estimates ``p0`` (L, 3), given observations ``(landmark index, camera,
-    uv (2,))`` from the poses ``T_w_c`` (per camera, (4, 4)); module docstring."""
+    / ``prior_mean`` and estimates ``p0`` (L, 3), given N observations: landmark index
+    ``lm_index`` (N,), camera name ``camera`` (N,), pixel ``uv`` (N, 2), seen from the poses
+    ``T_w_c`` (per camera, (4, 4)); module docstring."""
+    lm_index = np.asarray(lm_index, dtype=np.int64).reshape(-1)
+    camera = np.asarray(camera, dtype=str).reshape(-1)
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     info = np.array(prior_info, dtype=np.float64, copy=True)
     vec = np.einsum("nij,nj->ni", info, prior_mean)
-    for cam in sorted({c for _, c, _ in obs}):
-        sel = [(j, uv) for j, c, uv in obs if c == cam]
-        idx = np.array([j for j, _ in sel], dtype=np.int64)
+    for cam in sorted(set(camera.tolist())):
+        m = camera == cam
+        idx = lm_index[m]
         T = T_w_c[cam]
         p_c = (p0[idx] - T[:3, 3]) @ T[:3, :3]
         uv_hat, J, valid = cameras[cam].project_with_jacobian(p_c)
-        e = (uv_hat - np.stack([uv for _, uv in sel])) / sigma_px
+        e = (uv_hat - uv[m]) / sigma_px
         en = np.linalg.norm(e, axis=1)
         w = np.where(en > huber_k, huber_k / np.maximum(en, 1e-12), 1.0) * valid * scale
         Jw = np.einsum("nij,kj->nik", J, T[:3, :3]) / sigma_px  # d e / d p_w (N, 2, 3)

@@ -77,6 +77,12 @@ class EstimatorConfig:
         IMU is still (world: the first pose, gravity-aligned, yaw 0, origin at the body), or,
         moving, from the visual frontend's tracks over ``init_vi_window_s`` (closed form,
         :mod:`tagvio.estimator.vi_init`; the world then is the first pose of that stretch).
+    Zero-velocity updates (with an IMU; :mod:`tagvio.estimator.zupt`)
+        ``zero_velocity_updates``: a new state taken at rest gets the prior ``v = 0`` (sigma
+        ``zupt_velocity_sigma``, m/s). At rest: the map point tracks and tag corners seen in this
+        frame and the previous one moved at most ``zupt_max_flow_px`` (median, raw pixels), the
+        previous state's estimated speed is at most ``zupt_max_speed`` (m/s) and the mean specific
+        force is gravity's (within 1 m/s^2).
     Map points (visual odometry; :mod:`tagvio.estimator.landmarks`)
         ``vo_pixel_sigma_px``: observation noise (px); ``vo_huber_k``: Huber threshold (sigmas,
         per observation); ``vo_chi2_gate``: squared error over ``vo_gate_sigma_px``^2 (0.5 px: wider than the
@@ -129,6 +135,10 @@ class EstimatorConfig:
     prior_sigma_vel: float = 1.0
     init_without_tags: bool = False
     init_vi_window_s: float = 1.5
+    zero_velocity_updates: bool = True
+    zupt_max_flow_px: float = 0.3
+    zupt_max_speed: float = 0.1
+    zupt_velocity_sigma: float = 0.01
     vo_pixel_sigma_px: float = 0.25
     vo_huber_k: float = 1.345
     vo_chi2_gate: float = 9.21
@@ -168,6 +178,9 @@ class EstimatorConfig:
             "init_still_window_s",
             "init_max_reproj_px",
             "init_vi_window_s",
+            "zupt_max_flow_px",
+            "zupt_max_speed",
+            "zupt_velocity_sigma",
             "prior_sigma_rot_rad",
             "prior_sigma_pos_m",
             "prior_sigma_vel",
@@ -228,7 +241,8 @@ class EstimatorConfig:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > 1.0:
             raise ConfigError(f"estimator.time_offset_s must be a number in -1..1 (s), got {v!r}")
         object.__setattr__(self, "time_offset_s", float(v))
-        for name in ("estimate_unknown_tags", "use_imu", "init_without_tags", "estimate_time_offset"):
+        for name in ("estimate_unknown_tags", "use_imu", "init_without_tags", "estimate_time_offset",
+                     "zero_velocity_updates"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"estimator.{name} must be true or false, got {getattr(self, name)!r}")
         if self.tag_map_gravity_aligned is not None and not isinstance(self.tag_map_gravity_aligned, bool):

@@ -91,6 +91,9 @@ class ImuBuffer:
         self._t: list[int] = []
         self._g: list[FloatArray] = []
         self._a: list[FloatArray] = []
+        # the last interval asked for (the estimator asks for each twice: gap check, then the
+        # preintegration); any change of the samples forgets it
+        self._last: tuple[int, int, ImuInterval | None] | None = None
 
     def __len__(self) -> int:
         return len(self._t)
@@ -106,6 +109,7 @@ class ImuBuffer:
         self._t.append(int(s.t_ns))
         self._g.append(g)
         self._a.append(a)
+        self._last = None
         return True
 
     def add_data(self, imu: ImuData) -> int:
@@ -128,6 +132,7 @@ class ImuBuffer:
         i = int(np.searchsorted(np.asarray(self._t, dtype=np.int64), t_ns, side="right")) - 1
         if i > 0:
             del self._t[:i], self._g[:i], self._a[:i]
+            self._last = None
 
     def window(self, t0_ns: int, t1_ns: int) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
         """Samples with ``t0 <= t <= t1`` as arrays (times, gyro, accel)."""
@@ -152,6 +157,13 @@ class ImuBuffer:
 
     def interval(self, t0_ns: int, t1_ns: int) -> ImuInterval | None:
         """The signal over ``[t0, t1]`` (None without samples); check ``max_gap_s`` for holes."""
+        if self._last is not None and self._last[:2] == (t0_ns, t1_ns):
+            return self._last[2]
+        iv = self._interval(t0_ns, t1_ns)
+        self._last = (t0_ns, t1_ns, iv)
+        return iv
+
+    def _interval(self, t0_ns: int, t1_ns: int) -> ImuInterval | None:
         if t1_ns <= t0_ns or not self._t:
             return None
         t = np.asarray(self._t, dtype=np.int64)

@@ -53,7 +53,9 @@ Map points not observed since the oldest state left are removed from the map (``
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Any, Protocol
 
 import gtsam
@@ -62,6 +64,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from tagvio.estimator.conditioning import condition_priors
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.landmark_obs import (
+    ObservationTable,
+    Track,
+    projection_factor_maker,
+    reprojection_errors,
+)
 from tagvio.estimator.measurements import BuiltFactor
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.types import FrameMeasurements
@@ -92,33 +100,11 @@ def L(n: int) -> int:
     return int(gtsam.symbol("l", n))
 
 
-_FIXED = {
-    "Cal3DS2": "GenericProjectionFactorCal3DS2",
-    "Cal3Fisheye": "GenericProjectionFactorCal3Fisheye",
-    "Cal3_S2": "GenericProjectionFactorCal3_S2",
-}
-_ESTIMATED = {
-    "Cal3DS2": "ProjectionFactorPPPCal3DS2",
-    "Cal3Fisheye": "ProjectionFactorPPPCal3Fisheye",
-    "Cal3_S2": "ProjectionFactorPPPCal3_S2",
-}
-
-
-@dataclass
-class _Obs:
-    pose_key: int
-    t_ns: int
-    camera: str
-    uv: FloatArray
-    c_w: FloatArray  # camera centre (world) at the time of the observation, for the parallax test
-    factor: Any = None
-
-
 @dataclass
 class _Landmark:
     map_id: int
     key: int
-    obs: list[_Obs] = field(default_factory=list)
+    track: Track = field(default_factory=Track)  # its observations in the problem (rows, pose keys)
     n_gated: int = 0
     prior: Any = None
     in_prior: bool = False  # ("keep" policy) some of its factors were marginalized into the prior
@@ -151,27 +137,23 @@ class MapPointModel:
     def reset(self) -> None:
         """Forget every landmark variable (a re-initialization); the map keeps its points."""
         self._lm: dict[int, _Landmark] = {}  # map id -> landmark in the problem
-        self._pending: dict[int, list[_Obs]] = {}  # map id -> observations waiting for a 2nd state
+        self._pending: dict[int, Track] = {}  # map id -> observations waiting for a 2nd state
         self._alive: dict[int, int] = {}  # pose keys of the window -> t_ns
+        self._obs = ObservationTable()  # the rows of every track
 
     @property
     def n_landmarks(self) -> int:
         return len(self._lm)
 
+    def _tracks(self) -> Iterator[Track]:
+        return chain((lm.track for lm in self._lm.values()), self._pending.values())
+
     # --------------------------------------------------------------------------- building
 
-    def _calibration(self, name: str, statics: StaticRegistry) -> Any:
-        c = self._cal.get(name)
-        if c is None:
-            cal = statics.camera(name)
-            assert cal is not None
-            c = calibration_from_camera(cal.camera)
-            self._cal[name] = c
-        return c
-
-    def _factor(self, o: _Obs, key: int, statics: StaticRegistry) -> Any:
-        """The projection factor of one observation on landmark ``key``."""
-        return self._maker(o.camera, statics)(np.asarray(o.uv, dtype=np.float64).reshape(2), o.pose_key, key)
+    def factor(self, camera: str, uv: ArrayLike, pose_key: int, key: int, statics: StaticRegistry) -> Any:
+        """The projection factor of one observation ``uv`` (px) from ``camera`` at state
+        ``pose_key`` of landmark ``key``."""
+        return self._maker(camera, statics)(np.asarray(uv, dtype=np.float64).reshape(2), pose_key, key)
 
     def seed_points(self, ids: ArrayLike, p_w: ArrayLike, t_ns: int) -> int:
         """Positions (N, 3) of map points found by the estimator's start without tags
@@ -180,6 +162,10 @@ class MapPointModel:
         n = self.map.set_positions(ids, p_w, t_ns, state=PointState.TRIANGULATED)
         self.counts["vo_points_seeded"] += n
         return n
+
+    def _keys(self, camera: str, pose_key: int, key: int) -> frozenset[int]:
+        ext_key = self._cams[camera][1]
+        return frozenset((pose_key, key) if ext_key is None else (pose_key, ext_key, key))
 
     def build(
         self,
@@ -193,6 +179,7 @@ class MapPointModel:
         out: list[BuiltFactor] = []
         new_ids: list[int] = []
         n_obs = 0
+        tab = self._obs
         for cam in sorted(frame.points):
             res = frame.points[cam]
             if statics.camera(cam) is None:
@@ -203,24 +190,26 @@ class MapPointModel:
             c_w = (T_w_b @ T_b_c)[:3, 3].copy()
             make = self._maker(cam, statics)
             uvs = np.asarray(res.uv, dtype=np.float64)[sel]
-            for pid, uv in zip(res.point_ids[sel].tolist(), uvs):
+            tab.room(sel.size, self._tracks())
+            r0 = tab.append(pose_key, cam, uvs, c_w)
+            for i, pid in enumerate(res.point_ids[sel].tolist()):
                 lm = self._lm.get(pid)
                 if lm is not None:
-                    if lm.obs and lm.obs[-1].pose_key == pose_key:
+                    tr = lm.track
+                    if tr.poses and tr.poses[-1] == pose_key:
                         continue  # seen by two cameras at once: one observation per state (mono VO)
-                    o = _Obs(pose_key, frame.t_ns, cam, uv, c_w)
-                    o.factor = make(uv, pose_key, lm.key)
-                    lm.obs.append(o)
-                    out.append(BuiltFactor(o.factor))
+                    f = tab.factor[r0 + i] = make(uvs[i], pose_key, lm.key)
+                    tr.append(r0 + i, pose_key)
+                    out.append(BuiltFactor(f, keys=self._keys(cam, pose_key, lm.key)))
                     n_obs += 1
                     continue
                 pend = self._pending.get(pid)
                 if pend is None:
-                    pend = self._pending[pid] = []
-                elif pend and pend[0].pose_key not in self._alive:
-                    pend[:] = [p for p in pend if p.pose_key in self._alive]
-                if not pend or pend[-1].pose_key != pose_key:
-                    pend.append(_Obs(pose_key, frame.t_ns, cam, uv, c_w))
+                    pend = self._pending[pid] = Track()
+                elif pend.poses and pend.poses[0] not in self._alive:
+                    pend.keep([p in self._alive for p in pend.poses])
+                if not pend.poses or pend.poses[-1] != pose_key:
+                    pend.append(r0 + i, pose_key)
                 if len(pend) >= self.config.vo_min_views:
                     new_ids.append(pid)
         counts["vo_observations"] += n_obs
@@ -231,34 +220,23 @@ class MapPointModel:
     def _maker(self, cam: str, statics: StaticRegistry) -> Any:
         """A function (uv, pose key, landmark key) -> factor for camera ``cam`` (class, calibration
         and extrinsics looked up once)."""
-        K = self._calibration(cam, statics)
-        ext_key, T_b_c = statics.extrinsic(cam)
         cal = statics.camera(cam)
         assert cal is not None
+        K = self._cal.get(cam)
+        if K is None:
+            K = self._cal[cam] = calibration_from_camera(cal.camera)
+        ext_key, T_b_c = statics.extrinsic(cam)
         self._cams[cam] = (cal.camera, ext_key, np.asarray(T_b_c, dtype=np.float64))
-        kind = type(K).__name__
-        noise = self._noise
-        if ext_key is None:
-            cls = getattr(gtsam, _FIXED[kind])
-            body = gtsam.Pose3(T_b_c)
-            return lambda uv, pk, lk: cls(uv, noise, pk, lk, K, False, False, body)
-        import gtsam_unstable
-
-        cls = getattr(gtsam_unstable, _ESTIMATED[kind])
-        return lambda uv, pk, lk: cls(uv, noise, pk, ext_key, lk, K)
+        return projection_factor_maker(K, ext_key, T_b_c, self._noise)
 
     def _create(self, new_ids: list[int], statics: StaticRegistry, counts: Counter[str]) -> list[BuiltFactor]:
         """Landmark variables for the points in ``new_ids`` whose waiting observations span the
         parallax (first against newest ray, vectorized); the others keep waiting."""
         out: list[BuiltFactor] = []
+        tab = self._obs
         pos, ok = self.map.positions(np.asarray(new_ids, dtype=np.int64))
         pend = [self._pending[pid] for pid in new_ids]
-        c0 = np.stack([q[0].c_w for q in pend])
-        c1 = np.stack([q[-1].c_w for q in pend])
-        r0, r1 = c0 - pos, c1 - pos
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cosang = np.sum(r0 * r1, axis=1) / (np.linalg.norm(r0, axis=1) * np.linalg.norm(r1, axis=1))
-        par = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+        par = tab.parallax_deg([q.rows[0] for q in pend], [q.rows[-1] for q in pend], pos)
         good = ok & np.all(np.isfinite(pos), axis=1)
         ready = good & (par >= self.config.vo_min_parallax_deg)
         budget = self.config.vo_max_landmarks - len(self._lm)
@@ -277,8 +255,8 @@ class MapPointModel:
                 if not par[k] >= self.config.vo_min_parallax_deg:
                     counts["vo_pending_low_parallax"] += 1
                 continue  # waits (for more parallax, or room in the budget) while in the window
-            obs = self._pending.pop(pid)
-            lm = _Landmark(pid, L(self._next))
+            track = self._pending.pop(pid)
+            lm = _Landmark(pid, L(self._next), track)
             self._next += 1
             p = np.asarray(pos[k], dtype=np.float64)
             vals = gtsam.Values()
@@ -286,53 +264,20 @@ class MapPointModel:
             lm.prior = gtsam.PriorFactorPoint3(lm.key, p, self._prior)
             lm.prior_info = np.eye(3) / self.config.vo_landmark_prior_sigma_m**2
             lm.prior_mean = p
-            out.append(BuiltFactor(lm.prior, values=vals))
-            for o in obs:
-                make = makers.get(o.camera)
+            out.append(BuiltFactor(lm.prior, values=vals, keys=frozenset((lm.key,))))
+            for r, pk in zip(track.rows, track.poses):
+                cam = tab.cameras[tab.cam[r]]
+                make = makers.get(cam)
                 if make is None:
-                    make = makers[o.camera] = self._maker(o.camera, statics)
-                o.factor = make(o.uv, o.pose_key, lm.key)
-                lm.obs.append(o)
-                out.append(BuiltFactor(o.factor))
-            counts["vo_observations"] += len(obs)
+                    make = makers[cam] = self._maker(cam, statics)
+                f = tab.factor[r] = make(tab.uv[r], pk, lm.key)
+                out.append(BuiltFactor(f, keys=self._keys(cam, pk, lm.key)))
+            counts["vo_observations"] += len(track)
             self._lm[pid] = lm
             counts["vo_landmarks_added"] += 1
         return out
 
     # ----------------------------------------------------------------------- after update
-
-    def _residuals(self, values: gtsam.Values,
-                   statics: StaticRegistry) -> tuple[list[_Obs], FloatArray, FloatArray]:
-        """Pixel error norms of every observation in the problem (inf where it does not project),
-        in landmark order (``self._lm``, then each landmark's observations), and the landmark
-        positions (L, 3) in the same order. Vectorized: one gtsam lookup per pose and landmark."""
-        lms = list(self._lm.values())
-        obs = [o for lm in lms for o in lm.obs]
-        if not obs:
-            return obs, np.zeros(0), np.zeros((len(lms), 3))
-        n = len(obs)
-        P_l = np.array([values.atPoint3(lm.key) for lm in lms], dtype=np.float64).reshape(-1, 3)
-        p_w = np.repeat(P_l, [len(lm.obs) for lm in lms], axis=0)
-        slot: dict[int, int] = {}
-        idx = np.fromiter((slot.setdefault(o.pose_key, len(slot)) for o in obs), dtype=np.intp, count=n)
-        T_w_b = np.stack([values.atPose3(k).matrix() for k in slot])[idx]
-        err = np.full(n, np.inf)
-        cams = [o.camera for o in obs]
-        uv = np.array([o.uv for o in obs], dtype=np.float64).reshape(n, 2)
-        for cam in sorted(set(cams)):
-            m = np.fromiter((c == cam for c in cams), dtype=bool, count=n)
-            cal = statics.camera(cam)
-            assert cal is not None
-            ext_key, T_b_c = statics.extrinsic(cam)
-            if ext_key is not None and values.exists(ext_key):
-                T_b_c = values.atPose3(ext_key).matrix()
-            T = T_w_b[m] @ T_b_c  # T_w_c
-            R, t = T[:, :3, :3], T[:, :3, 3]
-            p_c = np.einsum("nji,nj->ni", R, p_w[m] - t)
-            px, valid = cal.camera.project(p_c)
-            e = np.linalg.norm(px - uv[m], axis=1)
-            err[np.flatnonzero(m)] = np.where(valid, e, np.inf)
-        return obs, err, P_l
 
     def after_update(self, window: Any, t_ns: int, statics: StaticRegistry, counts: Counter[str]) -> None:
         """Chi-square gate, then write the refined positions back to the map."""
@@ -340,13 +285,18 @@ class MapPointModel:
             return
         values = window.values
         pids = np.fromiter(self._lm, dtype=np.int64, count=len(self._lm))
-        n_obs = np.array([len(lm.obs) for lm in self._lm.values()], dtype=np.intp)
-        obs, err, P_l = self._residuals(values, statics)
+        lms = list(self._lm.values())
+        n_obs = np.fromiter((len(lm.track.rows) for lm in lms), dtype=np.intp, count=len(lms))
+        # pixel error of every observation in the problem, in landmark order (inf: not projecting)
+        rows = np.fromiter(chain.from_iterable(lm.track.rows for lm in lms), dtype=np.intp)
+        P_l = np.array([values.atPoint3(lm.key) for lm in lms], dtype=np.float64).reshape(-1, 3)
+        err = reprojection_errors(self._obs, rows, np.repeat(P_l, n_obs, axis=0), values, statics)
         gate = np.sqrt(self.config.vo_chi2_gate) * self.config.vo_gate_sigma_px
         bad = ~(err <= gate)
         ok = np.isfinite(err) & ~bad
-        if np.any(bad):
-            self._gate(obs, bad, n_obs, window, counts)
+        gated = bool(np.any(bad))
+        if gated:
+            self._gate(bad, n_obs, window, counts)
         if not self._lm:
             return
         # RMS pixel error of each landmark over its observations that passed the gate
@@ -360,40 +310,47 @@ class MapPointModel:
             cnt[nonempty] = np.add.reduceat(ok.astype(np.float64), starts[nonempty])
         with np.errstate(invalid="ignore", divide="ignore"):
             rms_all = np.where(cnt > 0, np.sqrt(sums / np.maximum(cnt, 1.0)), np.nan)
-        still = np.fromiter((int(i) in self._lm for i in pids), dtype=bool, count=pids.size)
-        ids, pos, rms = pids[still], P_l[still], rms_all[still]
+        if gated:
+            still = np.fromiter((int(i) in self._lm for i in pids), dtype=bool, count=pids.size)
+            ids, pos, rms = pids[still], P_l[still], rms_all[still]
+        else:
+            ids, pos, rms = pids, P_l, rms_all
         fin = np.all(np.isfinite(pos), axis=1)
         self.map.set_positions(ids[fin], pos[fin], t_ns, rms[fin], state=PointState.TRACKED)
 
-    def _gate(self, obs: list[_Obs], bad: NDArray[np.bool_], n_obs: NDArray[np.intp], window: Any,
-              counts: Counter[str]) -> None:
-        """Take the gated observations (``bad``, in :meth:`_residuals` order) out of the problem; a
+    def _gate(
+        self, bad: NDArray[np.bool_], n_obs: NDArray[np.intp], window: Any, counts: Counter[str]
+    ) -> None:
+        """Take the gated observations (``bad``, in landmark order) out of the problem; a
         landmark with half or more of its observations gated leaves the problem and the map
         (outlier), one left with fewer than two observing states leaves the problem."""
         owners = np.repeat(np.arange(len(n_obs)), n_obs)
+        starts = np.r_[0, np.cumsum(n_obs)[:-1]]
         pid_list = list(self._lm)
+        factor = self._obs.factor
         outliers: list[int] = []
         drop: set[int] = set()
         for j in np.unique(owners[bad]).tolist():
             pid = pid_list[j]
             lm = self._lm[pid]
-            lo = int(n_obs[:j].sum())
-            mine = bad[lo:lo + len(lm.obs)]
-            gated = [o for o, b in zip(lm.obs, mine) if b]
-            seen = len(lm.obs) + lm.n_gated  # every observation it had in the problem
+            lo = int(starts[j])
+            mine = bad[lo:lo + len(lm.track)]
+            gated = [r for r, b in zip(lm.track.rows, mine.tolist()) if b]
+            seen = len(lm.track) + lm.n_gated  # every observation it had in the problem
             lm.n_gated += len(gated)
             if 2 * lm.n_gated >= seen:
                 outliers.append(pid)
                 self._remove_landmark(pid, window)
                 continue
             counts["vo_obs_gated"] += len(gated)
-            lm.obs = [o for o, b in zip(lm.obs, mine) if not b]
-            if len({o.pose_key for o in lm.obs}) < 2 and not (lm.in_prior or lm.conditioned):
-                window.remove_factors({id(o.factor) for o in gated})
+            lm.track.keep((~mine).tolist())
+            ids = {id(factor[r]) for r in gated}
+            if len(set(lm.track.poses)) < 2 and not (lm.in_prior or lm.conditioned):
+                window.remove_factors(ids)
                 self._remove_landmark(pid, window)
                 counts["vo_landmarks_underconstrained"] += 1
             else:
-                drop |= {id(o.factor) for o in gated}
+                drop |= ids
         if outliers:
             counts["vo_landmarks_outlier"] += len(outliers)
             self.map.remove(np.asarray(outliers, dtype=np.int64), RemovalReason.OUTLIER)
@@ -406,7 +363,10 @@ class MapPointModel:
         lm = self._lm.pop(pid)
         # in the prior: its weak prior stays for the elimination, which the prior alone may leave
         # rank deficient (one observation there: rank 2; Cholesky then fails as indeterminate)
-        window.remove_factors({id(o.factor) for o in lm.obs} | (set() if lm.in_prior else {id(lm.prior)}))
+        ids = {id(self._obs.factor[r]) for r in lm.track.rows}
+        if not lm.in_prior:
+            ids.add(id(lm.prior))
+        window.remove_factors(ids)
         if not window.values.exists(lm.key):
             return
         if lm.in_prior:
@@ -424,31 +384,38 @@ class MapPointModel:
 
         Vectorized over the observations (:func:`~tagvio.estimator.conditioning.condition_priors`)."""
         values = window.values
+        tab = self._obs
         T_w_b = values.atPose3(pose_key).matrix()
-        leaving = [[o for o in lm.obs if o.pose_key == pose_key] for lm in lms]
-        rows = [(j, o.camera, np.asarray(o.uv, dtype=np.float64))
-                for j, obs in enumerate(leaving) for o in obs]
+        rows: list[int] = []
+        owner: list[int] = []
+        for j, lm in enumerate(lms):
+            r = lm.track.pop_pose(pose_key)
+            while r is not None:
+                rows.append(r)
+                owner.append(j)
+                r = lm.track.pop_pose(pose_key)
+        ri = np.asarray(rows, dtype=np.intp)
+        cams = np.asarray(tab.cameras, dtype=str)[tab.cam[ri]]
         T_w_c = {}
-        for cam in {c for _, c, _ in rows}:
+        for cam in set(cams.tolist()):
             _, ext_key, T_b_c = self._cams[cam]
             T_w_c[cam] = T_w_b @ (values.atPose3(ext_key).matrix() if ext_key is not None else T_b_c)
         info, mean = condition_priors(
-            np.stack([lm.prior_info for lm in lms]), np.stack([lm.prior_mean for lm in lms]),
-            np.stack([np.asarray(values.atPoint3(lm.key), dtype=np.float64) for lm in lms]), rows, T_w_c,
-            {c: v[0] for c, v in self._cams.items()}, self.config.vo_pixel_sigma_px, self.config.vo_huber_k,
-            self._cond_scale,
+            np.array([lm.prior_info for lm in lms]), np.array([lm.prior_mean for lm in lms]),
+            np.array([values.atPoint3(lm.key) for lm in lms], dtype=np.float64),
+            owner, cams, tab.uv[ri], T_w_c, {c: v[0] for c, v in self._cams.items()},
+            self.config.vo_pixel_sigma_px, self.config.vo_huber_k, self._cond_scale,
         )
         counts["vo_obs_conditioned"] += len(rows)
-        gone: set[int] = set()
+        gone = {id(tab.factor[r]) for r in rows}
         for j, lm in enumerate(lms):
-            gone |= {id(o.factor) for o in leaving[j]} | {id(lm.prior)}
-            lm.obs = [o for o in lm.obs if o.pose_key != pose_key]
+            gone.add(id(lm.prior))
             lm.conditioned = True
             lm.prior_info, lm.prior_mean = info[j], mean[j]
-            if lm.obs:  # else it leaves now (the caller): no prior to add and take out again
+            if lm.track.rows:  # else it leaves now (the caller): no prior to add and take out again
                 noise = gtsam.noiseModel.Gaussian.Information(info[j])
                 lm.prior = gtsam.PriorFactorPoint3(lm.key, mean[j], noise)
-                window.add(lm.prior, self.name)
+                window.add(lm.prior, self.name, keys=frozenset((lm.key,)))
         return gone  # the factors to take out of the window (the caller does, once for all)
 
     def before_marginalize(self, pose_key: int, window: Any, counts: Counter[str]) -> list[int]:
@@ -458,20 +425,22 @@ class MapPointModel:
         # the oldest state of the window leaves, or a newer one (a non-keyframe, keyframe policy)
         oldest = t_leave is None or all(t > t_leave for t in self._alive.values())
         for pid in list(self._pending):
-            pend = [p for p in self._pending[pid] if p.pose_key != pose_key]
-            if pend:
-                self._pending[pid] = pend
-            else:
+            pend = self._pending[pid]
+            while pend.pop_pose(pose_key) is not None:
+                pass
+            if not pend.rows:
                 del self._pending[pid]
+        factor = self._obs.factor
         extra: list[int] = []
         drop: set[int] = set()
         to_condition: list[int] = []
         policy = self.config.vo_marginalization
         for pid in list(self._lm):
             lm = self._lm[pid]
-            if not any(o.pose_key == pose_key for o in lm.obs):
+            tr = lm.track
+            if pose_key not in tr.poses:
                 continue
-            if policy == "marginalize" and oldest and lm.obs[0].pose_key == pose_key:
+            if policy == "marginalize" and oldest and tr.poses[0] == pose_key:
                 extra.append(lm.key)
                 del self._lm[pid]
                 counts["vo_landmarks_marginalized"] += 1
@@ -482,33 +451,35 @@ class MapPointModel:
             # "marginalize" and a non-keyframe leaving: its observations are dropped as under
             # "drop" below, so that only keyframes bring landmarks into the prior (docs/vo.md)
             if policy == "keep":
-                lm.obs = [o for o in lm.obs if o.pose_key != pose_key]
+                while tr.pop_pose(pose_key) is not None:
+                    pass
                 lm.in_prior = True
-                if not lm.obs:
+                if not tr.rows:
                     extra.append(lm.key)
                     del self._lm[pid]
                     counts["vo_landmarks_marginalized"] += 1
                 continue
-            leaving = [o for o in lm.obs if o.pose_key == pose_key]
-            drop |= {id(o.factor) for o in leaving}
-            lm.obs = [o for o in lm.obs if o.pose_key != pose_key]
-            counts["vo_obs_dropped"] += len(leaving)
-            if len({o.pose_key for o in lm.obs}) < 2:
+            r = tr.pop_pose(pose_key)
+            while r is not None:
+                drop.add(id(factor[r]))
+                counts["vo_obs_dropped"] += 1
+                r = tr.pop_pose(pose_key)
+            if len(set(tr.poses)) < 2:
                 window.remove_factors(drop)
                 drop = set()
                 self._remove_landmark(pid, window)
                 counts["vo_landmarks_left_window"] += 1
                 # its remaining observation may start the point again with later ones
-                rest = [o for o in lm.obs if o.pose_key in self._alive]
-                if rest:
-                    for o in rest:
-                        o.factor = None
-                    self._pending[pid] = rest
+                tr.keep([p in self._alive for p in tr.poses])
+                if tr.rows:
+                    for r in tr.rows:
+                        factor[r] = None
+                    self._pending[pid] = tr
         if to_condition:
             drop |= self._condition([self._lm[pid] for pid in to_condition], pose_key, window, counts)
             for pid in to_condition:
                 lm = self._lm[pid]
-                if not lm.obs:  # its information is its own: nothing to marginalize
+                if not lm.track.rows:  # its information is its own: nothing to marginalize
                     del self._lm[pid]
                     window.values.erase(lm.key)
                     counts["vo_landmarks_left_window"] += 1

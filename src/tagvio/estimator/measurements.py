@@ -35,11 +35,13 @@ FloatArray = NDArray[np.float64]
 @dataclass(frozen=True)
 class BuiltFactor:
     """A factor and, for reprojection factors, the data to recompute its pixel residuals;
-    ``values``: new variables the factor needs (inserted into the window before it)."""
+    ``values``: new variables the factor needs (inserted into the window before it); ``keys``:
+    the factor's key set when the model knows it (else read from the factor)."""
 
     factor: gtsam.NonlinearFactor
     tag_data: TagCornerFactorData | None = None
     values: gtsam.Values | None = None
+    keys: frozenset[int] | None = None
 
 
 class MeasurementModel(Protocol):

@@ -57,6 +57,7 @@ from tagvio.estimator.settling import Settling
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult, TagKey
 from tagvio.estimator.window import FactorRecord, ReprojectionStats, Window, corner_errors_px
+from tagvio.estimator.zupt import StillnessDetector
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuSample
 from tagvio.io.tagmap import TagMap
@@ -234,9 +235,8 @@ class MovingHorizonEstimator:
         out = self._output(force=True)
         if not self._finished:  # a second call must not count the window's corners twice
             self._finished = True
-            for r in self.window.records:
-                if r.tag_data is not None:
-                    self._account(r)
+            for r in self.window.tag_records():
+                self._account(r)
             if self.keep_history:
                 self._save_history_values(list(self._slots))
         return out
@@ -311,6 +311,9 @@ class MovingHorizonEstimator:
         self._align: list[tuple[int, FloatArray]] = []
         self._vi_frames: list[tuple[str, Any]] = []  # (camera, TrackFrame) for a start without tags
         self._vi_attempt = 0
+        self._stillness = (  # zero-velocity updates (tagvio.estimator.zupt)
+            StillnessDetector(self.config.zupt_max_flow_px, self.config.zupt_max_speed)
+            if self.config.zero_velocity_updates and self.use_imu else None)
         self._anchor: TagKey | None = None
         self._prev_pose: tuple[int, FloatArray] | None = None
         self._last_opt_ms = 0.0
@@ -465,17 +468,17 @@ class MovingHorizonEstimator:
     def _flush(self) -> list[State]:
         """Before a re-initialization: every state not output yet, in time order."""
         out = self._output(force=True)
-        for r in self.window.records:
-            if r.tag_data is not None:
-                self._account(r)
+        for r in self.window.tag_records():
+            self._account(r)
         if self.keep_history:
             self._save_history_values(list(self._slots))
         return out
 
-    def _add(self, factor: gtsam.NonlinearFactor, kind: str, tag_data: Any = None) -> None:
-        self.window.add(factor, kind, tag_data)
+    def _add(self, factor: gtsam.NonlinearFactor, kind: str, tag_data: Any = None,
+             keys: frozenset[int] | None = None) -> None:
+        rec = self.window.add(factor, kind, tag_data, keys)
         if self.keep_history:
-            self.history_factors.append(self.window.records[-1])
+            self.history_factors.append(rec)
 
     def _insert_pending(self) -> None:
         vals, facs = self.statics.take_pending()
@@ -498,12 +501,14 @@ class MovingHorizonEstimator:
         self._current_t = frame.t_ns
         n = 0
         for model in self.models:
-            for bf in model.build(frame, X(i), T_guess, self.statics, counts):
+            built = model.build(frame, X(i), T_guess, self.statics, counts)
+            if built:  # static variables the model created (a new tag) enter before its factors
                 self._insert_pending()
+            for bf in built:
                 if bf.values is not None:
                     self.window.insert(bf.values)
-                self._add(bf.factor, model.name, bf.tag_data)
-                n += 1
+                self._add(bf.factor, model.name, bf.tag_data, bf.keys)
+            n += len(built)
         self._insert_pending()
         return n
 

@@ -62,6 +62,14 @@ def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Cou
             ),
             "imu",
         )
+        if est._stillness is not None and est._stillness.still(
+            est.imu, frame, float(np.linalg.norm(v.atVector(V(i_prev)))),
+            T_prev[:3, :3].T @ -est.gravity_w() + np.asarray(bias.accelerometer()),
+        ):
+            sigma = est.config.zupt_velocity_sigma
+            est._add(gtsam.PriorFactorVector(V(i), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, sigma)),
+                     "zupt")
+            counts["zero_velocity_updates"] += 1
         n = est._build_measurements(frame, i, T_pred, counts)
         est.imu.drop_before(est._slots[0][1])
     else:

@@ -43,7 +43,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.estimator.tag_fast import fused_error, fused_linearization
+from tagvio.estimator.tag_fast import fused_pair
 from tagvio.geometry.camera import PinholeCamera
 
 __all__ = [
@@ -276,8 +276,8 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
     n = lay.n
     simple = lay.ext_key is None and not lay.var_rows
     args = (data.camera, data.uv, lay.p_w_const, lay.T_b_c, sigma_px, huber_k)
-    fast = fused_error(*args) if simple else None
-    fast_lin = fused_linearization(*args) if simple else None
+    pair = fused_pair(*args) if simple else None
+    fast, fast_lin = pair if pair is not None else (None, None)
     # the last error evaluation: each update starts with the cost at the values the previous
     # update ended on, which it had just evaluated (the pose is the only variable of this path)
     last: list[Any] = [None, None]

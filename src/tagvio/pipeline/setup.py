@@ -229,12 +229,16 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
                           f"estimator.estimate_unknown_tags is false, so every tag must be "
                           f"known, but there is no tag map: give --tag-map tags.yaml (or put tags.yaml in "
                           f"the dataset folder {p})")
-    if tag_map is None and est_cfg.tag_size_m is None:
+    # mode vo with an IMU starts without tags (the IMU gives the scale): no tag map or size needed
+    vo_without_tags = config.mode == "vo" and rig.imu is not None and est_cfg.use_imu
+    if tag_map is None and est_cfg.tag_size_m is None and not vo_without_tags:
         where = "the run configuration" if config.origin == "<defaults>" else config.origin
         raise ConfigError(f"{p}: no tag map (no --tag-map, no tags.yaml in the dataset folder) and no "
                           f"estimator.tag_size_m in {where}: the tags' size, hence the scale, is "
                           "unknown. Give --tag-map tags.yaml, or set estimator.tag_size_m (the black "
-                          "square's edge in metres, in a --config file) to estimate the tags online")
+                          "square's edge in metres, in a --config file) to estimate the tags online"
+                          + (", or run --mode vo (visual-inertial odometry, started without tags)"
+                             if rig.imu is not None else ""))
     for cam in est_cfg.estimate_extrinsics:
         if cam not in cameras:
             raise ConfigError(f"{config.origin}: estimator.estimate_extrinsics names camera {cam!r}, which "

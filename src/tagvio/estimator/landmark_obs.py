@@ -1,0 +1,195 @@
+"""The map point model's observations as arrays, their factors, and their reprojection errors
+in one pass.
+
+Every observation the model keeps (waiting for a second state, or in the problem as a projection
+factor) is one row of an :class:`ObservationTable`: pose key, camera, pixel, camera centre at the
+time (for the parallax test), and the factor once it has one. A landmark or a waiting point holds
+a :class:`Track`: its rows and their pose keys, in observation order (one observation per state).
+The per-update work over all observations of the window (the chi-square gate's residuals) then
+gathers arrays instead of walking Python objects: 1,600 observations in ~0.2 ms instead of ~2.4 ms.
+
+Rows are appended; a row that leaves (gated, dropped, conditioned, its landmark gone) is simply no
+longer referenced, and the table is compacted (rows renumbered, in order) when it fills.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from tagvio.estimator.statics import StaticRegistry
+
+__all__ = ["ObservationTable", "Track", "projection_factor_maker", "reprojection_errors"]
+
+FloatArray = NDArray[np.float64]
+
+_FIXED = {
+    "Cal3DS2": "GenericProjectionFactorCal3DS2",
+    "Cal3Fisheye": "GenericProjectionFactorCal3Fisheye",
+    "Cal3_S2": "GenericProjectionFactorCal3_S2",
+}
+_ESTIMATED = {
+    "Cal3DS2": "ProjectionFactorPPPCal3DS2",
+    "Cal3Fisheye": "ProjectionFactorPPPCal3Fisheye",
+    "Cal3_S2": "ProjectionFactorPPPCal3_S2",
+}
+
+
+def projection_factor_maker(
+    K: Any, ext_key: int | None, T_b_c: FloatArray, noise: gtsam.noiseModel.Base
+) -> Callable[[FloatArray, int, int], Any]:
+    """``make(uv (2,), pose key, landmark key) -> factor``: gtsam's projection factor for the
+    calibration ``K`` (Cal3DS2, Cal3Fisheye or Cal3_S2) with the extrinsics fixed at ``T_b_c``
+    (``body_P_sensor``), or, with ``ext_key``, gtsam_unstable's factor on (pose, extrinsics,
+    point)."""
+    kind = type(K).__name__
+    if ext_key is None:
+        cls = getattr(gtsam, _FIXED[kind])
+        body = gtsam.Pose3(T_b_c)
+        return lambda uv, pk, lk: cls(uv, noise, pk, lk, K, False, False, body)
+    import gtsam_unstable
+
+    cls = getattr(gtsam_unstable, _ESTIMATED[kind])
+    return lambda uv, pk, lk: cls(uv, noise, pk, ext_key, lk, K)
+
+
+@dataclass
+class Track:
+    """Rows of one point's observations and their pose keys, oldest first."""
+
+    rows: list[int] = field(default_factory=list)
+    poses: list[int] = field(default_factory=list)
+
+    def append(self, row: int, pose_key: int) -> None:
+        self.rows.append(row)
+        self.poses.append(pose_key)
+
+    def pop_pose(self, pose_key: int) -> int | None:
+        """Take the observation of state ``pose_key`` out of the track; returns its row (None
+        when the state did not observe it)."""
+        if pose_key not in self.poses:
+            return None
+        k = self.poses.index(pose_key)
+        del self.poses[k]
+        return self.rows.pop(k)
+
+    def keep(self, mask: Sequence[bool]) -> list[int]:
+        """Keep the observations where ``mask`` is true; returns the rows of the others."""
+        out = [r for r, m in zip(self.rows, mask) if not m]
+        self.poses = [p for p, m in zip(self.poses, mask) if m]
+        self.rows = [r for r, m in zip(self.rows, mask) if m]
+        return out
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
+class ObservationTable:
+    """Observation rows: ``pose`` (int64 key), ``cam`` (index into :attr:`cameras`), ``uv``
+    (N, 2) px, ``c_w`` (N, 3) the camera centre in the world, ``factor`` (list)."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self.cameras: list[str] = []
+        self._code: dict[str, int] = {}
+        self.n = 0
+        self._alloc(capacity)
+
+    def _alloc(self, capacity: int) -> None:
+        self.pose = np.zeros(capacity, dtype=np.int64)
+        self.cam = np.zeros(capacity, dtype=np.int32)
+        self.uv = np.zeros((capacity, 2))
+        self.c_w = np.zeros((capacity, 3))
+        self.factor: list[Any] = [None] * capacity
+
+    @property
+    def capacity(self) -> int:
+        return int(self.pose.shape[0])
+
+    def code(self, camera: str) -> int:
+        c = self._code.get(camera)
+        if c is None:
+            c = self._code[camera] = len(self.cameras)
+            self.cameras.append(camera)
+        return c
+
+    def room(self, k: int, tracks: Iterable[Track]) -> None:
+        """Make room for ``k`` new rows: compact (rows renumbered in order, ``tracks`` updated: every
+        track holding rows) and grow when the live rows fill half the table."""
+        if self.n + k <= self.capacity:
+            return
+        tracks = list(tracks)
+        live = np.zeros(self.n, dtype=bool)
+        for t in tracks:
+            live[t.rows] = True
+        keep = np.flatnonzero(live)
+        remap = np.full(self.n, -1, dtype=np.int64)
+        remap[keep] = np.arange(keep.size)
+        cap = self.capacity
+        while 2 * (keep.size + k) > cap:
+            cap *= 2
+        old = (self.pose, self.cam, self.uv, self.c_w, self.factor)
+        self._alloc(cap)
+        m = keep.size
+        self.pose[:m], self.cam[:m], self.uv[:m], self.c_w[:m] = (a[keep] for a in old[:4])
+        self.factor[:m] = [old[4][i] for i in keep.tolist()]
+        self.n = m
+        for t in tracks:
+            t.rows = remap[t.rows].tolist()
+
+    def parallax_deg(self, first: list[int], last: list[int], p_w: FloatArray) -> FloatArray:
+        """Angles (N,) between the rays from the camera centres of rows ``first`` and ``last`` to
+        the points ``p_w`` (N, 3), degrees (NaN for a degenerate ray)."""
+        r0, r1 = self.c_w[first] - p_w, self.c_w[last] - p_w
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cosang = np.sum(r0 * r1, axis=1) / (np.linalg.norm(r0, axis=1) * np.linalg.norm(r1, axis=1))
+        out: FloatArray = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+        return out
+
+    def append(self, pose_key: int, camera: str, uv: FloatArray, c_w: FloatArray) -> int:
+        """Rows for the observations ``uv`` (K, 2) of one camera at one state (call :meth:`room`
+        first); returns the first row (the others follow)."""
+        k = uv.shape[0]
+        r0 = self.n
+        self.pose[r0:r0 + k] = pose_key
+        self.cam[r0:r0 + k] = self.code(camera)
+        self.uv[r0:r0 + k] = uv
+        self.c_w[r0:r0 + k] = c_w
+        self.n += k
+        return r0
+
+
+def reprojection_errors(
+    table: ObservationTable, rows: NDArray[np.intp], p_w: FloatArray, values: gtsam.Values,
+    statics: StaticRegistry,
+) -> FloatArray:
+    """Pixel error norms (N,) of the observations ``rows`` of landmarks at ``p_w`` (N, 3), at the
+    poses and extrinsics of ``values`` (inf where a point does not project); one gtsam lookup per
+    pose, one camera model call per camera."""
+    n = rows.shape[0]
+    err = np.full(n, np.inf)
+    if n == 0:
+        return err
+    keys, idx = np.unique(table.pose[rows], return_inverse=True)
+    T_w_b = np.stack([values.atPose3(int(k)).matrix() for k in keys.tolist()])[idx.reshape(-1)]
+    cams = table.cam[rows]
+    uv = table.uv[rows]
+    for code in sorted(set(np.unique(cams).tolist()), key=lambda c: table.cameras[c]):
+        cam = table.cameras[code]
+        m = cams == code
+        cal = statics.camera(cam)
+        assert cal is not None
+        ext_key, T_b_c = statics.extrinsic(cam)
+        if ext_key is not None and values.exists(ext_key):
+            T_b_c = values.atPose3(ext_key).matrix()
+        T = T_w_b[m] @ T_b_c  # T_w_c
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        p_c = np.einsum("nji,nj->ni", R, p_w[m] - t)
+        px, valid = cal.camera.project(p_c)
+        e = np.linalg.norm(px - uv[m], axis=1)
+        err[np.flatnonzero(m)] = np.where(valid, e, np.inf)
+    return err
