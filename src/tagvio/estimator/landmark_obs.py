@@ -193,3 +193,22 @@ def reprojection_errors(
         e = np.linalg.norm(px - uv[m], axis=1)
         err[np.flatnonzero(m)] = np.where(valid, e, np.inf)
     return err
+
+
+def shift_by_time_offset(prev: tuple[int, NDArray[np.int64], FloatArray] | None, t_ns: int,
+                         ids: NDArray[np.int64], uv: FloatArray, t_d: float) -> FloatArray:
+    """The pixels ``uv`` (N, 2) of tracks ``ids`` measured in an image taken at ``t_ns + t_d``
+    (IMU clock; ``t_d`` the camera-IMU time offset beyond the calibrated one), moved to where
+    they were at the state's time ``t_ns``: to first order ``uv - t_d * duv/dt``, each track's
+    image velocity from ``prev`` (the same camera's previous frame: time, ids, pixels). Tracks
+    not in ``prev`` (new ones) stay as they are. The map point factors are gtsam's C++
+    projection factors (no time term): the offset enters their measurement instead, at its
+    estimate when the observation arrives (as VINS-Fusion's feature velocity, with t_d fixed
+    per observation)."""
+    if prev is None or prev[0] >= t_ns or t_d == 0.0 or ids.size == 0:
+        return uv
+    t0, ids0, uv0 = prev
+    _, i_now, i_prev = np.intersect1d(ids, ids0, assume_unique=True, return_indices=True)
+    out = uv.copy()
+    out[i_now] -= t_d * (uv[i_now] - uv0[i_prev]) / ((t_ns - t0) * 1e-9)
+    return out

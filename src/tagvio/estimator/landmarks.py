@@ -15,6 +15,9 @@ weight is per observation):
 - extrinsics estimated: ``gtsam_unstable.ProjectionFactorPPPCal3DS2`` / ``Cal3Fisheye`` /
   ``Cal3_S2`` on (``T_w_b``, ``T_b_c``, ``p_w_l``).
 
+With ``estimate_time_offset`` the pixels are moved to the state's time by the offset's estimate
+and each track's image velocity (:func:`~tagvio.estimator.landmark_obs.shift_by_time_offset`).
+
 Chi-square gate (after every update, vectorized numpy over all observations of the window):
 an observation whose squared pixel error over ``vo_gate_sigma_px``^2 exceeds ``vo_chi2_gate`` (2 DoF, 9.21 =
 99 %) leaves the problem (``vo_obs_gated``); a landmark with half or more of its observations
@@ -29,14 +32,14 @@ wait (``vo_landmarks_over_budget``) while their observations stay in the window.
 
 Marginalization policy (``vo_marginalization``) when a state leaves the window:
 
-- ``"marginalize"`` (default): landmarks whose first observation in the window is the leaving
+- ``"marginalize"``: landmarks whose first observation in the window is the leaving
   state are eliminated with it; all their observations enter the prior, which then links every
   state that saw them (denser). Later observations of the same map point start a new variable.
   When a state other than the oldest leaves (a non-keyframe under the estimator's keyframe
   policy), its landmark observations are dropped as under ``"drop"`` (``vo_obs_dropped``), also
   for landmarks it observed first: only keyframes bring landmarks into the prior.
 - ``"keep"``: the leaving state's observations enter the prior, the landmark stays while observed.
-- ``"condition"``: the leaving state's observations leave the problem, their information
+- ``"condition"`` (default): the leaving state's observations leave the problem, their information
   (linearized at the current estimate, the state held there: conditioned on it) joins a Gaussian
   prior on the landmark alone (``PriorFactorPoint3``, replaced at every step; the observations'
   sigma there ``vo_conditioned_sigma_px``); the landmark keeps its whole track's information while
@@ -69,6 +72,7 @@ from tagvio.estimator.landmark_obs import (
     Track,
     projection_factor_maker,
     reprojection_errors,
+    shift_by_time_offset,
 )
 from tagvio.estimator.measurements import BuiltFactor
 from tagvio.estimator.statics import StaticRegistry
@@ -140,6 +144,7 @@ class MapPointModel:
         self._pending: dict[int, Track] = {}  # map id -> observations waiting for a 2nd state
         self._alive: dict[int, int] = {}  # pose keys of the window -> t_ns
         self._obs = ObservationTable()  # the rows of every track
+        self._last_uv: dict[str, tuple[int, NDArray[np.int64], FloatArray]] = {}  # per camera
 
     @property
     def n_landmarks(self) -> int:
@@ -180,6 +185,7 @@ class MapPointModel:
         new_ids: list[int] = []
         n_obs = 0
         tab = self._obs
+        td = statics.time_offset()
         for cam in sorted(frame.points):
             res = frame.points[cam]
             if statics.camera(cam) is None:
@@ -189,7 +195,11 @@ class MapPointModel:
             _, T_b_c = statics.extrinsic(cam)
             c_w = (T_w_b @ T_b_c)[:3, 3].copy()
             make = self._maker(cam, statics)
-            uvs = np.asarray(res.uv, dtype=np.float64)[sel]
+            uv_all, ids_all = np.asarray(res.uv, dtype=np.float64), np.asarray(res.point_ids, dtype=np.int64)
+            if td is not None:  # the image's time is t + t_d: each pixel moved back to the state's
+                prev, self._last_uv[cam] = self._last_uv.get(cam), (frame.t_ns, ids_all, uv_all)
+                uv_all = shift_by_time_offset(prev, frame.t_ns, ids_all, uv_all, td[1])
+            uvs = uv_all[sel]
             tab.room(sel.size, self._tracks())
             r0 = tab.append(pose_key, cam, uvs, c_w)
             for i, pid in enumerate(res.point_ids[sel].tolist()):

@@ -43,7 +43,6 @@ from tagvio.estimator.imu import (
 from tagvio.estimator.keyframes import DeferredStates, KeyframePolicy, OrderedRelease
 from tagvio.estimator.keys import (
     GRAVITY,
-    TIME_OFFSET,
     B,
     V,
     X,
@@ -279,17 +278,7 @@ class MovingHorizonEstimator:
         ``time_offset`` (1, 1, s^2)."""
         if not self._slots:
             raise EstimatorError("covariance_static: the estimator is not initialized")
-        m = gtsam.Marginals(self.window.graph(), self.window.values)
-        out: dict[str, FloatArray] = {}
-        for name, key in self.statics.extrinsic_keys.items():
-            out[f"T_b_c:{name}"] = np.asarray(m.marginalCovariance(key))
-        for (fam, tid), key in self.statics.variable_tags.items():
-            out[f"T_w_t:{fam}:{tid}"] = np.asarray(m.marginalCovariance(key))
-        if self.estimate_gravity and self.window.values.exists(GRAVITY):
-            out["gravity"] = np.asarray(m.marginalCovariance(GRAVITY))
-        if self.window.values.exists(TIME_OFFSET):
-            out["time_offset"] = np.asarray(m.marginalCovariance(TIME_OFFSET))
-        return out
+        return self.statics.marginal_covariances(self.window.graph(), self.window.values)
 
     @property
     def reprojection_rms_px(self) -> float:

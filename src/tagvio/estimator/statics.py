@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
-from tagvio.estimator.keys import TIME_OFFSET, E, T
+from tagvio.estimator.keys import GRAVITY, TIME_OFFSET, E, T
 from tagvio.estimator.types import TagKey
 from tagvio.io.calibration import CameraCalibration, SensorRig
 from tagvio.io.tagmap import TagMap
@@ -215,4 +215,20 @@ class StaticRegistry:
         out = {k: v[1] for k, v in self._const_tags.items()}
         for k, (_, key) in self._var_tags.items():
             out[k] = self._estimates[key]
+        return out
+
+    def marginal_covariances(self, graph: gtsam.NonlinearFactorGraph,
+                             values: gtsam.Values) -> dict[str, FloatArray]:
+        """Marginal covariances (gtsam local coordinates) of the estimated static variables in
+        ``values``: ``T_b_c:<camera>`` and ``T_w_t:<family>:<id>`` (6, 6); ``gravity`` (2, 2) and
+        ``time_offset`` (1, 1, s^2) where estimated."""
+        m = gtsam.Marginals(graph, values)
+        out: dict[str, FloatArray] = {}
+        for name, key in self.extrinsic_keys.items():
+            out[f"T_b_c:{name}"] = np.asarray(m.marginalCovariance(key))
+        for (fam, tid), key in self.variable_tags.items():
+            out[f"T_w_t:{fam}:{tid}"] = np.asarray(m.marginalCovariance(key))
+        for name, key in (("gravity", GRAVITY), ("time_offset", TIME_OFFSET)):
+            if values.exists(key):
+                out[name] = np.asarray(m.marginalCovariance(key))
         return out
