@@ -6,7 +6,9 @@ import numpy as np
 
 from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.estimator.types import FrameMeasurements, State, StepResult
+from tagvio.frontend.messages import FrontendResult
 from tagvio.io.records import ImuData, TagDetectionsMessage
+from tagvio.mapping.map import Map
 
 
 def frames_from(tag_detections: dict[str, list[TagDetectionsMessage]]) -> list[FrameMeasurements]:
@@ -53,3 +55,22 @@ def rotation_errors_rad(states: list[State], pose_at) -> np.ndarray:  # type: ig
         dR = Tt[:3, :3].T @ s.T_w_b[:3, :3]
         out.append(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
     return np.array(out)
+
+
+def tracked_points(rec, m: Map, ids_map: np.ndarray, t_ns: int, T_w_b: np.ndarray,  # type: ignore[no-untyped-def]
+                   rng: np.random.Generator, sigma_px: float, n_max: int) -> FrontendResult:
+    """The frontend's result for the recording's first camera at body pose ``T_w_b``: the first
+    ``n_max`` of the scene's points in view (in front, 5 px inside the image), their projections
+    plus ``sigma_px`` noise, observed in ``m`` under the map ids ``ids_map`` (one per point)."""
+    cal = rec.rig.cameras[0]
+    T_w_c = T_w_b @ np.asarray(cal.T_b_c)
+    p_c = (rec.landmarks_w - T_w_c[:3, 3]) @ T_w_c[:3, :3]
+    uv, ok = cal.camera.project(p_c)
+    ok &= (p_c[:, 2] > 0.3) & cal.camera.in_image(uv, margin=5.0)
+    sel = np.flatnonzero(ok)[:n_max]
+    uv = uv[sel] + rng.normal(0.0, sigma_px, (sel.size, 2))
+    ids = ids_map[sel]
+    m.add_observations(ids, t_ns, cal.name, uv)
+    _, has = m.positions(ids)
+    return FrontendResult(t_ns, cal.name, ids, uv, cal.camera.undistort(uv), has, np.zeros(0, np.int64),
+                          False, "none", "ok", {}, {})

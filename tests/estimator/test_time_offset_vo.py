@@ -14,12 +14,11 @@ from tagvio.estimator import EstimatorConfig, MovingHorizonEstimator
 from tagvio.estimator.landmark_obs import shift_by_time_offset
 from tagvio.estimator.landmarks import MapPointModel
 from tagvio.estimator.types import FrameMeasurements
-from tagvio.frontend.messages import FrontendResult
 from tagvio.mapping.map import Map
 from tagvio.sim.recording import Recording, generate
 from tagvio.sim.scenario import load_scenario
 
-from ._helpers import position_errors, run_mhe
+from ._helpers import position_errors, run_mhe, tracked_points
 
 TRUE_OFFSET_S = 0.005
 
@@ -55,17 +54,8 @@ def _frames(rec: Recording, m: Map) -> list[FrameMeasurements]:
     tags = {int(msg.t_ns): msg for msg in rec.tag_detections[cal.name]}
     out = []
     for t in rec.frame_times_ns[cal.name].tolist():
-        T_w_c = rec.pose_at(int(t + TRUE_OFFSET_S * 1e9)) @ np.asarray(cal.T_b_c)
-        p_c = (rec.landmarks_w - T_w_c[:3, 3]) @ T_w_c[:3, :3]
-        uv, ok = cal.camera.project(p_c)
-        ok &= (p_c[:, 2] > 0.3) & cal.camera.in_image(uv, margin=5.0)
-        sel = np.flatnonzero(ok)[:120]
-        uv = uv[sel] + rng.normal(0.0, 0.2, (sel.size, 2))
-        ids = ids_map[sel]
-        m.add_observations(ids, int(t), cal.name, uv)
-        _, has = m.positions(ids)
-        res = FrontendResult(int(t), cal.name, ids, uv, cal.camera.undistort(uv), has, np.zeros(0, np.int64),
-                             False, "none", "ok", {}, {})
+        exposure = rec.pose_at(int(t + TRUE_OFFSET_S * 1e9))  # the image is taken at t + offset
+        res = tracked_points(rec, m, ids_map, int(t), exposure, rng, 0.2, 120)
         out.append(FrameMeasurements(int(t), {cal.name: tags[int(t)]} if int(t) in tags else {},
                                      {cal.name: res}))
     return out

@@ -17,6 +17,8 @@ from tagvio.io.records import ImuData, ImuSample, TagDetection, TagDetectionsMes
 from tagvio.mapping.map import Map
 from tagvio.sim import generate, load_scenario
 
+from ._helpers import tracked_points
+
 G = 9.81
 
 
@@ -118,17 +120,7 @@ def _run_at_rest(rec, zupt: bool) -> tuple[float, int]:  # type: ignore[no-untyp
         while j < len(rec.imu.t_ns) and rec.imu.t_ns[j] <= t:
             est.add_imu(ImuSample(int(rec.imu.t_ns[j]), rec.imu.gyro[j], rec.imu.accel[j]))
             j += 1
-        T_w_c = rec.pose_at(int(t)) @ np.asarray(cal.T_b_c)
-        p_c = (rec.landmarks_w - T_w_c[:3, 3]) @ T_w_c[:3, :3]
-        uv, ok = cal.camera.project(p_c)
-        ok &= (p_c[:, 2] > 0.3) & cal.camera.in_image(uv, margin=5.0)
-        sel = np.flatnonzero(ok)[:150]
-        uv = uv[sel] + rng.normal(0.0, 0.1, (sel.size, 2))
-        ids = ids_map[sel]
-        m.add_observations(ids, int(t), cal.name, uv)
-        _, has = m.positions(ids)
-        res = FrontendResult(int(t), cal.name, ids, uv, cal.camera.undistort(uv), has, np.zeros(0, np.int64),
-                             False, "none", "ok", {}, {})
+        res = tracked_points(rec, m, ids_map, int(t), rec.pose_at(int(t)), rng, 0.1, 150)
         est.add_frame(FrameMeasurements(int(t), {}, {cal.name: res}))
     states = est.finish()
     assert est.counts["initializations"] == 1
