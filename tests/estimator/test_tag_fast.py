@@ -12,7 +12,7 @@ from tagvio.estimator.tag_factor import (
     huber_scale,
     tag_corner_residuals,
 )
-from tagvio.estimator.tag_fast import fused_error, fused_linearization
+from tagvio.estimator.tag_fast import fused_pair
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.lie import se3_exp
 from tagvio.io.tagmap import tag_corners
@@ -102,8 +102,6 @@ def test_linearization_reuses_the_error_evaluations_projection_bitwise() -> None
     """Gauss-Newton linearizes where it has just evaluated the error: the linearization then
     reuses that projection, with bitwise the numbers of a fresh one; the error is not changed
     by a later linearization, and another pose is projected anew."""
-    from tagvio.estimator.tag_fast import fused_pair
-
     rng = np.random.default_rng(9)
     data, T_w_b = _data(RADTAN, rng)
     p_w = corner_points_w(data, [T for T in data.tag_T_w_t if T is not None])
@@ -118,3 +116,13 @@ def test_linearization_reuses_the_error_evaluations_projection_bitwise() -> None
     T2 = T_w_b @ se3_exp(np.full(6, 1e-3))
     c, d = fresh[1](T2), warm[1](T2)
     assert c is not None and d is not None and np.array_equal(c[1], d[1]) and not np.array_equal(c[1], b[1])
+
+
+def fused_error(*args):  # type: ignore[no-untyped-def]
+    pair = fused_pair(*args)
+    return pair[0] if pair is not None else None
+
+
+def fused_linearization(*args):  # type: ignore[no-untyped-def]
+    pair = fused_pair(*args)
+    return pair[1] if pair is not None else None

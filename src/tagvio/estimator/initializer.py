@@ -35,6 +35,7 @@ from tagvio.estimator.init import (
 from tagvio.estimator.keys import GRAVITY, B, V, X
 from tagvio.estimator.types import FrameMeasurements, State
 from tagvio.estimator.vi_init import MAX_VELOCITY_SIGMA, TrackFrame, solve_vi_init
+from tagvio.estimator.zupt import track_motion
 from tagvio.io.calibration import CameraCalibration
 
 if TYPE_CHECKING:
@@ -180,7 +181,8 @@ def _start_still_without_tags(
 
     "Still" needs both the IMU (its rates' spread below the thresholds) and, where there are
     tracks, the image: a constant velocity looks like rest to an IMU, not to the tracks (median
-    flow above ``STILL_MAX_FLOW_PX`` per frame over the last frames: moving)."""
+    flow above ``zupt_max_flow_px`` per frame over the last frames, the zero-velocity updates'
+    threshold of a still image: moving)."""
     cfg = est.config
     first = est.imu.t_first_ns
     if first is None or first > frame.t_ns:
@@ -192,7 +194,7 @@ def _start_still_without_tags(
     if still and cam is not None:
         since = frame.t_ns - round(cfg.init_still_window_s * 1e9)
         flow = _median_flow_px(est._vi_frames, cam.camera.fx, since)
-        if flow is not None and flow > STILL_MAX_FLOW_PX:
+        if flow is not None and flow > cfg.zupt_max_flow_px:
             still = False
             why = (f"the IMU looks still but the image moves ({flow:.2f} px per frame: a constant "
                    "velocity)")
@@ -207,7 +209,6 @@ def _start_still_without_tags(
 
 
 VI_INIT_EVERY = 4  # frames between two attempts of the closed-form start (each ~0.1 s of CPU)
-STILL_MAX_FLOW_PX = 0.3  # median track motion per frame (px) below which the image is still
 VI_INIT_NOISE_PX = 1.0  # track noise assumed by the closed-form start's velocity uncertainty
 
 
@@ -233,12 +234,8 @@ def _median_flow_px(buf: list[tuple[str, TrackFrame]], fx: float, since_ns: int)
     """Median motion (px per frame) of the tracks between consecutive buffered frames since
     ``since_ns``; None with fewer than 10 matched tracks."""
     frames = [f for _, f in buf if f.t_ns >= since_ns]
-    moves: list[FloatArray] = []
-    for a, b in itertools.pairwise(frames):
-        _, ia, ib = np.intersect1d(a.ids, b.ids, assume_unique=True, return_indices=True)
-        if ia.size:
-            moves.append(np.linalg.norm(b.xn[ib] - a.xn[ia], axis=1) * fx)
-    if not moves or sum(m.size for m in moves) < 10:
+    moves = [track_motion(a.ids, a.xn, b.ids, b.xn) * fx for a, b in itertools.pairwise(frames)]
+    if sum(m.size for m in moves) < 10:
         return None
     return float(np.median(np.concatenate(moves)))
 

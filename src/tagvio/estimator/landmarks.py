@@ -185,7 +185,7 @@ class MapPointModel:
         new_ids: list[int] = []
         n_obs = 0
         tab = self._obs
-        td = statics.time_offset()
+        t_d = statics.time_offsets_s()  # empty unless estimated; reading it creates nothing
         for cam in sorted(frame.points):
             res = frame.points[cam]
             if statics.camera(cam) is None:
@@ -196,9 +196,9 @@ class MapPointModel:
             c_w = (T_w_b @ T_b_c)[:3, 3].copy()
             make = self._maker(cam, statics)
             uv_all, ids_all = np.asarray(res.uv, dtype=np.float64), np.asarray(res.point_ids, dtype=np.int64)
-            if td is not None:  # the image's time is t + t_d: each pixel moved back to the state's
+            if cam in t_d:  # the image's time is t + t_d: each pixel moved back to the state's
                 prev, self._last_uv[cam] = self._last_uv.get(cam), (frame.t_ns, ids_all, uv_all)
-                uv_all = shift_by_time_offset(prev, frame.t_ns, ids_all, uv_all, td[1])
+                uv_all = shift_by_time_offset(prev, frame.t_ns, ids_all, uv_all, t_d[cam])
             uvs = uv_all[sel]
             tab.room(sel.size, self._tracks())
             r0 = tab.append(pose_key, cam, uvs, c_w)

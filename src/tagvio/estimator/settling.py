@@ -17,7 +17,7 @@ from collections.abc import Callable, Collection, Sequence
 
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.keys import X
-from tagvio.estimator.window import FactorRecord, Window
+from tagvio.estimator.window import Window
 
 __all__ = ["Settling"]
 
@@ -48,18 +48,18 @@ class Settling:
                     self.t_first_ns = slots[0][1]
                 if (slots[-1][1] - self.t_first_ns) * 1e-9 < self.config.init_settle_s:
                     return True
-            return self._observes_young_statics(i, slots[-1][1], window.records, extrinsic_keys)
+            return self._observes_young_statics(i, slots[-1][1], window, extrinsic_keys)
 
         return holds
 
     def _observes_young_statics(
-        self, i: int, t_new: int, records: Sequence[FactorRecord], extrinsic_keys: Collection[int]
+        self, i: int, t_new: int, window: Window, extrinsic_keys: Collection[int]
     ) -> bool:
         longest = max(self.config.extrinsic_settle_s, self.config.static_settle_s)
         if not any((t_new - b) * 1e-9 < longest for b in self.birth_ns.values()):
             return False  # every static variable has settled (the common case): no record scan
         xk = X(i)
-        for r in records:
+        for r in window.records:
             if xk not in r.keys:
                 continue
             for k in r.keys:

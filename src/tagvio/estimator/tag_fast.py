@@ -3,14 +3,14 @@
 Levenberg-Marquardt evaluates the error of every factor after each trial step, more often than
 it linearizes (measured: 45 error evaluations and 27 linearizations of corner factors per update
 of the default window). For a factor whose tags are constants and whose extrinsics are fixed,
-without a time offset, and a camera without distortion or with radtan, :func:`fused_error` and
-:func:`fused_linearization` compute the whitened, Huber-scaled residual (and the pose Jacobian)
+without a time offset, and a camera without distortion or with radtan, :func:`fused_pair` gives
+``error(T_w_b)`` and ``lin(T_w_b)``: the whitened, Huber-scaled residual (and the pose Jacobian)
 of :func:`tagvio.estimator.tag_factor.make_tag_corner_factor` in a few array operations, with
 the projection inlined (:class:`_Corners` holds what both share). They return None, and the
 caller takes the general path, whenever a corner needs the general path's care: behind the
 camera or outside the distortion's valid range. Tested equal to the general path to 1e-12
-(tests/estimator/test_tag_fast.py). :func:`fused_pair` makes both for one factor: Gauss-Newton
-linearizes at the values whose error it has just evaluated, and the linearization then reuses
+(tests/estimator/test_tag_fast.py). The two share the projection: Gauss-Newton linearizes at the
+values whose error it has just evaluated, and the linearization then reuses
 that evaluation's projection (bitwise the same numbers; measured in the 10 s ``tags+vo`` run:
 103 -> 74 us per linearization callback).
 """
@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from tagvio.geometry.camera import PinholeCamera
 
-__all__ = ["fused_error", "fused_linearization", "fused_pair"]
+__all__ = ["fused_pair"]
 
 FloatArray = NDArray[np.float64]
 
@@ -171,10 +171,13 @@ def fused_pair(
     huber_k: float,
 ) -> tuple[Callable[[FloatArray], FloatArray | None],
            Callable[[FloatArray], tuple[FloatArray, FloatArray] | None]] | None:
-    """:func:`fused_error` and :func:`fused_linearization` of one factor, sharing the
-    projection: Gauss-Newton linearizes at the values whose error it has just evaluated, so the
-    linearization reuses the last error evaluation's projection at the same pose (bitwise the
-    same numbers; ~25 us of ~85 us per linearization of 100 corners). None as :func:`fused_error`."""
+    """``(error, lin)`` of one factor for corners ``p_w`` (N, 3) seen at ``uv`` (N, 2), or None
+    when the camera model has no fused form (equidistant). ``error(T_w_b) -> r (2N,) | None``;
+    ``lin(T_w_b) -> (sqrt(w) r (2N,), sqrt(w) dr/dxi_wb (2N, 6)) | None``: the IRLS-weighted
+    residual and pose Jacobian of the general path (``J R_b_c^T [[p_b]x, -I]``); both None where
+    a corner needs the general path. ``lin`` reuses the last error evaluation's projection at the
+    same pose (Gauss-Newton linearizes where it has just evaluated; bitwise the same numbers,
+    ~25 us of ~85 us per linearization of 100 corners)."""
     c = _Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k)
     if c is None:
         return None
@@ -217,32 +220,3 @@ def fused_pair(
         return r.reshape(2 * n), H.reshape(2 * n, 6)
 
     return error, lin
-
-
-def fused_error(
-    camera: PinholeCamera,
-    uv: FloatArray,
-    p_w: FloatArray,
-    T_b_c: FloatArray,
-    sigma_px: float,
-    huber_k: float,
-) -> Callable[[FloatArray], FloatArray | None] | None:
-    """``error(T_w_b) -> r (2N,) | None`` for corners ``p_w`` (N, 3) seen at ``uv`` (N, 2), or
-    None when the camera model has no fused form (equidistant)."""
-    pair = fused_pair(camera, uv, p_w, T_b_c, sigma_px, huber_k)
-    return pair[0] if pair is not None else None
-
-
-def fused_linearization(
-    camera: PinholeCamera,
-    uv: FloatArray,
-    p_w: FloatArray,
-    T_b_c: FloatArray,
-    sigma_px: float,
-    huber_k: float,
-) -> Callable[[FloatArray], tuple[FloatArray, FloatArray] | None] | None:
-    """``lin(T_w_b) -> (sqrt(w) r (2N,), sqrt(w) dr/dxi_wb (2N, 6)) | None``: the IRLS-weighted
-    residual and pose Jacobian of the general path (``J R_b_c^T [[p_b]x, -I]``), same cases as
-    :func:`fused_error`."""
-    pair = fused_pair(camera, uv, p_w, T_b_c, sigma_px, huber_k)
-    return pair[1] if pair is not None else None

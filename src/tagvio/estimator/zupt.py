@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from tagvio.estimator.imu import ImuBuffer
 from tagvio.estimator.types import FrameMeasurements
 
-__all__ = ["MAX_ACCEL", "MIN_MATCHES", "StillnessDetector", "image_motion_px"]
+__all__ = ["MAX_ACCEL", "MIN_MATCHES", "StillnessDetector", "image_motion_px", "track_motion"]
 
 FloatArray = NDArray[np.float64]
 
@@ -66,6 +66,14 @@ def _frame_points(frame: FrameMeasurements) -> dict[str, _Points]:
     return out
 
 
+def track_motion(ids_a: NDArray[np.int64], p_a: FloatArray, ids_b: NDArray[np.int64],
+                 p_b: FloatArray) -> FloatArray:
+    """How far (N,) each track seen in both frames moved: ``ids`` unique per frame, positions
+    (n, 2) in the frames' order of ids."""
+    _, ia, ib = np.intersect1d(ids_a, ids_b, assume_unique=True, return_indices=True)
+    return np.asarray(np.linalg.norm(p_b[ib] - p_a[ia], axis=1))
+
+
 def image_motion_px(a: Mapping[str, _Points], b: Mapping[str, _Points]) -> float | None:
     """The median motion (px) of the image points seen in both frames, over the camera with the
     most such points; None where no camera has :data:`MIN_MATCHES` of them."""
@@ -73,8 +81,7 @@ def image_motion_px(a: Mapping[str, _Points], b: Mapping[str, _Points]) -> float
     for cam in set(a) & set(b):
         ids_a, uv_a, c_a = a[cam]
         ids_b, uv_b, c_b = b[cam]
-        _, ia, ib = np.intersect1d(ids_a, ids_b, assume_unique=True, return_indices=True)
-        moves = [np.linalg.norm(uv_b[ib] - uv_a[ia], axis=1)]
+        moves = [track_motion(ids_a, uv_a, ids_b, uv_b)]
         common = c_a.keys() & c_b.keys()
         if common:
             moves.append(np.array([float(np.linalg.norm(c_b[k] - c_a[k])) for k in common]))

@@ -8,9 +8,9 @@
 - :class:`ProcessVoFrontend`: the run's visual odometry frontend with that stream in a
   :class:`~tagvio.pipeline.vo_process.MatchingProcess` (``frontend.matching: process``);
   :func:`make_vo_frontend` chooses it or the in-process :class:`~tagvio.pipeline.vo.VoFrameFrontend`.
-- :class:`TagsRunSpec` / :class:`ProcessTagsFrontend`: ``tags`` mode's stream (reading, decoding,
-  tag detection) in the process, with no feedback; :func:`make_tags_frontend` chooses it or the
-  in-process :class:`~tagvio.pipeline.measure.FrameFrontend`.
+- :class:`ProcessTagsFrontend`: ``tags`` mode's stream (reading, decoding, tag detection;
+  ``RunSpec(visual=False)``) in the process, with no feedback; :func:`make_tags_frontend` chooses
+  it or the in-process :class:`~tagvio.pipeline.measure.FrameFrontend`.
 """
 
 from __future__ import annotations
@@ -50,7 +50,6 @@ __all__ = [
     "ProcessTagsFrontend",
     "ProcessVoFrontend",
     "RunSpec",
-    "TagsRunSpec",
     "make_tags_frontend",
     "make_vo_frontend",
 ]
@@ -130,42 +129,27 @@ class _DriveSide:
 @dataclass(frozen=True)
 class RunSpec:
     """What the child of a ``tagvio run`` builds: the run's measurement stream (source, frame
-    assembly, decoding, tag detection, visual frontends) on the pickled setup and assembler."""
+    assembly, decoding, tag detection and, with ``visual``, the visual frontends) on the pickled
+    setup and assembler. ``visual=False`` (``tags`` mode): no visual frontend, no feedback, the
+    map stays empty."""
 
     setup: RunSetup
     assembler: FrameAssembler
+    visual: bool = True
 
     def build(self) -> Side:
-        return _RunSide(self.setup, self.assembler)
+        return _RunSide(self.setup, self.assembler, self.visual)
 
 
 class _RunSide:
-    def __init__(self, setup: RunSetup, assembler: FrameAssembler) -> None:
-        self.setup, self.assembler = setup, assembler
-        self.map = Map()
-        self.frontend = VoFrameFrontend(setup, self.map)
-        self.measurer = self.frontend.visual
-
-    def items(self) -> Iterator[ImuSample | MeasuredFrame]:
-        return measurement_stream(self.setup, self.assembler, self.frontend)
-
-    def stats(self) -> dict[str, Any]:
-        return _run_stats(self.assembler, self.frontend)
-
-    def final(self) -> MatchingFinal:
-        return MatchingFinal(self.map.snapshot(), vo_summary(self.map, self.measurer),
-                             dict(self.measurer.status_counts))
-
-
-class _TagsRunSide:
-    """``tags`` mode: the run's measurement stream (source, frame assembly, decoding, tag
-    detection) without a visual frontend; the map stays empty."""
-
-    def __init__(self, setup: RunSetup, assembler: FrameAssembler) -> None:
+    def __init__(self, setup: RunSetup, assembler: FrameAssembler, visual: bool) -> None:
         self.setup, self.assembler = setup, assembler
         self.map = Map()
         self.measurer: VisualMeasurer | None = None
         self.frontend = FrameFrontend(setup)
+        if visual:
+            self.frontend = vo = VoFrameFrontend(setup, self.map)
+            self.measurer = vo.visual
 
     def items(self) -> Iterator[ImuSample | MeasuredFrame]:
         return measurement_stream(self.setup, self.assembler, self.frontend)
@@ -174,19 +158,10 @@ class _TagsRunSide:
         return _run_stats(self.assembler, self.frontend)
 
     def final(self) -> MatchingFinal:
-        return MatchingFinal(self.map.snapshot(), {}, {})
-
-
-@dataclass(frozen=True)
-class TagsRunSpec:
-    """What the child of a ``tagvio run --mode tags`` builds: reading, frame assembly, decoding
-    and tag detection on the pickled setup and assembler (no feedback: run with ``lag=None``)."""
-
-    setup: RunSetup
-    assembler: FrameAssembler
-
-    def build(self) -> Side:
-        return _TagsRunSide(self.setup, self.assembler)
+        if self.measurer is None:
+            return MatchingFinal(self.map.snapshot(), {}, {})
+        return MatchingFinal(self.map.snapshot(), vo_summary(self.map, self.measurer),
+                             dict(self.measurer.status_counts))
 
 
 def _run_stats(assembler: FrameAssembler, frontend: FrameFrontend) -> dict[str, Any]:
@@ -207,7 +182,7 @@ class _ProcessStream:
         self.proc: MatchingProcess | None = None
         self.detector_counts: dict[str, int] = {}
 
-    def items(self, spec: RunSpec | TagsRunSpec) -> Iterator[ImuSample | MeasuredFrame]:
+    def items(self, spec: RunSpec) -> Iterator[ImuSample | MeasuredFrame]:
         try:
             pickle.dumps(spec)
         except Exception as exc:
@@ -285,7 +260,7 @@ class ProcessTagsFrontend(FrameFrontend):
 
     def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
         """The measurement stream of the run (IMU samples and measured frames, in order)."""
-        return self._stream.items(TagsRunSpec(setup, assembler))
+        return self._stream.items(RunSpec(setup, assembler, visual=False))
 
     def measure(self, frame: Any) -> tuple[FrameMeasurements, float]:
         raise TagvioError("ProcessTagsFrontend measures in its process; iterate items()")
