@@ -26,7 +26,12 @@ class EstimatorConfig:
         ``batch_size``: states in the window (2..50). ``max_iterations``: solver iterations per
         update; ``batch_max_iterations``: for the full batch. ``optimizer``: ``gauss-newton``
         (default: Gauss-Newton steps while they lower the cost, then Levenberg-Marquardt) or
-        ``levenberg-marquardt`` (gtsam's LM throughout).
+        ``levenberg-marquardt`` (gtsam's LM throughout). ``model_tol``: an update's Gauss-Newton
+        iterations stop once a step lowered the cost by what its quadratic model predicted to
+        within this fraction of the cost (a further step could gain about that; the next frame's
+        update goes on from there, as a real-time iteration scheme does); or once the cost fell
+        by less than 0.1 %. Measured on the simulator (``docs/estimator.md``, Speed): 1e-2 takes
+        1.05-1.11 iterations per update instead of 1.45-1.58 at 1e-3, at the same ATE.
         ``keyframe_interval_s``: keyframe policy (0, the default: every frame is a keyframe). A
         frame less than this after the previous keyframe gets a state that is updated as the
         newest states and marginalized once ``non_keyframe_lag`` newer states exist (its
@@ -103,6 +108,7 @@ class EstimatorConfig:
     vo_keyframe_interval_s: float = 0.0
     non_keyframe_lag: int = 12
     max_iterations: int = 5
+    model_tol: float = 1e-2
     optimizer: str = "gauss-newton"
     batch_max_iterations: int = 50
     pixel_sigma_px: float = 1.0
@@ -165,6 +171,7 @@ class EstimatorConfig:
         positive = (
             "pixel_sigma_px",
             "huber_k",
+            "model_tol",
             "extrinsic_prior_sigma_rot_rad",
             "extrinsic_prior_sigma_pos_m",
             "bias_prior_sigma_gyro",

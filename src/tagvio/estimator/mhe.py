@@ -192,7 +192,7 @@ class MovingHorizonEstimator:
             return self._result(None, marginalized, timing, "skipped: no usable measurement", counts, t_start)
         t1 = time.perf_counter()
         failures, fallbacks = self.window.failures, self.window.fallbacks
-        self.window.optimize()
+        self.window.optimize(model_tol=self.config.model_tol)
         if self.window.failures > failures:
             counts["optimizer_failures"] += 1
         if self.window.fallbacks > fallbacks:

@@ -245,11 +245,13 @@ class Window:
         return g
 
     def optimize(
-        self, max_iterations: int | None = None, relative_tol: float = 1e-3
+        self, max_iterations: int | None = None, relative_tol: float = 1e-3, model_tol: float | None = None
     ) -> tuple[float, float, int]:
         """Minimize the window's cost from the current values, at most ``max_iterations``, stopping
-        when the cost decreases by less than ``relative_tol`` (relative). Returns (initial error,
-        final error, iterations). On an indeterminant system the values stay and ``failures``
+        when the cost decreases by less than ``relative_tol`` (relative) or when the step's decrease
+        was the quadratic model's prediction to within ``model_tol`` of the cost (default
+        ``relative_tol``): a further step could only gain about the model's error. Returns
+        (initial error, final error, iterations). On an indeterminant system the values stay and ``failures``
         counts it.
 
         ``gauss-newton`` (default): Gauss-Newton steps while each lowers the cost; the first that
@@ -259,6 +261,7 @@ class Window:
         Levenberg-Marquardt step without its damping trials: measured 14.5 -> ~9 ms per update on a
         VO window of 724 projection factors. ``levenberg-marquardt``: gtsam's LM throughout."""
         n_max = int(max_iterations or self.max_iterations)
+        model_tol = relative_tol if model_tol is None else model_tol
         graph = self._live_graph()
         self._linear = None
         if self.optimizer == "levenberg-marquardt":
@@ -294,7 +297,7 @@ class Window:
             self._linear = (linear, step)
             if (
                 e_prev - e <= relative_tol * e_prev
-                or abs((e_prev - e) - predicted) <= relative_tol * e
+                or abs((e_prev - e) - predicted) <= model_tol * e
                 or e < 1e-9
             ):
                 self.values = values
