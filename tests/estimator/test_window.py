@@ -185,3 +185,26 @@ def test_removed_factors_leave_holes_that_change_nothing() -> None:
     assert a._graph.size() == a._size == a.n_factors
     with pytest.raises(ValueError, match="in the window already"):
         a.add(a.records[0].factor, "prior")
+
+
+def test_elimination_ordering_landmarks_first_states_newest_first_statics_last() -> None:
+    from tagvio.estimator.keys import GRAVITY, B, V, elimination_ordering
+    from tagvio.estimator.keys import T as TagKey
+    from tagvio.estimator.landmarks import L
+
+    keys = [GRAVITY, X(3), L(7), V(3), E(0), B(2), X(2), TagKey(1), L(2), V(2), B(3)]
+    order = elimination_ordering(keys)
+    assert sorted(order) == sorted(keys)
+    assert order[:2] == [L(7), L(2)]
+    assert set(order[2:5]) == {X(3), V(3), B(3)} and set(order[5:8]) == {X(2), V(2), B(2)}
+    assert set(order[8:]) == {GRAVITY, E(0), TagKey(1)}
+
+
+def test_optimize_with_the_window_ordering_reaches_the_optimum() -> None:
+    """The Gauss-Newton steps in the window's own ordering end where gtsam's LM does."""
+    rng = np.random.default_rng(5)
+    w = _problem(rng)
+    lm = gtsam.LevenbergMarquardtOptimizer(w.graph(), w.values).optimize()
+    w.optimize(20, relative_tol=1e-12)
+    for k in (X(0), X(2), X(4), E(0)):
+        np.testing.assert_allclose(w.values.atPose3(k).matrix(), lm.atPose3(k).matrix(), atol=1e-7)

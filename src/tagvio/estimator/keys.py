@@ -22,6 +22,7 @@ __all__ = [
     "T",
     "V",
     "X",
+    "elimination_ordering",
     "imu_state_from_values",
     "is_state_key",
     "state_index",
@@ -59,6 +60,37 @@ def state_index(key: int) -> int:
 
 def is_state_key(key: int) -> bool:
     return chr(gtsam.Symbol(key).chr()) in "xvb"
+
+
+_CHR_SHIFT = 56  # gtsam.Symbol: the character in the key's top 8 bits, the index below
+_INDEX_MASK = (1 << _CHR_SHIFT) - 1
+_LANDMARK = ord("l")
+_STATE = frozenset(map(ord, "xvb"))
+
+
+def elimination_ordering(keys: list[int]) -> list[int]:
+    """The window's elimination order: landmarks (``l``) first, then the states newest first,
+    then the static parameters (extrinsics, tags, gravity, time offset, any other key).
+
+    Each landmark is a leaf of the elimination tree (its Schur complement onto the states that
+    see it), the static parameters, linked to every state, stay in the root. Measured on the
+    ``tags+vo`` window (~190 variables, ~1,500 factors; best of 3, docs/estimator.md, Solver):
+    3.1 ms for the multifrontal Cholesky against 4.1 ms with gtsam's default (COLAMD computed at
+    each call, 0.5-0.7 ms of it), 3.4 ms with the COLAMD order given; the states oldest first
+    instead cost 5.0 ms (fill-in along the chain)."""
+    lms: list[int] = []
+    states: list[int] = []
+    rest: list[int] = []
+    for k in keys:
+        c = k >> _CHR_SHIFT
+        if c == _LANDMARK:
+            lms.append(k)
+        elif c in _STATE:
+            states.append(k)
+        else:
+            rest.append(k)
+    states.sort(key=lambda k: (-(k & _INDEX_MASK), k))
+    return lms + states + rest
 
 
 def imu_state_from_values(values: gtsam.Values, i: int, t_ns: int) -> State:

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.estimator.config import OPTIMIZERS
+from tagvio.estimator.keys import elimination_ordering
 from tagvio.estimator.marginal import marginal_factor
 from tagvio.estimator.tag_factor import (
     TagCornerFactorData,
@@ -272,8 +273,10 @@ class Window:
             predicted = 0.0
             try:
                 linear = graph.linearize(values)
-                # what linear.optimize() does (COLAMD, multifrontal Cholesky), keeping the Bayes tree
-                tree = linear.eliminateMultifrontal()
+                # multifrontal Cholesky, keeping the Bayes tree; landmarks first, the states newest
+                # first, the static parameters last (keys.elimination_ordering: 25 % less than
+                # gtsam's default COLAMD ordering on a VO window, the same step to 1e-12)
+                tree = linear.eliminateMultifrontal(gtsam.Ordering(elimination_ordering(linear.keyVector())))
                 step = tree.optimize()
                 # the quadratic model's decrease at its minimum, -g.step / 2 (g the gradient at 0),
                 # is |d|^2 / 2 of the eliminated system R x = d: the tree's error at 0 (0.1 ms;
