@@ -119,6 +119,27 @@ def test_points_refine_and_keep_tracking_without_tags(rec, policy: str) -> None:
         assert np.median(e_final) < 0.01
 
 
+def test_conditioned_priors_refreshed_lazily_keep_the_accuracy(rec) -> None:  # type: ignore[no-untyped-def]
+    """``vo_condition_refresh``: most conditioning steps leave a landmark's prior in the problem
+    as it is (its information grew by less than the fraction since); the estimate and the map
+    stay as good as with a prior replaced at every step (measured: max error 1.1 mm both)."""
+    errs, meds = {}, {}
+    for refresh in (0.0, 0.25):
+        cfg = EstimatorConfig(pixel_sigma_px=0.3, vo_pixel_sigma_px=0.3, vo_condition_refresh=refresh)
+        est, m, map_ids, lm_ids, err, _ = _run(rec, cfg, tags_until_s=2.0)
+        deferred, conditioned = est.counts["vo_priors_deferred"], est.counts["vo_obs_conditioned"]
+        if refresh == 0.0:
+            assert deferred == 0
+        else:
+            assert deferred > 0.5 * conditioned, (deferred, conditioned)
+        pts = {p.id: p for p in m.points() if p.has_position and p.state == PointState.TRACKED}
+        e = [np.linalg.norm(pts[pid].p_w_l - rec.landmarks_w[lm_ids[i]]) for i, pid in enumerate(map_ids)
+             if pid in pts]
+        errs[refresh], meds[refresh] = float(np.max(err)), float(np.median(e))
+    assert errs[0.25] < 0.005 and errs[0.25] < 1.3 * errs[0.0], errs
+    assert meds[0.25] < 0.01 and meds[0.25] < 1.3 * meds[0.0], meds
+
+
 def test_gross_mismatch_is_gated_and_removed_as_outlier(rec) -> None:  # type: ignore[no-untyped-def]
     cfg = EstimatorConfig(pixel_sigma_px=0.3, vo_pixel_sigma_px=0.3)
     m0 = Map()
@@ -197,6 +218,8 @@ def test_config_rejects_bad_vo_options() -> None:
         EstimatorConfig(vo_marginalization="sometimes")
     with pytest.raises(ConfigError, match=r"estimator\.vo_conditioned_sigma_px must be a positive number"):
         EstimatorConfig(vo_conditioned_sigma_px=0.0)
+    with pytest.raises(ConfigError, match=r"vo_condition_refresh must be a number >= 0, got -0\.1"):
+        EstimatorConfig(vo_condition_refresh=-0.1)
     with pytest.raises(ConfigError, match="vo_min_views must be an integer >= 2"):
         EstimatorConfig(vo_min_views=1)
     with pytest.raises(ConfigError, match=r"estimator\.vo_gate_sigma_px must be a positive number"):

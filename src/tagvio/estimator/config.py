@@ -100,7 +100,10 @@ class EstimatorConfig:
         into the prior), ``keep`` (landmarks stay while observed in the window), ``drop`` (their
         observations of the leaving state are dropped: sparse prior) or ``condition`` (those
         observations join a prior on the landmark alone, the state held at its estimate);
-        ``vo_conditioned_sigma_px``: their pixel sigma there (``condition``).
+        ``vo_conditioned_sigma_px``: their pixel sigma there (``condition``);
+        ``vo_condition_refresh``: a landmark's prior in the problem is replaced once its
+        conditioned information grew by this fraction (trace) since the prior was made, or while
+        it has two or fewer observing states left (0: at every step).
     """
 
     batch_size: int = 8
@@ -155,6 +158,7 @@ class EstimatorConfig:
     vo_min_parallax_deg: float = 1.0
     vo_landmark_prior_sigma_m: float = 1.0
     vo_conditioned_sigma_px: float = 0.5
+    vo_condition_refresh: float = 0.25
     estimate_time_offset: bool = False
     time_offset_s: float = 0.0
     time_offset_sigma_s: float = 0.01
@@ -214,6 +218,10 @@ class EstimatorConfig:
             or not self.min_tag_side_px >= 0
         ):
             raise ConfigError(f"estimator.min_tag_side_px must be >= 0, got {self.min_tag_side_px!r}")
+        v = self.vo_condition_refresh
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ConfigError(f"estimator.vo_condition_refresh must be a number >= 0, got {v!r}")
+        object.__setattr__(self, "vo_condition_refresh", float(v))
         ext = self.estimate_extrinsics
         if isinstance(ext, str):
             ext = tuple(s.strip() for s in ext.split(",") if s.strip())

@@ -113,8 +113,9 @@ class _Landmark:
     prior: Any = None
     in_prior: bool = False  # ("keep" policy) some of its factors were marginalized into the prior
     conditioned: bool = False  # ("condition") its prior holds observations of states that left
-    prior_info: Any = None  # ("condition") the prior's information (3, 3) and mean (3,)
+    prior_info: Any = None  # ("condition") the conditioned information (3, 3) and mean (3,)
     prior_mean: Any = None
+    graph_trace: float = 0.0  # ("condition") trace of the information of the prior in the graph
 
 
 class MapPointModel:
@@ -418,14 +419,24 @@ class MapPointModel:
         )
         counts["vo_obs_conditioned"] += len(rows)
         gone = {id(tab.factor[r]) for r in rows}
+        grow = 1.0 + self.config.vo_condition_refresh
+        trace = np.trace(info, axis1=1, axis2=2)
         for j, lm in enumerate(lms):
-            gone.add(id(lm.prior))
             lm.conditioned = True
             lm.prior_info, lm.prior_mean = info[j], mean[j]
-            if lm.track.rows:  # else it leaves now (the caller): no prior to add and take out again
-                noise = gtsam.noiseModel.Gaussian.Information(info[j])
-                lm.prior = gtsam.PriorFactorPoint3(lm.key, mean[j], noise)
-                window.add(lm.prior, self.name, keys=frozenset((lm.key,)))
+            if not lm.track.rows:  # it leaves now (the caller): no prior to add and take out again
+                gone.add(id(lm.prior))
+                continue
+            # the graph's prior is replaced once the information grew by vo_condition_refresh
+            # since it was made, and while few observations are left beside it (docs/vo.md)
+            if trace[j] <= grow * lm.graph_trace and len(set(lm.track.poses)) > 2:
+                counts["vo_priors_deferred"] += 1
+                continue
+            gone.add(id(lm.prior))
+            noise = gtsam.noiseModel.Gaussian.Information(info[j])
+            lm.prior = gtsam.PriorFactorPoint3(lm.key, mean[j], noise)
+            lm.graph_trace = float(trace[j])
+            window.add(lm.prior, self.name, keys=frozenset((lm.key,)))
         return gone  # the factors to take out of the window (the caller does, once for all)
 
     def before_marginalize(self, pose_key: int, window: Any, counts: Counter[str]) -> list[int]:
