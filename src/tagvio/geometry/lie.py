@@ -17,11 +17,15 @@ by this module are unit and canonical (``w >= 0``).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation, Slerp
 
 from tagvio.errors import GeometryError
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 __all__ = [
     "interpolate_poses",
@@ -51,6 +55,14 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+
+def _rotation() -> type[Rotation]:
+    """scipy's ``Rotation``, imported at first use: ``scipy.spatial`` costs ~0.4 s of import,
+    which every process (the matching process among them) paid at start-up for a few calls."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 _SMALL = 1e-5  # below this angle (rad) the series expansions are used
 
@@ -107,7 +119,7 @@ def so3_log(R: ArrayLike) -> FloatArray:
     if not np.all(np.isfinite(R)):
         raise GeometryError("so3_log: rotation matrix has NaN or infinite entries")
     flat = R.reshape(-1, 3, 3)
-    out = Rotation.from_matrix(flat).as_rotvec()
+    out = _rotation().from_matrix(flat).as_rotvec()
     return out.reshape((*R.shape[:-2], 3))
 
 
@@ -280,7 +292,9 @@ def interpolate_poses(t_query_ns: ArrayLike, t_ns: ArrayLike, T: ArrayLike) -> F
         raise GeometryError("interpolate_poses: query times outside the trajectory's time span")
     rel = (ts - ts[0]).astype(np.float64)
     q_rel = (tq - ts[0]).astype(np.float64)
-    rot = Slerp(rel, Rotation.from_matrix(T[:, :3, :3]))(q_rel).as_matrix()
+    from scipy.spatial.transform import Slerp
+
+    rot = Slerp(rel, _rotation().from_matrix(T[:, :3, :3]))(q_rel).as_matrix()
     pos = np.stack([np.interp(q_rel, rel, T[:, k, 3]) for k in range(3)], axis=-1)
     return se3_from_rt(rot, pos)
 
@@ -308,7 +322,7 @@ def quat_xyzw_to_matrix(q: ArrayLike, *, tol: float = 1e-3) -> FloatArray:
     Quaternions whose norm is off by more than ``tol`` are rejected (not silently normalized).
     """
     qa = _check_unit(_as_float(q, (4,), "quat_xyzw_to_matrix"), "quat_xyzw_to_matrix", tol)
-    return Rotation.from_quat(qa.reshape(-1, 4)).as_matrix().reshape((*qa.shape[:-1], 3, 3))
+    return _rotation().from_quat(qa.reshape(-1, 4)).as_matrix().reshape((*qa.shape[:-1], 3, 3))
 
 
 def quat_wxyz_to_matrix(q: ArrayLike, *, tol: float = 1e-3) -> FloatArray:
@@ -322,7 +336,7 @@ def matrix_to_quat_xyzw(R: ArrayLike) -> FloatArray:
     Ra = _as_float(R, (3, 3), "matrix_to_quat_xyzw")
     if not np.all(np.isfinite(Ra)):
         raise GeometryError("matrix_to_quat_xyzw: rotation matrix has NaN or infinite entries")
-    q = Rotation.from_matrix(Ra.reshape(-1, 3, 3)).as_quat()
+    q = _rotation().from_matrix(Ra.reshape(-1, 3, 3)).as_quat()
     return _canonical_xyzw(q).reshape((*Ra.shape[:-2], 4))
 
 
