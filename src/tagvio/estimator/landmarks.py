@@ -30,25 +30,14 @@ Budget (``vo_max_landmarks``): when more points are ready to become variables th
 leaves room for, the longest tracks (most observing states in the window) go first; the others
 wait (``vo_landmarks_over_budget``) while their observations stay in the window.
 
-Marginalization policy (``vo_marginalization``) when a state leaves the window:
-
-- ``"marginalize"``: landmarks whose first observation in the window is the leaving
-  state are eliminated with it; all their observations enter the prior, which then links every
-  state that saw them (denser). Later observations of the same map point start a new variable.
-  When a state other than the oldest leaves (a non-keyframe under the estimator's keyframe
-  policy), its landmark observations are dropped as under ``"drop"`` (``vo_obs_dropped``), also
-  for landmarks it observed first: only keyframes bring landmarks into the prior.
-- ``"keep"``: the leaving state's observations enter the prior, the landmark stays while observed.
-- ``"condition"`` (default): the leaving state's observations leave the problem, their information
-  (linearized at the current estimate, the state held there: conditioned on it) joins a Gaussian
-  prior on the landmark alone (``PriorFactorPoint3``, replaced at every step; the observations'
-  sigma there ``vo_conditioned_sigma_px``); the landmark keeps its whole track's information while
-  the states' prior stays as sparse as under ``"drop"``; it leaves (erased: nothing to
-  marginalize) with its last observation in the window.
-- ``"drop"``: the leaving state's landmark observations are dropped before the state is
-  marginalized, so the prior stays over the states and static parameters only (sparse);
-  landmarks left with fewer than two observations leave the problem (re-entering later with new
-  observations as a new variable at their last estimate).
+Marginalization policy (``vo_marginalization``) when a state leaves the window (docs/vo.md):
+``"marginalize"`` (landmarks first observed by the leaving state are eliminated with it; a
+non-keyframe's observations are dropped), ``"keep"`` (its observations enter the prior, the
+landmark stays while observed), ``"condition"`` (default: its observations leave the problem,
+their information, the state held at its estimate, joins a Gaussian prior on the landmark alone,
+replaced in the problem lazily, ``vo_condition_refresh``; the states' prior stays sparse; the
+landmark is erased with its last observation) or ``"drop"`` (its observations are dropped;
+landmarks left with fewer than two observations leave the problem).
 
 Map points not observed since the oldest state left are removed from the map (``left_window``).
 """
