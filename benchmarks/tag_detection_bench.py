@@ -3,15 +3,16 @@
     python benchmarks/tag_detection_bench.py                   # 10 s of default, tags-sparse, fast
     python benchmarks/tag_detection_bench.py --duration 5 --scenario default
 
-Renders the simulator's scenes (752x480, rendering not timed) and detects the tags of every frame
-with each setting: the whole image at ``quad_decimate`` 2 and 3, and regions of interest around
-the previous frame's tags (``RoiConfig``, a full-frame search every 5, 10, 20 frames;
-``tagvio.frontend.tag_roi``). The settings take turns on each frame, so they share the machine's
-load. Per setting: process CPU per frame (mean), detections found of the tags truly in view (all
-four corners 2 px inside the image, shortest edge >= 12 px), the corner error against the true
-projection (median, 95th percentile), and for the regions: detections the full-frame search at
-the same decimation finds and they do not, and the largest corner difference from it. Prints a
-table and writes benchmarks/results/tag_detection_bench.json.
+Renders the simulator's scenes (752x480, rendering not timed) and detects the tags of every
+frame with each setting: the whole image at ``quad_decimate`` 2 and 3, and regions of interest
+around the previous frame's tags (``RoiConfig``, a full-frame search every 5, 10, 20 frames;
+``tagvio.frontend.tag_roi``); at ``quad_decimate`` 1 (``tagvio run``'s default) the whole image
+and regions with the default 24 px margin and with 16 px. The settings take turns on each
+frame, so they share the machine's load. Per setting: process CPU per frame (mean), detections
+found of the tags truly in view (all four corners 2 px inside the image, shortest edge >= 12 px),
+the corner error against the true projection (median, 95th percentile), and for the regions:
+detections the full-frame search at the same decimation finds and they do not, and the largest
+corner difference from it. Prints a table and writes benchmarks/results/tag_detection_bench.json.
 """
 
 from __future__ import annotations
@@ -66,6 +67,13 @@ def bench(scenario: str, duration: float) -> dict[str, Any]:
             )
             for k in (5, 10, 20)
         },
+        # tagvio run's default quad_decimate 1: the whole image, and regions with the default
+        # 24 px margin and with 16 px (two threshold tiles + 8 px at full resolution)
+        "full, quad_decimate 1": TagDetector(families=fams, quad_decimate=1.0, roi=full1),
+        "regions, full every 10, quad_decimate 1": TagDetector(families=fams, quad_decimate=1.0),
+        "regions, full every 10, qd 1, margin 16 px": TagDetector(
+            families=fams, quad_decimate=1.0, roi=RoiConfig(margin_px=16.0)
+        ),
     }
     cpu = dict.fromkeys(settings, 0.0)
     dets: dict[str, list[dict[Key, np.ndarray]]] = {k: [] for k in settings}
@@ -77,7 +85,6 @@ def bench(scenario: str, duration: float) -> dict[str, Any]:
             dets[name].append({(d.family, d.tag_id): d.corners for d in msg.detections})
     truth = [true_corners(rec, t) for t, _ in frames]
     n_true = sum(len(x) for x in truth)
-    ref = dets["full, quad_decimate 2"]
     rows: dict[str, Any] = {}
     for name, det in settings.items():
         errs = [np.linalg.norm(d[k] - tr[k], axis=1)
@@ -94,17 +101,19 @@ def bench(scenario: str, duration: float) -> dict[str, Any]:
             "full_frames": int(det.counts["full_frames"]),
             "frames": int(det.counts["frames"]),
         }
-        if name.startswith("regions"):
-            row["missed_vs_full"] = sum(len(set(a) - set(b)) for a, b in zip(ref, dets[name]))
-            row["extra_vs_full"] = sum(len(set(b) - set(a)) for a, b in zip(ref, dets[name]))
-            diffs = [float(np.abs(b[k] - a[k]).max()) for a, b in zip(ref, dets[name]) for k in b if k in a]
+        if name.startswith("regions"):  # against the full-frame search at the same quad_decimate
+            full = dets["full, quad_decimate 1" if ("quad_decimate 1" in name or "qd 1" in name)
+                        else "full, quad_decimate 2"]
+            row["missed_vs_full"] = sum(len(set(a) - set(b)) for a, b in zip(full, dets[name]))
+            row["extra_vs_full"] = sum(len(set(b) - set(a)) for a, b in zip(full, dets[name]))
+            diffs = [float(np.abs(b[k] - a[k]).max()) for a, b in zip(full, dets[name]) for k in b if k in a]
             row["max_corner_diff_vs_full_px"] = max(diffs, default=0.0)
         rows[name] = row
     base = rows["full, quad_decimate 2"]["cpu_ms_per_frame"]
-    print(f"{'setting':42s} {'CPU ms':>7s} {'ratio':>6s} {'found/true':>12s} {'err med/p95 px':>15s} "
+    print(f"{'setting':44s} {'CPU ms':>7s} {'ratio':>6s} {'found/true':>12s} {'err med/p95 px':>15s} "
           f"{'full frames':>11s} {'missed vs full':>14s} {'max diff px':>11s}")
     for name, r in rows.items():
-        print(f"{name:42s} {r['cpu_ms_per_frame']:7.2f} {r['cpu_ms_per_frame'] / base:6.2f} "
+        print(f"{name:44s} {r['cpu_ms_per_frame']:7.2f} {r['cpu_ms_per_frame'] / base:6.2f} "
               f"{r['found_of_true']:>5d}/{r['true']:<6d} "
               f"{r['corner_err_median_px']:7.3f}/{r['corner_err_p95_px']:<7.3f} "
               f"{r['full_frames']:>5d}/{r['frames']:<5d} "

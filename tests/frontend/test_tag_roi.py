@@ -133,13 +133,14 @@ def test_a_tag_that_left_its_region_is_found_again() -> None:
     assert np.abs(res[4][1] - res[4][2]).max() < 0.1
 
 
-def test_regions_give_the_full_frame_corners_on_rendered_frames() -> None:
+@pytest.mark.parametrize("quad_decimate", [2.0, 1.0])
+def test_regions_give_the_full_frame_corners_on_rendered_frames(quad_decimate: float) -> None:
     from tagvio.sim import generate, load_scenario
 
     rec = generate(load_scenario("default"), seed=0, duration_s=0.8)
     fams = tuple(sorted({t.family for t in rec.tag_map.tags}))
-    full = TagDetector(families=fams, quad_decimate=2.0, roi=RoiConfig(full_frame_interval=1))
-    roi = TagDetector(families=fams, quad_decimate=2.0, roi=RoiConfig(full_frame_interval=8))
+    full = TagDetector(families=fams, quad_decimate=quad_decimate, roi=RoiConfig(full_frame_interval=1))
+    roi = TagDetector(families=fams, quad_decimate=quad_decimate, roi=RoiConfig(full_frame_interval=8))
     n_tags = 0
     for t in rec.frame_times_ns["cam0"].tolist():
         img = rec.render("cam0", int(t))
@@ -152,3 +153,27 @@ def test_regions_give_the_full_frame_corners_on_rendered_frames() -> None:
     assert n_tags > 20 * 17
     assert full.counts["full_frames"] == full.counts["frames"] == 17
     assert roi.counts["full_frames"] <= 5  # the rest in regions
+
+
+def test_plan_has_every_tag_box() -> None:
+    # three tags (two moving, one missed once) far apart: one region each, the box of the last
+    # and the predicted corners grown by margin (x3 once missed) + half the motion, on the grid
+    p = RoiPlanner(RoiConfig(full_frame_interval=10), quad_decimate=1.0)
+    a, b, c = ("tag36h11", 1), ("tag36h11", 2), ("tag36h11", 3)
+    p.update("cam0", 0, SHAPE, None, {a: square(100.2, 100.7), b: square(400.0, 300.0, 30.0),
+                                      c: square(600.5, 50.5, 20.0)}, False)
+    p.update("cam0", 50, SHAPE, None, {a: square(100.2, 100.7), b: square(400.0, 300.0, 30.0),
+                                       c: square(600.5, 50.5, 20.0)}, False)
+    p.update("cam0", 100, SHAPE, [(0, 0, 752, 480)], {a: square(106.2, 98.7), b: square(397.0, 304.0, 30.0)},
+             False)  # c searched for, not found: missed once
+
+    def box(x: float, y: float, s: float, dx: float, dy: float, grow: float) -> tuple[int, int, int, int]:
+        lo_u, lo_v = min(x, x + dx) - grow, min(y, y + dy) - grow
+        hi_u, hi_v = max(x + s, x + s + dx) + grow + 1.0, max(y + s, y + s + dy) + grow + 1.0
+        return (max(0, int(np.floor(lo_u / 4) * 4)), max(0, int(np.floor(lo_v / 4) * 4)),  # align 4
+                min(752, int(np.ceil(hi_u / 4) * 4)), min(480, int(np.ceil(hi_v / 4) * 4)))
+
+    want = sorted([box(106.2, 98.7, 40.0, 6.0, -2.0, 24.0 + 0.5 * np.hypot(6.0, 2.0)),
+                   box(397.0, 304.0, 30.0, -3.0, 4.0, 24.0 + 2.5),
+                   box(600.5, 50.5, 20.0, 0.0, 0.0, 72.0)])
+    assert p.plan("cam0", 150, SHAPE) == want

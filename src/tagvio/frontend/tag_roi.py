@@ -155,18 +155,21 @@ class RoiPlanner:
             return None
         h, w = shape
         a = self.align
-        rects: list[Rect] = []
-        for corners, disp, missed in s.tags.values():
-            pts = np.r_[corners, corners + disp]
-            grow = cfg.margin_px * (1 + 2 * min(missed, 2)) + 0.5 * float(np.hypot(disp[0], disp[1]))
-            lo = pts.min(axis=0) - grow
-            hi = pts.max(axis=0) + grow + 1.0  # half-open: the pixel of the largest coordinate
-            x0 = max(0, math.floor(lo[0] / a) * a)
-            y0 = max(0, math.floor(lo[1] / a) * a)
-            x1 = min(w, math.ceil(hi[0] / a) * a)
-            y1 = min(h, math.ceil(hi[1] / a) * a)
-            if x1 > x0 and y1 > y0:
-                rects.append((x0, y0, x1, y1))
+        # all tags at once (numpy's per-call overhead on each tag's 4x2 arrays cost more than the plan)
+        tags = list(s.tags.values())
+        corners = np.stack([t[0] for t in tags])  # (T, 4, 2)
+        disp = np.stack([t[1] for t in tags])  # (T, 2)
+        missed = np.array([min(t[2], 2) for t in tags], dtype=np.float64)
+        moved = corners + disp[:, None, :]
+        grow = (cfg.margin_px * (1 + 2 * missed) + 0.5 * np.hypot(disp[:, 0], disp[:, 1]))[:, None]
+        lo = np.minimum(corners.min(axis=1), moved.min(axis=1)) - grow
+        # half-open: hi includes the pixel of the largest coordinate
+        hi = np.maximum(corners.max(axis=1), moved.max(axis=1)) + grow + 1.0
+        x0 = np.maximum(0, np.floor(lo[:, 0] / a) * a).astype(np.int64).tolist()
+        y0 = np.maximum(0, np.floor(lo[:, 1] / a) * a).astype(np.int64).tolist()
+        x1 = np.minimum(w, np.ceil(hi[:, 0] / a) * a).astype(np.int64).tolist()
+        y1 = np.minimum(h, np.ceil(hi[:, 1] / a) * a).astype(np.int64).tolist()
+        rects: list[Rect] = [r for r in zip(x0, y0, x1, y1) if r[2] > r[0] and r[3] > r[1]]
         rects = merge_rects(rects)
         if not rects or sum((r[2] - r[0]) * (r[3] - r[1]) for r in rects) > cfg.max_area_fraction * h * w:
             return None
@@ -174,15 +177,22 @@ class RoiPlanner:
 
     def near_edge(self, corners: NDArray[np.float64], rect: Rect, shape: tuple[int, int]) -> bool:
         """Whether corners (4, 2) lie within ``edge_px`` of an edge of ``rect`` inside the image."""
+        return self.bounds_near_edge(corners.min(axis=0).tolist(), corners.max(axis=0).tolist(), rect, shape)
+
+    def bounds_near_edge(
+        self, lo: list[float], hi: list[float], rect: Rect, shape: tuple[int, int]
+    ) -> bool:
+        """:meth:`near_edge` of corners with smallest ``lo`` = [u, v] and largest ``hi`` = [u, v]."""
         x0, y0, x1, y1 = rect
         h, w = shape
         e = self.edge_px
-        u, v = corners[:, 0], corners[:, 1]
+        u_min, v_min = lo
+        u_max, v_max = hi
         return bool(
-            (x0 > 0 and u.min() < x0 + e)
-            or (y0 > 0 and v.min() < y0 + e)
-            or (x1 < w and u.max() > x1 - 1 - e)
-            or (y1 < h and v.max() > y1 - 1 - e)
+            (x0 > 0 and u_min < x0 + e)
+            or (y0 > 0 and v_min < y0 + e)
+            or (x1 < w and u_max > x1 - 1 - e)
+            or (y1 < h and v_max > y1 - 1 - e)
         )
 
     def update(
@@ -206,15 +216,21 @@ class RoiPlanner:
         tags: dict[TagKey, tuple[NDArray[np.float64], NDArray[np.float64], int]] = {}
         fast = False
         new = 0  # tags found that were not searched for: their motion is unknown
+        tracked: list[TagKey] = []  # found in this frame and in the one before: their motion
         for key, c in found.items():
             old = prev.tags.get(key) if prev is not None and consecutive else None
-            disp = np.zeros(2)
             if old is None:
                 new += 1
             elif old[2] == 0:
-                disp = (c - old[0]).mean(axis=0)
-                fast = fast or float(np.abs(c - old[0]).max()) > self.config.max_motion_px
-            tags[key] = (np.array(c, dtype=np.float64), disp, 0)
+                tracked.append(key)
+            tags[key] = (np.array(c, dtype=np.float64), np.zeros(2), 0)
+        if tracked:  # all at once: the mean corner displacement and the largest corner motion
+            assert prev is not None
+            step = np.stack([tags[k][0] for k in tracked]) - np.stack([prev.tags[k][0] for k in tracked])
+            disp_all = step.mean(axis=1)
+            fast = float(np.abs(step).max()) > self.config.max_motion_px
+            for k, d in zip(tracked, disp_all):
+                tags[k] = (tags[k][0], d, 0)
         lost = 0
         if not searched_full and prev is not None:  # searched for, not found: again, wider
             for key, (c, _, missed) in prev.tags.items():

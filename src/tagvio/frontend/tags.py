@@ -271,14 +271,23 @@ class TagDetector:
             raw = self._search(img, rects)
         edge_dropped = 0
         candidates: list[tuple[TagDetection, float, int]] = []
-        for d, rect in raw:
-            corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2) - APRILTAG_PIXEL_OFFSET
-            if rect is not None:
-                corners += (rect[0], rect[1])
-                if self._planner.near_edge(corners, rect, shape):
-                    edge_dropped += 1
-                    continue
-            if not math.isfinite(float(corners.sum())):  # NaN or inf anywhere
+        # every detection's corners at once: the offset into the OpenCV convention and the
+        # region's origin, the finiteness and the bounds for the region-edge test
+        n = len(raw)
+        allc = np.array([d.corners for d, _ in raw], dtype=np.float64).reshape(n, 4, 2)
+        allc -= APRILTAG_PIXEL_OFFSET
+        origins = [(0, 0) if r is None else (r[0], r[1]) for _, r in raw]
+        allc += np.array(origins, dtype=np.float64).reshape(n, 1, 2)
+        allc.setflags(write=False)
+        finite: list[bool] = np.asarray(np.isfinite(allc.reshape(n, 8)).all(axis=1)).tolist()
+        lo: list[list[float]] = allc.min(axis=1).tolist()
+        hi: list[list[float]] = allc.max(axis=1).tolist()
+        for k, (d, rect) in enumerate(raw):
+            corners = allc[k]
+            if rect is not None and self._planner.bounds_near_edge(lo[k], hi[k], rect, shape):
+                edge_dropped += 1
+                continue
+            if not finite[k]:  # NaN or inf anywhere
                 rejected["nan_corners"] += 1
                 continue
             if int(d.hamming) > self.max_hamming:
@@ -291,7 +300,6 @@ class TagDetector:
                 rejected["degenerate"] += 1
                 continue
             fam = d.tag_family.decode() if isinstance(d.tag_family, bytes) else str(d.tag_family)
-            corners.setflags(write=False)
             candidates.append(
                 (TagDetection(fam, int(d.tag_id), corners), float(d.decision_margin), int(d.hamming))
             )
