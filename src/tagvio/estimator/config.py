@@ -30,8 +30,9 @@ class EstimatorConfig:
         iterations stop once a step lowered the cost by what its quadratic model predicted to
         within this fraction of the cost (a further step could gain about that; the next frame's
         update goes on from there, as a real-time iteration scheme does); or once the cost fell
-        by less than 0.1 %. Measured on the simulator (``docs/estimator.md``, Speed): 1e-2 takes
-        1.05-1.11 iterations per update instead of 1.45-1.58 at 1e-3, at the same ATE.
+        by less than 0.1 %. Measured on the simulator (``docs/estimator.md``, Solver): 1e-2 takes
+        1.05-1.11 iterations per update instead of 1.45-1.58 at 1e-3 (estimator CPU 1.26x
+        lower), the same ATE with tags in view, +6 % over visual-only stretches.
         ``keyframe_interval_s``: keyframe policy (0, the default: every frame is a keyframe). A
         frame less than this after the previous keyframe gets a state that is updated as the
         newest states and marginalized once ``non_keyframe_lag`` newer states exist (its
@@ -103,7 +104,8 @@ class EstimatorConfig:
         ``vo_conditioned_sigma_px``: their pixel sigma there (``condition``);
         ``vo_condition_refresh``: a landmark's prior in the problem is replaced once its
         conditioned information grew by this fraction (trace) since the prior was made, or while
-        it has two or fewer observing states left (0: at every step).
+        it has two or fewer observing states left (0, the default: at every step; 0.25: 1.11x
+        less estimator CPU, ATE +10 % over visual-only stretches, docs/vo.md).
     """
 
     batch_size: int = 8
@@ -158,7 +160,7 @@ class EstimatorConfig:
     vo_min_parallax_deg: float = 1.0
     vo_landmark_prior_sigma_m: float = 1.0
     vo_conditioned_sigma_px: float = 0.5
-    vo_condition_refresh: float = 0.25
+    vo_condition_refresh: float = 0.0
     estimate_time_offset: bool = False
     time_offset_s: float = 0.0
     time_offset_sigma_s: float = 0.01

@@ -35,7 +35,7 @@ Marginalization policy (``vo_marginalization``) when a state leaves the window (
 non-keyframe's observations are dropped), ``"keep"`` (its observations enter the prior, the
 landmark stays while observed), ``"condition"`` (default: its observations leave the problem,
 their information, the state held at its estimate, joins a Gaussian prior on the landmark alone,
-replaced in the problem lazily, ``vo_condition_refresh``; the states' prior stays sparse; the
+replaced at every step or lazily, ``vo_condition_refresh``; the states' prior stays sparse; the
 landmark is erased with its last observation) or ``"drop"`` (its observations are dropped;
 landmarks left with fewer than two observations leave the problem).
 
