@@ -119,6 +119,8 @@ def test_configuration_errors_name_the_key_and_file(rec: Recording) -> None:
         EstimatorConfig.from_dict({"batch_size": 51}, source="run.yaml")
     with pytest.raises(ConfigError, match=r"estimator\.pixel_sigma_px must be a positive number"):
         EstimatorConfig(pixel_sigma_px=-1.0)
+    with pytest.raises(ConfigError, match=r"estimator\.model_tol must be a positive number, got 0"):
+        EstimatorConfig(model_tol=0)
     assert EstimatorConfig.from_dict({"estimate_extrinsics": ["cam0"]}).estimate_extrinsics == ("cam0",)
     assert EstimatorConfig.from_dict(EstimatorConfig().to_dict()) == EstimatorConfig()
     with pytest.raises(EstimatorError, match=r"estimate_extrinsics names camera\(s\) \['cam9'\]"):

@@ -53,19 +53,19 @@ GRAVITY = int(gtsam.symbol("g", 0))
 TIME_OFFSET = int(gtsam.symbol("d", 0))
 
 
-def state_index(key: int) -> int:
-    """The state index i of ``X(i)``, ``V(i)`` or ``B(i)``."""
-    return int(gtsam.Symbol(key).index())
-
-
-def is_state_key(key: int) -> bool:
-    return chr(gtsam.Symbol(key).chr()) in "xvb"
-
-
 _CHR_SHIFT = 56  # gtsam.Symbol: the character in the key's top 8 bits, the index below
 _INDEX_MASK = (1 << _CHR_SHIFT) - 1
 _LANDMARK = ord("l")
 _STATE = frozenset(map(ord, "xvb"))
+
+
+def state_index(key: int) -> int:
+    """The state index i of ``X(i)``, ``V(i)`` or ``B(i)``."""
+    return int(key) & _INDEX_MASK
+
+
+def is_state_key(key: int) -> bool:
+    return (int(key) >> _CHR_SHIFT) in _STATE
 
 
 def elimination_ordering(keys: list[int]) -> list[int]:

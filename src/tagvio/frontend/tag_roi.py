@@ -175,14 +175,11 @@ class RoiPlanner:
             return None
         return rects
 
-    def near_edge(self, corners: NDArray[np.float64], rect: Rect, shape: tuple[int, int]) -> bool:
-        """Whether corners (4, 2) lie within ``edge_px`` of an edge of ``rect`` inside the image."""
-        return self.bounds_near_edge(corners.min(axis=0).tolist(), corners.max(axis=0).tolist(), rect, shape)
-
     def bounds_near_edge(
         self, lo: list[float], hi: list[float], rect: Rect, shape: tuple[int, int]
     ) -> bool:
-        """:meth:`near_edge` of corners with smallest ``lo`` = [u, v] and largest ``hi`` = [u, v]."""
+        """Whether corners with smallest ``lo`` = [u, v] and largest ``hi`` = [u, v] lie within
+        ``edge_px`` of an edge of ``rect`` inside the image."""
         x0, y0, x1, y1 = rect
         h, w = shape
         e = self.edge_px
