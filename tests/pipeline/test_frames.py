@@ -110,6 +110,7 @@ def test_detection_source_per_camera_and_other_cameras_ignored() -> None:
         "ignored_other_cameras": 1,
         "duplicate_camera_records": 0,
         "images_without_recorded_detections": 0,
+        "detections_without_image": 0,
     }
 
 
@@ -161,3 +162,46 @@ def test_camera_timeshift_restamps_images_too() -> None:
     rec = frame.records["cam0"]
     assert frame.t_ns == rec.t_ns == 8 * MS
     assert isinstance(rec, ImageMessage) and rec.image().shape == (4, 4) and rec.source == "cam0/10000000.png"
+
+
+def test_images_beside_recorded_detections_join_their_frames() -> None:
+    """Visual odometry with recorded tags: each image joins the frame of its stamp (either order,
+    within the tolerance), an image without a detection row gets an empty one, a row without an
+    image keeps its frame (tags only), and the IMU still orders the frames."""
+    asm = FrameAssembler(["cam0", "cam1"], recorded_tags=["cam0"], paired_images=["cam0"])
+    recs = [
+        imu(0),
+        tags(0, "cam0"), image(0, "cam0"), image(0, "cam1"),  # tags first
+        imu(5 * MS),
+        image(50 * MS, "cam0"), tags(50 * MS, "cam0"), image(50 * MS + MS // 2, "cam1"),  # image first
+        imu(55 * MS),
+        image(100 * MS, "cam0"), image(100 * MS, "cam1"),  # cam0 saw no tag
+        imu(105 * MS),
+        tags(150 * MS, "cam0"), image(150 * MS, "cam1"),  # cam0's image is missing
+        imu(155 * MS),
+    ]
+    out = feed(asm, recs)
+    frames = [o for o in out if isinstance(o, PendingFrame)]
+    assert [(f.t_ns, sorted(f.records), sorted(f.images)) for f in frames] == [
+        (0, ["cam0", "cam1"], ["cam0"]),
+        (50 * MS, ["cam0", "cam1"], ["cam0"]),
+        (100 * MS, ["cam0", "cam1"], ["cam0"]),
+        (150 * MS, ["cam0", "cam1"], []),
+    ]
+    assert isinstance(frames[0].records["cam0"], TagDetectionsMessage)
+    assert isinstance(frames[0].records["cam1"], ImageMessage)
+    assert [len(f.records["cam0"].detections) for f in frames] == [1, 1, 0, 1]  # type: ignore[union-attr]
+    assert frames[2].records["cam0"].t_ns == 100 * MS
+    assert asm.counts["images_without_recorded_detections"] == 1
+    assert asm.counts["detections_without_image"] == 1
+    assert asm.counts["ignored_images"] == 0 and asm.counts["duplicate_camera_records"] == 0
+    # every frame after the IMU sample at or after it
+    assert kinds(out)[:4] == [("imu", 0), ("frame", 0, ("cam0", "cam1")), ("imu", 5 * MS), ("imu", 55 * MS)]
+
+
+def test_paired_images_follow_the_camera_timeshift() -> None:
+    asm = FrameAssembler(["cam0"], recorded_tags=["cam0"], paired_images=["cam0"],
+                         timeshift_ns={"cam0": -2 * MS}, wait_for_imu=False)
+    (frame,) = feed(asm, [tags(10 * MS, "cam0"), image(10 * MS, "cam0")])
+    assert frame.t_ns == frame.images["cam0"].t_ns == frame.records["cam0"].t_ns == 8 * MS
+    assert frame.images["cam0"].source == "cam0/10000000.png"

@@ -91,3 +91,43 @@ def test_full_batch_refuses_vo_modes(rendered: Path, tmp_path: Path) -> None:
     with pytest.raises(TagvioError, match="--full-batch runs tags only; mode 'tags\\+vo'"):
         run(rendered, tmp_path / "fb", cfg)
     assert not (tmp_path / "fb").exists()
+
+
+@pytest.fixture(scope="module")
+def rendered_with_detections(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from tagvio.sim.scenario import load_scenario
+    from tagvio.sim.writer import simulate
+
+    out = tmp_path_factory.mktemp("sim") / "with_detections"  # the simulator's default output
+    simulate(load_scenario("default"), out, duration_s=3.0, seed=3, render=True, detections=True)
+    return out
+
+
+def test_vo_with_recorded_detections_tracks_the_images_too(
+    rendered_with_detections: Path, tmp_path: Path
+) -> None:
+    """A folder with tag_detections.csv and images: the tags come from the file and the visual
+    frontend still runs on every image (it once ran tags only, silently, with map points 0)."""
+    s = run(rendered_with_detections, tmp_path / "vo", _cfg("tags+vo")).summary
+    st = run(rendered_with_detections, tmp_path / "tags", _cfg("tags")).summary
+    assert s["tag_detections"] == {"cam0": "file"} and s["tag_detector"] is None
+    assert s["map"]["points"] > 50 and s["estimator_counts"]["vo_observations"] > 1000
+    assert s["visual_frontend"]["frame_status"]["ok"] >= s["frames"] - 2
+    assert s["skips"]["detections_without_image"] == 0 and s["skips"]["ignored_images"] == 0
+    assert s["frames"] == st["frames"]
+    ate_v, ate_t = s["ate"]["translation_m"]["rmse"], st["ate"]["translation_m"]["rmse"]
+    assert ate_v < 1.1 * ate_t + 2e-4 and ate_v < 0.004, (ate_v, ate_t)
+
+
+def test_vo_modes_refuse_cameras_without_images(tmp_path: Path) -> None:
+    from tagvio.errors import DatasetError
+    from tagvio.sim.scenario import load_scenario
+    from tagvio.sim.writer import simulate
+
+    data = tmp_path / "detections_only"
+    simulate(load_scenario("default"), data, duration_s=1.0, seed=3, render=False, detections=True)
+    msg = (f"{data}: mode 'tags\\+vo' tracks features in every camera's images, but 'cam0' has only "
+           "recorded tag detections, no images; use --mode tags")
+    with pytest.raises(DatasetError, match=msg):
+        run(data, tmp_path / "out", _cfg("tags+vo"))
+    assert not (tmp_path / "out").exists()

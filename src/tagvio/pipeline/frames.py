@@ -20,6 +20,12 @@ messages, images) and returns, in the order to feed them to the estimator, IMU s
   tags. For the cameras in ``image_clock`` (recorded detections *and* a list of image times), an
   image with no detection record at its stamp becomes an empty detection message, so that the
   estimator still gets that frame (with an IMU it adds a state there).
+- **Images beside recorded detections.** The visual odometry modes need every image, also of the
+  cameras whose tags are recorded: for the cameras in ``paired_images`` an image joins the frame
+  of its stamp in :attr:`PendingFrame.images` (the tags still come from the record), and an
+  image with no detection record at its stamp gets an empty one (counted
+  ``images_without_recorded_detections``); a detection record without an image at its stamp keeps
+  its frame (tags only: counted ``detections_without_image``).
 """
 
 from __future__ import annotations
@@ -41,6 +47,8 @@ class PendingFrame:
 
     t_ns: int
     records: Mapping[str, CameraRecord] = field(default_factory=dict)
+    #: images of cameras whose tags are recorded (``paired_images``: for the visual frontend)
+    images: Mapping[str, ImageMessage] = field(default_factory=dict)
 
 
 class FrameAssembler:
@@ -48,21 +56,25 @@ class FrameAssembler:
 
     def __init__(self, cameras: Sequence[str], recorded_tags: Iterable[str] = (), *,
                  tolerance_ns: int = 1_000_000, wait_for_imu: bool = True,
-                 timeshift_ns: Mapping[str, int] | None = None, image_clock: Iterable[str] = ()) -> None:
+                 timeshift_ns: Mapping[str, int] | None = None, image_clock: Iterable[str] = (),
+                 paired_images: Iterable[str] = ()) -> None:
         if tolerance_ns < 0:
             raise ValueError(f"tolerance_ns must be >= 0, got {tolerance_ns}")
         self.cameras = tuple(cameras)
         self.recorded_tags = frozenset(recorded_tags)
         self.image_clock = frozenset(image_clock) & self.recorded_tags
+        self.paired_images = frozenset(paired_images) & self.recorded_tags
         self.tolerance_ns = int(tolerance_ns)
         self.wait_for_imu = wait_for_imu
         self.timeshift_ns = dict(timeshift_ns or {})
         self.counts: dict[str, int] = {"ignored_images": 0, "ignored_tag_records": 0,
                                        "ignored_other_cameras": 0, "duplicate_camera_records": 0,
-                                       "images_without_recorded_detections": 0}
+                                       "images_without_recorded_detections": 0,
+                                       "detections_without_image": 0}
         self._last_cam_t: dict[str, int] = {}
         self._open_t: int | None = None
         self._open: dict[str, CameraRecord] = {}
+        self._open_images: dict[str, ImageMessage] = {}
         self._ready: deque[PendingFrame] = deque()
         self._imu_t: int | None = None
         self.first_t_ns: int | None = None
@@ -88,6 +100,9 @@ class FrameAssembler:
         if cam not in self.cameras:
             self.counts["ignored_other_cameras"] += 1
             return out
+        if isinstance(record, ImageMessage) and cam in self.paired_images:
+            self._join_image(record, out)
+            return out
         if isinstance(record, ImageMessage) and cam in self.recorded_tags:
             t_img = int(record.t_ns) + self.timeshift_ns.get(cam, 0)
             last = self._last_cam_t.get(cam)
@@ -106,18 +121,38 @@ class FrameAssembler:
         self._seen(t)
         if t != record.t_ns:
             record = replace(record, t_ns=t)
-        if self._open_t is not None and (t > self._open_t + self.tolerance_ns or cam in self._open):
-            if cam in self._open and t <= self._open_t + self.tolerance_ns:
+        self._open_for(t, cam in self._open)
+        self._open[cam] = record
+        self._last_cam_t[cam] = t
+        self._close_if_complete()
+        self._release(out, final=False)
+        return out
+
+    def _join_image(self, record: ImageMessage, out: list[ImuSample | PendingFrame]) -> None:
+        """An image of a camera in ``paired_images``: into the frame of its stamp."""
+        cam = record.camera
+        t = int(record.t_ns) + self.timeshift_ns.get(cam, 0)
+        self._seen(t)
+        if t != record.t_ns:
+            record = replace(record, t_ns=t)
+        self._open_for(t, cam in self._open_images)
+        self._open_images[cam] = record
+        self._close_if_complete()
+        self._release(out, final=False)
+
+    def _open_for(self, t: int, taken: bool) -> None:
+        """Close the open frame if a record at ``t`` cannot join it (beyond the tolerance, or its
+        slot ``taken`` already), then open one at ``t`` if none is."""
+        if self._open_t is not None and (t > self._open_t + self.tolerance_ns or taken):
+            if taken and t <= self._open_t + self.tolerance_ns:
                 self.counts["duplicate_camera_records"] += 1
             self._close()
         if self._open_t is None:
             self._open_t = t
-        self._open[cam] = record
-        self._last_cam_t[cam] = t
-        if len(self._open) == len(self.cameras):
+
+    def _close_if_complete(self) -> None:
+        if len(self._open) == len(self.cameras) and self.paired_images <= self._open_images.keys():
             self._close()
-        self._release(out, final=False)
-        return out
 
     def flush(self) -> list[ImuSample | PendingFrame]:
         """End of stream: close the open frame and release every waiting frame."""
@@ -135,9 +170,16 @@ class FrameAssembler:
     def _close(self) -> None:
         if self._open_t is None:
             return
-        self._ready.append(PendingFrame(self._open_t, dict(self._open)))
+        for cam in self.paired_images:
+            if cam in self._open_images and cam not in self._open:  # the camera saw no tag
+                self.counts["images_without_recorded_detections"] += 1
+                self._open[cam] = TagDetectionsMessage(self._open_images[cam].t_ns, cam, ())
+            elif cam in self._open and cam not in self._open_images:
+                self.counts["detections_without_image"] += 1
+        self._ready.append(PendingFrame(self._open_t, dict(self._open), dict(self._open_images)))
         self._open_t = None
         self._open = {}
+        self._open_images = {}
 
     def _release(self, out: list[ImuSample | PendingFrame], final: bool) -> None:
         while self._ready:

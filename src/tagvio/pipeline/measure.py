@@ -48,7 +48,9 @@ class FrameFrontend:
 
     def __init__(self, setup: RunSetup) -> None:
         self.counts: dict[str, int] = {"images_unreadable": 0}
-        self._detects = any(v == "images" for v in setup.detections.values())
+        # the cameras whose tags are detected in their images (the others' are recorded)
+        self.detect_cameras = frozenset(c for c, v in setup.detections.items() if v == "images")
+        self._detects = bool(self.detect_cameras)
         self._families = setup.families
         self._quad_decimate = setup.config.frontend.quad_decimate
         self._full_frame_interval = setup.config.frontend.tag_full_frame_interval
@@ -85,7 +87,8 @@ class FrameFrontend:
         t0 = time.perf_counter()
         tags, images = decode_frame(frame, self.counts, self.errors)
         for cam, image in images.items():
-            tags[cam] = self._detector.detect(image, frame.t_ns, cam)
+            if cam in self.detect_cameras:
+                tags[cam] = self._detector.detect(image, frame.t_ns, cam)
         return FrameMeasurements(t_ns=frame.t_ns, tags=tags), (time.perf_counter() - t0) * 1e3
 
 
@@ -170,11 +173,12 @@ def threaded(items: Iterator[ImuSample | MeasuredFrame], maxsize: int = 16,
 def decode_frame(
     frame: PendingFrame, counts: dict[str, int], errors: list[str]
 ) -> tuple[dict[str, TagDetectionsMessage], dict[str, NDArray[np.uint8]]]:
-    """A frame's recorded tag detections and decoded images, by camera. An image that cannot be
+    """A frame's recorded tag detections and decoded images (also those beside recorded
+    detections, :attr:`PendingFrame.images`), by camera. An image that cannot be
     decoded is counted (``images_unreadable``) and its message kept in ``errors`` (at most 20)."""
     tags: dict[str, TagDetectionsMessage] = {}
     images: dict[str, NDArray[np.uint8]] = {}
-    for cam, rec in frame.records.items():
+    for cam, rec in [*frame.records.items(), *frame.images.items()]:
         if isinstance(rec, TagDetectionsMessage):
             tags[cam] = rec
             continue

@@ -132,11 +132,13 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
     limit_blas_threads()  # many small matrices: one BLAS thread per process (tagvio.threads)
     cfg = setup.config
     timeshift = {c.name: int(c.timeshift_ns) for c in setup.rig.cameras if c.name in setup.cameras}
-    assembler = FrameAssembler(setup.cameras, [c for c, v in setup.detections.items() if v == "file"],
+    vo = cfg.mode != "tags"
+    recorded = [c for c, v in setup.detections.items() if v == "file"]
+    # visual odometry needs the images of every camera, also of those whose tags are recorded
+    assembler = FrameAssembler(setup.cameras, recorded,
                                tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6),
                                wait_for_imu=setup.use_imu, timeshift_ns=timeshift,
-                               image_clock=setup.image_clock)
-    vo = cfg.mode != "tags"
+                               image_clock=setup.image_clock, paired_images=recorded if vo else ())
     if vo and cfg.full_batch:
         raise TagvioError(f"--full-batch runs tags only; mode {cfg.mode!r} needs the moving horizon "
                           "estimator (drop --full-batch or use --mode tags)")

@@ -212,6 +212,14 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
         else:
             raise DatasetError(f"{p}: camera {cam!r} has neither images nor tag detections; leave it out "
                                f"with --cameras {','.join(c for c in cameras if c != cam) or 'cam0'}")
+    if config.mode != "tags":
+        blind = [c for c in cameras if c not in with_images]
+        if blind:
+            raise DatasetError(
+                f"{p}: mode {config.mode!r} tracks features in every camera's images, but "
+                f"{', '.join(repr(c) for c in blind)} has only recorded tag detections, no images; "
+                f"use --mode tags, or leave it out with --cameras "
+                f"{','.join(c for c in cameras if c not in blind) or '<a camera with images>'}")
 
     tag_map: TagMap | None = None
     tag_map_origin: str | None = None

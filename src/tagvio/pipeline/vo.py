@@ -300,8 +300,8 @@ class VoFrameFrontend(VoFrontend):
     def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
         t0 = time.perf_counter()
         tags, images = decode_frame(frame, self.counts, self.errors)
-        if self._detector is not None:
-            for cam, image in images.items():
+        for cam, image in images.items():
+            if cam in self.detect_cameras:  # else its tags are recorded (the frame's record)
                 tags[cam] = self._detector.detect(image, frame.t_ns, cam)
         t1 = time.perf_counter()
         points, timing = self.visual.measure(frame.t_ns, images, tags)
