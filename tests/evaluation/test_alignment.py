@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tagvio.errors import EvaluationError
-from tagvio.evaluation import align, rpe, umeyama
-from tagvio.geometry.lie import se3_from_rt, so3_exp
+from tagvio.evaluation import align, ate, rpe, umeyama
+from tagvio.geometry.lie import se3_from_rt, so3_exp, so3_log
 
 
 def _truth(n: int = 200) -> np.ndarray:
@@ -83,7 +83,10 @@ def test_degenerate_and_mismatched_input() -> None:
     T = np.tile(np.eye(4), (10, 1, 1))
     T[:, 0, 3] = np.arange(10.0)  # collinear positions
     with pytest.raises(EvaluationError, match=r"degenerate \(coincident or collinear"):
-        align(T, T, "se3")
+        umeyama(T[:, :3, 3], T[:, :3, 3])
+    al = align(T, T, "se3")  # the positions leave the roll about their line free: the orientations fix it
+    assert al.basis == "orientations" and "do not fix the rotation" in str(al.note)
+    np.testing.assert_allclose(al.matrix(), np.eye(4), atol=1e-12)
     with pytest.raises(EvaluationError, match="same length"):
         align(T[:5], T, "se3")
     with pytest.raises(EvaluationError, match="unknown method 'affine'"):
@@ -114,3 +117,37 @@ def test_alignment_inverts_any_similarity(
     # relative motion, hence RPE, does not depend on a rigid alignment
     rigid = _sim3(ref, R, np.array(t), 1.0)
     np.testing.assert_allclose(rpe(rigid, ref, 3, "f").trans_err_m, 0.0, atol=1e-9)
+
+
+def test_positions_within_their_noise_are_aligned_by_the_orientations() -> None:
+    """A robot standing still: positions spread ~1 mm, the estimate's noise as large. Umeyama on the
+    positions returns a rotation of the noise (once 100 degrees of "rotation error" on EuRoC's
+    standing MAV); the orientations give the true one."""
+    rng = np.random.default_rng(4)
+    n = 90
+    ref = np.tile(np.eye(4), (n, 1, 1))
+    ref[:, :3, 3] = np.array([0.9, 2.2, 0.9]) + 5e-4 * rng.standard_normal((n, 3))
+    for k in range(n):
+        ref[k, :3, :3] = so3_exp(np.array([0.01, -0.02, 1.3]) + 1e-3 * rng.standard_normal(3))
+    G = se3_from_rt(so3_exp(np.array([0.3, -0.2, 2.0])), np.array([1.0, -2.0, 0.5]))
+    est = np.linalg.inv(G) @ ref
+    est[:, :3, 3] += 1e-3 * rng.standard_normal((n, 3))  # the estimate's position noise
+    for k in range(n):  # and its orientation noise, 0.1 degree
+        est[k, :3, :3] = est[k, :3, :3] @ so3_exp(np.radians(0.1) * rng.standard_normal(3) / np.sqrt(3))
+    for method in ("se3", "sim3"):
+        al = align(est, ref, method)
+        assert al.basis == "orientations" and al.s == 1.0
+        assert np.degrees(np.linalg.norm(so3_log(al.R @ G[:3, :3].T))) < 0.05, method
+        res = ate(al.apply(est), ref)
+        assert res.rot.rmse < 0.15 and res.trans.rmse < 2.5e-3
+    al = align(est, ref, "posyaw")
+    assert al.basis == "orientations" and abs(al.R[2, 2] - 1.0) < 1e-12
+    # spread out, the same noise leaves the position-based alignment in charge (evo's)
+    wide = ref.copy()
+    wide[:, :3, 3] += np.stack([np.linspace(0, 3, n), np.sin(np.linspace(0, 6, n)), np.zeros(n)], axis=1)
+    est_w = np.linalg.inv(G) @ wide
+    est_w[:, :3, 3] += 1e-3 * rng.standard_normal((n, 3))
+    al = align(est_w, wide, "se3")
+    assert al.basis == "positions" and al.note is None
+    R, _, _ = umeyama(est_w[:, :3, 3], wide[:, :3, 3])
+    np.testing.assert_allclose(al.R, R, atol=1e-15)

@@ -86,13 +86,15 @@ def write_dataset(
     drop_frames: tuple[int, ...] = (),
     blind_frames: tuple[int, ...] = (),
     with_images: bool = False,
+    imu_beyond_s: float = 0.0,
 ) -> Path:
     """Write the EuRoC folder; ``drop_frames``: frame indices at which cam1 has no detections;
     ``blind_frames``: frame indices at which no camera has any; ``with_images``: blank images
-    listed in camN/data.csv (their times only matter)."""
+    listed in camN/data.csv (their times only matter); ``imu_beyond_s``: IMU samples recorded
+    for that long after the last frame."""
     r = rig(n_cameras, imu=with_imu)
     tmap = tag_map()
-    n_imu = round(duration_s * 1e9 / IMU_DT_NS) + 1
+    n_imu = round((duration_s + imu_beyond_s) * 1e9 / IMU_DT_NS) + 1
     with EurocWriter(path) as w:
         w.write_rig(r)
         if with_tag_map:

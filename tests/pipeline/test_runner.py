@@ -71,7 +71,7 @@ def test_complete_run_writes_every_file(dataset: Path, tmp_path: Path) -> None:
     assert s["frame_status"] == {"ok": 21}
     assert s["tag_detections"] == {"cam0": "file", "cam1": "file"}
     assert s["cameras"] == ["cam0", "cam1"] and s["imu"] is True and s["mode"] == "tags"
-    assert s["data_duration_s"] == pytest.approx(1.0)
+    assert s["data_duration_s"] == pytest.approx(1.0) and s["run_duration_s"] == pytest.approx(1.0)
     assert s["real_time_factor"] > 0 and s["wall_time_s"] > 0
     assert s["ate"]["translation_m"]["rmse"] < 1e-9 and s["ate"]["matched"] == 21
     assert s["ate_online"]["translation_m"]["rmse"] < 1e-9
@@ -296,3 +296,16 @@ def test_nees_of_the_online_states(dataset: Path, tmp_path: Path) -> None:
     # without the option no covariance is asked for
     res2 = run(dataset, tmp_path / "out2", estimator_factory=_factory([], sigma6=sigma))
     assert res2.summary["nees_online"] is None
+
+
+def test_real_time_factor_counts_the_data_up_to_the_last_frame(tmp_path: Path) -> None:
+    """IMU recorded long after the last image (EuRoC excerpts keep the whole IMU) is read, not
+    run: the real-time factor is over the span up to the last frame."""
+    data = synthetic.write_dataset(tmp_path / "ds", imu_beyond_s=4.0)
+    s = run(data, tmp_path / "out", RunConfig(), estimator_factory=_factory([])).summary
+    assert s["frames"] == N_FRAMES
+    assert s["data_duration_s"] == pytest.approx(5.0) and s["run_duration_s"] == pytest.approx(1.0)
+    assert s["real_time_factor"] == pytest.approx(1.0 / s["wall_time_s"])
+    from tagvio.cli.run import format_summary
+
+    assert "(1.00 s of data up to the last frame, 5.00 s read, " in format_summary(s)[0]

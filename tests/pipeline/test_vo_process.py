@@ -146,5 +146,6 @@ def test_tagvio_run_in_a_matching_process(euroc: Path, tmp_path: Path) -> None:
     assert lag0["map"]["points"] > 50 and lag0["visual_frontend"]["frame_status"]["ok"] > 30
     assert lag1["status"] == "complete" and lag1["frames"] == seq["frames"]
     assert lag1["data_duration_s"] == seq["data_duration_s"] > 2.4
+    assert lag1["run_duration_s"] == seq["run_duration_s"] > 2.4
     assert lag1["ate"]["translation_m"]["rmse"] < 0.005
     assert not mp.active_children()

@@ -93,7 +93,8 @@ def format_table(ev: Evaluation, est_name: str = "estimate") -> str:
         f"reference path {ev.path_length_m:.3f} m",
         f"alignment: {ev.alignment.method}"
         + (f" on the first {ev.alignment.n_used} poses" if ev.config.n_align else "")
-        + (f", scale {ev.alignment.s:.6f}" if ev.alignment.method == "sim3" else ""),
+        + (f", scale {ev.alignment.s:.6f}" if ev.alignment.method == "sim3" else "")
+        + (f"; {ev.alignment.note}" if ev.alignment.note else ""),
         "",
         f"{'metric':<34}{'rmse':>11}{'mean':>11}{'median':>11}{'std':>11}{'min':>11}{'max':>11}",
     ]

@@ -94,9 +94,14 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
     s = summary
     rtf = s.get("real_time_factor")
     speed = f"{rtf:.1f}x real time" if rtf else "real-time factor n/a"
+    data_s = float(s["data_duration_s"])
+    run_s = float(s.get("run_duration_s", data_s))
+    span = f"{data_s:.2f} s of data"
+    if abs(run_s - data_s) > 0.01 * data_s:  # IMU recorded after the last image
+        span = f"{run_s:.2f} s of data up to the last frame, {data_s:.2f} s read"
     lines = [
         f"{s['frames']} frames, {s['states']} states in {s['wall_time_s']:.2f} s wall time "
-        f"({s['data_duration_s']:.2f} s of data, {speed})",
+        f"({span}, {speed})",
         "tag detections: " + ", ".join(f"{c} {_HOW.get(v, v)}" for c, v in s["tag_detections"].items())
         + f"; IMU: {'yes' if s['imu'] else 'no'}",
     ]
@@ -108,6 +113,9 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
     if s.get("ate") is not None:
         lines.append(f"ATE (smoothed): {_fmt_ate(s['ate'])}")
         lines.append(f"ATE (online):   {_fmt_ate(s.get('ate_online'))}")
+        note = ((s["ate"].get("alignment") or {}).get("note") if isinstance(s["ate"], dict) else None)
+        if note:
+            lines.append(f"ATE alignment: {note}")
     skips = {k: v for k, v in (s.get("skips") or {}).items() if v}
     if skips:
         lines.append("skipped/ignored: " + ", ".join(f"{k} {v}" for k, v in sorted(skips.items())))

@@ -13,6 +13,15 @@ reference's: an estimated pose ``T = (R_i, p_i)`` becomes ``(R R_i, s R p_i + t)
   horizontal spread, the yaw of the first pose pair is used (rpg_trajectory_evaluation's
   ``alignPositionYawSingle``).
 - ``none``: identity.
+- **Positions that do not fix the rotation.** A robot standing still, or driving along a line,
+  leaves the rotation of a position-based alignment to the estimate's noise (a standing MAV's
+  positions spread ~1 mm; Umeyama then returns any rotation, and the rotation "error" comes out
+  at 100 degrees). When the reference positions' spread in the directions the rotation needs
+  (``se3``/``sim3``: the second principal direction; ``posyaw``: the first horizontal one) is
+  under twice the position residual of the position-based alignment, the rotation comes from the
+  orientations instead: the chordal mean of ``R_ref_i R_est_i^T`` (``posyaw``: its yaw), the
+  translation matching the mean positions, scale 1. :attr:`Alignment.basis` says which, and
+  :attr:`Alignment.note` why.
 
 ``n_first`` uses only the first K matched poses (evo's ``--n_to_align``); K = 1 with ``se3``
 aligns the first pose exactly (rpg's "first_frame").
@@ -44,6 +53,8 @@ class Alignment:
     t: FloatArray
     s: float
     n_used: int
+    basis: str = "positions"  # what fixed the rotation: "positions", or "orientations" (module doc)
+    note: str | None = None  # why the orientations did
 
     def matrix(self) -> FloatArray:
         """The (4, 4) Sim(3) matrix ``[[s R, t], [0, 1]]`` (evo's ``alignment_transformation_sim3``)."""
@@ -74,6 +85,8 @@ class Alignment:
             "translation_m": self.t.tolist(),
             "scale": self.s,
             "n_used": self.n_used,
+            "basis": self.basis,
+            **({"note": self.note} if self.note else {}),
         }
 
 
@@ -169,13 +182,48 @@ def align(est: FloatArray, ref: FloatArray, method: str = "se3", n_first: int | 
     y = ref[:n, :3, 3]
     if method == "none":
         return Alignment("none", np.eye(3), np.zeros(3), 1.0, 0)
-    if method == "posyaw":
-        R, t = align_posyaw(x, y, est[0, :3, :3], ref[0, :3, :3])
-        return Alignment("posyaw", R, t, 1.0, n)
     if method == "se3" and n == 1:
         R = ref[0, :3, :3] @ est[0, :3, :3].T
         return Alignment("se3", R, ref[0, :3, 3] - R @ est[0, :3, 3], 1.0, 1)
-    R, t, s = umeyama(x, y, with_scale=method == "sim3")
+    try:
+        if method == "posyaw":
+            R, t = align_posyaw(x, y, est[0, :3, :3], ref[0, :3, :3])
+            s = 1.0
+        else:
+            R, t, s = umeyama(x, y, with_scale=method == "sim3")
+    except EvaluationError:
+        if n < 2:
+            raise
+        R, t, s = np.eye(3), y.mean(axis=0) - x.mean(axis=0), 1.0  # degenerate: the test below decides
+    if n >= 2:
+        resid = float(np.sqrt(np.mean(np.sum((y - (s * x @ R.T + t)) ** 2, axis=1))))
+        yc = y - y.mean(axis=0)
+        sv = np.linalg.svd(yc, compute_uv=False) / np.sqrt(n)
+        if method == "posyaw":
+            spread, which = float(np.linalg.svd(yc[:, :2], compute_uv=False)[0]) / np.sqrt(n), "horizontally"
+        else:
+            spread, which = float(sv[1]), "in their second principal direction"
+        if spread < 2.0 * resid or spread <= 1e-9 * max(float(sv[0]), 1e-300):
+            return _by_orientations(method, est[:n], ref[:n], spread, resid, which)
     if method == "sim3" and not (np.isfinite(s) and s > 0.0):
         raise EvaluationError(f"alignment: Sim(3) scale is {s}; the estimate has no spatial extent")
     return Alignment(method, R, t, s, n)
+
+
+def _by_orientations(method: str, est: FloatArray, ref: FloatArray, spread: float, resid: float,
+                     which: str) -> Alignment:
+    """The alignment whose rotation is the chordal mean of ``R_ref_i R_est_i^T`` (``posyaw``: its
+    yaw), translation matching the mean positions, scale 1 (module docstring)."""
+    M = np.einsum("nij,nkj->ik", ref[:, :3, :3], est[:, :3, :3])
+    if method == "posyaw":
+        R = _rz(float(np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])))
+    else:
+        u, _, vt = np.linalg.svd(M)
+        S = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])
+        R = u @ S @ vt
+    t = ref[:, :3, 3].mean(axis=0) - R @ est[:, :3, 3].mean(axis=0)
+    note = (f"the reference positions spread {1e3 * spread:.2f} mm (RMS) {which}, under twice the "
+            f"position residual of a position-based alignment ({1e3 * resid:.2f} mm): they do not fix "
+            f"the rotation, so it was aligned by the orientations"
+            + (" (scale 1)" if method == "sim3" else ""))
+    return Alignment(method, R, t, 1.0, est.shape[0], basis="orientations", note=note)

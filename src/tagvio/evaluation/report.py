@@ -132,6 +132,7 @@ _SUMMARY_KEYS = (
     "states",
     "online_states",
     "data_duration_s",
+    "run_duration_s",
     "wall_time_s",
     "real_time_factor",
     "reprojection_rms_px",

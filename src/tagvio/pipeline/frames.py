@@ -79,6 +79,7 @@ class FrameAssembler:
         self._imu_t: int | None = None
         self.first_t_ns: int | None = None
         self.last_t_ns: int | None = None
+        self.last_frame_t_ns: int | None = None  # the latest frame's time (its first record's)
 
     def push(self, record: Record) -> list[ImuSample | PendingFrame]:
         """Take one record; return what is ready to feed, in order."""
@@ -177,6 +178,8 @@ class FrameAssembler:
             elif cam in self._open and cam not in self._open_images:
                 self.counts["detections_without_image"] += 1
         self._ready.append(PendingFrame(self._open_t, dict(self._open), dict(self._open_images)))
+        if self.last_frame_t_ns is None or self._open_t > self.last_frame_t_ns:
+            self.last_frame_t_ns = self._open_t
         self._open_t = None
         self._open = {}
         self._open_images = {}

@@ -12,9 +12,11 @@ Keys (all present in every summary; ``null`` where not applicable):
   to ``trajectory.tum``), ``online_states``, ``frame_status`` (frames per estimator status,
   e.g. ``ok``, ``initializing``, ``skipped``).
 - ``data_start_ns``, ``data_end_ns``, ``data_duration_s`` (span of the records read),
-  ``wall_time_s`` (the run loop: reading, frontend, estimator, writing; not opening the input nor
-  the final evaluation), ``real_time_factor`` (data duration / wall time; > 1 is faster than real
-  time).
+  ``run_duration_s`` (the span the estimator used: from the first record to the last frame; IMU
+  recorded after the last image, as in EuRoC's excerpts with the whole IMU, is read but not
+  run), ``wall_time_s`` (the run loop: reading, frontend, estimator, writing; not opening the
+  input nor the final evaluation), ``real_time_factor`` (run duration / wall time; > 1 is faster
+  than real time).
 - ``timing_ms``: per stage (``frontend``, ``estimator``, ``total`` per frame, and the estimator's
   own stages) median, 95th percentile, mean and max; ``batch_ms`` for a full batch.
 - ``static_parameters``: T_b_c per camera, tag poses T_w_t, T_w_m, gravity_w (see
@@ -229,6 +231,10 @@ class SummaryBuilder:
         cfg = s.config
         t0, t1 = assembler.first_t_ns, assembler.last_t_ns
         duration = (t1 - t0) * 1e-9 if t0 is not None and t1 is not None else 0.0
+        tf = assembler.last_frame_t_ns
+        run_s = duration
+        if t0 is not None and t1 is not None and tf is not None:
+            run_s = (min(tf, t1) - t0) * 1e-9
         skips: dict[str, int] = {}
         for src in (assembler.counts, frontend.counts, out.skipped):
             for k, v in src.items():
@@ -287,8 +293,9 @@ class SummaryBuilder:
             "data_start_ns": t0,
             "data_end_ns": t1,
             "data_duration_s": duration,
+            "run_duration_s": run_s,
             "wall_time_s": wall_s,
-            "real_time_factor": duration / wall_s if wall_s > 0 and duration > 0 else None,
+            "real_time_factor": run_s / wall_s if wall_s > 0 and run_s > 0 else None,
             "timing_ms": timing,
             "batch_ms": self.batch_ms,
             "batch": self.batch_info,

@@ -167,7 +167,8 @@ class _RunSide:
 def _run_stats(assembler: FrameAssembler, frontend: FrameFrontend) -> dict[str, Any]:
     """What the parent's frontend mirrors of the child's after every frame (the summary's counts)."""
     return {"assembler_counts": dict(assembler.counts), "first_t_ns": assembler.first_t_ns,
-            "last_t_ns": assembler.last_t_ns, "counts": dict(frontend.counts),
+            "last_t_ns": assembler.last_t_ns, "last_frame_t_ns": assembler.last_frame_t_ns,
+            "counts": dict(frontend.counts),
             "errors": list(frontend.errors), "detector_counts": frontend.detector_counts()}
 
 
@@ -202,6 +203,7 @@ class _ProcessStream:
             return
         assembler.counts.update(s["assembler_counts"])
         assembler.first_t_ns, assembler.last_t_ns = s["first_t_ns"], s["last_t_ns"]
+        assembler.last_frame_t_ns = s["last_frame_t_ns"]
         self.frontend.counts.update(s["counts"])
         self.frontend.errors[:] = s["errors"]
         self.detector_counts = dict(s["detector_counts"])
