@@ -177,3 +177,45 @@ def test_plan_has_every_tag_box() -> None:
                    box(397.0, 304.0, 30.0, -3.0, 4.0, 24.0 + 2.5),
                    box(600.5, 50.5, 20.0, 0.0, 0.0, 72.0)])
     assert p.plan("cam0", 150, SHAPE) == want
+
+
+def _tagless_sequence(det: TagDetector, sizes: list[float | None]) -> list[np.ndarray | None]:
+    """Frames of a smooth tag-free image, or of tag 7 (``size`` px) in the middle: the corners
+    found in each (None: none)."""
+    bitmap = load_tag_bitmap(shared_dataset("apriltag_tag_bitmaps"), "tag36h11", 7)
+    out: list[np.ndarray | None] = []
+    for k, size in enumerate(sizes):
+        if size is None:
+            img = np.tile(np.linspace(90, 200, 320), (240, 1)).astype(np.uint8)
+        else:
+            H = tag_homography(10, (160.0, 120.0), size, 0.2)
+            img = render_tag(bitmap, H, (240, 320), background=170)
+        got = det.detect(img, 1000 + 50 * k, "cam0").detections
+        out.append(got[0].corners if got else None)
+    return out
+
+
+def test_tagless_frames_are_searched_on_the_coarse_image() -> None:
+    """No tag in view: whole-image searches at quad_decimate 2 but every full_frame_interval-th;
+    a tag the coarse search finds is reported from the search at the detector's own decimation
+    (the full search's corners) in that frame; one only the fine search finds waits for it."""
+    big, small = 30.0, 11.0  # 11 px: quad_decimate 1 finds it, 2 does not
+    det = TagDetector(roi=RoiConfig(full_frame_interval=4))
+    got = _tagless_sequence(det, [None, None, big, big])
+    assert got[0] is None and got[1] is None and got[2] is not None and got[3] is not None
+    assert (det.counts["full_frames"], det.counts["coarse_frames"]) == (2, 1)  # f0 full, f1 coarse, f3 full
+    full = TagDetector(roi=RoiConfig(full_frame_interval=1))
+    want = _tagless_sequence(full, [None, None, big, big])
+    for a, b in zip(got[2:], want[2:]):
+        assert a is not None and b is not None
+        np.testing.assert_allclose(a, b, atol=1e-3)
+    det = TagDetector(roi=RoiConfig(full_frame_interval=4))
+    got = _tagless_sequence(det, [None, small, small, small, small, small])
+    # f0 in full, f1-f3 coarse (missed), f4 in full again: found 3 frames late
+    assert [g is not None for g in got] == [False, False, False, False, True, True]
+    assert det.counts["coarse_frames"] == 3
+    off = TagDetector(roi=RoiConfig(full_frame_interval=4, tagless_decimate=0.0))
+    got = _tagless_sequence(off, [None, small, small])
+    assert [g is not None for g in got] == [False, True, True] and off.counts["coarse_frames"] == 0
+    with pytest.raises(ConfigError, match=r"tagless_decimate must be 0 \(off\) or >= 1, got 0\.5"):
+        RoiConfig(tagless_decimate=0.5)

@@ -84,6 +84,10 @@ def test_vo_mode_starts_on_tags_then_drops_them(rendered: Path, tmp_path: Path) 
     assert s["status"] == "complete"
     assert s["ate"]["translation_m"]["rmse"] < 0.03
     assert s["estimator_counts"]["vo_observations"] > 1000
+    # the tags start it; once the estimator runs, the images are not searched for tags any more
+    skipped = s["skips"]["vo_tags_not_searched"]
+    assert s["frames"] - 10 <= skipped < s["frames"]
+    assert s["tag_detector"]["frames"] == s["frames"] - skipped
 
 
 def test_full_batch_refuses_vo_modes(rendered: Path, tmp_path: Path) -> None:

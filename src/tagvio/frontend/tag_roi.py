@@ -24,6 +24,16 @@ search:
   ``3 margin_px``, then ``5 margin_px`` (it may have moved faster than the margin allows; small tags
   at the detection limit also come and go from frame to frame), until the next full-frame search.
 
+While **no tag is in view** (the camera's last frame found none), the whole-image searches run
+on an image decimated by ``tagless_decimate`` (2: about a quarter of the pixel stages' cost, which
+dominate a tagless image: 22 -> 6 ms at 752x480), except every ``full_frame_interval``-th,
+which runs at the detector's own decimation (small tags only that one finds). Where the coarse
+search finds a quad, the regions around it are searched at the detector's own decimation in the
+same frame, so every detection reported comes from that search (the corners the whole-image
+search would give) and the next frame is searched in full (:meth:`RoiPlanner.coarse_regions`).
+The trade-off: a tag too small for the coarse search that comes into view in a tagless stretch is
+found up to ``full_frame_interval - 1`` frames late.
+
 Regions are snapped to the detector's grid: their origin and size are multiples of ``align``
 pixels (one of the library's threshold tiles, 4x4 pixels of the decimated image: 8 px at
 ``quad_decimate=2``), so a region sees the same decimated pixels and threshold tiles as the full
@@ -59,13 +69,15 @@ class RoiConfig:
     regions off); ``margin_px``: growth of each tag's box; ``max_motion_px``: a tag corner that
     moved farther between two frames makes the next search a full one; ``max_area_fraction``:
     above it the whole image is searched; ``max_gap_ns``: a longer gap between frames searches the
-    whole image."""
+    whole image; ``tagless_decimate``: quad decimation of the whole-image searches while no tag
+    is in view (module docstring; 0 or not above the detector's own: off)."""
 
     full_frame_interval: int = 10
     margin_px: float = 24.0
     max_motion_px: float = 24.0
     max_area_fraction: float = 0.5
     max_gap_ns: int = 250_000_000
+    tagless_decimate: float = 2.0
 
     def __post_init__(self) -> None:
         if int(self.full_frame_interval) < 1:
@@ -82,6 +94,11 @@ class RoiConfig:
             )
         if int(self.max_gap_ns) <= 0:
             raise ConfigError(f"RoiConfig: max_gap_ns must be positive, got {self.max_gap_ns!r}")
+        td = self.tagless_decimate
+        if not (math.isfinite(td) and (td == 0.0 or td >= 1.0)):
+            raise ConfigError(
+                f"RoiConfig: tagless_decimate must be 0 (off) or >= 1, got {self.tagless_decimate!r}"
+            )
 
     @property
     def enabled(self) -> bool:
@@ -153,13 +170,34 @@ class RoiPlanner:
             or s.since_full + 1 >= cfg.full_frame_interval
         ):
             return None
-        h, w = shape
-        a = self.align
         # all tags at once (numpy's per-call overhead on each tag's 4x2 arrays cost more than the plan)
         tags = list(s.tags.values())
         corners = np.stack([t[0] for t in tags])  # (T, 4, 2)
         disp = np.stack([t[1] for t in tags])  # (T, 2)
         missed = np.array([min(t[2], 2) for t in tags], dtype=np.float64)
+        return self._regions(corners, disp, missed, shape)
+
+    def tagless(self, camera: str, t_ns: int, shape: tuple[int, int]) -> bool:
+        """Whether the whole-image search :meth:`plan` asked for may run on the coarse image: no
+        tag in the camera's last frame, and not the ``full_frame_interval``-th such search."""
+        cfg = self.config
+        s = self._state.get(camera)
+        return (cfg.enabled and s is not None and not s.tags and s.shape == shape
+                and s.since_full + 1 < cfg.full_frame_interval)
+
+    def coarse_regions(self, corners: NDArray[np.float64], shape: tuple[int, int]) -> list[Rect] | None:
+        """The regions around quads (T, 4, 2) the coarse search found, to search at the detector's
+        own decimation; None: the whole image (they would cover too much of it)."""
+        c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+        n = c.shape[0]
+        return self._regions(c, np.zeros((n, 2)), np.zeros(n), shape)
+
+    def _regions(self, corners: NDArray[np.float64], disp: NDArray[np.float64], missed: NDArray[np.float64],
+                 shape: tuple[int, int]) -> list[Rect] | None:
+        """Each tag's box at its last and predicted corners, grown and snapped (module docstring)."""
+        cfg = self.config
+        h, w = shape
+        a = self.align
         moved = corners + disp[:, None, :]
         grow = (cfg.margin_px * (1 + 2 * missed) + 0.5 * np.hypot(disp[:, 0], disp[:, 1]))[:, None]
         lo = np.minimum(corners.min(axis=1), moved.min(axis=1)) - grow
@@ -200,9 +238,11 @@ class RoiPlanner:
         rects: list[Rect] | None,
         found: dict[TagKey, NDArray[np.float64]],
         edge_dropped: bool,
+        coarse: bool = False,
     ) -> None:
         """Record a frame's outcome: where it was searched (``rects``, None: the whole image) and
-        the tags kept (corners (4, 2)); ``edge_dropped``: a detection at a region's edge was dropped."""
+        the tags kept (corners (4, 2)); ``edge_dropped``: a detection at a region's edge was dropped;
+        ``coarse``: the whole image was searched on the coarse image only (found nothing)."""
         searched_full = rects is None
         if not self.config.enabled:
             return
@@ -239,7 +279,7 @@ class RoiPlanner:
         self._state[camera] = _CameraState(
             t_ns=int(t_ns),
             shape=shape,
-            since_full=0 if searched_full or prev is None else prev.since_full + 1,
+            since_full=0 if (searched_full and not coarse) or prev is None else prev.since_full + 1,
             tags=tags,
             full_next=edge_dropped or fast or jump or new_view,
         )

@@ -120,6 +120,7 @@ class _Counts:
     frames: int = 0
     kept: int = 0
     full_frames: int = 0  # searched in full (the rest in regions of interest)
+    coarse_frames: int = 0  # no tag in view: searched in full on the coarse image only, nothing found
     roi_edge_dropped: int = 0  # detections at a region's edge, dropped (the next frame is full)
     rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECTION_REASONS, 0))
 
@@ -212,15 +213,19 @@ class TagDetector:
         self._planner = RoiPlanner(self.roi, self.quad_decimate)
         self._lock = threading.Lock()
         self._counts = _Counts()
-        self._detector = self._create()
+        self._detector = self._create(self.quad_decimate)
+        # the whole-image searches while no tag is in view (tag_roi's module docstring)
+        td = float(self.roi.tagless_decimate)
+        self._coarse_qd = td if td > self.quad_decimate else 0.0
+        self._coarse: Any = None
 
-    def _create(self) -> Any:
+    def _create(self, quad_decimate: float) -> Any:
         import pyapriltags  # the AprilTag 3 binding (never pupil-apriltags)
 
         det = pyapriltags.Detector(
             families=" ".join(self.families),
             nthreads=self.nthreads,
-            quad_decimate=self.quad_decimate,
+            quad_decimate=quad_decimate,
             quad_sigma=self.quad_sigma,
             refine_edges=int(self.refine_edges),
             decode_sharpening=self.decode_sharpening,
@@ -243,10 +248,12 @@ class TagDetector:
     @property
     def counts(self) -> Mapping[str, int]:
         """Totals since creation: ``frames``, ``kept``, ``full_frames`` (searched in full; the rest
-        in regions of interest), ``roi_edge_dropped`` and ``rejected_<reason>`` for each reason."""
+        in regions of interest), ``coarse_frames`` (no tag in view: searched only on the coarse
+        image, where nothing was found), ``roi_edge_dropped`` and ``rejected_<reason>`` for each
+        reason."""
         with self._lock:
             out = {"frames": self._counts.frames, "kept": self._counts.kept,
-                   "full_frames": self._counts.full_frames,
+                   "full_frames": self._counts.full_frames, "coarse_frames": self._counts.coarse_frames,
                    "roi_edge_dropped": self._counts.roi_edge_dropped}
             out.update({f"rejected_{k}": v for k, v in self._counts.rejected.items()})
         return MappingProxyType(out)
@@ -268,7 +275,17 @@ class TagDetector:
             return TagDetectionReport(msg, MappingProxyType(rejected), (), (), "blank_image")
         with self._lock:
             rects = self._planner.plan(str(camera), int(t_ns), shape)
-            raw = self._search(img, rects)
+            coarse = (rects is None and bool(self._coarse_qd)
+                      and self._planner.tagless(str(camera), int(t_ns), shape))
+            if coarse:
+                if self._coarse is None:
+                    self._coarse = self._create(self._coarse_qd)
+                quads = self._coarse.detect(img)
+                if quads:  # a tag in view again: its regions at the detector's own decimation
+                    c = np.array([d.corners for d in quads], dtype=np.float64).reshape(-1, 4, 2)
+                    rects = self._planner.coarse_regions(c - APRILTAG_PIXEL_OFFSET, shape)
+                    coarse = False
+            raw = [] if coarse else self._search(img, rects)
         edge_dropped = 0
         candidates: list[tuple[TagDetection, float, int]] = []
         # every detection's corners at once: the offset into the OpenCV convention and the
@@ -306,10 +323,10 @@ class TagDetector:
         keep = self._resolve_duplicates(candidates, rejected)
         dets = tuple(candidates[i][0] for i in keep)
         msg = TagDetectionsMessage(int(t_ns), str(camera), dets)
-        self._account(len(dets), rejected, rects is None, edge_dropped)
+        self._account(len(dets), rejected, rects is None and not coarse, edge_dropped, coarse)
         with self._lock:
             found = {(d.family, d.tag_id): d.corners for d in dets}
-            self._planner.update(str(camera), int(t_ns), shape, rects, found, edge_dropped > 0)
+            self._planner.update(str(camera), int(t_ns), shape, rects, found, edge_dropped > 0, coarse)
         if dets:
             status = "ok"
         elif sum(rejected.values()):
@@ -357,11 +374,13 @@ class TagDetector:
             out.extend((d, r) for d in self._detector.detect(np.ascontiguousarray(img[r[1]:r[3], r[0]:r[2]])))
         return out
 
-    def _account(self, kept: int, rejected: Mapping[str, int], full: bool, edge_dropped: int) -> None:
+    def _account(self, kept: int, rejected: Mapping[str, int], full: bool, edge_dropped: int,
+                 coarse: bool = False) -> None:
         with self._lock:
             self._counts.frames += 1
             self._counts.kept += kept
             self._counts.full_frames += int(full)
+            self._counts.coarse_frames += int(coarse)
             self._counts.roi_edge_dropped += edge_dropped
             for k, v in rejected.items():
                 self._counts.rejected[k] += v

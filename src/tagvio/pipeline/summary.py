@@ -246,8 +246,8 @@ class SummaryBuilder:
         for k, v in det_counts.items():
             if k.startswith("rejected_"):
                 skips[f"detector_{k}"] = int(v)
-        tag_detector = ({k: int(det_counts[k]) for k in ("frames", "kept", "full_frames", "roi_edge_dropped")
-                         if k in det_counts} or None)
+        keys = ("frames", "kept", "full_frames", "coarse_frames", "roi_edge_dropped")
+        tag_detector = {k: int(det_counts[k]) for k in keys if k in det_counts} or None
         timing: dict[str, Any] = {"frontend": _stats(self.frontend_ms), "total": _stats(self.total_ms)}
         for stage, values in self.estimator_ms.items():
             timing["estimator" if stage == "total" else stage] = _stats(values)

@@ -149,9 +149,13 @@ class VisualMeasurer:
         #: called at the start of every :meth:`measure`, before the feedback is applied (the
         #: matching process waits there for the tracking side's feedback of an earlier frame)
         self.before_measure: Callable[[], None] | None = None
+        #: whether the latest feedback came from an initialized estimator
+        self.estimator_initialized = False
 
     def post_feedback(self, fb: PoseFeedback | None) -> None:
-        """Thread-safe: queue refined states for the next :meth:`measure` (any thread)."""
+        """Thread-safe: queue refined states for the next :meth:`measure` (any thread); None:
+        the estimator is not (or no longer) initialized."""
+        self.estimator_initialized = fb is not None
         if fb is not None:
             self._feedback.put(fb)
 
@@ -282,6 +286,7 @@ class VoFrameFrontend(VoFrontend):
                                      setup.estimator.integration_sigma)
         self.last_timing: dict[str, float] = {}
         self.tag_ms = 0.0
+        self._vo_only = setup.config.mode == "vo"
 
     def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
         """In the matching thread (``frontend.threaded``) or in sequence (deterministic)."""
@@ -300,9 +305,17 @@ class VoFrameFrontend(VoFrontend):
     def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
         t0 = time.perf_counter()
         tags, images = decode_frame(frame, self.counts, self.errors)
+        # ``vo`` uses tags only to start: once the estimator runs they are not searched for
+        # (AprilTag's whole-image search was most of the frontend's time on tag-free data)
+        search = not (self._vo_only and self.visual.estimator_initialized)
         for cam, image in images.items():
-            if cam in self.detect_cameras:  # else its tags are recorded (the frame's record)
+            if cam not in self.detect_cameras:  # its tags are recorded (the frame's record)
+                continue
+            if search:
                 tags[cam] = self._detector.detect(image, frame.t_ns, cam)
+            else:
+                tags[cam] = TagDetectionsMessage(int(frame.t_ns), cam, ())
+                self.counts["vo_tags_not_searched"] = self.counts.get("vo_tags_not_searched", 0) + 1
         t1 = time.perf_counter()
         points, timing = self.visual.measure(frame.t_ns, images, tags)
         self.tag_ms = 1e3 * (t1 - t0)
