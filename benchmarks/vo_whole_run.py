@@ -116,6 +116,12 @@ def run_in_memory(
     }
 
 
+def _shared(name: str) -> Path | None:
+    """A real recording of ../shared/data (or $TAGVIO_SHARED_DATA), None where absent."""
+    root = Path(os.environ.get("TAGVIO_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+    return root / name if (root / name).is_dir() else None
+
+
 def run_pipeline(data: Path, out: Path, mode: str, frontend: dict[str, Any]) -> dict[str, Any]:
     from tagvio.pipeline.config import RunConfig
     from tagvio.pipeline.runner import run
@@ -200,7 +206,22 @@ def whole_run(duration: float = 30.0, pipeline: bool = True) -> dict[str, Any]:
                     f"tagvio run --mode {mode:8s} {json.dumps(fe):40s}: {r['wall_s']:6.1f} s, "
                     f"{r['real_time_factor']:.2f}x real time, ATE {1e3 * r['ate_rmse_m']:.2f} mm"
                 )
+            # the simulator's default output: tags from tag_detections.csv, the images for VO
+            with_det = Path(tmp) / "data_det"
+            simulate(load_scenario("default"), with_det, duration_s=duration, render=True, detections=True)
+            r = run_pipeline(with_det, Path(tmp) / "run_det", "tags+vo", {"matching": "process"})
+            r["input"] = "recorded detections + images"
+            prow.append(r)
+            print(f"tagvio run --mode tags+vo, recorded detections (tags from a file): {r['wall_s']:.1f} s, "
+                  f"{r['real_time_factor']:.2f}x real time, ATE {1e3 * r['ate_rmse_m']:.2f} mm")
             doc["tagvio_run"] = prow
+            euroc = _shared("euroc_V1_01_micro")
+            if euroc is not None:  # real stereo images, no tags, the MAV standing: --mode vo
+                r = run_pipeline(euroc, Path(tmp) / "run_euroc", "vo", {"matching": "process"})
+                r["input"] = str(euroc)
+                doc["euroc_v1_01_micro_vo"] = r
+                print(f"tagvio run --mode vo on EuRoC V1_01 micro (95 stereo frames): {r['wall_s']:6.1f} s, "
+                      f"{r['real_time_factor']:.2f}x real time")
     doc["load_after"] = os.getloadavg()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(doc, indent=2, default=str))

@@ -187,6 +187,35 @@ def test_removed_factors_leave_holes_that_change_nothing() -> None:
         a.add(a.records[0].factor, "prior")
 
 
+def test_replace_puts_the_new_factor_in_the_old_ones_slot() -> None:
+    """A landmark prior made anew takes its predecessor's slot: the same record order, no hole,
+    the cost of the window with the new factor; an absent factor is not replaced."""
+    import pytest
+
+    w = _problem(np.random.default_rng(3))
+    old = gtsam.PriorFactorPose3(X(2), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1.0))
+    moved = gtsam.Pose3(se3_exp(np.full(6, 0.1)))
+    new = gtsam.PriorFactorPose3(X(2), moved, gtsam.noiseModel.Isotropic.Sigma(6, 0.5))
+    w.add(old, "points")
+    tail = gtsam.PriorFactorPose3(X(3), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 3.0))
+    w.add(tail, "prior")
+    n, size = w.n_factors, w._size
+    before = [id(r.factor) for r in w.records]
+    rec = w.replace(old, new)
+    assert rec is not None and rec.factor is new and rec.kind == "points" and rec.keys == frozenset((X(2),))
+    after = [id(r.factor) for r in w.records]
+    assert after == [id(new) if i == id(old) else i for i in before]
+    assert (w.n_factors, w._size) == (n, size)
+    ref = _problem(np.random.default_rng(3))
+    ref.add(new, "points")
+    ref.add(tail, "prior")
+    assert w.graph().error(w.values) == pytest.approx(ref.graph().error(ref.values), rel=1e-15)
+    assert w.replace(old, new) is None  # old left the window
+    assert w.remove_factors({id(old)}) == 0 and w.remove_factors({id(new)}) == 1
+    with pytest.raises(ValueError, match="in the window already"):
+        w.replace(tail, tail)
+
+
 def test_elimination_ordering_landmarks_first_states_newest_first_statics_last() -> None:
     from tagvio.estimator.keys import GRAVITY, B, V, elimination_ordering
     from tagvio.estimator.keys import T as TagKey

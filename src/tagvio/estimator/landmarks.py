@@ -409,6 +409,7 @@ class MapPointModel:
         counts["vo_obs_conditioned"] += len(rows)
         gone = {id(tab.factor[r]) for r in rows}
         grow = 1.0 + self.config.vo_condition_refresh
+        replace = window.replace  # the new prior takes the old one's slot
         trace = np.trace(info, axis1=1, axis2=2)
         for j, lm in enumerate(lms):
             lm.conditioned = True
@@ -421,11 +422,12 @@ class MapPointModel:
             if trace[j] <= grow * lm.graph_trace and len(set(lm.track.poses)) > 2:
                 counts["vo_priors_deferred"] += 1
                 continue
-            gone.add(id(lm.prior))
             noise = gtsam.noiseModel.Gaussian.Information(info[j])
-            lm.prior = gtsam.PriorFactorPoint3(lm.key, mean[j], noise)
+            prior = gtsam.PriorFactorPoint3(lm.key, mean[j], noise)
             lm.graph_trace = float(trace[j])
-            window.add(lm.prior, self.name, keys=frozenset((lm.key,)))
+            if replace(lm.prior, prior) is None:  # (not in the window: enters anew)
+                window.add(prior, self.name, keys=frozenset((lm.key,)))
+            lm.prior = prior
         return gone  # the factors to take out of the window (the caller does, once for all)
 
     def before_marginalize(self, pose_key: int, window: Any, counts: Counter[str]) -> list[int]:

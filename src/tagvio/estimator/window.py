@@ -212,6 +212,26 @@ class Window:
         self._linear = None  # the last step's system no longer is the window's
         return rec
 
+    def replace(self, old: gtsam.NonlinearFactor, new: gtsam.NonlinearFactor) -> FactorRecord | None:
+        """Put ``new`` in the slot of ``old`` (the same keys and kind: a landmark's prior made
+        anew); returns its record, or None when ``old`` is not in the window (nothing changes).
+        Cheaper than a removal and an append, and it leaves no null slot."""
+        slot = self._slot.get(id(old))
+        if slot is None:
+            return None
+        rec = self._records[slot]
+        new_rec = FactorRecord(new, rec.keys, rec.kind, rec.tag_data)
+        if id(new) in self._slot:
+            raise ValueError("Window.replace: the new factor object is in the window already")
+        del self._slot[id(old)]
+        self._graph.replace(slot, new)
+        self._records[slot] = new_rec
+        self._slot[id(new)] = slot
+        if rec.tag_data is not None:
+            self._tags[slot] = new_rec
+        self._linear = None
+        return new_rec
+
     def remove_factors(self, factor_ids: set[int]) -> int:
         """Remove the records whose factor object's ``id()`` is in ``factor_ids`` (gated or dropped
         observations); returns how many were removed."""
