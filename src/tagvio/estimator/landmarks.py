@@ -48,7 +48,7 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from itertools import chain
-from typing import Any, Protocol
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -64,6 +64,7 @@ from tagvio.estimator.landmark_obs import (
     shift_by_time_offset,
 )
 from tagvio.estimator.measurements import BuiltFactor
+from tagvio.estimator.point_store import PointStore
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.types import FrameMeasurements
 from tagvio.geometry.gtsam_adapter import calibration_from_camera
@@ -72,20 +73,6 @@ from tagvio.mapping.mappoint import PointState, RemovalReason
 __all__ = ["L", "MapPointModel", "PointStore"]
 
 FloatArray = NDArray[np.float64]
-
-
-class PointStore(Protocol):
-    """What the model needs of the map: :class:`~tagvio.mapping.map.Map` itself, or
-    :class:`~tagvio.pipeline.map_mirror.MapMirror` when the map lives in the matching process."""
-
-    def positions(self, ids: ArrayLike) -> tuple[FloatArray, NDArray[np.bool_]]: ...
-
-    def set_positions(self, ids: ArrayLike, p_w_l: ArrayLike, t_ns: int,
-                      reproj_err_px: ArrayLike | None = ..., state: PointState = ...) -> int: ...
-
-    def remove(self, ids: ArrayLike, reason: RemovalReason) -> int: ...
-
-    def remove_older_than(self, t_ns: int) -> NDArray[np.int64]: ...
 
 
 def L(n: int) -> int:

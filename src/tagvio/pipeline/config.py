@@ -119,11 +119,13 @@ class EvaluationConfig:
 @dataclass(frozen=True)
 class OutputConfig:
     """``static_every_frames``: rewrite calibration.yaml, tags_estimated.yaml and summary.json
-    every this many frames during the run (always at the end). ``covariance``: ask the estimator
-    for the newest state's covariance at every frame, for the NEES of the online estimate
-    against ground truth in summary.json (costs a marginal covariance per frame)."""
+    every this many frames during the run (always at the end; a rewrite cost 25 ms on the
+    simulator's 26-tag scene, 1.3 ms a frame at every 20th: 60 is 3 s at 20 Hz).
+    ``covariance``: ask the estimator for the newest state's covariance at every frame, for the
+    NEES of the online estimate against ground truth in summary.json (costs a marginal
+    covariance per frame)."""
 
-    static_every_frames: int = 20
+    static_every_frames: int = 60
     covariance: bool = False
 
 
