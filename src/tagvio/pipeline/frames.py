@@ -33,6 +33,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 from tagvio.io.records import GroundTruthState, ImageMessage, ImuSample, Record, TagDetectionsMessage
 
@@ -102,7 +103,7 @@ class FrameAssembler:
             self.counts["ignored_other_cameras"] += 1
             return out
         if isinstance(record, ImageMessage) and cam in self.paired_images:
-            self._join_image(record, out)
+            self._join(record, self._open_images, out)
             return out
         if isinstance(record, ImageMessage) and cam in self.recorded_tags:
             t_img = int(record.t_ns) + self.timeshift_ns.get(cam, 0)
@@ -118,28 +119,22 @@ class FrameAssembler:
         if isinstance(record, TagDetectionsMessage) and cam not in self.recorded_tags:
             self.counts["ignored_tag_records"] += 1
             return out
-        t = int(record.t_ns) + self.timeshift_ns.get(cam, 0)
-        self._seen(t)
-        if t != record.t_ns:
-            record = replace(record, t_ns=t)
-        self._open_for(t, cam in self._open)
-        self._open[cam] = record
-        self._last_cam_t[cam] = t
-        self._close_if_complete()
-        self._release(out, final=False)
+        self._last_cam_t[cam] = self._join(record, self._open, out)
         return out
 
-    def _join_image(self, record: ImageMessage, out: list[ImuSample | PendingFrame]) -> None:
-        """An image of a camera in ``paired_images``: into the frame of its stamp."""
+    def _join(self, record: CameraRecord, slots: dict[str, Any], out: list[ImuSample | PendingFrame]) -> int:
+        """A camera record into the frame of its stamp on the IMU clock (``slots``: the open
+        frame's records, or its images beside recorded detections); returns that stamp."""
         cam = record.camera
         t = int(record.t_ns) + self.timeshift_ns.get(cam, 0)
         self._seen(t)
         if t != record.t_ns:
             record = replace(record, t_ns=t)
-        self._open_for(t, cam in self._open_images)
-        self._open_images[cam] = record
+        self._open_for(t, cam in slots)
+        slots[cam] = record
         self._close_if_complete()
         self._release(out, final=False)
+        return t
 
     def _open_for(self, t: int, taken: bool) -> None:
         """Close the open frame if a record at ``t`` cannot join it (beyond the tolerance, or its
@@ -181,8 +176,8 @@ class FrameAssembler:
         if self.last_frame_t_ns is None or self._open_t > self.last_frame_t_ns:
             self.last_frame_t_ns = self._open_t
         self._open_t = None
-        self._open = {}
-        self._open_images = {}
+        self._open.clear()  # in place: _join holds them
+        self._open_images.clear()
 
     def _release(self, out: list[ImuSample | PendingFrame], final: bool) -> None:
         while self._ready:
