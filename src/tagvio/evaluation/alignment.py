@@ -9,9 +9,9 @@ reference's: an estimated pose ``T = (R_i, p_i)`` becomes ``(R R_i, s R p_i + t)
 - ``posyaw``: 4 degrees of freedom, a rotation about the reference's z axis (gravity) plus a
   translation, the unobservable directions of a visual-inertial estimate. Closed form: with
   centred positions x (estimate) and y (reference), ``yaw = atan2(sum(x0 y1 - x1 y0), sum(x0 y0 +
-  x1 y1))`` and ``t = mean(y) - Rz(yaw) mean(x)``. With one pose, or positions without
-  horizontal spread, the yaw of the first pose pair is used (rpg_trajectory_evaluation's
-  ``alignPositionYawSingle``).
+  x1 y1))`` and ``t = mean(y) - Rz(yaw) mean(x)``. With one pose the yaw of the pose pair is
+  used (rpg_trajectory_evaluation's ``alignPositionYawSingle``); positions without horizontal
+  spread are aligned by the orientations (below).
 - ``none``: identity.
 - **Positions that do not fix the rotation.** A robot standing still, or driving along a line,
   leaves the rotation of a position-based alignment to the estimate's noise (a standing MAV's
