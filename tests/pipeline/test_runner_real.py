@@ -25,6 +25,20 @@ def test_cam_april_tags_stereo_detections_without_imu(cam_april_tags: Path, tmp_
     assert s["ate"] is None  # no ground truth in this recording
 
 
+def test_cam_april_tags_has_no_images_for_visual_odometry(cam_april_tags: Path, tmp_path: Path) -> None:
+    import re
+
+    import pytest
+
+    from tagvio.errors import DatasetError
+
+    msg = (f"{cam_april_tags}: mode 'vo' tracks features in every camera's images, but cameras 'cam0', "
+           "'cam1' have only recorded tag detections, no images; use --mode tags")
+    with pytest.raises(DatasetError, match=re.escape(msg) + "$"):
+        run(cam_april_tags, tmp_path / "out", RunConfig.from_dict({"mode": "vo"}))
+    assert not (tmp_path / "out").exists()
+
+
 def test_euroc_micro_images_without_tags_is_reported_not_a_crash(euroc_micro: Path, tmp_path: Path) -> None:
     cfg = RunConfig.from_dict(
         {"cameras": ["cam1"], "frontend": {"quad_decimate": 2.0}, "estimator": {"tag_size_m": 0.1}}

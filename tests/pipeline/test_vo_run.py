@@ -130,8 +130,8 @@ def test_vo_modes_refuse_cameras_without_images(tmp_path: Path) -> None:
 
     data = tmp_path / "detections_only"
     simulate(load_scenario("default"), data, duration_s=1.0, seed=3, render=False, detections=True)
-    msg = (f"{data}: mode 'tags\\+vo' tracks features in every camera's images, but 'cam0' has only "
-           "recorded tag detections, no images; use --mode tags")
+    msg = (f"{data}: mode 'tags\\+vo' tracks features in every camera's images, but camera 'cam0' has "
+           "only recorded tag detections, no images; use --mode tags$")
     with pytest.raises(DatasetError, match=msg):
         run(data, tmp_path / "out", _cfg("tags+vo"))
     assert not (tmp_path / "out").exists()

@@ -215,11 +215,13 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
     if config.mode != "tags":
         blind = [c for c in cameras if c not in with_images]
         if blind:
-            raise DatasetError(
-                f"{p}: mode {config.mode!r} tracks features in every camera's images, but "
-                f"{', '.join(repr(c) for c in blind)} has only recorded tag detections, no images; "
-                f"use --mode tags, or leave it out with --cameras "
-                f"{','.join(c for c in cameras if c not in blind) or '<a camera with images>'}")
+            seeing = [c for c in cameras if c not in blind]
+            which = (f"camera {blind[0]!r} has" if len(blind) == 1
+                     else f"cameras {', '.join(repr(c) for c in blind)} have")
+            what = (f"use --mode tags, or leave {'it' if len(blind) == 1 else 'them'} out with --cameras "
+                    f"{','.join(seeing)}" if seeing else "use --mode tags")
+            raise DatasetError(f"{p}: mode {config.mode!r} tracks features in every camera's images, but "
+                               f"{which} only recorded tag detections, no images; {what}")
 
     tag_map: TagMap | None = None
     tag_map_origin: str | None = None
