@@ -213,3 +213,20 @@ def test_ctrl_c_keeps_valid_outputs(
     assert len(read_trajectory(out / "trajectory_online.tum")) == s["online_states"] == s["states"]
     assert s["ate"]["translation_m"]["rmse"] < 0.01
     assert len(read_kalibr_camchain(out / "calibration.yaml")) == 1
+
+
+def test_vo_mode_on_the_simulators_default_output(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``tagvio simulate``'s default output (images and tag_detections.csv) through ``--mode tags+vo``:
+    the recorded tags and the images' features both reach the estimator; map.ply is listed."""
+    from tagvio.sim.scenario import load_scenario
+    from tagvio.sim.writer import simulate
+
+    data = tmp_path / "sim"
+    simulate(load_scenario("default"), data, duration_s=2.0, seed=3, render=True)
+    out = tmp_path / "vo"
+    assert main(["run", str(data), "--mode", "tags+vo", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "tag detections: cam0 recorded; IMU: yes" in text
+    assert text.rstrip().endswith("timing.csv, summary.json, map.ply")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["map"]["points"] > 50 and s["estimator_counts"]["vo_observations"] > 200  # 197 and 471 measured

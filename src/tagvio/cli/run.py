@@ -131,5 +131,6 @@ def main(args: argparse.Namespace) -> int:
     if not args.quiet:
         for line in format_summary(result.summary):
             print(line)
-        print(f"outputs in {args.out}/: {', '.join(OUTPUT_FILES)}")
+        files = [*OUTPUT_FILES, *(["map.ply"] if (Path(args.out) / "map.ply").is_file() else [])]
+        print(f"outputs in {args.out}/: {', '.join(files)}")
     return 0
