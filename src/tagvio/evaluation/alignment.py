@@ -185,6 +185,7 @@ def align(est: FloatArray, ref: FloatArray, method: str = "se3", n_first: int | 
     if method == "se3" and n == 1:
         R = ref[0, :3, :3] @ est[0, :3, :3].T
         return Alignment("se3", R, ref[0, :3, 3] - R @ est[0, :3, 3], 1.0, 1)
+    degenerate = False  # the positions fix no rotation at all (Umeyama refuses them)
     try:
         if method == "posyaw":
             R, t = align_posyaw(x, y, est[0, :3, :3], ref[0, :3, :3])
@@ -194,16 +195,18 @@ def align(est: FloatArray, ref: FloatArray, method: str = "se3", n_first: int | 
     except EvaluationError:
         if n < 2:
             raise
-        R, t, s = np.eye(3), y.mean(axis=0) - x.mean(axis=0), 1.0  # degenerate: the test below decides
+        degenerate = True
+        R, t, s = np.eye(3), y.mean(axis=0) - x.mean(axis=0), 1.0  # only for the note's residual
     if n >= 2:
         resid = float(np.sqrt(np.mean(np.sum((y - (s * x @ R.T + t)) ** 2, axis=1))))
         yc = y - y.mean(axis=0)
-        sv = np.linalg.svd(yc, compute_uv=False) / np.sqrt(n)
         if method == "posyaw":
-            spread, which = float(np.linalg.svd(yc[:, :2], compute_uv=False)[0]) / np.sqrt(n), "horizontally"
+            sv = np.linalg.svd(yc[:, :2], compute_uv=False) / np.sqrt(n)
+            spread, which = float(sv[0]), "horizontally"
         else:
+            sv = np.linalg.svd(yc, compute_uv=False) / np.sqrt(n)
             spread, which = float(sv[1]), "in their second principal direction"
-        if spread < 2.0 * resid or spread <= 1e-9 * max(float(sv[0]), 1e-300):
+        if degenerate or spread < 2.0 * resid or spread <= 1e-9 * max(float(sv[0]), 1e-300):
             return _by_orientations(method, est[:n], ref[:n], spread, resid, which)
     if method == "sim3" and not (np.isfinite(s) and s > 0.0):
         raise EvaluationError(f"alignment: Sim(3) scale is {s}; the estimate has no spatial extent")

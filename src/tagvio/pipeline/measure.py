@@ -50,7 +50,6 @@ class FrameFrontend:
         self.counts: dict[str, int] = {"images_unreadable": 0}
         # the cameras whose tags are detected in their images (the others' are recorded)
         self.detect_cameras = frozenset(c for c, v in setup.detections.items() if v == "images")
-        self._detects = bool(self.detect_cameras)
         self._families = setup.families
         self._quad_decimate = setup.config.frontend.quad_decimate
         self._full_frame_interval = setup.config.frontend.tag_full_frame_interval
@@ -62,7 +61,7 @@ class FrameFrontend:
         """The AprilTag detector (created on first use: where frames are measured, which is
         another process for :class:`~tagvio.pipeline.vo_process.ProcessVoFrontend`), or None
         when no camera's tags are detected in its images."""
-        if self._detector_obj is None and self._detects:
+        if self._detector_obj is None and self.detect_cameras:
             from tagvio.frontend.tag_roi import RoiConfig
             from tagvio.frontend.tags import TagDetector
 
