@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 from tagvio.cli.run import format_summary
-from tagvio.pipeline.demo import run_demo
 from tagvio.pipeline.progress import ProgressBar
 
 
@@ -41,6 +40,8 @@ def main(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         print("tagvio demo: error: --duration must be positive", file=sys.stderr)
         return 2
+    from tagvio.pipeline.demo import run_demo  # here: gtsam, OpenCV (start-up of the other commands)
+
     span = "the whole" if args.duration is None else f"{args.duration:g} s of the"
     print(f"tagvio demo: simulating {span} default scenario (seed {args.seed}) "
           f"into {args.out}/data ...")

@@ -9,7 +9,6 @@ from typing import Any
 from tagvio.errors import EvaluationError
 from tagvio.evaluation.alignment import ALIGN_METHODS
 from tagvio.evaluation.evaluate import EvaluationConfig
-from tagvio.evaluation.report import write_report
 from tagvio.evaluation.run_folder import find_reference, read_run_folder
 from tagvio.io.trajectory import TRAJECTORY_FORMATS, Trajectory, read_trajectory
 
@@ -66,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
     )
     cfg = EvaluationConfig(align=args.align, rpe_delta=args.delta, rpe_unit=args.delta_unit)
     title = args.title or ("tagvio report: " + ", ".join(r.name for r in runs))
+    from tagvio.evaluation.report import write_report  # here: matplotlib (start-up of the other commands)
+
     path, evals = write_report(runs, out, refs, cfg, title, dpi=args.dpi)
     for e in evals:
         ev = e.smoothed

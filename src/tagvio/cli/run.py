@@ -11,7 +11,6 @@ from typing import Any
 from tagvio.pipeline.config import RUN_MODES, RunConfig, load_run_config, parse_topics
 from tagvio.pipeline.outputs import OUTPUT_FILES
 from tagvio.pipeline.progress import ProgressBar
-from tagvio.pipeline.runner import run
 
 EPILOG = """\
 examples:
@@ -126,6 +125,8 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
 
 def main(args: argparse.Namespace) -> int:
     config = build_config(args)
+    from tagvio.pipeline.runner import run  # here: gtsam, OpenCV (start-up of the other commands)
+
     with ProgressBar(sys.stderr, enabled=False if args.quiet else None) as bar:
         result = run(args.path, args.out, config, progress=bar)
     if not args.quiet:

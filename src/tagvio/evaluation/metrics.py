@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from tagvio.errors import EvaluationError
 from tagvio.geometry.lie import se3_inv, se3_log, so3_log
@@ -231,6 +230,8 @@ def nees(est: FloatArray, ref: FloatArray, cov: FloatArray, t_ns: IntArray | Non
     e6 = _quad(xi, P)
     er = _quad(xi[:, :3], P[:, :3, :3])
     ep = _quad(xi[:, 3:], P[:, 3:, 3:])
+    from scipy.stats import chi2  # here: scipy.stats costs ~1 s to import (start-up of every command)
+
     b6 = chi2.ppf([0.025, 0.975], n * 6) / n
     b3 = chi2.ppf([0.025, 0.975], n * 3) / n
     t = np.arange(n, dtype=np.int64) if t_ns is None else np.asarray(t_ns, dtype=np.int64)
