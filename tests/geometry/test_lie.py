@@ -192,6 +192,21 @@ def test_quaternion_round_trips_both_orders(q: np.ndarray) -> None:
     np.testing.assert_allclose(q2, back, atol=1e-12)
 
 
+
+def test_matrix_to_quaternion_is_scipys_bitwise_one_by_one_and_batched() -> None:
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.random(2000, random_state=7).as_matrix()
+    half = np.diag([1.0, -1.0, -1.0])  # 180 degrees about x: trace -1, a diagonal entry picks
+    R = np.concatenate([R, np.eye(3)[None], half[None], np.diag([-1.0, 1.0, -1.0])[None]])
+    ref = Rotation.from_matrix(R).as_quat()
+    ref = np.where(ref[:, 3:] < 0.0, -ref, ref)
+    np.testing.assert_array_equal(lie.matrix_to_quat_xyzw(R), ref)
+    np.testing.assert_array_equal(np.array([lie.matrix_to_quat_xyzw(r) for r in R]), ref)
+    np.testing.assert_array_equal(lie.matrix_to_quat_wxyz(R.reshape(-1, 1, 3, 3)), ref[:, None, [3, 0, 1, 2]])
+    # a matrix off orthogonality by 1e-3 (scipy projects it first; here the formula's quaternion)
+    np.testing.assert_allclose(lie.matrix_to_quat_xyzw(R[:50] * 1.001), ref[:50], atol=1e-3)
+
 # -------------------------------------------------------------------------------- interpolation
 
 

@@ -17,6 +17,7 @@ by this module are unit and canonical (``w >= 0``).
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -336,13 +337,59 @@ def matrix_to_quat_xyzw(R: ArrayLike) -> FloatArray:
     Ra = _as_float(R, (3, 3), "matrix_to_quat_xyzw")
     if not np.all(np.isfinite(Ra)):
         raise GeometryError("matrix_to_quat_xyzw: rotation matrix has NaN or infinite entries")
-    q = _rotation().from_matrix(Ra.reshape(-1, 3, 3)).as_quat()
-    return _canonical_xyzw(q).reshape((*Ra.shape[:-2], 4))
+    return _canonical_xyzw(_quat_of_matrices(Ra.reshape(-1, 3, 3))).reshape((*Ra.shape[:-2], 4))
+
+
+def _quat_of_matrices(R: FloatArray) -> FloatArray:
+    """Quaternions ``[x, y, z, w]`` (N, 4) of matrices (N, 3, 3) by the method scipy's
+    ``Rotation.from_matrix`` uses (the largest of trace and diagonal picks the formula; measured
+    bitwise equal to scipy 1.17's on 10,000 random rotations; scipy projects a matrix off
+    orthogonality first, this takes the formula's quaternion), without its object: one matrix
+    45 -> 7.5 us (a trajectory line of every state in the run)."""
+    if R.shape[0] == 1:  # one matrix (the common call): the same arithmetic on Python floats
+        return np.array([_quat_of_matrix(R[0].tolist())])
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    choice = np.stack([R[:, 0, 0], R[:, 1, 1], R[:, 2, 2], tr], axis=1).argmax(axis=1)
+    q = np.empty((R.shape[0], 4))
+    for c in np.unique(choice).tolist():
+        m = choice == c
+        Rm, qm = R[m], np.empty((int(m.sum()), 4))
+        if c == 3:
+            qm[:, 0] = Rm[:, 2, 1] - Rm[:, 1, 2]
+            qm[:, 1] = Rm[:, 0, 2] - Rm[:, 2, 0]
+            qm[:, 2] = Rm[:, 1, 0] - Rm[:, 0, 1]
+            qm[:, 3] = 1.0 + tr[m]
+        else:
+            i, j, k = c, (c + 1) % 3, (c + 2) % 3
+            qm[:, i] = 1.0 - tr[m] + 2.0 * Rm[:, i, i]
+            qm[:, j] = Rm[:, j, i] + Rm[:, i, j]
+            qm[:, k] = Rm[:, k, i] + Rm[:, i, k]
+            qm[:, 3] = Rm[:, k, j] - Rm[:, j, k]
+        q[m] = qm
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _quat_of_matrix(R: list[list[float]]) -> list[float]:
+    """:func:`_quat_of_matrices` of one matrix (nested lists), in the same order of operations."""
+    tr = R[0][0] + R[1][1] + R[2][2]
+    dec = (R[0][0], R[1][1], R[2][2], tr)
+    c = max(range(4), key=dec.__getitem__)  # the first of equal largest, as argmax
+    q = [0.0, 0.0, 0.0, 0.0]
+    if c == 3:
+        q = [R[2][1] - R[1][2], R[0][2] - R[2][0], R[1][0] - R[0][1], 1.0 + tr]
+    else:
+        i, j, k = c, (c + 1) % 3, (c + 2) % 3
+        q[i] = 1.0 - tr + 2.0 * R[i][i]
+        q[j] = R[j][i] + R[i][j]
+        q[k] = R[k][i] + R[i][k]
+        q[3] = R[k][j] - R[j][k]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return [x / n for x in q]
 
 
 def matrix_to_quat_wxyz(R: ArrayLike) -> FloatArray:
     """Rotation matrices (..., 3, 3) -> canonical unit quaternions ``[w, x, y, z]`` (..., 4)."""
-    return np.roll(matrix_to_quat_xyzw(R), 1, axis=-1)
+    return matrix_to_quat_xyzw(R)[..., [3, 0, 1, 2]]
 
 
 def se3_from_pos_quat_xyzw(p: ArrayLike, q_xyzw: ArrayLike, *, tol: float = 1e-3) -> FloatArray:
