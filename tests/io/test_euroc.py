@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -61,8 +62,11 @@ def test_real_euroc_micro(euroc_micro: Path) -> None:
 
 def test_real_euroc_stream_order(euroc_micro: Path) -> None:
     ds = EurocDataset.open(euroc_micro)
-    recs = list(ds.stream(ground_truth=True))
+    recs = list(ds.stream(ground_truth=True, imu_tail_s=None))
     assert len(recs) == 29_120 + 190 + 2895
+    # its images end 4.7 s in, its IMU 145.6 s in: by default the IMU stops 1 s after the images
+    assert ds.imu_after_cameras(ds.camera_names) == 27_979
+    assert len(list(ds.stream(ground_truth=True))) == 29_120 - 27_979 + 190 + 2895
     t = np.array([r.t_ns for r in recs])
     assert np.all(np.diff(t) >= 0)
     first = recs[:4]  # all at T0: IMU, then the images of cam0 and cam1, then ground truth
@@ -223,6 +227,32 @@ def test_stream_ties_imu_then_tags_then_images(tmp_path: Path) -> None:
     assert sum(isinstance(r, ImuSample) for r in recs) == 40
     assert not any(isinstance(r, ImageMessage) for r in ds.stream(images=False))
 
+
+
+def test_stream_leaves_out_the_imu_long_after_the_last_camera_record(tmp_path: Path) -> None:
+    # an excerpt whose images stop at 0.15 s and its tags at 0.5 s while its IMU runs 5 s
+    rng = np.random.default_rng(1)
+    t_imu = T0 + np.arange(1000, dtype=np.int64) * 5_000_000
+    with EurocWriter(tmp_path / "ds") as w:
+        w.write_rig(_rig())
+        w.write_imu(ImuData(t_imu, rng.normal(size=(1000, 3)), rng.normal(size=(1000, 3))))
+        for t in t_imu[:40:10]:
+            w.add_image("cam0", int(t), rng.integers(0, 256, (12, 16), dtype=np.uint8))
+        w.add_tag_detections(TagDetectionsMessage(int(t_imu[100]), "cam1", (
+            TagDetection("tag36h11", 3, rng.uniform(0, 16, (4, 2))),)))
+    ds = EurocDataset.open(tmp_path / "ds")
+
+    def n_imu(**kw: Any) -> int:
+        return sum(isinstance(r, ImuSample) for r in ds.stream(**kw))
+
+    # last image at sample 30: samples 0 .. 230 (1 s later) streamed, 769 left out
+    assert ds.imu_after_cameras(["cam0"], tags=False) == 769
+    assert n_imu(cameras=["cam0"], tags=False) == 231
+    assert n_imu(cameras=["cam0"], tags=False, imu_tail_s=0.5) == 131
+    assert n_imu() == 301  # the tag row at sample 100 is the last camera record of both cameras
+    assert ds.imu_after_cameras(["cam0", "cam1"]) == 699
+    assert n_imu(imu_tail_s=None) == n_imu(images=False, tags=False) == 1000  # nothing cut
+    assert n_imu(cameras=["cam1"], tags=False) == 1000  # cam1 has no image: no camera record
 
 def test_missing_and_corrupt_images(tmp_path: Path) -> None:
     _dataset(tmp_path / "ds")

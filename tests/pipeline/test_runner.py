@@ -299,13 +299,17 @@ def test_nees_of_the_online_states(dataset: Path, tmp_path: Path) -> None:
 
 
 def test_real_time_factor_counts_the_data_up_to_the_last_frame(tmp_path: Path) -> None:
-    """IMU recorded long after the last image (EuRoC excerpts keep the whole IMU) is read, not
-    run: the real-time factor is over the span up to the last frame."""
+    """IMU recorded long after the last image (EuRoC excerpts keep the whole IMU) is read up to
+    1 s after it (the rest is left out, with a note): the real-time factor is over the span up to
+    the last frame."""
     data = synthetic.write_dataset(tmp_path / "ds", imu_beyond_s=4.0)
     s = run(data, tmp_path / "out", RunConfig(), estimator_factory=_factory([])).summary
     assert s["frames"] == N_FRAMES
-    assert s["data_duration_s"] == pytest.approx(5.0) and s["run_duration_s"] == pytest.approx(1.0)
+    assert s["data_duration_s"] == pytest.approx(2.0) and s["run_duration_s"] == pytest.approx(1.0)
+    assert [n.split(": ", 1)[1] for n in s["notes"] if "IMU samples" in n] == [
+        "600 IMU samples later than 1 s after the last camera record are not read (nothing would use them)"
+    ]
     assert s["real_time_factor"] == pytest.approx(1.0 / s["wall_time_s"])
     from tagvio.cli.run import format_summary
 
-    assert "(1.00 s of data up to the last frame, 5.00 s read, " in format_summary(s)[0]
+    assert "(1.00 s of data up to the last frame, 2.00 s read, " in format_summary(s)[0]

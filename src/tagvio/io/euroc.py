@@ -54,10 +54,11 @@ from tagvio.io.records import (
 from tagvio.io.tagmap import TagMap, read_tag_map
 from tagvio.io.yamlio import field_matrix4, load_yaml_mapping
 
-__all__ = ["GROUND_TRUTH_FOLDERS", "EurocDataset", "EurocWriter", "find_mav0", "read_image"]
+__all__ = ["GROUND_TRUTH_FOLDERS", "IMU_TAIL_S", "EurocDataset", "EurocWriter", "find_mav0", "read_image"]
 
 #: Ground-truth folders, in order of preference: full states first, then Vicon poses, Leica positions.
 GROUND_TRUTH_FOLDERS = ("state_groundtruth_estimate0", "gt0", "vicon0", "leica0")
+IMU_TAIL_S = 1.0  # IMU streamed beyond the last camera record (EurocDataset.stream)
 _CAMERA_DIR = re.compile(r"cam(\d+)")
 
 
@@ -306,17 +307,23 @@ class EurocDataset:
         return self._gt
 
     def stream(self, cameras: Sequence[str] | None = None, images: bool = True, tags: bool = True,
-               ground_truth: bool = False, imu: bool = True) -> Iterator[Record]:
+               ground_truth: bool = False, imu: bool = True,
+               imu_tail_s: float | None = IMU_TAIL_S) -> Iterator[Record]:
         """One time-ordered generator over the chosen sensors (memory stays bounded: images lazy).
 
         At equal ``t_ns`` the order is IMU, tag detections, images, ground truth (cameras by name).
+        With camera records in the stream, IMU samples later than ``imu_tail_s`` after the last of
+        them are left out (None: all): nothing uses them, and an excerpt whose images were cut
+        shorter than its IMU (the EuRoC micro excerpt: 4.7 s of images, 145 s of IMU) would spend
+        most of its run reading and integrating them (:meth:`imu_after_cameras` counts them).
         """
         cams = list(self.camera_names if cameras is None else cameras)
         for c in cams:
             self._camera(c)
         sources: list[Iterator[Record]] = []
         if imu and self._imu is not None:
-            sources.append(_imu_iter(self._imu))
+            n = len(self._imu) - self.imu_after_cameras(cams, images, tags, imu_tail_s)
+            sources.append(_imu_iter(self._imu, n))
         if tags:
             sources.extend(_tag_iter(self._tags[c]) for c in cams if c in self._tags)
         if images:
@@ -324,6 +331,21 @@ class EurocDataset:
         if ground_truth and self._gt is not None:
             sources.append(_gt_iter(self._gt))
         yield from heapq.merge(*sources, key=_record_time)
+
+    def imu_after_cameras(self, cameras: Sequence[str], images: bool = True, tags: bool = True,
+                          imu_tail_s: float | None = IMU_TAIL_S) -> int:
+        """IMU samples later than ``imu_tail_s`` after the last image (``images``) or detection row
+        (``tags``) of ``cameras``: those :meth:`stream` leaves out (0 without camera records)."""
+        if imu_tail_s is None or self._imu is None:
+            return 0
+        ends = [int(il.t_ns.max()) for c in cameras if images and (il := self._images.get(c)) is not None
+                and il.t_ns.size]
+        ends += [int(tt.t_ns.max()) for c in cameras if tags and (tt := self._tags.get(c)) is not None
+                 and tt.t_ns.size]
+        if not ends:
+            return 0
+        cut = max(ends) + round(imu_tail_s * 1e9)
+        return int(len(self._imu) - np.searchsorted(self._imu.t_ns, cut, side="right"))
 
     def summary(self) -> dict[str, object]:
         """Counts per sensor (for ``tagvio inspect`` and logs)."""
@@ -344,8 +366,8 @@ def _record_time(r: Record) -> int:
     return r.t_ns
 
 
-def _imu_iter(d: ImuData) -> Iterator[ImuSample]:
-    for i in range(len(d)):
+def _imu_iter(d: ImuData, n: int) -> Iterator[ImuSample]:
+    for i in range(n):
         yield ImuSample(int(d.t_ns[i]), d.gyro[i], d.accel[i])
 
 

@@ -22,6 +22,7 @@ from tagvio.io.calibration import (
     read_kalibr_camchain,
     read_kalibr_imu,
 )
+from tagvio.io.euroc import IMU_TAIL_S, EurocDataset
 from tagvio.io.source import Source, open_source, source_kind
 from tagvio.io.tagmap import TagMap, read_tag_map
 from tagvio.pipeline.config import RunConfig
@@ -262,6 +263,10 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
     if rig.imu is None and _has_imu_data(source):
         notes.append(f"{p} has IMU data but no IMU calibration (imu0/sensor.yaml, or --imu-calibration "
                      "imu.yaml): the run does not use the IMU")
+    tail = source.imu_after_cameras(cameras) if isinstance(source, EurocDataset) else 0
+    if tail:
+        notes.append(f"{p}: {tail} IMU samples later than {IMU_TAIL_S:g} s after the last camera record "
+                     "are not read (nothing would use them)")
     use_imu = rig.imu is not None and est_cfg.use_imu
     if not use_imu and est_cfg.use_imu:
         est_cfg = replace(est_cfg, use_imu=False)
