@@ -1,5 +1,6 @@
 """tagvio.estimator: the moving horizon estimator (IMU + tag corners + static parameters) and the
 full batch. See ``docs/estimator.md``."""
+
 from typing import TYPE_CHECKING
 
 from tagvio._lazy import lazy_exports
@@ -25,6 +26,7 @@ _EXPORTS = {
     "StepResult": "types",
     "TagKey": "types",
 }
+
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 
 __all__ = [

@@ -6,6 +6,7 @@ of CONVENTIONS.md "What tagvio run writes"; ``RunConfig``/``load_run_config`` ar
 configuration (docs/config.md); ``run_demo`` (in :mod:`tagvio.pipeline.demo`) simulates, runs and
 reports.
 """
+
 from typing import TYPE_CHECKING
 
 from tagvio._lazy import lazy_exports
@@ -20,6 +21,7 @@ _EXPORTS = {
     "RunResult": "runner",
     "run": "runner",
 }
+
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 
 __all__ = ["RunConfig", "RunResult", "load_run_config", "run"]
