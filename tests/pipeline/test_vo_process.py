@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tagvio.errors import DatasetError
+from tagvio.errors import DatasetError, TagvioError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.frontend.tags import TagDetector
@@ -148,4 +148,45 @@ def test_tagvio_run_in_a_matching_process(euroc: Path, tmp_path: Path) -> None:
     assert lag1["data_duration_s"] == seq["data_duration_s"] > 2.4
     assert lag1["run_duration_s"] == seq["run_duration_s"] > 2.4
     assert lag1["ate"]["translation_m"]["rmse"] < 0.005
+    assert not mp.active_children()
+
+
+def test_a_matching_process_started_ahead_gives_the_same_run(euroc: Path, tmp_path: Path) -> None:
+    """``tagvio run`` starts the matching process before it imports the estimator
+    (tagvio.pipeline.child): the run takes it over; the files are those of a run that started its
+    own, and the child is gone after the run."""
+    from tagvio.pipeline.child import start_matching_child
+
+    cfg = RunConfig.from_dict({"mode": "tags+vo", "evaluation": {"align": "none"},
+                               "estimator": {"pixel_sigma_px": 0.3}, "frontend": {"feedback_lag": 0}})
+    child = start_matching_child()
+    run(euroc, tmp_path / "ahead", cfg, matching_child=child)
+    assert child.taken and not child.process.is_alive() and child.process.exitcode == 0
+    run(euroc, tmp_path / "own", cfg)
+    for name in ("trajectory.tum", "states.csv", "map.ply"):
+        assert (tmp_path / "ahead" / name).read_bytes() == (tmp_path / "own" / name).read_bytes(), name
+    assert not mp.active_children()
+
+
+@pytest.mark.parametrize("case", ["bad input", "refused config", "sequential"])
+def test_a_matching_process_started_ahead_is_stopped_when_the_run_does_not_take_it(
+    euroc: Path, tmp_path: Path, case: str
+) -> None:
+    from tagvio.pipeline.child import start_matching_child
+
+    child = start_matching_child()
+    if case == "bad input":
+        with pytest.raises(DatasetError, match="missing: no such file or folder"):
+            run(tmp_path / "missing", tmp_path / "out", RunConfig.from_dict({"mode": "tags+vo"}),
+                matching_child=child)
+    elif case == "refused config":
+        with pytest.raises(TagvioError, match="--full-batch runs tags only"):
+            run(euroc, tmp_path / "out", RunConfig.from_dict({"mode": "tags+vo", "full_batch": True}),
+                matching_child=child)
+    else:  # a run that measures in this process needs no child
+        cfg = RunConfig.from_dict({"mode": "tags+vo", "frontend": {"threaded": False}})
+        assert run(euroc, tmp_path / "out", cfg, matching_child=child).summary["status"] == "complete"
+    assert child.taken and not child.process.is_alive()
+    with pytest.raises(RuntimeError, match="taken or closed already"):
+        child.take()
     assert not mp.active_children()

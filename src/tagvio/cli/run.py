@@ -8,7 +8,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from tagvio.pipeline.config import RUN_MODES, RunConfig, load_run_config, parse_topics
+from tagvio.pipeline.child import start_matching_child
+from tagvio.pipeline.config import RUN_MODES, RunConfig, load_run_config, parse_topics, wants_matching_process
 from tagvio.pipeline.outputs import OUTPUT_FILES
 from tagvio.pipeline.progress import ProgressBar
 
@@ -125,10 +126,16 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
 
 def main(args: argparse.Namespace) -> int:
     config = build_config(args)
-    from tagvio.pipeline.runner import run  # here: gtsam, OpenCV (start-up of the other commands)
+    # the matching process imports while this one imports the estimator and opens the input
+    child = start_matching_child() if wants_matching_process(config) else None
+    try:
+        from tagvio.pipeline.runner import run  # here: gtsam, OpenCV (start-up of the other commands)
 
-    with ProgressBar(sys.stderr, enabled=False if args.quiet else None) as bar:
-        result = run(args.path, args.out, config, progress=bar)
+        with ProgressBar(sys.stderr, enabled=False if args.quiet else None) as bar:
+            result = run(args.path, args.out, config, progress=bar, matching_child=child)
+    finally:
+        if child is not None:
+            child.close()  # (nothing when the run took it)
     if not args.quiet:
         for line in format_summary(result.summary):
             print(line)

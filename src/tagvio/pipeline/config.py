@@ -42,6 +42,7 @@ __all__ = [
     "TopicsConfig",
     "load_run_config",
     "parse_topics",
+    "wants_matching_process",
 ]
 
 RUN_MODES: tuple[str, ...] = ("tags", "tags+vo", "vo")
@@ -230,6 +231,15 @@ class RunConfig:
             "output": {"static_every_frames": self.output.static_every_frames,
                        "covariance": self.output.covariance},
         }
+
+
+def wants_matching_process(config: RunConfig) -> bool:
+    """Whether a run of ``config`` puts its matching side in a process of its own for certain
+    (a visual odometry mode, threaded, ``matching: process``, not the full batch): a command may
+    start that process ahead (:func:`~tagvio.pipeline.child.start_matching_child`). ``tags``
+    mode's process depends on the input (detections from images) and is started by the run."""
+    fc = config.frontend
+    return config.mode != "tags" and fc.threaded and fc.matching == "process" and not config.full_batch
 
 
 def load_run_config(path: str | Path) -> RunConfig:

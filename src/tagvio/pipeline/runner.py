@@ -38,6 +38,7 @@ from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, S
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuData, ImuSample
 from tagvio.io.tagmap import TagMap
+from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.config import RunConfig
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream, threaded
@@ -113,22 +114,41 @@ def _default_batch(rig: SensorRig, tag_map: TagMap | None, imu: ImuData | None,
 def run(path: str | Path, out_dir: str | Path, config: RunConfig | None = None, *,
         progress: Callable[[ProgressInfo], None] | None = None,
         estimator_factory: EstimatorFactory | None = None,
-        batch_solver: BatchSolver | None = None) -> RunResult:
+        batch_solver: BatchSolver | None = None,
+        matching_child: StartedChild | None = None) -> RunResult:
     """Run the estimator on an EuRoC folder or a bag and write the outputs into ``out_dir``.
 
     ``progress`` is called after every frame; ``estimator_factory``/``batch_solver`` replace the
-    moving horizon estimator / full batch (same contract). Raises :class:`TagvioError` for bad
-    input before anything is written.
+    moving horizon estimator / full batch (same contract); ``matching_child``: a matching process
+    started ahead (:func:`~tagvio.pipeline.child.start_matching_child`), which the run takes
+    over (and stops if it does not need it). Raises :class:`TagvioError` for bad input before
+    anything is written.
     """
-    setup = prepare_run(path, config if config is not None else RunConfig())
+    try:
+        setup = prepare_run(path, config if config is not None else RunConfig())
+    except BaseException:
+        if matching_child is not None:
+            matching_child.close()
+        raise
     return run_setup(setup, out_dir, progress=progress, estimator_factory=estimator_factory,
-                     batch_solver=batch_solver)
+                     batch_solver=batch_solver, matching_child=matching_child)
 
 
 def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[ProgressInfo], None] | None = None,
               estimator_factory: EstimatorFactory | None = None,
-              batch_solver: BatchSolver | None = None) -> RunResult:
+              batch_solver: BatchSolver | None = None,
+              matching_child: StartedChild | None = None) -> RunResult:
     """Like :func:`run` on an already prepared input."""
+    try:
+        return _run_setup(setup, out_dir, progress, estimator_factory, batch_solver, matching_child)
+    finally:
+        if matching_child is not None:  # a child the run never took (it failed first, or needs
+            matching_child.close()      # none) stops here; one it took is its frontend's to stop
+
+
+def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[ProgressInfo], None] | None,
+               estimator_factory: EstimatorFactory | None, batch_solver: BatchSolver | None,
+               matching_child: StartedChild | None) -> RunResult:
     limit_blas_threads()  # many small matrices: one BLAS thread per process (tagvio.threads)
     cfg = setup.config
     timeshift = {c.name: int(c.timeshift_ns) for c in setup.rig.cameras if c.name in setup.cameras}
@@ -147,7 +167,8 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
         setup = _replace(setup, estimator=_replace(setup.estimator, init_without_tags=True))
     # the measuring side (reading, decoding, tags; visual odometry: matching) in this process
     # (threaded or sequential) or in one of its own
-    frontend: FrameFrontend = make_vo_frontend(setup) if vo else make_tags_frontend(setup)
+    frontend: FrameFrontend = (make_vo_frontend(setup, matching_child) if vo
+                               else make_tags_frontend(setup, matching_child))
     span = _expected_span(setup) if progress is not None else (None, None)
     summary = SummaryBuilder(setup, Path(out_dir))
     est: Estimator | None = None

@@ -34,7 +34,6 @@ child outlives its run.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import pickle
 import signal
 import time
@@ -50,6 +49,7 @@ from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.io.records import ImuSample
 from tagvio.mapping.map import Map, MapSnapshot
 from tagvio.mapping.mappoint import MapPoint
+from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.map_mirror import DeltaTracker, MapMirror, apply_ops
 from tagvio.pipeline.measure import MeasuredFrame
 from tagvio.pipeline.vo import (
@@ -175,7 +175,9 @@ class _Gate:
         self.acked += 1
 
 
-def _child_main(data: Any, ctl: Any, lag: int | None, max_ahead: int) -> None:
+def child_main(data: Any, ctl: Any) -> None:
+    """The matching process's body (:mod:`tagvio.pipeline.child` starts it): waits for its spec
+    ``("spec", spec, lag, max_ahead)``, then measures and sends (module docstring)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it stops us
     limit_blas_threads()  # a spawned process starts with the libraries' defaults again
     link = _Link(data, ctl)
@@ -183,7 +185,8 @@ def _child_main(data: Any, ctl: Any, lag: int | None, max_ahead: int) -> None:
         msg = link.recv()  # the spec comes through the pipe: a dead child makes the send fail
         if msg[0] != "spec":
             raise TagvioError(f"matching process: expected its spec first, got {msg[0]!r}")
-        side = msg[1].build()
+        _, spec, lag, max_ahead = msg
+        side = spec.build()
         cpu0 = time.process_time()  # the start (interpreter, imports, the side) is not matching
         gate = _Gate(link, lag, side)
         if side.measurer is not None:
@@ -277,20 +280,17 @@ class MatchingProcess:
     :class:`MatchingFinal`."""
 
     def __init__(self, spec: Spec, lag: int | None = 1, *, mirror: MapMirror | None = None,
-                 start_method: str = "spawn", max_ahead: int = 4) -> None:
+                 start_method: str = "spawn", max_ahead: int = 4, child: StartedChild | None = None) -> None:
         if lag is not None and (not isinstance(lag, int) or lag < 0):
+            if child is not None:
+                child.close()
             raise ConfigError(f"MatchingProcess: lag must be a frame count >= 0 or None, got {lag!r}")
         self.mirror = mirror if mirror is not None else MapMirror()
         self.lag = lag
-        ctx: Any = mp.get_context(start_method)
-        self._data, data_child = ctx.Pipe(duplex=False)
-        ctl_child, self._ctl = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_child_main, args=(data_child, ctl_child, lag, max_ahead),
-                                 name="tagvio-matching", daemon=True)
+        # a child started ahead (it imported while the parent set up), else one started now
+        started = child if child is not None else StartedChild(start_method)
+        self._proc, self._data, self._ctl = started.take()
         self._closed = False
-        self._proc.start()
-        data_child.close()
-        ctl_child.close()
         self._fb: PoseFeedback | None = None
         self.stats: dict[str, Any] = {}
         self.wait_ms = 0.0  # time the parent waited for the child's messages
@@ -298,7 +298,7 @@ class MatchingProcess:
         self._ended = False
         self._final: MatchingFinal | None = None
         try:
-            self._send(("spec", spec))
+            self._send(("spec", spec, lag, max_ahead))
         except BaseException:
             self.close()
             raise

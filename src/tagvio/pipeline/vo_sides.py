@@ -29,6 +29,7 @@ from tagvio.frontend.visual import FrontendConfig
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuSample
 from tagvio.mapping.map import Map, MapSnapshot
+from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.map_mirror import MapMirror
 from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream
@@ -178,8 +179,9 @@ class _ProcessStream:
     (what the summary reads), so that nothing counted is lost when the run stops early."""
 
     def __init__(self, frontend: FrameFrontend, lag: int | None, mirror: MapMirror | None,
-                 start_method: str) -> None:
+                 start_method: str, child: StartedChild | None = None) -> None:
         self.frontend, self.lag, self.mirror, self.start_method = frontend, lag, mirror, start_method
+        self.child = child  # started ahead of the run (tagvio.pipeline.child), or None
         self.proc: MatchingProcess | None = None
         self.detector_counts: dict[str, int] = {}
 
@@ -190,7 +192,9 @@ class _ProcessStream:
             raise ConfigError(f"frontend.matching: process: the input {spec.setup.path} cannot be handed "
                               f"to a matching process ({type(exc).__name__}: {exc}); set frontend.matching: "
                               "thread") from exc
-        self.proc = MatchingProcess(spec, self.lag, mirror=self.mirror, start_method=self.start_method)
+        child, self.child = self.child, None
+        self.proc = MatchingProcess(spec, self.lag, mirror=self.mirror, start_method=self.start_method,
+                                    child=child)
         for item in self.proc.items():
             if isinstance(item, MeasuredFrame):
                 self._sync(spec.assembler)
@@ -209,6 +213,8 @@ class _ProcessStream:
         self.detector_counts = dict(s["detector_counts"])
 
     def close(self) -> None:
+        if self.child is not None:  # started ahead, never used (the run stopped first)
+            self.child.close()
         if self.proc is not None:
             self.proc.close()
 
@@ -218,10 +224,11 @@ class ProcessVoFrontend(VoFrontend):
     (``frontend.matching: process``). The parent holds the counts the summary reads, updated from
     the child with every frame; :meth:`close` stops the child."""
 
-    def __init__(self, setup: RunSetup, lag: int | None = 1, start_method: str = "spawn") -> None:
+    def __init__(self, setup: RunSetup, lag: int | None = 1, start_method: str = "spawn",
+                 child: StartedChild | None = None) -> None:
         super().__init__(setup)  # counts and errors; its detector is never created here
         self.point_store: MapMirror = MapMirror()
-        self._stream = _ProcessStream(self, lag, self.point_store, start_method)
+        self._stream = _ProcessStream(self, lag, self.point_store, start_method, child)
 
     def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
         return self._stream.items(RunSpec(setup, assembler))
@@ -256,9 +263,10 @@ class ProcessTagsFrontend(FrameFrontend):
     the estimator. No feedback flows back: the child runs up to a few frames ahead and the
     measurements are those of the sequential run, in the same order (identical results)."""
 
-    def __init__(self, setup: RunSetup, start_method: str = "spawn") -> None:
+    def __init__(self, setup: RunSetup, start_method: str = "spawn",
+                 child: StartedChild | None = None) -> None:
         super().__init__(setup)  # counts and errors; its detector is never created here
-        self._stream = _ProcessStream(self, None, None, start_method)
+        self._stream = _ProcessStream(self, None, None, start_method, child)
 
     def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
         """The measurement stream of the run (IMU samples and measured frames, in order)."""
@@ -274,21 +282,26 @@ class ProcessTagsFrontend(FrameFrontend):
         self._stream.close()
 
 
-def make_vo_frontend(setup: RunSetup) -> VoFrontend:
+def make_vo_frontend(setup: RunSetup, child: StartedChild | None = None) -> VoFrontend:
     """The run's visual odometry frontend: with ``frontend.threaded``, in a process of its own
-    (``frontend.matching: process``, the default) or in a thread of this one (``thread``);
-    without, in sequence."""
+    (``frontend.matching: process``, the default; ``child``: one started ahead) or in a thread of
+    this one (``thread``); without, in sequence (an unused ``child`` is stopped)."""
     fc = setup.config.frontend
     if fc.threaded and fc.matching == "process":
-        return ProcessVoFrontend(setup, lag=fc.feedback_lag)
+        return ProcessVoFrontend(setup, lag=fc.feedback_lag, child=child)
+    if child is not None:
+        child.close()
     return VoFrameFrontend(setup, Map())
 
 
-def make_tags_frontend(setup: RunSetup) -> FrameFrontend:
+def make_tags_frontend(setup: RunSetup, child: StartedChild | None = None) -> FrameFrontend:
     """``tags`` mode's frame frontend: where tags are detected in images and ``frontend.threaded``
     with ``matching: process`` (the defaults), reading, decoding and detection in a process of
-    their own; else in this process (the run then puts it in a thread with ``threaded``)."""
+    their own (``child``: one started ahead); else in this process (the run then puts it in a
+    thread with ``threaded``; an unused ``child`` is stopped)."""
     fc = setup.config.frontend
     if fc.threaded and fc.matching == "process" and "images" in setup.detections.values():
-        return ProcessTagsFrontend(setup)
+        return ProcessTagsFrontend(setup, child=child)
+    if child is not None:
+        child.close()
     return FrameFrontend(setup)

@@ -1,0 +1,74 @@
+"""A matching process started ahead of its run.
+
+A spawned interpreter takes ~0.8 s to import what the matching side needs (OpenCV, gtsam, the
+AprilTag binding, tagvio's frontend), and the run waited for it before its first frame. Started
+with :func:`start_matching_child` as soon as a command knows it will need one (``tagvio run``
+after reading its configuration, before importing the estimator), the child imports while the
+parent imports and opens its input; the run then hands it its spec
+(:class:`~tagvio.pipeline.vo_process.MatchingProcess` with ``child=``). Measured: EuRoC V1_01
+micro ``--mode vo`` 1.39x -> 1.54x real time (docs/vo.md, Speed, session 7).
+
+This module imports nothing heavy: the child's entry point imports the matching side itself.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+from typing import Any
+
+__all__ = ["StartedChild", "start_matching_child"]
+
+
+class StartedChild:
+    """A spawned matching process waiting for its spec, with the parent's ends of its two pipes
+    (``data``: child to parent, ``ctl``: parent to child). Taken by one
+    :class:`~tagvio.pipeline.vo_process.MatchingProcess` (:meth:`take`), which then owns it;
+    :meth:`close` stops a child nobody took (idempotent, harmless after a take)."""
+
+    def __init__(self, start_method: str = "spawn") -> None:
+        ctx: Any = mp.get_context(start_method)
+        self.start_method = start_method
+        self.data, data_child = ctx.Pipe(duplex=False)
+        ctl_child, self.ctl = ctx.Pipe(duplex=False)
+        self.process = ctx.Process(target=_entry, args=(data_child, ctl_child), name="tagvio-matching",
+                                   daemon=True)
+        self.process.start()
+        data_child.close()
+        ctl_child.close()
+        self._taken = False
+
+    def take(self) -> tuple[Any, Any, Any]:
+        """(process, data, ctl) for the one taker; raises if taken or closed already."""
+        if self._taken:
+            raise RuntimeError("StartedChild.take: this matching process was taken or closed already")
+        self._taken = True
+        return self.process, self.data, self.ctl
+
+    @property
+    def taken(self) -> bool:
+        return self._taken
+
+    def close(self) -> None:
+        """Stop the child if nobody took it: closing its pipes ends its wait for the spec."""
+        if self._taken:
+            return
+        self._taken = True
+        for c in (self.ctl, self.data):
+            c.close()
+        self.process.join(timeout=10.0)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join(timeout=5.0)
+
+
+def start_matching_child(start_method: str = "spawn") -> StartedChild:
+    """Start a matching process now (see the module docstring)."""
+    return StartedChild(start_method)
+
+
+def _entry(data: Any, ctl: Any) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # before the imports: Ctrl-C is the parent's
+    from tagvio.pipeline.vo_process import child_main
+
+    child_main(data, ctl)
