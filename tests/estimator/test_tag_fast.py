@@ -126,3 +126,33 @@ def fused_error(*args):  # type: ignore[no-untyped-def]
 def fused_linearization(*args):  # type: ignore[no-untyped-def]
     pair = fused_pair(*args)
     return pair[1] if pair is not None else None
+
+
+@pytest.mark.parametrize("camera", [RADTAN, NONE, EQUI], ids=["radtan", "none", "equidistant"])
+def test_pixel_errors_by_the_fused_projection_equal_the_general_path(camera: PinholeCamera) -> None:
+    import dataclasses
+
+    import gtsam
+
+    from tagvio.estimator.window import corner_errors_px
+
+    rng = np.random.default_rng(9)
+    data, T_w_b = _data(camera, rng)
+    values = gtsam.Values()
+    values.insert(data.pose_key, gtsam.Pose3(T_w_b))
+    p_w = corner_points_w(data, list(data.tag_T_w_t))  # type: ignore[arg-type]
+    r, _, _, _, _ = tag_corner_residuals(data, T_w_b, data.T_b_c, p_w, 1.0, False)
+    ref = np.sqrt(np.sum(r * r, axis=1))
+    assert (data.pixel_errors is None) == (camera is EQUI)  # no fused form: the general path
+    np.testing.assert_allclose(corner_errors_px(data, values), ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(corner_errors_px(data, None, T_w_b), ref, rtol=0, atol=1e-9)  # the pose alone
+    assert ref.max() > 20.0  # the outlier corner is in it
+    # a corner behind the camera: NaN there, by the general path
+    behind = T_w_b @ se3_exp(np.r_[0.0, 0.0, 0.0, 0.0, 0.0, 3.0])
+    e = corner_errors_px(data, None, behind)
+    assert np.isnan(e).any()
+    # a tag estimated online: its corners depend on more than the pose, so no fused errors
+    assert dataclasses.replace(data, tag_keys=(7,) + (None,) * 5,
+                               tag_T_w_t=(None, *data.tag_T_w_t[1:])).pixel_errors is None
+    with pytest.raises(ValueError, match="give the values or the pose"):
+        corner_errors_px(data, None)

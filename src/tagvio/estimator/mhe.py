@@ -378,7 +378,8 @@ class MovingHorizonEstimator:
         state's final estimate when the state already left the values)."""
         assert rec.tag_data is not None
         vals = self.window.values
-        if pose is not None:
+        alone = pose is not None and rec.tag_data.pixel_errors is not None  # the pose alone suffices
+        if pose is not None and not alone:
             vals = gtsam.Values()
             vals.insert(rec.tag_data.pose_key, gtsam.Pose3(pose))
             to = rec.tag_data.time_offset
@@ -391,7 +392,7 @@ class MovingHorizonEstimator:
                     vals.insert(k, self.window.values.atPose3(k))
             if to is not None:
                 vals.insert(to.velocity_key, np.asarray(velocity, dtype=np.float64).reshape(3))
-        e = corner_errors_px(rec.tag_data, vals)
+        e = corner_errors_px(rec.tag_data, None if alone else vals, pose)
         self.reprojection.add(e, self.config.huber_k * self.config.pixel_sigma_px)
 
     def _save_history_values(self, slots: list[tuple[int, int]]) -> None:

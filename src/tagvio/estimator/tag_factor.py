@@ -37,13 +37,14 @@ distortion's valid range) contribute zero rows and are counted by :func:`reproje
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.estimator.tag_fast import fused_pair
+from tagvio.estimator.tag_fast import PixelErrors, fused_pair
 from tagvio.geometry.camera import PinholeCamera
 
 __all__ = [
@@ -115,6 +116,19 @@ class TagCornerFactorData:
     @property
     def n_corners(self) -> int:
         return int(self.uv.shape[0])
+
+    @cached_property
+    def pixel_errors(self) -> PixelErrors | None:
+        """The fused pixel errors of these corners where their world points and the extrinsics are
+        constants, there is no time offset (the errors then depend on the pose alone) and the
+        camera model has a fused form, else None (made at first use, kept with the data)."""
+        if self.time_offset is not None or self.extrinsic_key is not None:
+            return None
+        tags = self.tag_T_w_t
+        if any(T is None for T in tags):
+            return None
+        p_w = corner_points_w(self, [T for T in tags if T is not None])
+        return PixelErrors.make(self.camera, self.uv, p_w, self.T_b_c)
 
 
 def corner_points_w(data: TagCornerFactorData, T_w_t: list[FloatArray]) -> FloatArray:

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from tagvio.geometry.camera import PinholeCamera
 
-__all__ = ["fused_pair"]
+__all__ = ["PixelErrors", "fused_pair"]
 
 FloatArray = NDArray[np.float64]
 
@@ -160,6 +160,32 @@ class _Projection(NamedTuple):
     r2: FloatArray
     radial: FloatArray | None
     xy: FloatArray | None
+
+
+class PixelErrors:
+    """Pixel error norms of one factor's corners at a pose, by the fused projection: for the
+    reprojection statistics and the divergence test, which read every frame's corners once or
+    twice (measured: 2.7 % of the parent process in a ``tagvio run``). Made once per factor
+    (:func:`TagCornerFactorData.pixel_errors`)."""
+
+    def __init__(self, corners: _Corners) -> None:
+        self._c = corners
+
+    @staticmethod
+    def make(camera: PinholeCamera, uv: FloatArray, p_w: FloatArray, T_b_c: FloatArray) -> PixelErrors | None:
+        """For corners ``p_w`` (N, 3) seen at ``uv`` (N, 2); None where the camera model has no
+        fused form (equidistant)."""
+        c = _Corners.make(camera, uv, p_w, T_b_c, 1.0, float("inf"))
+        return PixelErrors(c) if c is not None else None
+
+    def at(self, T_w_b: FloatArray) -> FloatArray | None:
+        """|uv_hat - uv| (N,) at ``T_w_b``; None where a corner needs the general path (behind
+        the camera, outside the distortion's valid range)."""
+        q = self._c.project(T_w_b)
+        if q is None:
+            return None
+        r = q.r
+        return np.sqrt(r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1])
 
 
 def fused_pair(

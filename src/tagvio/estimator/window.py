@@ -65,9 +65,22 @@ class ReprojectionStats:
         self.n_outliers += int(np.sum(e[ok] > threshold_px))
 
 
-def corner_errors_px(data: TagCornerFactorData, values: gtsam.Values) -> FloatArray:
+def corner_errors_px(data: TagCornerFactorData, values: gtsam.Values | None,
+                     T_w_b: FloatArray | None = None) -> FloatArray:
     """Pixel error norms (N,) of a corner factor's corners at ``values`` (NaN: not projecting);
-    with a time offset at the exposure pose (``values`` then needs the velocity and ``t_d``)."""
+    with a time offset at the exposure pose (``values`` then needs the velocity and ``t_d``).
+    ``T_w_b``: the pose, where the corners depend on it alone (``data.pixel_errors``; ``values``
+    may then be None)."""
+    if values is None:  # only the pose is known
+        if T_w_b is None:
+            raise ValueError("corner_errors_px: give the values or the pose")
+        values = gtsam.Values()
+        values.insert(data.pose_key, gtsam.Pose3(T_w_b))
+    fused = data.pixel_errors
+    if fused is not None:  # constant tags and extrinsics, no time offset: the fused projection
+        e = fused.at(T_w_b if T_w_b is not None else values.atPose3(data.pose_key).matrix())
+        if e is not None:
+            return e
     T_w_b = exposure_pose(data, values)
     T_b_c = values.atPose3(data.extrinsic_key).matrix() if data.extrinsic_key is not None else data.T_b_c
     tags = [values.atPose3(k).matrix() if k is not None else T for T, k in zip(data.tag_T_w_t, data.tag_keys)]
