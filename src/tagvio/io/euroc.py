@@ -315,7 +315,9 @@ class EurocDataset:
         With camera records in the stream, IMU samples later than ``imu_tail_s`` after the last of
         them are left out (None: all): nothing uses them, and an excerpt whose images were cut
         shorter than its IMU (the EuRoC micro excerpt: 4.7 s of images, 145 s of IMU) would spend
-        most of its run reading and integrating them (:meth:`imu_after_cameras` counts them).
+        most of its run reading and integrating them (:meth:`imu_after_cameras` counts them). The
+        margin covers camera-IMU clock shifts (``timeshift_cam_imu``) and online time offsets of
+        up to ``imu_tail_s``.
         """
         cams = list(self.camera_names if cameras is None else cameras)
         for c in cams:
