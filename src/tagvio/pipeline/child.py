@@ -50,16 +50,20 @@ class StartedChild:
         return self._taken
 
     def close(self) -> None:
-        """Stop the child if nobody took it: closing its pipes ends its wait for the spec."""
+        """Stop the child if nobody took it. It holds nothing yet (no spec, no input opened), so it
+        is terminated at once rather than left to finish its imports (which a bad input's error
+        would otherwise wait for)."""
         if self._taken:
             return
         self._taken = True
         for c in (self.ctl, self.data):
             c.close()
-        self.process.join(timeout=10.0)
         if self.process.is_alive():
             self.process.terminate()
-            self.process.join(timeout=5.0)
+        self.process.join(timeout=5.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
 
 
 def start_matching_child(start_method: str = "spawn") -> StartedChild:
