@@ -155,11 +155,11 @@ def test_a_matching_process_started_ahead_gives_the_same_run(euroc: Path, tmp_pa
     """``tagvio run`` starts the matching process before it imports the estimator
     (tagvio.pipeline.child): the run takes it over; the files are those of a run that started its
     own, and the child is gone after the run."""
-    from tagvio.pipeline.child import start_matching_child
+    from tagvio.pipeline.child import StartedChild
 
     cfg = RunConfig.from_dict({"mode": "tags+vo", "evaluation": {"align": "none"},
                                "estimator": {"pixel_sigma_px": 0.3}, "frontend": {"feedback_lag": 0}})
-    child = start_matching_child()
+    child = StartedChild()
     run(euroc, tmp_path / "ahead", cfg, matching_child=child)
     assert child.taken and not child.process.is_alive() and child.process.exitcode == 0
     run(euroc, tmp_path / "own", cfg)
@@ -172,9 +172,9 @@ def test_a_matching_process_started_ahead_gives_the_same_run(euroc: Path, tmp_pa
 def test_a_matching_process_started_ahead_is_stopped_when_the_run_does_not_take_it(
     euroc: Path, tmp_path: Path, case: str
 ) -> None:
-    from tagvio.pipeline.child import start_matching_child
+    from tagvio.pipeline.child import StartedChild
 
-    child = start_matching_child()
+    child = StartedChild()
     if case == "bad input":
         with pytest.raises(DatasetError, match="missing: no such file or folder"):
             run(tmp_path / "missing", tmp_path / "out", RunConfig.from_dict({"mode": "tags+vo"}),

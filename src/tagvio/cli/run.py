@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from tagvio.pipeline.child import start_matching_child
+from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.config import RUN_MODES, RunConfig, load_run_config, parse_topics, wants_matching_process
 from tagvio.pipeline.outputs import OUTPUT_FILES
 from tagvio.pipeline.progress import ProgressBar
@@ -127,7 +127,7 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
 def main(args: argparse.Namespace) -> int:
     config = build_config(args)
     # the matching process imports while this one imports the estimator and opens the input
-    child = start_matching_child() if wants_matching_process(config) else None
+    child = StartedChild() if wants_matching_process(config) else None
     try:
         from tagvio.pipeline.runner import run  # here: gtsam, OpenCV (start-up of the other commands)
 

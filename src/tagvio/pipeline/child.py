@@ -2,7 +2,7 @@
 
 A spawned interpreter takes ~0.8 s to import what the matching side needs (OpenCV, gtsam, the
 AprilTag binding, tagvio's frontend), and the run waited for it before its first frame. Started
-with :func:`start_matching_child` as soon as a command knows it will need one (``tagvio run``
+(:class:`StartedChild`) as soon as a command knows it will need one (``tagvio run``
 after reading its configuration, before importing the estimator), the child imports while the
 parent imports and opens its input; the run then hands it its spec
 (:class:`~tagvio.pipeline.vo_process.MatchingProcess` with ``child=``). Measured: EuRoC V1_01
@@ -17,7 +17,7 @@ import multiprocessing as mp
 import signal
 from typing import Any
 
-__all__ = ["StartedChild", "start_matching_child"]
+__all__ = ["StartedChild", "stop_process"]
 
 
 class StartedChild:
@@ -56,19 +56,21 @@ class StartedChild:
         if self._taken:
             return
         self._taken = True
-        for c in (self.ctl, self.data):
-            c.close()
-        if self.process.is_alive():
-            self.process.terminate()
-        self.process.join(timeout=5.0)
-        if self.process.is_alive():
-            self.process.kill()
-            self.process.join()
+        stop_process(self.process, (self.ctl, self.data), grace_s=0.0)
 
 
-def start_matching_child(start_method: str = "spawn") -> StartedChild:
-    """Start a matching process now (see the module docstring)."""
-    return StartedChild(start_method)
+def stop_process(process: Any, pipes: tuple[Any, ...], grace_s: float) -> None:
+    """Close the parent's ``pipes`` to ``process`` (a child blocked on one then gets a broken
+    pipe or EOF and ends), give it ``grace_s`` to exit, then terminate it, then kill it."""
+    for c in pipes:
+        c.close()
+    process.join(timeout=grace_s)
+    if process.is_alive():
+        process.terminate()
+        process.join(timeout=5.0)
+    if process.is_alive():
+        process.kill()
+        process.join()
 
 
 def _entry(data: Any, ctl: Any) -> None:

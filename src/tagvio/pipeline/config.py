@@ -236,7 +236,7 @@ class RunConfig:
 def wants_matching_process(config: RunConfig) -> bool:
     """Whether a run of ``config`` puts its matching side in a process of its own for certain
     (a visual odometry mode, threaded, ``matching: process``, not the full batch): a command may
-    start that process ahead (:func:`~tagvio.pipeline.child.start_matching_child`). ``tags``
+    start that process ahead (:class:`~tagvio.pipeline.child.StartedChild`). ``tags``
     mode's process depends on the input (detections from images) and is started by the run."""
     fc = config.frontend
     return config.mode != "tags" and fc.threaded and fc.matching == "process" and not config.full_batch

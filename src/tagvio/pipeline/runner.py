@@ -120,18 +120,17 @@ def run(path: str | Path, out_dir: str | Path, config: RunConfig | None = None, 
 
     ``progress`` is called after every frame; ``estimator_factory``/``batch_solver`` replace the
     moving horizon estimator / full batch (same contract); ``matching_child``: a matching process
-    started ahead (:func:`~tagvio.pipeline.child.start_matching_child`), which the run takes
+    started ahead (:class:`~tagvio.pipeline.child.StartedChild`), which the run takes
     over (and stops if it does not need it). Raises :class:`TagvioError` for bad input before
     anything is written.
     """
     try:
         setup = prepare_run(path, config if config is not None else RunConfig())
-    except BaseException:
-        if matching_child is not None:
+        return run_setup(setup, out_dir, progress=progress, estimator_factory=estimator_factory,
+                         batch_solver=batch_solver, matching_child=matching_child)
+    finally:
+        if matching_child is not None:  # one the run never took (bad input); else a no-op
             matching_child.close()
-        raise
-    return run_setup(setup, out_dir, progress=progress, estimator_factory=estimator_factory,
-                     batch_solver=batch_solver, matching_child=matching_child)
 
 
 def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[ProgressInfo], None] | None = None,

@@ -49,7 +49,7 @@ from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.io.records import ImuSample
 from tagvio.mapping.map import Map, MapSnapshot
 from tagvio.mapping.mappoint import MapPoint
-from tagvio.pipeline.child import StartedChild
+from tagvio.pipeline.child import StartedChild, stop_process
 from tagvio.pipeline.map_mirror import DeltaTracker, MapMirror, apply_ops
 from tagvio.pipeline.measure import MeasuredFrame
 from tagvio.pipeline.vo import (
@@ -389,15 +389,7 @@ class MatchingProcess:
                 self._ctl.send(("stop",))
         except (BrokenPipeError, ConnectionError, OSError):
             pass
-        for c in (self._ctl, self._data):
-            c.close()  # a child blocked sending gets a broken pipe
-        self._proc.join(timeout=10.0)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(timeout=5.0)
-        if self._proc.is_alive():
-            self._proc.kill()
-            self._proc.join()
+        stop_process(self._proc, (self._ctl, self._data), grace_s=10.0)
 
 
 def drive_process(proc: MatchingProcess, est: MovingHorizonEstimator,
