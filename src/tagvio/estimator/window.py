@@ -2,7 +2,7 @@
 marginalization of the oldest state into a linear prior (Schur complement).
 
 Marginalization: the factors touching the leaving state's keys are linearized at the current
-estimate and the keys eliminated (``eliminatePartialMultifrontal``, i.e. the Schur complement of
+estimate and the keys eliminated (``eliminatePartialSequential``, i.e. the Schur complement of
 the Gauss-Newton system); the remaining Gaussian factor over the neighbouring state and the static
 parameters becomes a ``LinearContainerFactor`` (fixed linearization point, relinearized to first
 order by gtsam), as a fixed-lag smoother does, or a gravity-aware equivalent
@@ -306,10 +306,13 @@ class Window:
             predicted = 0.0
             try:
                 linear = graph.linearize(values)
-                # multifrontal Cholesky, keeping the Bayes tree; landmarks first, the states newest
-                # first, the static parameters last (keys.elimination_ordering: 25 % less than
-                # gtsam's default COLAMD ordering on a VO window, the same step to 1e-12)
-                tree = linear.eliminateMultifrontal(gtsam.Ordering(elimination_ordering(linear.keyVector())))
+                # sequential Cholesky; landmarks first, the states newest first, the static
+                # parameters last (keys.elimination_ordering: 25 % less than gtsam's default COLAMD
+                # ordering on a VO window, the same step to 1e-12). The Bayes net rather than the
+                # multifrontal Bayes tree: elimination 2.19 -> 1.89 ms and back-substitution 0.166
+                # -> 0.082 ms on a VO window of 3,235 factors, the same step to 1e-17 (nothing
+                # here needs the tree's cliques)
+                tree = linear.eliminateSequential(gtsam.Ordering(elimination_ordering(linear.keyVector())))
                 step = tree.optimize()
                 # the quadratic model's decrease at its minimum, -g.step / 2 (g the gradient at 0),
                 # is |d|^2 / 2 of the eliminated system R x = d: the tree's error at 0 (0.1 ms;
@@ -387,11 +390,12 @@ class Window:
             ordering.push_back(k)
         # Cholesky elimination (gtsam's default, EliminatePreferCholesky; QR was 16x slower on the
         # VO windows: 16 ms vs 1 ms mean, 263 ms vs 13 ms with 160 landmarks leaving at once); the
-        # marginal comes out as a HessianFactor, which marginal_factor() takes as it is
-        if conditional:
-            bn, remaining = gfg.eliminatePartialSequential(ordering)
-        else:
-            bn, remaining = None, gfg.eliminatePartialMultifrontal(ordering)[1]
+        # marginal comes out as a HessianFactor, which marginal_factor() takes as it is. Sequential:
+        # 0.44 -> 0.41 ms against the multifrontal partial elimination on a VO window's leaving
+        # state (146 factors), the same marginal to 1e-14 relative
+        bn, remaining = gfg.eliminatePartialSequential(ordering)
+        if not conditional:
+            bn = None
         cond = _conditional(bn, keys, self.values) if bn is not None else _EMPTY
         for j in range(remaining.size()):
             f = remaining.at(j)
