@@ -230,3 +230,27 @@ def test_vo_mode_on_the_simulators_default_output(tmp_path: Path, capsys: pytest
     assert text.rstrip().endswith("timing.csv, summary.json, map.ply")
     s = json.loads((out / "summary.json").read_text())
     assert s["map"]["points"] > 50 and s["estimator_counts"]["vo_observations"] > 200  # 197 and 471 measured
+
+
+@pytest.mark.parametrize(
+    ("cpu", "wall", "expected"),
+    [
+        (None, 10.0, None),
+        ({"run": 4.0, "matching_process": None}, 10.0, "CPU: 4.0 s in 10.0 s wall time"),
+        ({"run": 6.0, "matching_process": 9.5}, 10.0,
+         "CPU: estimator process 6.0 s, matching process 9.5 s in 10.0 s wall time; the matching process "
+         "(images, tag detection, features) bounds the speed: frontend.quad_decimate 2 or recorded tag "
+         "detections lighten it"),
+        ({"run": 9.2, "matching_process": 7.0}, 10.0,
+         "CPU: estimator process 9.2 s, matching process 7.0 s in 10.0 s wall time; the estimator bounds "
+         "the speed"),
+        ({"run": 6.0, "matching_process": 7.0}, 10.0,
+         "CPU: estimator process 6.0 s, matching process 7.0 s in 10.0 s wall time"),
+    ],
+)
+def test_the_cpu_line_names_the_side_that_bounds_the_speed(
+    cpu: object, wall: float, expected: str | None
+) -> None:
+    from tagvio.cli.run import _fmt_cpu
+
+    assert _fmt_cpu(cpu, wall) == expected

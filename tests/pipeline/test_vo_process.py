@@ -148,6 +148,12 @@ def test_tagvio_run_in_a_matching_process(euroc: Path, tmp_path: Path) -> None:
     assert lag1["data_duration_s"] == seq["data_duration_s"] > 2.4
     assert lag1["run_duration_s"] == seq["run_duration_s"] > 2.4
     assert lag1["ate"]["translation_m"]["rmse"] < 0.005
+    # each side's CPU time (summary ``cpu_s``): in sequence one process does all the work
+    assert seq["cpu_s"]["matching_process"] is None
+    for s in (lag0, lag1):
+        cpu = s["cpu_s"]
+        assert 0.1 < cpu["matching_process"] < 2.0 * s["wall_time_s"]
+        assert 0.1 < cpu["run"] < seq["cpu_s"]["run"]  # the frontend's work is the child's
     assert not mp.active_children()
 
 

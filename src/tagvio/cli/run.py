@@ -87,6 +87,24 @@ def _fmt_ate(ate: Any) -> str:
 
 
 _HOW = {"file": "recorded", "images": "detected in images"}
+BUSY = 0.9  # a side busy this fraction of the wall time bounds the run's speed
+
+
+def _fmt_cpu(cpu: Any, wall_s: float) -> str | None:
+    """The CPU line: each process' CPU time and, where one was busy nearly all the run, which."""
+    if not isinstance(cpu, Mapping) or cpu.get("run") is None or wall_s <= 0:
+        return None
+    run, child = float(cpu["run"]), cpu.get("matching_process")
+    if child is None:
+        return f"CPU: {run:.1f} s in {wall_s:.1f} s wall time"
+    child = float(child)
+    line = f"CPU: estimator process {run:.1f} s, matching process {child:.1f} s in {wall_s:.1f} s wall time"
+    if child >= BUSY * wall_s and child >= run:
+        line += ("; the matching process (images, tag detection, features) bounds the speed: "
+                 "frontend.quad_decimate 2 or recorded tag detections lighten it")
+    elif run >= BUSY * wall_s:
+        line += "; the estimator bounds the speed"
+    return line
 
 
 def format_summary(summary: Mapping[str, Any]) -> list[str]:
@@ -105,6 +123,9 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
         "tag detections: " + ", ".join(f"{c} {_HOW.get(v, v)}" for c, v in s["tag_detections"].items())
         + f"; IMU: {'yes' if s['imu'] else 'no'}",
     ]
+    cpu = _fmt_cpu(s.get("cpu_s"), float(s["wall_time_s"]))
+    if cpu:
+        lines.append(cpu)
     status = s.get("frame_status") or {}
     if status:
         lines.append("frames by estimator status: " + ", ".join(f"{k} {v}" for k, v in status.items()))

@@ -394,9 +394,7 @@ class Window:
         # 0.44 -> 0.41 ms against the multifrontal partial elimination on a VO window's leaving
         # state (146 factors), the same marginal to 1e-14 relative
         bn, remaining = gfg.eliminatePartialSequential(ordering)
-        if not conditional:
-            bn = None
-        cond = _conditional(bn, keys, self.values) if bn is not None else _EMPTY
+        cond = _conditional(bn, keys, self.values) if conditional else _EMPTY
         for j in range(remaining.size()):
             f = remaining.at(j)
             if f is None or len(f.keys()) == 0:

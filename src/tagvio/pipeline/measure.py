@@ -82,6 +82,11 @@ class FrameFrontend:
         det = self._detector
         return dict(det.counts) if det is not None else {}
 
+    def process_cpu_s(self) -> float | None:
+        """CPU time (s) of a process of the frontend's own since the run started; None here (the
+        frontend runs in the run's process)."""
+        return None
+
     def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
         t0 = time.perf_counter()
         tags, images = decode_frame(frame, self.counts, self.errors)

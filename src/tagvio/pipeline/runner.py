@@ -45,7 +45,7 @@ from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_st
 from tagvio.pipeline.outputs import RunOutputs
 from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
-from tagvio.pipeline.summary import SummaryBuilder
+from tagvio.pipeline.summary import RunClock, SummaryBuilder
 from tagvio.pipeline.vo import VoFrontend, feedback_from, for_mode, vo_estimator
 from tagvio.pipeline.vo_sides import ProcessTagsFrontend, make_tags_frontend, make_vo_frontend
 from tagvio.threads import limit_blas_threads
@@ -177,14 +177,14 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
         else:
             est = (estimator_factory or _default_estimator)(setup.rig, setup.tag_map, setup.estimator)
     with RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras, vo=vo) as out:
-        wall0 = time.perf_counter()
-        summary.write_progress(out, assembler, frontend, 0.0)  # status "running" from the start
+        clock = RunClock()
+        summary.write_progress(out, assembler, frontend, clock)  # status "running" from the start
         try:
             if est is None:
                 _run_batch(setup, assembler, frontend, out, summary, batch_solver or _default_batch,
                            progress, span)
             else:
-                _run_online(setup, assembler, frontend, est, out, summary, progress, span, wall0)
+                _run_online(setup, assembler, frontend, est, out, summary, progress, span, clock)
                 summary.finish_window(est.finish(), out)
                 _collect(summary, est)
                 _collect_vo(summary, frontend, out)
@@ -201,11 +201,11 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
                 except Exception as finish_exc:  # the files written so far stay valid
                     summary.notes.append(f"could not finish the estimator after the "
                                          f"{'interruption' if interrupted else 'failure'}: {finish_exc}")
-            summary.finalize(out, assembler, frontend, time.perf_counter() - wall0,
+            summary.finalize(out, assembler, frontend, clock,
                              status="interrupted" if interrupted else "failed",
                              error=None if interrupted else f"{type(exc).__name__}: {exc}")
             raise
-        final = summary.finalize(out, assembler, frontend, time.perf_counter() - wall0, status="complete")
+        final = summary.finalize(out, assembler, frontend, clock, status="complete")
     return RunResult(Path(out_dir), final)
 
 
@@ -266,7 +266,7 @@ def _expected_span(setup: RunSetup) -> tuple[int | None, int | None]:
 
 def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend, est: Estimator,
                 out: RunOutputs, summary: SummaryBuilder, progress: Callable[[ProgressInfo], None] | None,
-                span: tuple[int | None, int | None], wall0: float) -> None:
+                span: tuple[int | None, int | None], clock: RunClock) -> None:
     every = setup.config.output.static_every_frames
     want_cov = setup.config.output.covariance and hasattr(est, "covariance_newest")
 
@@ -293,7 +293,7 @@ def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFront
         if summary.frames % every == 0:
             summary.static = est.static_parameters()
             summary.estimator_counts = dict(est.counts)
-            summary.write_progress(out, assembler, frontend, time.perf_counter() - wall0)
+            summary.write_progress(out, assembler, frontend, clock)
         if progress is not None:
             progress(ProgressInfo(summary.frames, fm.t_ns, span[0], span[1], out.n_states, result.status))
 

@@ -17,6 +17,12 @@ Keys (all present in every summary; ``null`` where not applicable):
   run), ``wall_time_s`` (the run loop: reading, frontend, estimator, writing; not opening the
   input nor the final evaluation), ``real_time_factor`` (run duration / wall time; > 1 is faster
   than real time).
+- ``cpu_s``: CPU time (s) over the same span: ``run`` of this process (the estimator, and the
+  frontend where it runs in a thread or in sequence), ``matching_process`` of the matching
+  process (``frontend.matching: process``; ``null`` without one). A side whose CPU time is close
+  to ``wall_time_s`` bounds the run's speed: with the matching process there, tag detection,
+  image decoding and feature tracking (``frontend.quad_decimate: 2`` or recorded detections
+  take the largest part off); with this process, the estimator.
 - ``timing_ms``: per stage (``frontend``, ``estimator``, ``total`` per frame, and the estimator's
   own stages) median, 95th percentile, mean and max; ``batch_ms`` for a full batch.
 - ``static_parameters``: T_b_c per camera, tag poses T_w_t, T_w_m, gravity_w (see
@@ -41,7 +47,9 @@ Keys (all present in every summary; ``null`` where not applicable):
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -135,6 +143,20 @@ def _ground_truth_file(setup: RunSetup) -> str | None:
     return None
 
 
+@dataclass(frozen=True)
+class RunClock:
+    """The run loop's clocks, started at creation: wall time and this process' CPU time (s)."""
+
+    wall0: float = field(default_factory=time.perf_counter)
+    cpu0: float = field(default_factory=time.process_time)
+
+    def wall_s(self) -> float:
+        return time.perf_counter() - self.wall0
+
+    def cpu_s(self) -> float:
+        return time.process_time() - self.cpu0
+
+
 class SummaryBuilder:
     """Collects what a run did and writes ``summary.json`` (periodically and at the end)."""
 
@@ -212,22 +234,23 @@ class SummaryBuilder:
                 self.notes.append(note)
 
     def write_progress(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend,
-                       wall_s: float) -> None:
+                       clock: RunClock) -> None:
         """Rewrite the static parameter files and a ``running`` summary (no ATE yet)."""
         self._write_static(out)
-        out.write_summary(self.build(out, assembler, frontend, wall_s, "running", None, with_ate=False))
+        out.write_summary(self.build(out, assembler, frontend, clock, "running", None, with_ate=False))
 
-    def finalize(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend, wall_s: float,
+    def finalize(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend, clock: RunClock,
                  status: str, error: str | None = None) -> dict[str, Any]:
         """Write the final static parameter files and summary; return the summary."""
         self._write_static(out)
-        summary = self.build(out, assembler, frontend, wall_s, status, error, with_ate=True)
+        summary = self.build(out, assembler, frontend, clock, status, error, with_ate=True)
         out.write_summary(summary)
         return summary
 
-    def build(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend, wall_s: float,
+    def build(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend, clock: RunClock,
               status: str, error: str | None, with_ate: bool) -> dict[str, Any]:
         s = self.setup
+        wall_s, cpu_s = clock.wall_s(), clock.cpu_s()
         cfg = s.config
         t0, t1 = assembler.first_t_ns, assembler.last_t_ns
         duration = (t1 - t0) * 1e-9 if t0 is not None and t1 is not None else 0.0
@@ -296,6 +319,7 @@ class SummaryBuilder:
             "run_duration_s": run_s,
             "wall_time_s": wall_s,
             "real_time_factor": run_s / wall_s if wall_s > 0 and run_s > 0 else None,
+            "cpu_s": {"run": cpu_s, "matching_process": frontend.process_cpu_s()},
             "timing_ms": timing,
             "batch_ms": self.batch_ms,
             "batch": self.batch_info,

@@ -201,6 +201,7 @@ def child_main(data: Any, ctl: Any) -> None:
             fm = item.measurements
             stats = side.stats()
             stats["gate_wait_ms"] = gate.wait_ms
+            stats["cpu_s"] = time.process_time() - cpu0
             link.send(("frame", imus, item, tracker.delta(fm.t_ns, fm.points), stats))
             imus = []
             sent += 1

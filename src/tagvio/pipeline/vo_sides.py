@@ -184,6 +184,7 @@ class _ProcessStream:
         self.child = child  # started ahead of the run (tagvio.pipeline.child), or None
         self.proc: MatchingProcess | None = None
         self.detector_counts: dict[str, int] = {}
+        self.cpu_s: float | None = None  # the child's CPU time since it started measuring
 
     def items(self, spec: RunSpec) -> Iterator[ImuSample | MeasuredFrame]:
         try:
@@ -211,6 +212,7 @@ class _ProcessStream:
         self.frontend.counts.update(s["counts"])
         self.frontend.errors[:] = s["errors"]
         self.detector_counts = dict(s["detector_counts"])
+        self.cpu_s = s.get("cpu_s")
 
     def close(self) -> None:
         if self.child is not None:  # started ahead, never used (the run stopped first)
@@ -241,6 +243,9 @@ class ProcessVoFrontend(VoFrontend):
 
     def detector_counts(self) -> dict[str, int]:
         return dict(self._stream.detector_counts)
+
+    def process_cpu_s(self) -> float | None:
+        return self._stream.cpu_s
 
     def post_feedback(self, fb: PoseFeedback | None) -> None:
         if self._stream.proc is not None:
@@ -277,6 +282,9 @@ class ProcessTagsFrontend(FrameFrontend):
 
     def detector_counts(self) -> dict[str, int]:
         return dict(self._stream.detector_counts)
+
+    def process_cpu_s(self) -> float | None:
+        return self._stream.cpu_s
 
     def close(self) -> None:
         self._stream.close()
