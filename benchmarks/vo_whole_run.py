@@ -11,8 +11,9 @@ The scenario (30 s, 20 Hz camera 752x480, 200 Hz IMU) is rendered first (not tim
 
 and ``tags`` alone (in a process and in a thread) for reference. Then the same through
 ``tagvio run`` on a simulated EuRoC folder (PNG decoding, tag detection, all output files).
-Prints a table (wall time, real-time factor, ATE against the truth, per-frame stage times) with
-the machine load, and writes
+Prints a table (wall time, real-time factor, ATE against the truth, per-frame stage times; for
+``tagvio run`` each process' CPU time, which tells the side that bounds the run) with the machine
+load, and writes
 benchmarks/results/vo_whole_run.json.
 """
 
@@ -136,8 +137,17 @@ def run_pipeline(data: Path, out: Path, mode: str, frontend: dict[str, Any]) -> 
         "real_time_factor": s["real_time_factor"],
         "ate_rmse_m": ate,
         "timing_ms": s["timing_ms"],
+        "cpu_s": s["cpu_s"],
         "load_after": os.getloadavg(),
     }
+
+
+def _cpu(r: dict[str, Any]) -> str:
+    """Each process' CPU time of a ``tagvio run`` (summary ``cpu_s``): which side bounds it."""
+    cpu = r["cpu_s"]
+    child = cpu.get("matching_process")
+    tail = f", matching process {child:5.1f} s" if child is not None else ""
+    return f"CPU run {cpu['run']:5.1f} s{tail}"
 
 
 def _print(r: dict[str, Any]) -> None:
@@ -204,7 +214,7 @@ def whole_run(duration: float = 30.0, pipeline: bool = True) -> dict[str, Any]:
                 prow.append(r)
                 print(
                     f"tagvio run --mode {mode:8s} {json.dumps(fe):40s}: {r['wall_s']:6.1f} s, "
-                    f"{r['real_time_factor']:.2f}x real time, ATE {1e3 * r['ate_rmse_m']:.2f} mm"
+                    f"{r['real_time_factor']:.2f}x real time, ATE {1e3 * r['ate_rmse_m']:.2f} mm, {_cpu(r)}"
                 )
             # the simulator's default output: tags from tag_detections.csv, the images for VO
             with_det = Path(tmp) / "data_det"
@@ -213,7 +223,7 @@ def whole_run(duration: float = 30.0, pipeline: bool = True) -> dict[str, Any]:
             r["input"] = "recorded detections + images"
             prow.append(r)
             print(f"tagvio run --mode tags+vo, recorded detections (tags from a file): {r['wall_s']:.1f} s, "
-                  f"{r['real_time_factor']:.2f}x real time, ATE {1e3 * r['ate_rmse_m']:.2f} mm")
+                  f"{r['real_time_factor']:.2f}x real time, ATE {1e3 * r['ate_rmse_m']:.2f} mm, {_cpu(r)}")
             doc["tagvio_run"] = prow
             euroc = _shared("euroc_V1_01_micro")
             if euroc is not None:  # real stereo images, no tags, the MAV standing: --mode vo
@@ -221,7 +231,7 @@ def whole_run(duration: float = 30.0, pipeline: bool = True) -> dict[str, Any]:
                 r["input"] = str(euroc)
                 doc["euroc_v1_01_micro_vo"] = r
                 print(f"tagvio run --mode vo on EuRoC V1_01 micro (95 stereo frames): {r['wall_s']:6.1f} s, "
-                      f"{r['real_time_factor']:.2f}x real time")
+                      f"{r['real_time_factor']:.2f}x real time, {_cpu(r)}")
     doc["load_after"] = os.getloadavg()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(doc, indent=2, default=str))
