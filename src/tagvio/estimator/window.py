@@ -312,14 +312,14 @@ class Window:
                 # multifrontal Bayes tree: elimination 2.19 -> 1.89 ms and back-substitution 0.166
                 # -> 0.082 ms on a VO window of 3,235 factors, the same step to 1e-17 (nothing
                 # here needs the tree's cliques)
-                tree = linear.eliminateSequential(gtsam.Ordering(elimination_ordering(linear.keyVector())))
-                step = tree.optimize()
+                net = linear.eliminateSequential(gtsam.Ordering(elimination_ordering(linear.keyVector())))
+                step = net.optimize()
                 # the quadratic model's decrease at its minimum, -g.step / 2 (g the gradient at 0),
-                # is |d|^2 / 2 of the eliminated system R x = d: the tree's error at 0 (0.1 ms;
-                # the gradient took 0.9 ms on a VO window of 1,800 factors)
+                # is |d|^2 / 2 of the eliminated system R x = d: the Bayes net's error at 0 (0.1
+                # ms; the gradient took 0.9 ms on a VO window of 1,800 factors)
                 zero = gtsam.VectorValues(step)
                 zero.setZero()
-                predicted = float(tree.error(zero))
+                predicted = float(net.error(zero))
             except RuntimeError:
                 step = None
             trial = values.retract(step) if step is not None else None
