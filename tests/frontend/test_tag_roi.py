@@ -219,3 +219,108 @@ def test_tagless_frames_are_searched_on_the_coarse_image() -> None:
     assert [g is not None for g in got] == [False, True, True] and off.counts["coarse_frames"] == 0
     with pytest.raises(ConfigError, match=r"tagless_decimate must be 0 \(off\) or >= 1, got 0\.5"):
         RoiConfig(tagless_decimate=0.5)
+
+
+
+def _box(c: np.ndarray, grow: float, align: int = 4) -> tuple[int, int, int, int]:
+    """The region of corners ``c`` (4, 2) grown by ``grow``, snapped to the grid (no motion)."""
+    lo, hi = c.min(axis=0) - grow, c.max(axis=0) + grow + 1.0
+    return (max(0, int(np.floor(lo[0] / align) * align)), max(0, int(np.floor(lo[1] / align) * align)),
+            min(752, int(np.ceil(hi[0] / align) * align)), min(480, int(np.ceil(hi[1] / align) * align)))
+
+
+def test_predicted_tags_are_searched_where_predicted() -> None:
+    """``expected`` corners (from the map and a predicted pose): each predicted tag's box at its
+    predicted corners grown by ``predicted_margin_px``, also a tag the last frame did not see; the
+    last frame's other tags as before; the whole image every ``predicted_full_frame_interval``
+    frames; tags found where predicted are no "new view"."""
+    cfg = RoiConfig(full_frame_interval=4, predicted_full_frame_interval=6, predicted_margin_px=8.0)
+    p = RoiPlanner(cfg, quad_decimate=1.0)
+    a, b, c, u = ("tag36h11", 1), ("tag36h11", 2), ("tag36h11", 3), ("tag36h11", 99)  # u, c: not in the map
+    last = {a: square(100.0, 100.0), u: square(500.0, 300.0)}
+    for t in (0, 50):  # the first frame with tags is followed by a second full search
+        p.update("cam0", t, SHAPE, None, last, False)
+    exp = {a: square(110.0, 104.0), b: square(300.0, 200.0)}
+    rects = p.plan("cam0", 100, SHAPE, exp)
+    assert rects == sorted([_box(exp[a], 8.0), _box(exp[b], 8.0), _box(last[u], 24.0)])
+    found = {a: exp[a] + 0.5, b: exp[b] - 0.5, c: square(600.0, 40.0)}
+    p.update("cam0", 100, SHAPE, rects, found, False)
+    assert p.plan("cam0", 150, SHAPE, exp) is not None  # b was predicted, c alone new: no new view
+    # the same frames without a prediction: two of three tags found unsearched, a new view
+    q = RoiPlanner(cfg, quad_decimate=1.0)
+    for t in (0, 50):
+        q.update("cam0", t, SHAPE, None, last, False)
+    q.update("cam0", 100, SHAPE, q.plan("cam0", 100, SHAPE), found, False)
+    assert q.plan("cam0", 150, SHAPE) is None
+    # with the prediction, the whole image only every predicted_full_frame_interval-th frame
+    for k in range(3, 7):
+        assert p.plan("cam0", 50 * k, SHAPE, exp) is not None, k
+        p.update("cam0", 50 * k, SHAPE, [(0, 0, 8, 8)], found, False)
+    assert p.plan("cam0", 350, SHAPE, exp) is None
+
+
+def test_a_prediction_off_by_more_than_its_tolerance_is_not_used() -> None:
+    cfg = RoiConfig(predicted_margin_px=8.0, max_prediction_error_px=4.0)
+    p = RoiPlanner(cfg, quad_decimate=1.0)
+    a = ("tag36h11", 1)
+    for t in (0, 50):
+        p.update("cam0", t, SHAPE, None, {a: square(100.0, 100.0)}, False)
+    rects = p.plan("cam0", 100, SHAPE, {a: square(100.0, 100.0)})
+    assert rects == [_box(square(100.0, 100.0), 8.0)]
+    p.update("cam0", 100, SHAPE, rects, {a: square(106.0, 100.0)}, False)  # found 6 px off
+    # the next plan ignores the prediction: constant velocity (6 px a frame), 24 px + half the motion
+    got = p.plan("cam0", 150, SHAPE, {a: square(112.0, 100.0)})
+    both = np.r_[square(106.0, 100.0), square(112.0, 100.0)]
+    assert got == [_box(both, 24.0 + 3.0)]
+    p.update("cam0", 150, SHAPE, got, {a: square(113.0, 100.0)}, False)  # 1 px from that prediction
+    assert p.plan("cam0", 200, SHAPE, {a: square(119.0, 100.0)}) == [_box(square(119.0, 100.0), 8.0)]
+
+
+def test_map_tag_projector_predicts_the_tags_in_view() -> None:
+    from tagvio.frontend.tag_roi import MapTagProjector
+    from tagvio.geometry.camera import PinholeCamera
+    from tagvio.io.tagmap import TagMap, TagSpec
+
+    cam = PinholeCamera(752, 480, 458.0, 457.0, 367.0, 248.0)
+
+    def at(x: float, z: float) -> np.ndarray:
+        T = np.eye(4)
+        T[0, 3], T[2, 3] = x, z
+        return T
+
+    tags = (TagSpec("tag36h11", 1, 0.2, at(0.1, 2.0)),   # in view, ~46 px edges
+            TagSpec("tag36h11", 2, 0.2, at(0.0, -2.0)),  # behind the camera
+            TagSpec("tag36h11", 3, 0.2, at(0.0, 9.0)),   # ~10 px edges: below 12 px
+            TagSpec("tag36h11", 4, 0.2, at(3.0, 2.0)))   # outside the image
+    proj = MapTagProjector(TagMap(tags))
+    got = proj.expected(cam, np.eye(4))
+    assert set(got) == {("tag36h11", 1)}
+    np.testing.assert_allclose(got[("tag36h11", 1)], cam.project(tags[0].corners_m())[0], atol=1e-12)
+    assert set(proj.expected(cam, at(0.0, 2.5))) == {("tag36h11", 3)}  # 6.5 m from tag 3: 14 px
+    assert MapTagProjector(TagMap(())).expected(cam, np.eye(4)) == {}
+
+
+def test_regions_predicted_from_the_pose_give_the_full_frame_corners_on_rendered_frames() -> None:
+    """Tags predicted from the map and the true pose: every tag of a full search found, with its
+    corners, and the whole image searched only on the first two frames."""
+    from tagvio.frontend.tag_roi import MapTagProjector
+    from tagvio.sim import generate, load_scenario
+
+    rec = generate(load_scenario("default"), seed=0, duration_s=0.8)
+    fams = tuple(sorted({t.family for t in rec.tag_map.tags}))
+    cal = rec.rig.cameras[0]
+    proj = MapTagProjector(rec.tag_map)
+    full = TagDetector(families=fams, roi=RoiConfig(full_frame_interval=1))
+    pred = TagDetector(families=fams, roi=RoiConfig(full_frame_interval=8))
+    n_tags = 0
+    for t in rec.frame_times_ns["cam0"].tolist():
+        img = rec.render("cam0", int(t))
+        exp = proj.expected(cal.camera, rec.pose_at(int(t)) @ np.asarray(cal.T_b_c))
+        a = {(d.family, d.tag_id): d.corners for d in full.detect(img, int(t), "cam0").detections}
+        b = {(d.family, d.tag_id): d.corners for d in pred.detect(img, int(t), "cam0", exp).detections}
+        assert set(b) == set(a)
+        for k in a:
+            np.testing.assert_allclose(b[k], a[k], atol=1e-3)
+        n_tags += len(a)
+    assert n_tags > 20 * 17
+    assert pred.counts["full_frames"] == 2

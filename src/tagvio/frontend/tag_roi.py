@@ -50,14 +50,17 @@ index ranges ``(x0, y0, x1, y1)``: columns ``x0 .. x1 - 1``, rows ``y0 .. y1 - 1
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.errors import ConfigError
+from tagvio.geometry.camera import PinholeCamera
+from tagvio.io.tagmap import TagMap
 
-__all__ = ["Rect", "RoiConfig", "RoiPlanner", "grid_alignment", "merge_rects"]
+__all__ = ["MapTagProjector", "Rect", "RoiConfig", "RoiPlanner", "grid_alignment", "merge_rects"]
 
 Rect = tuple[int, int, int, int]
 TagKey = tuple[str, int]
@@ -70,10 +73,18 @@ class RoiConfig:
     moved farther between two frames makes the next search a full one; ``max_area_fraction``:
     above it the whole image is searched; ``max_gap_ns``: a longer gap between frames searches the
     whole image; ``tagless_decimate``: quad decimation of the whole-image searches while no tag
-    is in view (module docstring; 0 or not above the detector's own: off)."""
+    is in view (module docstring; 0 or not above the detector's own: off).
+    ``predicted_margin_px``, ``predicted_full_frame_interval``: the margin of the tags whose corners
+    the caller predicts (``expected`` in :meth:`RoiPlanner.plan`: from the tag map and a predicted
+    camera pose) and the full-frame interval while it predicts them; ``max_prediction_error_px``:
+    a prediction is used only while the last frame's tags were found within this distance of their
+    predicted corners (a worse one, e.g. from a bad calibration, searches as without)."""
 
     full_frame_interval: int = 10
     margin_px: float = 24.0
+    predicted_margin_px: float = 16.0
+    predicted_full_frame_interval: int = 30
+    max_prediction_error_px: float = 4.0
     max_motion_px: float = 24.0
     max_area_fraction: float = 0.5
     max_gap_ns: int = 250_000_000
@@ -84,8 +95,13 @@ class RoiConfig:
             raise ConfigError(
                 f"RoiConfig: full_frame_interval must be >= 1, got {self.full_frame_interval!r}"
             )
-        if not (math.isfinite(self.margin_px) and self.margin_px >= 0.0):
-            raise ConfigError(f"RoiConfig: margin_px must be >= 0, got {self.margin_px!r}")
+        for name in ("margin_px", "predicted_margin_px", "max_prediction_error_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ConfigError(f"RoiConfig: {name} must be >= 0, got {v!r}")
+        if int(self.predicted_full_frame_interval) < 1:
+            raise ConfigError("RoiConfig: predicted_full_frame_interval must be >= 1, got "
+                              f"{self.predicted_full_frame_interval!r}")
         if not self.max_motion_px > 0.0:
             raise ConfigError(f"RoiConfig: max_motion_px must be positive, got {self.max_motion_px!r}")
         if not 0.0 < self.max_area_fraction <= 1.0:
@@ -103,6 +119,36 @@ class RoiConfig:
     @property
     def enabled(self) -> bool:
         return int(self.full_frame_interval) > 1
+
+
+class MapTagProjector:
+    """The tags of a map that a camera at a given pose sees whole: the ``expected`` corners of
+    :meth:`RoiPlanner.plan`. A tag is expected where its four corners lie in front of the camera,
+    in the image ``border_px`` inside its edges, with every edge at least ``min_edge_px`` long
+    (occlusion is not modelled: an expected tag not found costs its region's search)."""
+
+    def __init__(self, tag_map: TagMap, border_px: float = 2.0, min_edge_px: float = 12.0) -> None:
+        self.keys = [t.key for t in tag_map.tags]
+        self._corners = np.stack([t.corners_m() for t in tag_map.tags]).reshape(-1, 3) if self.keys else None
+        self.border_px, self.min_edge_px = float(border_px), float(min_edge_px)
+
+    def expected(
+        self, camera: PinholeCamera, T_w_c: NDArray[np.float64]
+    ) -> dict[TagKey, NDArray[np.float64]]:
+        """Corners (4, 2) by tag of the map's tags in view of ``camera`` at ``T_w_c`` (map = world)."""
+        if self._corners is None:
+            return {}
+        R, t = T_w_c[:3, :3], T_w_c[:3, 3]
+        p_c = (self._corners - t) @ R
+        ahead = p_c[:, 2] > 0.05
+        uv, valid = camera.project(np.where(ahead[:, None], p_c, [0.0, 0.0, 1.0]))
+        ok = (ahead & valid & camera.in_image(uv, self.border_px)).reshape(-1, 4).all(axis=1)
+        if not ok.any():
+            return {}
+        q = uv.reshape(-1, 4, 2)
+        edge = np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2).min(axis=1)
+        keep = np.flatnonzero(ok & (edge >= self.min_edge_px)).tolist()
+        return {self.keys[i]: q[i] for i in keep}
 
 
 def grid_alignment(quad_decimate: float) -> int:
@@ -155,27 +201,43 @@ class RoiPlanner:
         self.align = grid_alignment(quad_decimate)
         self.edge_px = 2.0 * self.align
         self._state: dict[str, _CameraState] = {}
+        # per camera: the corners its last plan was given, and whether the predictions hold (the
+        # tags found in the frame before lay within max_prediction_error_px of their prediction)
+        self._expected: dict[str, Mapping[TagKey, NDArray[np.float64]]] = {}
+        self._trusted: dict[str, bool] = {}
 
-    def plan(self, camera: str, t_ns: int, shape: tuple[int, int]) -> list[Rect] | None:
-        """The regions to search in the image of ``camera`` at ``t_ns``, or None: the whole image."""
+    def plan(self, camera: str, t_ns: int, shape: tuple[int, int],
+             expected: Mapping[TagKey, NDArray[np.float64]] | None = None) -> list[Rect] | None:
+        """The regions to search in the image of ``camera`` at ``t_ns``, or None: the whole image.
+
+        ``expected``: the caller's prediction of the tags in view (corners (4, 2); from the tag
+        map and a predicted pose, :func:`expected_tag_corners`): they are searched around the
+        predicted corners (``predicted_margin_px``) whether or not the last frame saw them, the
+        other tags of the last frame as without; the whole image every
+        ``predicted_full_frame_interval`` frames (tags not in the map)."""
         cfg = self.config
         s = self._state.get(camera)
+        self._expected[camera] = expected or {}
+        expected = (expected or {}) if self._trusted.get(camera, True) else {}
+        interval = cfg.predicted_full_frame_interval if expected else cfg.full_frame_interval
         if (
             not cfg.enabled
             or s is None
             or s.full_next
-            or not s.tags
+            or not (s.tags or expected)
             or s.shape != shape
             or not 0 < t_ns - s.t_ns <= cfg.max_gap_ns
-            or s.since_full + 1 >= cfg.full_frame_interval
+            or s.since_full + 1 >= interval
         ):
             return None
         # all tags at once (numpy's per-call overhead on each tag's 4x2 arrays cost more than the plan)
-        tags = list(s.tags.values())
-        corners = np.stack([t[0] for t in tags])  # (T, 4, 2)
-        disp = np.stack([t[1] for t in tags])  # (T, 2)
-        missed = np.array([min(t[2], 2) for t in tags], dtype=np.float64)
-        return self._regions(corners, disp, missed, shape)
+        tags = [v for k, v in s.tags.items() if k not in expected]
+        pred = [(c, s.tags[k][2] if k in s.tags else 0) for k, c in expected.items()]
+        corners = np.stack([t[0] for t in tags] + [np.asarray(c, dtype=np.float64) for c, _ in pred])
+        disp = np.stack([t[1] for t in tags] + [np.zeros(2)] * len(pred))  # (T, 2)
+        missed = np.array([min(t[2], 2) for t in tags] + [min(m, 2) for _, m in pred], dtype=np.float64)
+        margin = np.r_[np.full(len(tags), cfg.margin_px), np.full(len(pred), cfg.predicted_margin_px)]
+        return self._regions(corners, disp, missed, shape, margin)
 
     def tagless(self, camera: str, t_ns: int, shape: tuple[int, int]) -> bool:
         """Whether the whole-image search :meth:`plan` asked for may run on the coarse image: no
@@ -190,16 +252,16 @@ class RoiPlanner:
         own decimation; None: the whole image (they would cover too much of it)."""
         c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
         n = c.shape[0]
-        return self._regions(c, np.zeros((n, 2)), np.zeros(n), shape)
+        return self._regions(c, np.zeros((n, 2)), np.zeros(n), shape, np.full(n, self.config.margin_px))
 
     def _regions(self, corners: NDArray[np.float64], disp: NDArray[np.float64], missed: NDArray[np.float64],
-                 shape: tuple[int, int]) -> list[Rect] | None:
+                 shape: tuple[int, int], margin: NDArray[np.float64]) -> list[Rect] | None:
         """Each tag's box at its last and predicted corners, grown and snapped (module docstring)."""
         cfg = self.config
         h, w = shape
         a = self.align
         moved = corners + disp[:, None, :]
-        grow = (cfg.margin_px * (1 + 2 * missed) + 0.5 * np.hypot(disp[:, 0], disp[:, 1]))[:, None]
+        grow = (margin * (1 + 2 * missed) + 0.5 * np.hypot(disp[:, 0], disp[:, 1]))[:, None]
         lo = np.minimum(corners.min(axis=1), moved.min(axis=1)) - grow
         # half-open: hi includes the pixel of the largest coordinate
         hi = np.maximum(corners.max(axis=1), moved.max(axis=1)) + grow + 1.0
@@ -252,12 +314,17 @@ class RoiPlanner:
         )
         tags: dict[TagKey, tuple[NDArray[np.float64], NDArray[np.float64], int]] = {}
         fast = False
-        new = 0  # tags found that were not searched for: their motion is unknown
+        given = self._expected.pop(camera, {})
+        predicted = frozenset(given) if not searched_full and self._trusted.get(camera, True) else frozenset()
+        err = [float(np.abs(np.asarray(c) - given[k]).max()) for k, c in found.items() if k in given]
+        if err:  # the predictions' quality, judged on every frame that found a predicted tag
+            self._trusted[camera] = max(err) <= self.config.max_prediction_error_px
+        new = 0  # tags found that were neither searched for nor predicted: their motion is unknown
         tracked: list[TagKey] = []  # found in this frame and in the one before: their motion
         for key, c in found.items():
             old = prev.tags.get(key) if prev is not None and consecutive else None
             if old is None:
-                new += 1
+                new += key not in predicted
             elif old[2] == 0:
                 tracked.append(key)
             tags[key] = (np.array(c, dtype=np.float64), np.zeros(2), 0)

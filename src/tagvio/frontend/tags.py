@@ -258,11 +258,19 @@ class TagDetector:
             out.update({f"rejected_{k}": v for k, v in self._counts.rejected.items()})
         return MappingProxyType(out)
 
-    def detect(self, image: NDArray[np.uint8], t_ns: int, camera: str) -> TagDetectionsMessage:
-        """Detect tags in a grayscale uint8 image (H, W): corners in the OpenCV pixel convention."""
-        return self.detect_with_report(image, t_ns, camera).message
+    def detect(self, image: NDArray[np.uint8], t_ns: int, camera: str,
+               expected: Mapping[tuple[str, int], NDArray[np.float64]] | None = None) -> TagDetectionsMessage:
+        """Detect tags in a grayscale uint8 image (H, W): corners in the OpenCV pixel convention.
 
-    def detect_with_report(self, image: NDArray[np.uint8], t_ns: int, camera: str) -> TagDetectionReport:
+        ``expected``: the tags the caller predicts in view, corners (4, 2) by (family, id) (from
+        the tag map and a predicted pose: :class:`~tagvio.frontend.tag_roi.MapTagProjector`),
+        searched around those corners (:meth:`~tagvio.frontend.tag_roi.RoiPlanner.plan`)."""
+        return self.detect_with_report(image, t_ns, camera, expected).message
+
+    def detect_with_report(
+        self, image: NDArray[np.uint8], t_ns: int, camera: str,
+        expected: Mapping[tuple[str, int], NDArray[np.float64]] | None = None,
+    ) -> TagDetectionReport:
         """Like :meth:`detect`, plus rejection counts by reason, decision margins and a status."""
         img = _check_image(image, camera, t_ns)
         rejected = dict.fromkeys(REJECTION_REASONS, 0)
@@ -274,7 +282,7 @@ class TagDetector:
                 self._planner.update(str(camera), int(t_ns), shape, None, {}, False)
             return TagDetectionReport(msg, MappingProxyType(rejected), (), (), "blank_image")
         with self._lock:
-            rects = self._planner.plan(str(camera), int(t_ns), shape)
+            rects = self._planner.plan(str(camera), int(t_ns), shape, expected)
             coarse = (rects is None and bool(self._coarse_qd)
                       and self._planner.tagless(str(camera), int(t_ns), shape))
             if coarse:

@@ -33,6 +33,7 @@ from tagvio.estimator.landmarks import MapPointModel, PointStore
 from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.estimator.types import FrameMeasurements, State, StepResult
 from tagvio.frontend.messages import FrontendResult
+from tagvio.frontend.tag_roi import MapTagProjector
 from tagvio.frontend.tags import TagDetector
 from tagvio.frontend.visual import FrontendConfig, VisualFrontend
 from tagvio.io.calibration import SensorRig
@@ -151,6 +152,7 @@ class VisualMeasurer:
         self.before_measure: Callable[[], None] | None = None
         #: whether the latest feedback came from an initialized estimator
         self.estimator_initialized = False
+        self._predicted: tuple[int, FloatArray | None] | None = None  # made ahead of measure()
 
     def post_feedback(self, fb: PoseFeedback | None) -> None:
         """Thread-safe: queue refined states for the next :meth:`measure` (any thread); None:
@@ -179,6 +181,20 @@ class VisualMeasurer:
             Tbc = self._T_b_c[name]
             fe.update_poses({s.t_ns: s.T_w_b @ Tbc for s in fb.states})
 
+    def predict(self, t_ns: int) -> FloatArray | None:
+        """The body pose ``T_w_b`` predicted at the frame ``t_ns`` (None before the estimator's
+        first feedback): ``before_measure`` (the feedback due), the feedback applied, the IMU
+        propagation. Made once per frame: :meth:`measure` of that frame uses it (a caller may
+        ask first, e.g. to predict where the map's tags appear)."""
+        t = int(t_ns)
+        if self._predicted is not None and self._predicted[0] == t:
+            return self._predicted[1]
+        if self.before_measure is not None:
+            self.before_measure()
+        self._drain()
+        self._predicted = (t, self.predictor.predict(t))
+        return self._predicted[1]
+
     def measure(
         self,
         t_ns: int,
@@ -187,11 +203,9 @@ class VisualMeasurer:
     ) -> tuple[dict[str, FrontendResult], dict[str, float]]:
         """The frontend results of one frame's images and the stage times (ms, summed over
         cameras: ``klt``, ``extract``, ... as the frontend names them, and ``matching`` in all)."""
-        if self.before_measure is not None:
-            self.before_measure()
+        T_w_b = self.predict(t_ns)
+        self._predicted = None
         t0 = time.perf_counter()
-        self._drain()
-        T_w_b = self.predictor.predict(int(t_ns))
         out: dict[str, FrontendResult] = {}
         timing: dict[str, float] = {}
         for cam in sorted(images):
@@ -287,6 +301,12 @@ class VoFrameFrontend(VoFrontend):
         self.last_timing: dict[str, float] = {}
         self.tag_ms = 0.0
         self._vo_only = setup.config.mode == "vo"
+        # the map's tags predicted in view from the matching side's pose (the estimator's world is
+        # the tag map's frame when there is one): searched where they should appear
+        tm = setup.tag_map
+        self._projector = MapTagProjector(tm) if tm is not None and len(tm) else None
+        self._cams = {c.name: (c.camera, np.asarray(c.T_b_c, dtype=np.float64))
+                      for c in setup.rig.cameras if c.name in self.detect_cameras}
 
     def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
         """In the matching thread (``frontend.threaded``) or in sequence (deterministic)."""
@@ -308,17 +328,25 @@ class VoFrameFrontend(VoFrontend):
         # ``vo`` uses tags only to start: once the estimator runs they are not searched for
         # (AprilTag's whole-image search was most of the frontend's time on tag-free data)
         search = not (self._vo_only and self.visual.estimator_initialized)
+        expected: dict[str, dict[tuple[str, int], FloatArray]] = {}
+        wait = 0.0
+        if search and self._projector is not None and any(c in self._cams for c in images):
+            tw = time.perf_counter()
+            T_w_b = self.visual.predict(frame.t_ns)  # (the matching process waits here for its feedback)
+            wait = time.perf_counter() - tw
+            if T_w_b is not None:
+                expected = {c: self._projector.expected(m, T_w_b @ Tbc) for c, (m, Tbc) in self._cams.items()}
         for cam, image in images.items():
             if cam not in self.detect_cameras:  # its tags are recorded (the frame's record)
                 continue
             if search:
-                tags[cam] = self._detector.detect(image, frame.t_ns, cam)
+                tags[cam] = self._detector.detect(image, frame.t_ns, cam, expected.get(cam))
             else:
                 tags[cam] = TagDetectionsMessage(int(frame.t_ns), cam, ())
                 self.counts["vo_tags_not_searched"] = self.counts.get("vo_tags_not_searched", 0) + 1
         t1 = time.perf_counter()
         points, timing = self.visual.measure(frame.t_ns, images, tags)
-        self.tag_ms = 1e3 * (t1 - t0)
+        self.tag_ms = 1e3 * (t1 - t0 - wait)
         timing["tags"] = self.tag_ms
         self.last_timing = timing
         return FrameMeasurements(frame.t_ns, tags, points), (time.perf_counter() - t0) * 1e3
