@@ -348,10 +348,10 @@ def run_mode(rec: Any, frames: list[tuple[int, np.ndarray]], mode: str, threaded
     t_first = frames[0][0]
 
     class CutDetector:  # tags only until tags_until_s (a stretch without tags afterwards)
-        def detect(self, img: np.ndarray, t: int, cam: str) -> Any:
+        def detect(self, img: np.ndarray, t: int, cam: str, expected: Any = None) -> Any:
             if tags_until_s is not None and (t - t_first) * 1e-9 >= tags_until_s:
                 return TagDetectionsMessage(t, cam, ())
-            return det.detect(img, t, cam)
+            return det.detect(img, t, cam, expected)
 
     def items() -> Any:
         j = 0

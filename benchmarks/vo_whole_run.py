@@ -62,7 +62,8 @@ def run_in_memory(
     c0, w0 = time.process_time(), time.perf_counter()
     extra: dict[str, Any] = {}
     if how == "process":
-        with MatchingProcess(DriveSpec(src, rec.rig, ("cam0",), mode=mode, detector=det), lag=lag) as proc:
+        spec = DriveSpec(src, rec.rig, ("cam0",), mode=mode, detector=det, tag_map=rec.tag_map)
+        with MatchingProcess(spec, lag=lag) as proc:
             est = (MovingHorizonEstimator(rec.rig, rec.tag_map, cfg) if mode == "tags"
                    else vo_estimator(rec.rig, rec.tag_map, cfg, proc.mirror))
             out = list(drive_process(proc, est, mode))
@@ -81,7 +82,8 @@ def run_in_memory(
             else vo_estimator(rec.rig, rec.tag_map, cfg, m)
         )
         meas = None if mode == "tags" else VisualMeasurer(rec.rig, ["cam0"], m)
-        out = list(drive(src(), est, meas, mode, threaded=how == "thread", detector=det()))
+        out = list(drive(src(), est, meas, mode, threaded=how == "thread", detector=det(),
+                         tag_map=rec.tag_map))
         final = est.finish()
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     duration = (int(src.t_ns[-1]) - int(src.t_ns[0])) * 1e-9

@@ -48,7 +48,8 @@ def _smoothed(out, final):  # type: ignore[no-untyped-def]
 
 def _process_run(scene, lag):  # type: ignore[no-untyped-def]
     rec, src, det = scene
-    with MatchingProcess(DriveSpec(src, rec.rig, ("cam0",), detector=det), lag=lag) as proc:
+    spec = DriveSpec(src, rec.rig, ("cam0",), detector=det, tag_map=rec.tag_map)  # tags predicted
+    with MatchingProcess(spec, lag=lag) as proc:
         est = vo_estimator(rec.rig, rec.tag_map, CFG, proc.mirror)
         out = list(drive_process(proc, est))
         ts, T = _smoothed(out, est.finish())
@@ -61,7 +62,8 @@ def test_lag_zero_is_bit_identical_to_the_sequential_mode(scene) -> None:  # typ
     rec, src, det = scene
     m = Map()
     est = vo_estimator(rec.rig, rec.tag_map, CFG, m)
-    out = list(drive(src(), est, VisualMeasurer(rec.rig, ["cam0"], m), "tags+vo", detector=det()))
+    out = list(drive(src(), est, VisualMeasurer(rec.rig, ["cam0"], m), "tags+vo", detector=det(),
+                     tag_map=rec.tag_map))
     ts, T = _smoothed(out, est.finish())
     ts0, T0, final = _process_run(scene, lag=0)
     np.testing.assert_array_equal(ts0, ts)

@@ -195,6 +195,18 @@ class VisualMeasurer:
         self._predicted = (t, self.predictor.predict(t))
         return self._predicted[1]
 
+    def expected_tags(
+        self, t_ns: int, projector: MapTagProjector, cameras: Iterable[str]
+    ) -> dict[str, dict[tuple[str, int], FloatArray]]:
+        """The map's tags predicted in view of each of ``cameras`` at the frame ``t_ns`` (the
+        pose of :meth:`predict`; none before the estimator's first feedback): where the tag
+        detector searches (``TagDetector.detect(..., expected=)``)."""
+        T_w_b = self.predict(t_ns)
+        if T_w_b is None:
+            return {}
+        return {c: projector.expected(self.frontends[c].camera, T_w_b @ self._T_b_c[c])
+                for c in cameras if c in self.frontends}
+
     def measure(
         self,
         t_ns: int,
@@ -303,10 +315,7 @@ class VoFrameFrontend(VoFrontend):
         self._vo_only = setup.config.mode == "vo"
         # the map's tags predicted in view from the matching side's pose (the estimator's world is
         # the tag map's frame when there is one): searched where they should appear
-        tm = setup.tag_map
-        self._projector = MapTagProjector(tm) if tm is not None and len(tm) else None
-        self._cams = {c.name: (c.camera, np.asarray(c.T_b_c, dtype=np.float64))
-                      for c in setup.rig.cameras if c.name in self.detect_cameras}
+        self._projector = _projector(setup.tag_map)
 
     def items(self, setup: RunSetup, assembler: FrameAssembler) -> Iterator[ImuSample | MeasuredFrame]:
         """In the matching thread (``frontend.threaded``) or in sequence (deterministic)."""
@@ -330,12 +339,11 @@ class VoFrameFrontend(VoFrontend):
         search = not (self._vo_only and self.visual.estimator_initialized)
         expected: dict[str, dict[tuple[str, int], FloatArray]] = {}
         wait = 0.0
-        if search and self._projector is not None and any(c in self._cams for c in images):
-            tw = time.perf_counter()
-            T_w_b = self.visual.predict(frame.t_ns)  # (the matching process waits here for its feedback)
+        detect = [c for c in images if c in self.detect_cameras]
+        if search and self._projector is not None and detect:
+            tw = time.perf_counter()  # (the matching process waits in predict() for its feedback)
+            expected = self.visual.expected_tags(frame.t_ns, self._projector, detect)
             wait = time.perf_counter() - tw
-            if T_w_b is not None:
-                expected = {c: self._projector.expected(m, T_w_b @ Tbc) for c, (m, Tbc) in self._cams.items()}
         for cam, image in images.items():
             if cam not in self.detect_cameras:  # its tags are recorded (the frame's record)
                 continue
@@ -371,15 +379,23 @@ class DrivenFrame:
     matching_ms: float
 
 
+def _projector(tag_map: TagMap | None) -> MapTagProjector | None:
+    """The projector of a tag map's tags (None without tags)."""
+    return MapTagProjector(tag_map) if tag_map is not None and len(tag_map) else None
+
+
 def match_items(
     items: Iterable[ImuSample | CameraFrame],
     measurer: VisualMeasurer | None,
     mode: str,
     detector: TagDetector | None = None,
+    tag_map: TagMap | None = None,
 ) -> Iterator[ImuSample | MeasuredFrame]:
     """The matching side of :func:`drive`: IMU samples as they come (after the measurer's
-    predictor has them) and each frame measured (tags detected if ``detector``, visual frontend
-    unless ``mode`` is ``tags``)."""
+    predictor has them) and each frame measured (tags detected if ``detector``, around the
+    ``tag_map``'s tags predicted in view where the measurer has a pose; visual frontend unless
+    ``mode`` is ``tags``)."""
+    projector = _projector(tag_map) if measurer is not None and mode != "tags" else None
     for item in items:
         if isinstance(item, ImuSample):
             if measurer is not None:
@@ -389,7 +405,10 @@ def match_items(
         t0 = time.perf_counter()
         tags = dict(item.tags)
         if detector is not None:
-            tags = {c: detector.detect(img, item.t_ns, c) for c, img in item.images.items()}
+            exp = (measurer.expected_tags(item.t_ns, projector, item.images)
+                   if projector is not None and measurer is not None else {})
+            tags = {c: detector.detect(img, item.t_ns, c, expected=exp.get(c))
+                    for c, img in item.images.items()}
         points: dict[str, FrontendResult] = {}
         if measurer is not None and mode != "tags":
             points, _ = measurer.measure(item.t_ns, item.images, tags)
@@ -405,6 +424,7 @@ def drive(
     threaded: bool = False,
     queue_size: int = 16,
     detector: TagDetector | None = None,
+    tag_map: TagMap | None = None,
 ) -> Iterator[DrivenFrame]:
     """Run frames through matching (``measurer``) and tracking (``est``) in memory.
 
@@ -412,11 +432,12 @@ def drive(
     refined poses are fed back before the next frame; identical results run after run.
     ``threaded=True``: matching runs in its own thread, ahead of tracking by at most
     ``queue_size`` items (bounded queue of immutable messages); feedback arrives when it does.
-    ``detector``: tags are detected in the images on the matching side (replacing ``tags``).
+    ``detector``: tags are detected in the images on the matching side (replacing ``tags``),
+    around the ``tag_map``'s tags predicted in view (:func:`match_items`).
     """
     if mode not in VO_MODES:
         raise ConfigError(f"mode {mode!r} is not one of {', '.join(VO_MODES)}")
-    matching = match_items(items, measurer, mode, detector)
+    matching = match_items(items, measurer, mode, detector, tag_map)
     stream = run_threaded(matching, maxsize=queue_size, name="tagvio-matching") if threaded else matching
     post = measurer.post_feedback if measurer is not None and mode != "tags" else None
     yield from track(stream, est, mode, post)

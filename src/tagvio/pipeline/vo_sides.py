@@ -28,6 +28,7 @@ from tagvio.estimator.types import FrameMeasurements
 from tagvio.frontend.visual import FrontendConfig
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuSample
+from tagvio.io.tagmap import TagMap
 from tagvio.mapping.map import Map, MapSnapshot
 from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.frames import FrameAssembler
@@ -89,7 +90,8 @@ class DriveSpec:
     """What the child of :func:`drive_process` builds: ``source()`` gives the items (read in the
     child), one :class:`VisualMeasurer` on ``cameras`` (none in ``tags`` mode) and, if
     ``detector`` (a picklable factory such as ``functools.partial(TagDetector,
-    quad_decimate=2.0)``), tags detected in the child."""
+    quad_decimate=2.0)``), tags detected in the child (around ``tag_map``'s tags predicted in view,
+    :func:`~tagvio.pipeline.vo.match_items`)."""
 
     source: ItemSource
     rig: SensorRig
@@ -99,6 +101,7 @@ class DriveSpec:
     detector: Callable[[], Any] | None = None
     integration_sigma: float = 1e-4
     keep_points: bool = False  # send every live and retired map point at the end (statistics)
+    tag_map: TagMap | None = None
 
     def build(self) -> Side:
         return _DriveSide(self)
@@ -114,7 +117,7 @@ class _DriveSide:
 
     def items(self) -> Iterator[ImuSample | MeasuredFrame]:
         det = self.spec.detector() if self.spec.detector is not None else None
-        return match_items(self.spec.source(), self.measurer, self.spec.mode, det)
+        return match_items(self.spec.source(), self.measurer, self.spec.mode, det, self.spec.tag_map)
 
     def stats(self) -> dict[str, Any]:
         return {}
