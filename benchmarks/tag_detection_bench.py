@@ -7,7 +7,10 @@ Renders the simulator's scenes (752x480, rendering not timed) and detects the ta
 frame with each setting: the whole image at ``quad_decimate`` 2 and 3, and regions of interest
 around the previous frame's tags (``RoiConfig``, a full-frame search every 5, 10, 20 frames;
 ``tagvio.frontend.tag_roi``); at ``quad_decimate`` 1 (``tagvio run``'s default) the whole image
-and regions with the default 24 px margin and with 16 px. The settings take turns on each
+and regions with the default 24 px margin and with 16 px, and regions around the map's tags
+predicted from the pose (``MapTagProjector``: the true pose perturbed by 2 mm / 0.1 deg, as the
+matching side's IMU prediction, and by 1 cm / 0.5 deg, where the 4 px fallback acts). The
+settings take turns on each
 frame, so they share the machine's load. Per setting: process CPU per frame (mean), detections
 found of the tags truly in view (all four corners 2 px inside the image, shortest edge >= 12 px),
 the corner error against the true projection (median, 95th percentile), and for the regions:
@@ -27,8 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from tagvio.frontend.tag_roi import RoiConfig
+from tagvio.frontend.tag_roi import MapTagProjector, RoiConfig
 from tagvio.frontend.tags import TagDetector
+from tagvio.geometry.lie import se3_exp
 from tagvio.sim import generate, load_scenario
 
 OUT = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "tag_detection_bench.json"
@@ -74,13 +78,26 @@ def bench(scenario: str, duration: float) -> dict[str, Any]:
         "regions, full every 10, qd 1, margin 16 px": TagDetector(
             families=fams, quad_decimate=1.0, roi=RoiConfig(margin_px=16.0)
         ),
+        "regions predicted, pose off 2 mm / 0.1 deg, qd 1": TagDetector(families=fams, quad_decimate=1.0),
+        "regions predicted, pose off 1 cm / 0.5 deg, qd 1": TagDetector(families=fams, quad_decimate=1.0),
     }
+    pose_noise = {"regions predicted, pose off 2 mm / 0.1 deg, qd 1": (0.002, 0.1),
+                  "regions predicted, pose off 1 cm / 0.5 deg, qd 1": (0.01, 0.5)}
+    proj = MapTagProjector(rec.tag_map)
+    cal = rec.rig.cameras[0]
+    rng = np.random.default_rng(1)
     cpu = dict.fromkeys(settings, 0.0)
     dets: dict[str, list[dict[Key, np.ndarray]]] = {k: [] for k in settings}
     for t, img in frames:
+        T_w_c = rec.pose_at(t) @ np.asarray(cal.T_b_c)
         for name, det in settings.items():
+            expected = None
+            if name in pose_noise:  # the prediction is the matching side's work, not timed here
+                m, deg = pose_noise[name]
+                xi = np.r_[rng.normal(0.0, np.radians(deg), 3), rng.normal(0.0, m, 3)]
+                expected = proj.expected(cal.camera, T_w_c @ se3_exp(xi))
             c0 = time.process_time()
-            msg = det.detect(img, t, "cam0")
+            msg = det.detect(img, t, "cam0", expected)
             cpu[name] += time.process_time() - c0
             dets[name].append({(d.family, d.tag_id): d.corners for d in msg.detections})
     truth = [true_corners(rec, t) for t, _ in frames]
