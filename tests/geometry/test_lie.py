@@ -148,8 +148,11 @@ def test_se3_jacobians_match_numeric(xi: np.ndarray, scale: float) -> None:
     xi = xi.copy()
     xi[:3] = _clip_angle(xi[:3], 2.5) * scale
     xi[3:] = np.clip(xi[3:], -3.0, 3.0)
-    np.testing.assert_allclose(lie.se3_right_jacobian(xi), _num_jac_se3(xi, right=True), atol=1e-6)
-    np.testing.assert_allclose(lie.se3_left_jacobian(xi), _num_jac_se3(xi, right=False), atol=1e-6)
+    # the numeric Jacobian's rounding (the logs' over 2h) grows with the translation: 1.1e-6 at
+    # xi = (6e-5, 0, 0, 0, 2, 0) and 1.4e-6 at (1e-6, 0, 0, 3, 0, 0), both found by hypothesis
+    tol = 1e-6 * (1.0 + float(np.linalg.norm(xi[3:])))
+    np.testing.assert_allclose(lie.se3_right_jacobian(xi), _num_jac_se3(xi, right=True), atol=tol)
+    np.testing.assert_allclose(lie.se3_left_jacobian(xi), _num_jac_se3(xi, right=False), atol=tol)
 
 
 def test_se3_jacobian_block_layout_is_omega_first() -> None:
