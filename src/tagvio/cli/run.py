@@ -87,7 +87,7 @@ def _fmt_ate(ate: Any) -> str:
 
 
 _HOW = {"file": "recorded", "images": "detected in images"}
-BUSY = 0.9  # a side busy this fraction of the wall time bounds the run's speed
+_BUSY = 0.9  # a side busy this fraction of the wall time bounds the run's speed
 
 
 def _fmt_cpu(cpu: Any, wall_s: float) -> str | None:
@@ -99,10 +99,10 @@ def _fmt_cpu(cpu: Any, wall_s: float) -> str | None:
         return f"CPU: {run:.1f} s in {wall_s:.1f} s wall time"
     child = float(child)
     line = f"CPU: estimator process {run:.1f} s, matching process {child:.1f} s in {wall_s:.1f} s wall time"
-    if child >= BUSY * wall_s and child >= run:
+    if child >= _BUSY * wall_s and child >= run:
         line += ("; the matching process (images, tag detection, features) bounds the speed: "
                  "frontend.quad_decimate 2 or recorded tag detections lighten it")
-    elif run >= BUSY * wall_s:
+    elif run >= _BUSY * wall_s:
         line += "; the estimator bounds the speed"
     return line
 

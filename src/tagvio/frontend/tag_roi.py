@@ -211,7 +211,7 @@ class RoiPlanner:
         """The regions to search in the image of ``camera`` at ``t_ns``, or None: the whole image.
 
         ``expected``: the caller's prediction of the tags in view (corners (4, 2); from the tag
-        map and a predicted pose, :func:`expected_tag_corners`): they are searched around the
+        map and a predicted pose, :class:`MapTagProjector`): they are searched around the
         predicted corners (``predicted_margin_px``) whether or not the last frame saw them, the
         other tags of the last frame as without; the whole image every
         ``predicted_full_frame_interval`` frames (tags not in the map)."""
