@@ -8,7 +8,8 @@ on one recorded measurement stream (so that the machine's speed drift hits both 
 Why: whole runs on this machine vary by 20-40 % between runs of the same code; the estimator's
 share is what a change to it moves. The stream is recorded once from a run of this checkout with
 the matching side in its own process (``drive_process``, feedback lag 1; 30 s ``default`` by
-default, rendered, tags detected in the run): per frame the IMU samples, the measured frame and
+default, rendered, tags detected in the run as ``tagvio run`` does: ``quad_decimate`` 1, the
+map's tags predicted from the pose): per frame the IMU samples, the measured frame and
 the map delta the parent receives. Each configuration then gets its own
 :class:`~tagvio.pipeline.map_mirror.MapMirror` and estimator; per frame both take the frame in
 turn (the order alternating), each timed with the process' CPU clock, which is what the parent
@@ -73,10 +74,12 @@ def record(rec: Any, src: ArrayFrames, mode: str, base: dict[str, Any]) -> list[
         return msg
 
     fams = tuple(sorted({t.family for t in rec.tag_map.tags}))
-    det = functools.partial(TagDetector, families=fams, quad_decimate=2.0)
+    # as `tagvio run` detects them: quad_decimate 1, the map's tags predicted from the pose
+    det = functools.partial(TagDetector, families=fams, quad_decimate=1.0)
     vo_process.MatchingProcess._recv = recv  # type: ignore[method-assign]
     try:
-        with MatchingProcess(DriveSpec(src, rec.rig, ("cam0",), mode=mode, detector=det), lag=1) as proc:
+        spec = DriveSpec(src, rec.rig, ("cam0",), mode=mode, detector=det, tag_map=rec.tag_map)
+        with MatchingProcess(spec, lag=1) as proc:
             est = vo_estimator(rec.rig, rec.tag_map, EstimatorConfig(**base), proc.mirror)
             for _ in drive_process(proc, est, mode):
                 pass

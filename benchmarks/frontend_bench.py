@@ -17,7 +17,8 @@ scenario (rendered first; rendering is not part of the run) with the matching si
 of its own, in a thread and in sequence (the speed-ups), and through ``tagvio run``; tag detection
 is part of the run (benchmarks/vo_whole_run.py, benchmarks/results/vo_whole_run.json).
 ``--acceptance``: tags vs tags+vo on ``default`` and ``tags-sparse``, vo on ``no-tags`` (ATE, RPE,
-drift), with the estimator's defaults, 0.5 px map point observations and the ``keep`` landmark
+drift), tags detected as ``tagvio run`` does (``quad_decimate`` 1, the map's tags predicted from the
+pose), with the estimator's defaults, 0.5 px map point observations and the ``keep`` landmark
 policy, and the map point refinement plots (benchmarks/results/map_point_refinement.png: every
 update; map_point_refinement_bins.png: medians per observation-count bin); results in
 benchmarks/results/vo_runs.json.
@@ -344,7 +345,8 @@ def run_mode(rec: Any, frames: list[tuple[int, np.ndarray]], mode: str, threaded
     m = Map()
     est = MovingHorizonEstimator(rec.rig, tm, cfg) if mode == "tags" else vo_estimator(rec.rig, tm, cfg, m)
     meas = None if mode == "tags" else VisualMeasurer(rec.rig, ["cam0"], m)
-    det = TagDetector(families=fams, quad_decimate=2.0)
+    # as `tagvio run` detects them: quad_decimate 1, the map's tags predicted from the pose
+    det = TagDetector(families=fams, quad_decimate=1.0)
     t_first = frames[0][0]
 
     class CutDetector:  # tags only until tags_until_s (a stretch without tags afterwards)
@@ -364,7 +366,7 @@ def run_mode(rec: Any, frames: list[tuple[int, np.ndarray]], mode: str, threaded
 
     w0 = time.perf_counter()
     out = list(drive(items(), est, meas, mode, threaded=threaded,
-                     detector=CutDetector()))  # type: ignore[arg-type]
+                     detector=CutDetector(), tag_map=tm))  # type: ignore[arg-type]
     final = est.finish()
     wall = time.perf_counter() - w0
     T = {s.t_ns: s.T_w_b for d in out for s in d.result.marginalized}
