@@ -11,7 +11,8 @@ script clones both revisions of this repository into a temporary folder, renders
 ``default`` scene once (into an ``.npy`` both read, and a simulated EuRoC folder for ``tagvio
 run``), then runs each configuration for the base and the head in turn, ``--repeats`` times,
 each run in a fresh interpreter with that revision's ``src`` first on the path. The in-memory
-runs use each revision's own ``benchmarks/vo_whole_run.py`` (``run_in_memory``); a configuration
+runs use each revision's own ``benchmarks/vo_whole_run.py`` (``run_in_memory``, tags detected at
+``quad_decimate`` 1 where it takes the argument: results before session 9 used 2); a configuration
 a revision cannot run (e.g. ``tags`` in a process before that existed) is reported with its
 error instead of a number.
 
@@ -58,7 +59,11 @@ def main():
         rec = generate(load_scenario("default"), seed=0, duration_s=duration)
         t = rec.frame_times_ns["cam0"]
         src = ArrayFrames(npy, t, rec.imu.t_ns, rec.imu.gyro, rec.imu.accel)
-        r = run_in_memory(rec, src, mode, how)
+        import inspect
+        # tags detected at quad_decimate 1 (tagvio run's default) in both revisions alike (the
+        # function's default was 2 before session 9)
+        kw = {"quad_decimate": 1.0} if "quad_decimate" in inspect.signature(run_in_memory).parameters else {}
+        r = run_in_memory(rec, src, mode, how, **kw)
         out = {"real_time_factor": r["real_time_factor"], "ate_m": r["ate_rmse_m"],
                "cpu_ms_per_frame_main": r["cpu_ms_per_frame_main"],
                "cpu_ms_per_frame_child": r.get("cpu_ms_per_frame_child")}

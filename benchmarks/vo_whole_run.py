@@ -2,8 +2,10 @@
 --whole-run`` runs this; also ``python benchmarks/vo_whole_run.py [--duration S]``).
 
 The scenario (30 s, 20 Hz camera 752x480, 200 Hz IMU) is rendered first (not timed) into an
-``.npy`` file that the matching side reads itself. Tags are detected in the run (AprilTag 3,
-``quad_decimate=2``). In memory (``pipeline.vo``), with the matching side
+``.npy`` file that the matching side reads itself. Tags are detected in the run as ``tagvio run``
+detects them (AprilTag 3, ``quad_decimate`` 1, the map's tags predicted from the pose; before
+session 9 the in-memory rows used ``quad_decimate=2``). In memory (``pipeline.vo``), with the
+matching side
 
 - in a process of its own (``drive_process``, feedback lag 1: deterministic),
 - in a thread (``drive(threaded=True)``),
@@ -53,7 +55,7 @@ def _ate(rec: Any, out: list[Any], final: list[Any]) -> float:
 
 
 def run_in_memory(
-    rec: Any, src: ArrayFrames, mode: str, how: str, quad_decimate: float = 2.0, lag: int = 1, **est_kw: Any
+    rec: Any, src: ArrayFrames, mode: str, how: str, quad_decimate: float = 1.0, lag: int = 1, **est_kw: Any
 ) -> dict[str, Any]:
     """One run: ``how`` is ``process`` (feedback ``lag``), ``thread`` or ``sequential``."""
     fams = tuple(sorted({t.family for t in rec.tag_map.tags}))
