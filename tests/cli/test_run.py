@@ -239,8 +239,8 @@ def test_vo_mode_on_the_simulators_default_output(tmp_path: Path, capsys: pytest
         ({"run": 4.0, "matching_process": None}, 10.0, "CPU: 4.0 s in 10.0 s wall time"),
         ({"run": 6.0, "matching_process": 9.5}, 10.0,
          "CPU: estimator process 6.0 s, matching process 9.5 s in 10.0 s wall time; the matching process "
-         "(images, tag detection, features) bounds the speed: frontend.quad_decimate 2 or recorded tag "
-         "detections lighten it"),
+         "(images, tag detection, features) bounds the speed: recorded tag detections, or "
+         "frontend.quad_decimate 2 (small tags lost), lighten it"),
         ({"run": 9.2, "matching_process": 7.0}, 10.0,
          "CPU: estimator process 9.2 s, matching process 7.0 s in 10.0 s wall time; the estimator bounds "
          "the speed"),

@@ -221,7 +221,6 @@ def test_tagless_frames_are_searched_on_the_coarse_image() -> None:
         RoiConfig(tagless_decimate=0.5)
 
 
-
 def _box(c: np.ndarray, grow: float, align: int = 4) -> tuple[int, int, int, int]:
     """The region of corners ``c`` (4, 2) grown by ``grow``, snapped to the grid (no motion)."""
     lo, hi = c.min(axis=0) - grow, c.max(axis=0) + grow + 1.0

@@ -101,7 +101,7 @@ def _fmt_cpu(cpu: Any, wall_s: float) -> str | None:
     line = f"CPU: estimator process {run:.1f} s, matching process {child:.1f} s in {wall_s:.1f} s wall time"
     if child >= _BUSY * wall_s and child >= run:
         line += ("; the matching process (images, tag detection, features) bounds the speed: "
-                 "frontend.quad_decimate 2 or recorded tag detections lighten it")
+                 "recorded tag detections, or frontend.quad_decimate 2 (small tags lost), lighten it")
     elif run >= _BUSY * wall_s:
         line += "; the estimator bounds the speed"
     return line

@@ -21,8 +21,9 @@ Keys (all present in every summary; ``null`` where not applicable):
   frontend where it runs in a thread or in sequence), ``matching_process`` of the matching
   process (``frontend.matching: process``; ``null`` without one). A side whose CPU time is close
   to ``wall_time_s`` bounds the run's speed: with the matching process there, tag detection,
-  image decoding and feature tracking (``frontend.quad_decimate: 2`` or recorded detections
-  take the largest part off); with this process, the estimator.
+  image decoding and feature tracking (recorded detections take the largest part off;
+  ``frontend.quad_decimate: 2`` less, and loses the small tags: on the simulator's ``default``
+  3 % fewer detections, ATE +14 %, docs/vo.md); with this process, the estimator.
 - ``timing_ms``: per stage (``frontend``, ``estimator``, ``total`` per frame, and the estimator's
   own stages) median, 95th percentile, mean and max; ``batch_ms`` for a full batch.
 - ``static_parameters``: T_b_c per camera, tag poses T_w_t, T_w_m, gravity_w (see

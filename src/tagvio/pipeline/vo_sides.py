@@ -90,7 +90,7 @@ class DriveSpec:
     """What the child of :func:`drive_process` builds: ``source()`` gives the items (read in the
     child), one :class:`VisualMeasurer` on ``cameras`` (none in ``tags`` mode) and, if
     ``detector`` (a picklable factory such as ``functools.partial(TagDetector,
-    quad_decimate=2.0)``), tags detected in the child (around ``tag_map``'s tags predicted in view,
+    families=("tag36h11",))``), tags detected in the child (around ``tag_map``'s tags predicted in view,
     :func:`~tagvio.pipeline.vo.match_items`)."""
 
     source: ItemSource
