@@ -49,3 +49,35 @@ def euroc_v102_excerpt() -> Path:
 @pytest.fixture
 def tag_bitmaps() -> Path:
     return shared_dataset("apriltag_tag_bitmaps")
+
+
+@pytest.fixture(scope="session")
+def tagslam_case(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    """A function ``case(n) -> Path``: TagSLAM's test case ``test_<n>`` from
+    ``../shared/data/tagslam_test/tests`` as a folder with its configuration files and the bags
+    decompressed (``tag_detections.bag``, ``reference.bag``); skips where the data is absent.
+    Each case is decompressed once per test session."""
+    import bz2
+    import shutil
+
+    root = SHARED_DATA / "tagslam_test" / "tests"
+    cache = tmp_path_factory.mktemp("tagslam")
+
+    def case(n: int) -> Path:
+        src = root / f"test_{n}"
+        if not src.is_dir():
+            pytest.skip(f"TagSLAM test case test_{n} not found at {src} (set TAGVIO_SHARED_DATA)")
+        out = cache / f"test_{n}"
+        if not out.is_dir():
+            tmp = cache / f".test_{n}.partial"
+            tmp.mkdir()
+            for f in src.iterdir():
+                if f.name.endswith(".bag.bz2"):
+                    with bz2.open(f, "rb") as fin, open(tmp / f.name[:-4], "wb") as fout:
+                        shutil.copyfileobj(fin, fout, 1 << 20)
+                elif f.is_file():
+                    shutil.copyfile(f, tmp / f.name)
+            tmp.rename(out)
+        return out
+
+    return case
