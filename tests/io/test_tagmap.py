@@ -93,3 +93,47 @@ def test_slightly_rounded_quaternion_is_normalized(tmp_path: Path) -> None:
     R = m.tags[0].T_m_t[:3, :3]
     assert np.allclose(R.T @ R, np.eye(3), atol=1e-14)
     assert np.allclose(R, [[1, 0, 0], [0, 0, -1], [0, 1, 0]], atol=1e-6)
+
+
+def test_tag_priors_round_trip(tmp_path: Path) -> None:
+    T = se3_exp(np.array([0.1, -0.2, 0.3, 1.0, 2.0, 3.0]))
+    m = TagMap((
+        TagSpec("tag36h11", 0, 0.1, T),
+        TagSpec("tag36h11", 1, 0.1, T, (0.01, 0.01, 0.01), (0.002, 0.002, 0.002)),
+        TagSpec("tag36h11", 2, 0.1, T, (0.01, 0.02, 0.03), (0.001, 0.002, 0.003)),
+    ))
+    path = tmp_path / "tags.yaml"
+    write_tag_map(path, m)
+    text = path.read_text()
+    assert "position_sigma_m: 0.01, rotation_sigma_rad: 0.002}" in text
+    assert "position_sigma_m: [0.01, 0.02, 0.03]" in text
+    back = read_tag_map(path)
+    assert [t.has_prior for t in back.tags] == [False, True, True]
+    assert back.tags[0].position_sigma_m is None and back.tags[0].rotation_sigma_rad is None
+    assert back.tags[1].position_sigma_m == (0.01, 0.01, 0.01)
+    assert back.tags[2].rotation_sigma_rad == (0.001, 0.002, 0.003)
+    np.testing.assert_allclose(back.tags[2].T_m_t, T, atol=1e-12)
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    ("position_sigma_m: 0.01", "(family tag36h11, id 3): position_sigma_m without rotation_sigma_rad"),
+    ("rotation_sigma_rad: 0.01", "(family tag36h11, id 3): rotation_sigma_rad without position_sigma_m"),
+    ("position_sigma_m: 0, rotation_sigma_rad: 0.01", "field tags[0].position_sigma_m must be > 0"),
+    ("position_sigma_m: [0.1, 0.1], rotation_sigma_rad: 0.01",
+     "field tags[0].position_sigma_m has 2 values, expected 3"),
+    ("position_sigma_m: [0.1, -1, 0.1], rotation_sigma_rad: 0.01",
+     "tags[0].position_sigma_m must be > 0 (a standard deviation)"),
+])
+def test_bad_tag_priors_name_the_field(tmp_path: Path, extra: str, message: str) -> None:
+    path = tmp_path / "tags.yaml"
+    path.write_text("tags:\n  - {family: tag36h11, id: 3, size: 0.1, position: [0, 0, 0], "
+                    f"quat_xyzw: [0, 0, 0, 1], {extra}}}\n")
+    with pytest.raises(CalibrationError) as e:
+        read_tag_map(path)
+    assert message in str(e.value)
+    assert str(path) in str(e.value)
+
+
+def test_tag_spec_needs_both_sigmas() -> None:
+    with pytest.raises(CalibrationError, match="give both position_sigma_m and rotation_sigma_rad"):
+        TagSpec("tag36h11", 0, 0.1, np.eye(4), (0.1, 0.1, 0.1), None)

@@ -6,6 +6,10 @@ File format (docs/formats.md)::
       - {family: tag36h11, id: 0, size: 0.088, position: [x, y, z], quat_xyzw: [qx, qy, qz, qw]}
 
 ``position`` and ``quat_xyzw`` give T_m_t in metres; ``size`` is the black square's edge in metres.
+Optional per tag: ``position_sigma_m`` and ``rotation_sigma_rad``, each a number or ``[x, y, z]``
+(per axis of the map frame for the position, of the tag frame's rotation vector for the rotation):
+the pose is then a prior of that standard deviation and is estimated (TagSLAM's
+``position_noise`` / ``rotation_noise``). Both or neither: a tag without them is fixed.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ __all__ = ["TAG_FAMILIES", "TagMap", "TagSpec", "read_tag_map", "tag_corners", "
 TAG_FAMILIES = ("tag36h11", "tag25h9", "tag16h5", "tagCircle21h7", "tagCircle49h12", "tagStandard41h12",
                 "tagStandard52h13", "tagCustom48h12")
 _TAG_KEYS = ("family", "id", "size", "position", "quat_xyzw")
+_PRIOR_KEYS = ("position_sigma_m", "rotation_sigma_rad")
 #: Largest allowed deviation of a quaternion's norm from 1 (values are normalized within it).
 QUAT_TOLERANCE = 1e-3
 
@@ -49,16 +54,33 @@ def tag_corners(size: float) -> NDArray[np.float64]:
 
 @dataclass(frozen=True)
 class TagSpec:
-    """One tag of a map: family, id, black-square edge length (m), pose T_m_t (4, 4)."""
+    """One tag of a map: family, id, black-square edge length (m), pose T_m_t (4, 4).
+
+    ``position_sigma_m`` / ``rotation_sigma_rad`` (3,) each, or None: the pose is a prior of these
+    standard deviations (position per map axis, rotation per axis of the tag frame, right
+    perturbation ``T_m_t Exp([omega, 0])``) and is estimated; None (both): the tag is fixed.
+    """
 
     family: str
     tag_id: int
     size: float
     T_m_t: NDArray[np.float64]
+    position_sigma_m: tuple[float, float, float] | None = None
+    rotation_sigma_rad: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if (self.position_sigma_m is None) != (self.rotation_sigma_rad is None):
+            raise CalibrationError(f"tag {self.family} id {self.tag_id}: give both position_sigma_m and "
+                                   "rotation_sigma_rad (a prior) or neither (a fixed tag)")
 
     @property
     def key(self) -> tuple[str, int]:
         return (self.family, self.tag_id)
+
+    @property
+    def has_prior(self) -> bool:
+        """True when the pose is a prior to be estimated, False when it is fixed."""
+        return self.position_sigma_m is not None
 
     def corners_m(self) -> NDArray[np.float64]:
         """The corners (4, 3) in the map frame."""
@@ -98,9 +120,10 @@ def _tag_from_entry(e: Any, i: int, path: Path) -> TagSpec:
     if missing:
         raise CalibrationError(f"{where}: missing {', '.join(missing)}; "
                                f"each tag needs {', '.join(_TAG_KEYS)}")
-    unknown = [k for k in e if k not in _TAG_KEYS]
+    unknown = [k for k in e if k not in _TAG_KEYS + _PRIOR_KEYS]
     if unknown:
-        raise CalibrationError(f"{where}: unknown keys {unknown}; allowed: {', '.join(_TAG_KEYS)}")
+        allowed = ", ".join(_TAG_KEYS + _PRIOR_KEYS)
+        raise CalibrationError(f"{where}: unknown keys {unknown}; allowed: {allowed}")
     family = e["family"]
     if family not in TAG_FAMILIES:
         hint = f" (did you mean 'tag{family}'?)" if f"tag{family}" in TAG_FAMILIES else ""
@@ -118,7 +141,28 @@ def _tag_from_entry(e: Any, i: int, path: Path) -> TagSpec:
                                f"{norm:.6g}; it must be a unit quaternion [qx, qy, qz, qw]")
     T = se3_from_pos_quat_xyzw(pos, q, tol=QUAT_TOLERANCE)
     check_rigid(T, path, f"tags[{i}] pose")
-    return TagSpec(str(family), tag_id, size, T)
+    given = [k for k in _PRIOR_KEYS if e.get(k) is not None]
+    if len(given) == 1:
+        other = _PRIOR_KEYS[1 - _PRIOR_KEYS.index(given[0])]
+        raise CalibrationError(f"{where} (family {family}, id {tag_id}): {given[0]} without {other}; "
+                               "give both (the pose is a prior and is estimated) or neither (fixed)")
+    sigmas = [_sigma3(e[k], path, f"tags[{i}].{k}") for k in _PRIOR_KEYS] if given else [None, None]
+    return TagSpec(str(family), tag_id, size, T, sigmas[0], sigmas[1])
+
+
+def _sigma3(v: Any, path: Path, key: str) -> tuple[float, float, float]:
+    """A standard deviation given as a number or as ``[x, y, z]``; each must be > 0."""
+    vals = [field_float(v, path, key, positive=True)] * 3 if not isinstance(v, list) else \
+        field_float_list(v, path, key, (3,))
+    if any(not (x > 0.0) for x in vals):
+        raise CalibrationError(f"{path}: {key} must be > 0 (a standard deviation), got {v!r}")
+    return (float(vals[0]), float(vals[1]), float(vals[2]))
+
+
+def _format_sigma(s: tuple[float, float, float]) -> str:
+    if s[0] == s[1] == s[2]:
+        return format_float(s[0])
+    return "[" + ", ".join(format_float(v) for v in s) + "]"
 
 
 def read_tag_map(path: str | os.PathLike[str]) -> TagMap:
@@ -163,6 +207,10 @@ def write_tag_map(path: str | os.PathLike[str], tag_map: TagMap, comment: str | 
         p, q = se3_to_pos_quat_xyzw(T)
         pos = ", ".join(format_float(v) for v in p)
         quat = ", ".join(format_float(v) for v in q)
+        prior = ""
+        if t.position_sigma_m is not None and t.rotation_sigma_rad is not None:
+            prior = (f", position_sigma_m: {_format_sigma(t.position_sigma_m)}, "
+                     f"rotation_sigma_rad: {_format_sigma(t.rotation_sigma_rad)}")
         out.append(f"  - {{family: {t.family}, id: {int(t.tag_id)}, size: {format_float(t.size)}, "
-                   f"position: [{pos}], quat_xyzw: [{quat}]}}\n")
+                   f"position: [{pos}], quat_xyzw: [{quat}]{prior}}}\n")
     write_text_atomic(path, "".join(out))
