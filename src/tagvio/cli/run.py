@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -12,6 +13,7 @@ from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.config import RUN_MODES, RunConfig, load_run_config, parse_topics, wants_matching_process
 from tagvio.pipeline.outputs import OUTPUT_FILES
 from tagvio.pipeline.progress import ProgressBar
+from tagvio.pipeline.stop import StopRequest, exit_code_for_signal, handle_stop_signals
 
 EPILOG = """\
 examples:
@@ -145,21 +147,53 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
     return lines
 
 
+# exit codes of ``tagvio run`` (docs/failure-modes.md); 1 (an error) and 2 (a usage error) are
+# tagvio's and argparse's, 128 + N a stop by signal N (130 SIGINT, 143 SIGTERM)
+EXIT_COMPLETE = 0
+EXIT_NO_STATE = 3
+EXIT_NOT_CONVERGED = 4
+
+
+def exit_code(summary: Mapping[str, Any], stop: StopRequest) -> int:
+    """The exit code of a run that returned (one stopped by an error raises instead)."""
+    status = summary.get("status")
+    if status == "interrupted":
+        return exit_code_for_signal(stop.signum if stop.signum is not None else signal.SIGINT)
+    if status == "failed":
+        return EXIT_NO_STATE
+    if status == "not_converged":
+        return EXIT_NOT_CONVERGED
+    return EXIT_COMPLETE
+
+
 def main(args: argparse.Namespace) -> int:
     config = build_config(args)
-    # the matching process imports while this one imports the estimator and opens the input
-    child = StartedChild() if wants_matching_process(config) else None
-    try:
-        from tagvio.pipeline.runner import run  # here: gtsam, OpenCV (start-up of the other commands)
+    stop = StopRequest()
+    with handle_stop_signals(stop):
+        # the matching process imports while this one imports the estimator and opens the input
+        child = StartedChild() if wants_matching_process(config) else None
+        try:
+            from tagvio.pipeline.runner import run  # here: gtsam, OpenCV (start-up of the other commands)
 
-        with ProgressBar(sys.stderr, enabled=False if args.quiet else None) as bar:
-            result = run(args.path, args.out, config, progress=bar, matching_child=child)
-    finally:
-        if child is not None:
-            child.close()  # (nothing when the run took it)
+            with ProgressBar(sys.stderr, enabled=False if args.quiet else None) as bar:
+                result = run(args.path, args.out, config, progress=bar, matching_child=child, stop=stop)
+        except KeyboardInterrupt:
+            # stopped at once (a second signal, or Ctrl-C before the handlers): what was written stays
+            code = exit_code_for_signal(stop.signum or signal.SIGINT)
+            print(f"tagvio run: interrupted; outputs written so far are kept in {args.out} "
+                  f"(exit code {code})", file=sys.stderr)
+            return code
+        finally:
+            if child is not None:
+                child.close()  # (nothing when the run took it)
+    summary = result.summary
     if not args.quiet:
-        for line in format_summary(result.summary):
+        for line in format_summary(summary):
             print(line)
         files = [*OUTPUT_FILES, *(["map.ply"] if (Path(args.out) / "map.ply").is_file() else [])]
         print(f"outputs in {args.out}/: {', '.join(files)}")
-    return 0
+    code = exit_code(summary, stop)
+    if code != EXIT_COMPLETE:  # also with --quiet: why the run did not complete, on stderr
+        print(f"tagvio run: {summary.get('status')}: {summary.get('reason')} (exit code {code})",
+              file=sys.stderr)
+    return code

@@ -25,9 +25,18 @@ from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuData, ImuSample
 from tagvio.io.tagmap import TagMap
 
-__all__ = ["BatchResult", "run_full_batch"]
+__all__ = ["BatchNotInitializedError", "BatchResult", "run_full_batch"]
 
 FloatArray = NDArray[np.float64]
+
+
+class BatchNotInitializedError(EstimatorError):
+    """The moving horizon estimator the batch starts from never initialized: no state to solve
+    for. ``counts``: its skip counts (why)."""
+
+    def __init__(self, message: str, counts: dict[str, int]) -> None:
+        super().__init__(message)
+        self.counts = counts
 
 
 @dataclass(frozen=True)
@@ -35,7 +44,8 @@ class BatchResult:
     """The full-batch solution: ``states`` (time order), ``static`` parameters, the MHE's
     smoothed states it started from (``mhe_states``), LM ``iterations``, ``initial_error`` and
     ``final_error`` (gtsam cost), ``reprojection_rms_px`` of all corners, ``counts`` of skips,
-    ``timing_s`` (``mhe``, ``batch``)."""
+    ``timing_s`` (``mhe``, ``batch``); ``converged`` (gtsam's convergence test on the last step)
+    and ``stop_reason``, why Levenberg-Marquardt stopped (:data:`STOP_REASONS`)."""
 
     states: list[State]
     static: StaticParameters
@@ -46,6 +56,19 @@ class BatchResult:
     reprojection_rms_px: float
     counts: dict[str, int]
     timing_s: dict[str, float] = field(default_factory=dict)
+    converged: bool = True
+    stop_reason: str = "converged"
+
+
+# Why Levenberg-Marquardt stopped; all but the first two leave the solution not converged.
+STOP_REASONS = {
+    "converged": "the cost decrease fell below the tolerances",
+    "at_minimum": "no step lowered the cost further (lambda at its upper bound)",
+    "no_iteration": "no step lowered the cost from the start (lambda at its upper bound): the "
+                    "batch made no iteration and its result is the moving horizon estimate",
+    "max_iterations": "batch_max_iterations reached before convergence",
+    "non_finite": "the cost became NaN or infinite",
+}
 
 
 def run_full_batch(
@@ -71,10 +94,9 @@ def run_full_batch(
     mhe_states.extend(est.finish())
     t_mhe = time.perf_counter() - t0
     if not est.history_slots:
-        raise EstimatorError(
+        raise BatchNotInitializedError(
             f"full batch: the estimator never initialized over {len(frames)} frames; "
-            f"skip counts {dict(est.counts)}"
-        )
+            f"skip counts {dict(est.counts)}", dict(est.counts))
     graph = gtsam.NonlinearFactorGraph()
     for r in est.history_factors:
         graph.add(r.factor)
@@ -87,7 +109,8 @@ def run_full_batch(
     t1 = time.perf_counter()
     e0 = float(graph.error(values))
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-    result = opt.optimize()
+    converged, stop_reason = _optimize(opt, params, cfg.batch_max_iterations)
+    result = opt.values()
     t_batch = time.perf_counter() - t1
     states = [_state(result, i, t, est.use_imu) for i, t in est.history_slots]
     if not est.use_imu:
@@ -128,7 +151,40 @@ def run_full_batch(
         reprojection_rms_px=float(np.sqrt(sq / n)) if n else float("nan"),
         counts=dict(est.counts),
         timing_s={"mhe": t_mhe, "batch": t_batch},
+        converged=converged,
+        stop_reason=stop_reason,
     )
+
+
+def _optimize(opt: gtsam.LevenbergMarquardtOptimizer, params: gtsam.LevenbergMarquardtParams,
+              max_iterations: int) -> tuple[bool, str]:
+    """gtsam's ``optimize()`` loop (NonlinearOptimizer::defaultOptimize, same steps and the same
+    result) in Python, to know why it stopped: (converged, a key of :data:`STOP_REASONS`).
+
+    gtsam counts an LM ``iterate()`` that finds no step lowering the cost (lambda at its upper
+    bound) as no iteration and then stops as if converged (no change in the cost): that is told
+    apart here, as ``no_iteration`` when it happens at the first step."""
+    error = float(opt.error())
+    if not np.isfinite(error):
+        return False, "non_finite"
+    if error <= params.getErrorTol():
+        return True, "converged"
+    if max_iterations <= 0:
+        return False, "max_iterations"
+    while True:
+        before = int(opt.iterations())
+        opt.iterate()
+        new = float(opt.error())
+        if int(opt.iterations()) == before:  # LM gave up: no lower cost at lambda's upper bound
+            return (False, "no_iteration") if before == 0 else (True, "at_minimum")
+        if not np.isfinite(new):
+            return False, "non_finite"
+        if gtsam.checkConvergence(params.getRelativeErrorTol(), params.getAbsoluteErrorTol(),
+                                  params.getErrorTol(), error, new):
+            return True, "converged"
+        if int(opt.iterations()) >= max_iterations:
+            return False, "max_iterations"
+        error = new
 
 
 def _state(values: gtsam.Values, i: int, t: int, use_imu: bool) -> State:

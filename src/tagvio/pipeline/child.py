@@ -33,7 +33,18 @@ class StartedChild:
         ctl_child, self.ctl = ctx.Pipe(duplex=False)
         self.process = ctx.Process(target=_entry, args=(data_child, ctl_child), name="tagvio-matching",
                                    daemon=True)
-        self.process.start()
+        # SIGINT/SIGTERM are the parent's to handle (it finishes the run and stops the child): the
+        # child starts with them ignored (an ignored disposition survives the exec; Python then
+        # installs no KeyboardInterrupt handler), so that one arriving before the child's own code
+        # runs (Ctrl-C to the whole process group, ``timeout`` or systemd signalling every process)
+        # cannot kill it or print a traceback from its start-up. The parent ignores them for the
+        # few milliseconds of the start.
+        previous = _ignore_stop_signals()
+        try:
+            self.process.start()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         data_child.close()
         ctl_child.close()
         self._taken = False
@@ -61,20 +72,37 @@ class StartedChild:
 
 def stop_process(process: Any, pipes: tuple[Any, ...], grace_s: float) -> None:
     """Close the parent's ``pipes`` to ``process`` (a child blocked on one then gets a broken
-    pipe or EOF and ends), give it ``grace_s`` to exit, then terminate it, then kill it."""
+    pipe or EOF and ends), give it ``grace_s`` to exit, then kill it (SIGKILL: the matching
+    process ignores SIGTERM, which is the parent's to handle)."""
     for c in pipes:
         c.close()
     process.join(timeout=grace_s)
-    if process.is_alive():
-        process.terminate()
-        process.join(timeout=5.0)
     if process.is_alive():
         process.kill()
         process.join()
 
 
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _ignore_stop_signals() -> dict[int, Any]:
+    """Ignore SIGINT and SIGTERM (main thread only: Python's rule); the previous handlers."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    previous: dict[int, Any] = {}
+    for sig in _STOP_SIGNALS:
+        h = signal.getsignal(sig)
+        previous[sig] = h if h is not None else signal.SIG_DFL
+        signal.signal(sig, signal.SIG_IGN)
+    return previous
+
+
 def _entry(data: Any, ctl: Any) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # before the imports: Ctrl-C is the parent's
+    # before the imports: Ctrl-C and SIGTERM are the parent's (it finishes the run and stops us)
+    for sig in _STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
     from tagvio.pipeline.vo_process import child_main
 
     child_main(data, ctl)

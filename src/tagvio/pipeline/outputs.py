@@ -21,10 +21,13 @@ is the tag map frame). Times are integer ns inside, seconds only in the TUM text
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import math
+import os
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import IO, Any
@@ -45,6 +48,7 @@ __all__ = [
     "STALE_FILES",
     "STATES_HEADER",
     "TIMING_COLUMNS",
+    "OutputWriteError",
     "RunOutputs",
     "estimated_tag_map",
     "static_to_json",
@@ -83,6 +87,28 @@ TIMING_COLUMNS: tuple[tuple[str, str | None], ...] = (
     ("estimator_ms", "total"),
     ("total_ms", None),
 )
+
+
+class OutputWriteError(DatasetError):
+    """An output file could not be written (a full disk, a read-only file system, a file where
+    the folder should be, ...); the message names the file and what to do."""
+
+
+def _write_error(path: Path, exc: OSError) -> OutputWriteError:
+    what = exc.strerror or str(exc)
+    full = exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+    hint = ("free space on that file system or choose another --out" if full
+            else "choose an --out folder this user can write")
+    return OutputWriteError(f"{path}: cannot write ({what}); {hint}")
+
+
+@contextmanager
+def writing(path: Path) -> Iterator[None]:
+    """Turn an :class:`OSError` while writing ``path`` into an :class:`OutputWriteError`."""
+    try:
+        yield
+    except OSError as exc:
+        raise _write_error(Path(exc.filename) if exc.filename else path, exc) from exc
 
 
 def write_json_atomic(path: str | Path, data: Mapping[str, Any]) -> None:
@@ -140,9 +166,6 @@ class RunOutputs:
                          else TIMING_COLUMNS)
         if self.out_dir.exists() and not self.out_dir.is_dir():
             raise DatasetError(f"{self.out_dir}: exists and is not a folder; choose another --out")
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        for name in STALE_FILES:  # an earlier run's files must not pass for this run's
-            (self.out_dir / name).unlink(missing_ok=True)
         self.rig = rig
         self.tag_map = tag_map
         self.cameras = tuple(cameras) if cameras is not None else tuple(c.name for c in rig.cameras)
@@ -152,7 +175,22 @@ class RunOutputs:
         self._last_state_t: int | None = None
         self._last_online_t: int | None = None
         self._closed = False
+        self.summary_written = False  # whether the last summary.json write succeeded
         self.skipped: Counter[str] = Counter()
+        with writing(self.out_dir):
+            self._open()
+
+    def _open(self) -> None:
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+        except FileExistsError as exc:  # a file on the way: mkdir's message names no part of it
+            raise OutputWriteError(f"{self.out_dir}: a part of this path is a file, not a folder; "
+                                   "choose another --out") from exc
+        except NotADirectoryError as exc:
+            raise OutputWriteError(f"{self.out_dir}: a part of this path is a file, not a folder; "
+                                   "choose another --out") from exc
+        for name in STALE_FILES:  # an earlier run's files must not pass for this run's
+            (self.out_dir / name).unlink(missing_ok=True)
         self._smoothed = TrajectoryWriter(self.out_dir / "trajectory.tum", fmt="tum")
         self._online = TrajectoryWriter(self.out_dir / "trajectory_online.tum", fmt="tum")
         self._states_f: IO[str] = open(self.out_dir / "states.csv", "w", newline="", encoding="utf-8")
@@ -181,7 +219,8 @@ class RunOutputs:
         :attr:`skipped`) when not written: a repeated stamp or non-finite values."""
         if not self._usable(state, self._last_online_t, "online_states"):
             return False
-        self._online.append(int(state.t_ns), np.asarray(state.T_w_b, dtype=np.float64))
+        with writing(self.out_dir / "trajectory_online.tum"):
+            self._online.append(int(state.t_ns), np.asarray(state.T_w_b, dtype=np.float64))
         self._last_online_t = int(state.t_ns)
         self.n_online += 1
         return True
@@ -196,7 +235,8 @@ class RunOutputs:
             if not self._usable(s, self._last_state_t, "states"):
                 continue
             T = np.asarray(s.T_w_b, dtype=np.float64)
-            self._smoothed.append(int(s.t_ns), T)
+            with writing(self.out_dir / "trajectory.tum"):
+                self._smoothed.append(int(s.t_ns), T)
             q = matrix_to_quat_wxyz(T[:3, :3])
             row = [str(int(s.t_ns))]
             row += [repr(float(x)) for x in T[:3, 3]]
@@ -204,8 +244,9 @@ class RunOutputs:
             row += [repr(float(x)) for x in np.asarray(s.v_w_b).reshape(3)]
             row += [repr(float(x)) for x in np.asarray(s.b_gyro).reshape(3)]
             row += [repr(float(x)) for x in np.asarray(s.b_accel).reshape(3)]
-            self._states.writerow(row)
-            self._states_f.flush()
+            with writing(self.out_dir / "states.csv"):
+                self._states.writerow(row)
+                self._states_f.flush()
             self._last_state_t = int(s.t_ns)
             self.n_states += 1
             written.append(s)
@@ -227,8 +268,9 @@ class RunOutputs:
             else:
                 v = float(estimator_ms.get(key, 0.0)) if key is not None else 0.0
             values.append(f"{v:.3f}")
-        self._timing.writerow([str(int(frame)), str(int(t_ns)), *values, status])
-        self._timing_f.flush()
+        with writing(self.out_dir / "timing.csv"):
+            self._timing.writerow([str(int(frame)), str(int(t_ns)), *values, status])
+            self._timing_f.flush()
         self.n_frames += 1
 
     # --- rewritten whole ------------------------------------------------------------------------
@@ -247,15 +289,42 @@ class RunOutputs:
             if t_d is not None:
                 cal = replace(cal, timeshift_ns=int(cal.timeshift_ns) + round(t_d * 1e9))
             cams.append(cal)
-        write_kalibr_camchain(self.out_dir / "calibration.yaml", tuple(cams))
+        with writing(self.out_dir / "calibration.yaml"):
+            write_kalibr_camchain(self.out_dir / "calibration.yaml", tuple(cams))
         tags = estimated_tag_map(static, self.tag_map, tag_sizes or {}, default_tag_size)
         frame = "the input tag map's frame m" if static.T_w_m is not None else "the world frame of the run"
-        write_tag_map(self.out_dir / "tags_estimated.yaml", tags,
-                      comment=f"tag poses estimated by tagvio run (T_m_t in {frame})")
+        with writing(self.out_dir / "tags_estimated.yaml"):
+            write_tag_map(self.out_dir / "tags_estimated.yaml", tags,
+                          comment=f"tag poses estimated by tagvio run (T_m_t in {frame})")
 
     def write_summary(self, summary: Mapping[str, Any]) -> None:
         """summary.json, replaced atomically."""
-        write_json_atomic(self.out_dir / "summary.json", summary)
+        self.summary_written = False
+        with writing(self.out_dir / "summary.json"):
+            write_json_atomic(self.out_dir / "summary.json", summary)
+        self.summary_written = True
+
+    def write_summary_fallback(self, status: str, reason: str | None) -> bool:
+        """After the full summary could not be written (a full disk: its temporary file needs
+        new blocks): overwrite the existing summary.json in place with a short one (``status``,
+        ``reason``, the counts), which reuses the blocks the file already holds. True if written."""
+        path = self.out_dir / "summary.json"
+        short = {"status": status, "reason": reason, "error": reason, "states": self.n_states,
+                 "online_states": self.n_online, "frames": self.n_frames,
+                 "notes": ["summary.json shortened: the full summary could not be written"]}
+        data = (json.dumps(_finite(short), indent=2) + "\n").encode()
+        try:
+            with open(path, "r+b") as f:
+                if len(data) > os.fstat(f.fileno()).st_size:
+                    return False
+                f.write(data)
+                f.truncate()
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError:
+            return False
+        self.summary_written = True
+        return True
 
     # --- lifetime -------------------------------------------------------------------------------
 

@@ -16,9 +16,17 @@ handing the same immutable items to this tracking loop:
    when they leave the window, the newest state per frame, timing per frame; the static
    parameters and ``summary.json`` every ``output.static_every_frames`` frames and at the end.
 
-An interruption (Ctrl-C) finishes the window, writes the final files with ``status:
-"interrupted"`` and re-raises; any other exception writes ``status: "failed"`` with the message
-and re-raises. Either way the files hold everything finished before it.
+A stop request (:class:`~tagvio.pipeline.stop.StopRequest`: ``tagvio run`` sets it on SIGINT and
+SIGTERM) is checked after every record: the run then stops reading, finishes the window (every
+state written), writes the static parameters, the map (visual odometry modes; from the matching
+process as it is then) and ``summary.json`` with ``status: "interrupted"``, stops the matching
+process, and returns. A :class:`KeyboardInterrupt` (Ctrl-C without a stop request, or a second
+signal) does the same and re-raises. Any other exception writes ``status: "failed"`` with the
+message and re-raises (a write error as :class:`~tagvio.pipeline.outputs.OutputWriteError`,
+naming the file; with a full disk ``summary.json`` is shortened in place, else the error says it
+still reads ``running``). Either way the files hold everything finished before it. A run that
+read its input to the end but estimated no state ends ``failed``, a full batch that did not
+converge ``not_converged``, each with its ``reason`` (:mod:`tagvio.pipeline.outcome`).
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from tagvio.errors import TagvioError
+from tagvio.estimator.batch import BatchNotInitializedError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.mhe import MovingHorizonEstimator as MovingHorizonEstimatorType
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult
@@ -42,12 +51,18 @@ from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.config import RunConfig
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream, threaded
-from tagvio.pipeline.outputs import RunOutputs
+from tagvio.pipeline.outputs import OutputWriteError, RunOutputs
 from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
+from tagvio.pipeline.stop import StopRequest
 from tagvio.pipeline.summary import RunClock, SummaryBuilder
 from tagvio.pipeline.vo import VoFrontend, feedback_from, for_mode, vo_estimator
-from tagvio.pipeline.vo_sides import ProcessTagsFrontend, make_tags_frontend, make_vo_frontend
+from tagvio.pipeline.vo_sides import (
+    ProcessTagsFrontend,
+    ProcessVoFrontend,
+    make_tags_frontend,
+    make_vo_frontend,
+)
 from tagvio.threads import limit_blas_threads
 
 __all__ = ["Estimator", "EstimatorFactory", "ProgressInfo", "RunResult", "run", "run_setup"]
@@ -115,19 +130,22 @@ def run(path: str | Path, out_dir: str | Path, config: RunConfig | None = None, 
         progress: Callable[[ProgressInfo], None] | None = None,
         estimator_factory: EstimatorFactory | None = None,
         batch_solver: BatchSolver | None = None,
-        matching_child: StartedChild | None = None) -> RunResult:
+        matching_child: StartedChild | None = None,
+        stop: StopRequest | None = None) -> RunResult:
     """Run the estimator on an EuRoC folder or a bag and write the outputs into ``out_dir``.
 
     ``progress`` is called after every frame; ``estimator_factory``/``batch_solver`` replace the
     moving horizon estimator / full batch (same contract); ``matching_child``: a matching process
     started ahead (:class:`~tagvio.pipeline.child.StartedChild`), which the run takes
-    over (and stops if it does not need it). Raises :class:`TagvioError` for bad input before
-    anything is written.
+    over (and stops if it does not need it); ``stop``: a
+    :class:`~tagvio.pipeline.stop.StopRequest` checked after every record (once set, the run
+    finishes its outputs and returns with status ``interrupted``). Raises :class:`TagvioError`
+    for bad input before anything is written, and for an output it cannot write.
     """
     try:
         setup = prepare_run(path, config if config is not None else RunConfig())
         return run_setup(setup, out_dir, progress=progress, estimator_factory=estimator_factory,
-                         batch_solver=batch_solver, matching_child=matching_child)
+                         batch_solver=batch_solver, matching_child=matching_child, stop=stop)
     finally:
         if matching_child is not None:  # one the run never took (bad input); else a no-op
             matching_child.close()
@@ -136,10 +154,11 @@ def run(path: str | Path, out_dir: str | Path, config: RunConfig | None = None, 
 def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[ProgressInfo], None] | None = None,
               estimator_factory: EstimatorFactory | None = None,
               batch_solver: BatchSolver | None = None,
-              matching_child: StartedChild | None = None) -> RunResult:
+              matching_child: StartedChild | None = None,
+              stop: StopRequest | None = None) -> RunResult:
     """Like :func:`run` on an already prepared input."""
     try:
-        return _run_setup(setup, out_dir, progress, estimator_factory, batch_solver, matching_child)
+        return _run_setup(setup, out_dir, progress, estimator_factory, batch_solver, matching_child, stop)
     finally:
         if matching_child is not None:  # a child the run never took (it failed first, or needs
             matching_child.close()      # none) stops here; one it took is its frontend's to stop
@@ -147,7 +166,7 @@ def run_setup(setup: RunSetup, out_dir: str | Path, *, progress: Callable[[Progr
 
 def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[ProgressInfo], None] | None,
                estimator_factory: EstimatorFactory | None, batch_solver: BatchSolver | None,
-               matching_child: StartedChild | None) -> RunResult:
+               matching_child: StartedChild | None, stop: StopRequest | None) -> RunResult:
     limit_blas_threads()  # many small matrices: one BLAS thread per process (tagvio.threads)
     cfg = setup.config
     timeshift = {c.name: int(c.timeshift_ns) for c in setup.rig.cameras if c.name in setup.cameras}
@@ -176,37 +195,110 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
             est = vo_estimator(setup.rig, setup.tag_map, setup.estimator, frontend.point_store)
         else:
             est = (estimator_factory or _default_estimator)(setup.rig, setup.tag_map, setup.estimator)
-    with RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras, vo=vo) as out:
+    try:
+        outputs = RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras, vo=vo)
+    except BaseException:
+        frontend.close()
+        raise
+    with outputs as out:
         clock = RunClock()
-        summary.write_progress(out, assembler, frontend, clock)  # status "running" from the start
+        items: Iterator[ImuSample | MeasuredFrame] | None = None
         try:
+            summary.write_progress(out, assembler, frontend, clock)  # status "running" from the start
+            items = _items(setup, assembler, frontend)
             if est is None:
-                _run_batch(setup, assembler, frontend, out, summary, batch_solver or _default_batch,
-                           progress, span)
+                stopped = _run_batch(setup, items, frontend, out, summary, batch_solver or _default_batch,
+                                     progress, span, stop)
             else:
-                _run_online(setup, assembler, frontend, est, out, summary, progress, span, clock)
-                summary.finish_window(est.finish(), out)
-                _collect(summary, est)
-                _collect_vo(summary, frontend, out)
+                stopped = _run_online(setup, assembler, items, frontend, est, out, summary, progress, span,
+                                      clock, stop)
+            if stopped and stop is not None:
+                stop.begin_finishing()
+            _finish(setup, items, frontend, est, out, summary, stopped)
         except BaseException as exc:
-            frontend.close()  # a matching process stops here (its counts so far stay)
             interrupted = isinstance(exc, KeyboardInterrupt)
-            if est is not None:
-                # After Ctrl-C the window's states are finished and written; after a failure the
-                # estimator may be inconsistent, so only what already left the window is kept.
-                try:
-                    if interrupted:
-                        summary.finish_window(est.finish(), out)
-                    _collect(summary, est)
-                except Exception as finish_exc:  # the files written so far stay valid
-                    summary.notes.append(f"could not finish the estimator after the "
-                                         f"{'interruption' if interrupted else 'failure'}: {finish_exc}")
-            summary.finalize(out, assembler, frontend, clock,
-                             status="interrupted" if interrupted else "failed",
-                             error=None if interrupted else f"{type(exc).__name__}: {exc}")
+            if stop is not None:
+                stop.begin_finishing()  # a further signal must not break the files being written
+            if interrupted:  # forced (a second signal): finish what can be, as after a stop
+                _finish(setup, items, frontend, est, out, summary, True, after_error=True)
+            else:
+                # the estimator may be inconsistent: only what already left the window is kept
+                _close(items, frontend)
+                if est is not None:
+                    _guard(summary, "failure", lambda: _collect(summary, est))
+            error = None if interrupted else _error_text(exc)
+            status = "interrupted" if interrupted else "failed"
+            reason = _stop_reason(stop) if interrupted else error
+            try:
+                summary.finalize(out, assembler, frontend, clock, status=status, error=error, reason=reason)
+            except OutputWriteError:  # e.g. the disk is full: a short summary in place, if it can
+                out.write_summary_fallback(status, reason)
+            if isinstance(exc, OutputWriteError) and not out.summary_written:
+                raise OutputWriteError(f"{exc}; summary.json could not be updated either (it still "
+                                       "says running)") from exc
             raise
-        final = summary.finalize(out, assembler, frontend, clock, status="complete")
+        try:
+            final = summary.finalize(out, assembler, frontend, clock,
+                                     status="interrupted" if stopped else "complete",
+                                     reason=_stop_reason(stop) if stopped else None)
+        except OutputWriteError as exc:
+            if not out.write_summary_fallback("failed", str(exc)):
+                raise OutputWriteError(f"{exc}; summary.json could not be updated either (it still "
+                                       "says running)") from exc
+            raise
     return RunResult(Path(out_dir), final)
+
+
+def _stop_reason(stop: StopRequest | None) -> str:
+    if stop is None or not stop.requested:
+        return "interrupted (KeyboardInterrupt)"
+    return f"{stop.reason}" + ("; again, so stopped at once" if stop.forced else "")
+
+
+def _error_text(exc: BaseException) -> str:
+    """The summary's text of a run stopped by ``exc``: the message of a tagvio error (it names
+    the file and what to do), else the type and the message."""
+    return str(exc) if isinstance(exc, TagvioError) else f"{type(exc).__name__}: {exc}"
+
+
+def _guard(summary: SummaryBuilder, when: str, step: Callable[[], object]) -> None:
+    """Run one finishing step; a failure becomes a note (the files written so far stay valid)."""
+    try:
+        step()
+    except Exception as exc:
+        summary.notes.append(f"after the {when}: {type(exc).__name__}: {exc}")
+
+
+def _close(items: Iterator[Any] | None, frontend: FrameFrontend) -> None:
+    """Stop the measurement stream (a producer thread is joined) and the frontend (its process)."""
+    close = getattr(items, "close", None)
+    if close is not None:
+        close()
+    frontend.close()
+
+
+def _finish(setup: RunSetup, items: Iterator[Any] | None, frontend: FrameFrontend, est: Estimator | None,
+            out: RunOutputs, summary: SummaryBuilder, stopped: bool, after_error: bool = False) -> None:
+    """After the stream's end, or a stop: the window's states, the static parameters, the map
+    (visual odometry modes) and the frontend's counts; then the frontend is stopped. After a
+    stop, the map comes from the matching process as it is then (a thread of this process is
+    stopped first, so that nothing writes the map while it is saved)."""
+    when = "interruption" if stopped else "end"
+    in_process = not isinstance(frontend, ProcessVoFrontend)
+    if stopped and in_process:
+        _guard(summary, when, lambda: _close(items, frontend))
+    if est is not None:
+        if after_error:
+            _guard(summary, when, lambda: summary.finish_window(est.finish(), out))
+            _guard(summary, when, lambda: _collect(summary, est))
+        else:
+            summary.finish_window(est.finish(), out)
+            _collect(summary, est)
+        if stopped:
+            _guard(summary, when, lambda: _collect_vo(summary, frontend, out))
+        else:
+            _collect_vo(summary, frontend, out)
+    _close(items, frontend)
 
 
 def _items(setup: RunSetup, assembler: FrameAssembler,
@@ -264,13 +356,17 @@ def _expected_span(setup: RunSetup) -> tuple[int | None, int | None]:
     return None, None
 
 
-def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend, est: Estimator,
-                out: RunOutputs, summary: SummaryBuilder, progress: Callable[[ProgressInfo], None] | None,
-                span: tuple[int | None, int | None], clock: RunClock) -> None:
+def _run_online(setup: RunSetup, assembler: FrameAssembler, items: Iterator[ImuSample | MeasuredFrame],
+                frontend: FrameFrontend, est: Estimator, out: RunOutputs, summary: SummaryBuilder,
+                progress: Callable[[ProgressInfo], None] | None, span: tuple[int | None, int | None],
+                clock: RunClock, stop: StopRequest | None) -> bool:
+    """The online run over ``items``; True if it stopped early on ``stop``."""
     every = setup.config.output.static_every_frames
     want_cov = setup.config.output.covariance and hasattr(est, "covariance_newest")
 
-    for item in _items(setup, assembler, frontend):
+    for item in items:
+        if stop is not None and stop.requested:
+            return True
         if isinstance(item, ImuSample):
             if setup.use_imu:
                 est.add_imu(item)
@@ -296,17 +392,25 @@ def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFront
             summary.write_progress(out, assembler, frontend, clock)
         if progress is not None:
             progress(ProgressInfo(summary.frames, fm.t_ns, span[0], span[1], out.n_states, result.status))
+    return stop is not None and stop.requested
 
 
-def _run_batch(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend, out: RunOutputs,
-               summary: SummaryBuilder, solver: BatchSolver, progress: Callable[[ProgressInfo], None] | None,
-               span: tuple[int | None, int | None]) -> None:
+def _run_batch(setup: RunSetup, items: Iterator[ImuSample | MeasuredFrame], frontend: FrameFrontend,
+               out: RunOutputs, summary: SummaryBuilder, solver: BatchSolver,
+               progress: Callable[[ProgressInfo], None] | None, span: tuple[int | None, int | None],
+               stop: StopRequest | None) -> bool:
+    """Collect every frame, then solve them all at once; True if stopped early on ``stop`` (then
+    nothing is solved: the states of a full batch exist only once it is solved)."""
     frames: list[FrameMeasurements] = []
     t_imu: list[int] = []
     gyro: list[Any] = []
     accel: list[Any] = []
 
-    for item in _items(setup, assembler, frontend):
+    for item in items:
+        if stop is not None and stop.requested:
+            summary.notes.append(f"the full batch was not solved: stopped while collecting frames "
+                                 f"({len(frames)} collected)")
+            return True
         if isinstance(item, ImuSample):
             t_imu.append(int(item.t_ns))
             gyro.append(item.gyro)
@@ -323,16 +427,23 @@ def _run_batch(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFronte
         imu = ImuData(np.asarray(t_imu, dtype=np.int64), np.asarray(gyro, dtype=np.float64).reshape(-1, 3),
                       np.asarray(accel, dtype=np.float64).reshape(-1, 3))
     t0 = time.perf_counter()
-    result = solver(setup.rig, setup.tag_map, imu, frames, setup.estimator)
+    try:
+        result = solver(setup.rig, setup.tag_map, imu, frames, setup.estimator)
+    except BatchNotInitializedError as exc:  # no state: the summary's reason says why (outcome.py)
+        summary.batch_ms = (time.perf_counter() - t0) * 1e3
+        summary.estimator_counts = dict(exc.counts)
+        summary.last_status = "the estimator the full batch starts from never initialized"
+        return False
     summary.batch_ms = (time.perf_counter() - t0) * 1e3
     states = list(result.states)
     summary.add_smoothed(out.add_states(states))
     summary.static = result.static
     summary.estimator_counts = dict(getattr(result, "counts", {}) or {})
     summary.reprojection_rms_px = _finite_or_none(getattr(result, "reprojection_rms_px", None))
-    info = {k: getattr(result, k) for k in ("iterations", "initial_error", "final_error")
-            if hasattr(result, k)}
+    info = {k: getattr(result, k) for k in ("iterations", "initial_error", "final_error", "converged",
+                                            "stop_reason") if hasattr(result, k)}
     timing_s = getattr(result, "timing_s", None)
     if isinstance(timing_s, Mapping):
         info["timing_s"] = {str(k): float(v) for k, v in timing_s.items()}
     summary.batch_info = info or None
+    return False

@@ -2,8 +2,13 @@
 
 Keys (all present in every summary; ``null`` where not applicable):
 
-- ``status``: ``running`` (written during the run), ``complete``, ``interrupted`` or ``failed``
-  (``error`` then holds the message).
+- ``status``: ``running`` (written during the run), ``complete``, ``interrupted`` (SIGINT,
+  SIGTERM: the outputs hold everything up to the last state), ``failed`` (an error stopped the
+  run: ``error`` holds it; or the run estimated no state: ``error`` is ``null``) or
+  ``not_converged`` (a full batch that did not converge; its states are written).
+- ``reason``: why the status is not ``complete`` (one line: the error, the signal, why no state
+  was estimated, why the batch did not converge; :mod:`tagvio.pipeline.outcome`); ``null`` for
+  ``complete`` and ``running``.
 - ``tagvio_version``, ``input``, ``output``, ``ground_truth`` (the input's ground-truth file, for
   ``tagvio report``), ``config_file``, ``config`` (the full configuration
   echo, re-readable with ``tagvio run --config``), ``mode``, ``full_batch``, ``cameras``,
@@ -61,6 +66,7 @@ from tagvio.errors import TagvioError
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend
+from tagvio.pipeline.outcome import final_status
 from tagvio.pipeline.outputs import RunOutputs, static_to_json
 from tagvio.pipeline.setup import RunSetup
 
@@ -241,10 +247,17 @@ class SummaryBuilder:
         out.write_summary(self.build(out, assembler, frontend, clock, "running", None, with_ate=False))
 
     def finalize(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend, clock: RunClock,
-                 status: str, error: str | None = None) -> dict[str, Any]:
-        """Write the final static parameter files and summary; return the summary."""
+                 status: str, error: str | None = None, reason: str | None = None) -> dict[str, Any]:
+        """Write the final static parameter files and summary; return the summary. ``complete``
+        (the input read to the end) becomes ``failed`` when no state was estimated, or
+        ``not_converged`` for a full batch that did not converge, with the ``reason``
+        (:func:`~tagvio.pipeline.outcome.final_status`)."""
         self._write_static(out)
         summary = self.build(out, assembler, frontend, clock, status, error, with_ate=True)
+        if status == "complete":
+            status, reason = final_status(summary, self.last_status)
+        summary["status"] = status
+        summary["reason"] = reason if reason is not None else error
         out.write_summary(summary)
         return summary
 
@@ -296,6 +309,7 @@ class SummaryBuilder:
                          f"{self.last_status}")
         return {
             "status": status,
+            "reason": error,
             "error": error,
             "tagvio_version": __version__,
             "input": str(s.path.resolve()),

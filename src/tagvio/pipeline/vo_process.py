@@ -117,6 +117,14 @@ class _Stop(Exception):
     """The parent said stop, or it is gone."""
 
 
+class _Interrupt(Exception):
+    """The parent stopped the run early and asks for the map (``("interrupt", ops)``)."""
+
+    def __init__(self, ops: Any) -> None:
+        super().__init__("interrupt")
+        self.ops = ops
+
+
 class _Link:
     """The child's ends of the two pipes; a closed pipe means the parent is gone."""
 
@@ -136,6 +144,8 @@ class _Link:
             raise _Stop from exc
         if msg[0] == "stop":
             raise _Stop
+        if msg[0] == "interrupt":
+            raise _Interrupt(msg[1])
         return msg
 
     def poll(self) -> bool:
@@ -223,6 +233,12 @@ def child_main(data: Any, ctl: Any) -> None:
                 return
     except _Stop:
         return
+    except _Interrupt as stop:  # the run stopped early: the estimator's last writes, the map back
+        try:
+            apply_ops(side.map, stop.ops)
+            link.send(("final", side.final()))
+        except _Stop:
+            pass
     except BaseException as exc:  # to the parent, which raises it
         tb = traceback.format_exc()
         blob: bytes | None
@@ -314,6 +330,11 @@ class MatchingProcess:
     def pid(self) -> int | None:
         return self._proc.pid
 
+    @property
+    def ended(self) -> bool:
+        """Whether the stream reached its end (the child sent ``end``)."""
+        return self._ended
+
     def post_feedback(self, fb: PoseFeedback | None) -> None:
         self._fb = fb
 
@@ -379,6 +400,31 @@ class MatchingProcess:
         self._final = msg[1]
         self.close()
         return msg[1]
+
+    def finish_early(self, timeout_s: float = 5.0) -> MatchingFinal | None:
+        """When the run stops before the stream's end (SIGINT, SIGTERM): the estimator's last map
+        writes to the child, and its map back (the frames it measured meanwhile are dropped); the
+        child then exits and is joined. None if it does not answer within ``timeout_s`` (or has
+        failed): the caller goes on without the map."""
+        if self._final is not None or self._closed:
+            return self._final
+        if self._ended:
+            return self.finish()
+        final: MatchingFinal | None = None
+        try:
+            self._ctl.send(("interrupt", self.mirror.take_ops()))
+            deadline = time.perf_counter() + timeout_s
+            while (left := deadline - time.perf_counter()) > 0 and self._data.poll(left):
+                msg = self._data.recv()
+                if msg[0] == "final":
+                    final = self._final = msg[1]
+                    break
+                if msg[0] == "error":
+                    break
+        except (BrokenPipeError, EOFError, ConnectionError, OSError):
+            final = None
+        self.close()
+        return final
 
     def close(self) -> None:
         """Stop the child (if still running) and join it. Idempotent."""

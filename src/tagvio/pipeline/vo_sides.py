@@ -255,9 +255,14 @@ class ProcessVoFrontend(VoFrontend):
             self._stream.proc.post_feedback(fb)
 
     def map_summary(self) -> tuple[MapSnapshot, dict[str, Any]]:
-        if self._stream.proc is None:
+        """The final map; when the run stopped before the stream's end, the child's map as it
+        is then (:meth:`~tagvio.pipeline.vo_process.MatchingProcess.finish_early`)."""
+        proc = self._stream.proc
+        if proc is None:
             raise TagvioError("ProcessVoFrontend.map_summary before the run")
-        final = self._stream.proc.finish()
+        final = proc.finish() if proc.ended else proc.finish_early()
+        if final is None:
+            raise TagvioError("the matching process did not send its map in time after the stop")
         return final.snapshot, final.summary
 
     def close(self) -> None:
