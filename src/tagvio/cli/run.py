@@ -131,6 +131,16 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
     status = s.get("frame_status") or {}
     if status:
         lines.append("frames by estimator status: " + ", ".join(f"{k} {v}" for k, v in status.items()))
+    batch = s.get("batch")
+    if isinstance(batch, Mapping) and "iterations" in batch:
+        verdict = "converged" if batch.get("converged", True) else "not converged"
+        stop = batch.get("stop_reason")
+        if stop and stop != "converged":
+            from tagvio.estimator.batch import STOP_REASONS
+
+            verdict += f" ({STOP_REASONS.get(str(stop), stop)})"
+        lines.append(f"full batch: {batch['iterations']} iterations, cost {float(batch['initial_error']):.6g} -> "
+                     f"{float(batch['final_error']):.6g}, {verdict}")
     if s.get("reprojection_rms_px") is not None:
         lines.append(f"tag corner reprojection RMS: {s['reprojection_rms_px']:.3f} px")
     if s.get("ate") is not None:

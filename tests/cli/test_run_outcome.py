@@ -1,0 +1,135 @@
+"""``tagvio run`` on inputs from which nothing can be estimated: status ``failed`` with the reason
+(from the counts), the printed line and exit code 3; the full batch says when it did not iterate."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from tagvio.cli.main import main
+from tagvio.cli.run import EXIT_NO_STATE, EXIT_NOT_CONVERGED
+
+
+@pytest.fixture(scope="module")
+def sim2(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """2 s of the default scenario: IMU, ground truth, tag map and the simulator's detections."""
+    from tagvio.sim.scenario import load_scenario
+    from tagvio.sim.writer import simulate
+
+    out = tmp_path_factory.mktemp("sim") / "default2"
+    simulate(load_scenario("default"), out, duration_s=2.0, seed=4, render=False)
+    return out
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _header_only(path: Path) -> None:
+    path.write_text(path.read_text().splitlines()[0] + "\n")
+
+
+def _run_no_state(data: Path, out: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> dict:
+    code = main(["run", str(data), "--out", str(out), *extra])
+    err = capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert code == EXIT_NO_STATE == 3
+    assert s["status"] == "failed" and s["error"] is None and s["states"] == 0
+    assert f"tagvio run: failed: {s['reason']} (exit code 3)" in err
+    return s
+
+
+def test_header_only_detections_file(sim2: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = _copy(sim2, tmp_path / "ds")
+    _header_only(data / "mav0" / "cam0" / "tag_detections.csv")
+    s = _run_no_state(data, tmp_path / "out", capsys)
+    assert s["frames"] == 0
+    assert s["reason"] == ("no state estimated: the input holds no camera frame for cam0 (2.00 s of other "
+                           "records read): check the camera files (data.csv, tag_detections.csv) or --topics")
+
+
+def test_empty_imu_file(sim2: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = _copy(sim2, tmp_path / "ds")
+    _header_only(data / "mav0" / "imu0" / "data.csv")
+    s = _run_no_state(data, tmp_path / "out", capsys)
+    assert s["reason"] == ("no state estimated: in 41 frames; the estimator's last status: initializing: "
+                           "waiting for IMU data (counts: frames_waiting_for_initialization 41)")
+
+
+def test_imu_samples_all_later_than_the_images(sim2: Path, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    data = _copy(sim2, tmp_path / "ds")
+    imu = data / "mav0" / "imu0" / "data.csv"
+    lines = imu.read_text().splitlines()
+    shifted = [f"{int(t) + 10_000_000_000},{rest}" for t, rest in (ln.split(",", 1) for ln in lines[1:])]
+    imu.write_text("\n".join([lines[0], *shifted]) + "\n")
+    s = _run_no_state(data, tmp_path / "out", capsys)
+    assert s["reason"].startswith("no state estimated: in 41 frames; the estimator's last status: "
+                                  "initializing: waiting for IMU data")
+
+
+def test_a_tag_map_without_tags(sim2: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = _copy(sim2, tmp_path / "ds")
+    (data / "tags.yaml").write_text("tags: []\n")
+    s = _run_no_state(data, tmp_path / "out", capsys)
+    assert re.fullmatch(r"no state estimated: in 41 frames; the estimator's last status: initializing: "
+                        r"no tag detection usable for PnP .*\(counts: frames_waiting_for_initialization 41, "
+                        r"init_no_pose 41\)", s["reason"])
+
+
+def test_a_tag_map_none_of_whose_tags_is_seen(sim2: Path, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    data = _copy(sim2, tmp_path / "ds")
+    text = (data / "tags.yaml").read_text()
+    (data / "tags.yaml").write_text(re.sub(r"id: (\d+)", lambda m: f"id: {int(m.group(1)) + 300}", text))
+    s = _run_no_state(data, tmp_path / "out", capsys)
+    assert re.fullmatch(r"no state estimated: in 41 frames; the estimator's last status: initializing: "
+                        r"none of the \d+ tags seen .* is in the tag map .*", s["reason"])
+
+
+def test_unreadable_images(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tagvio.sim.scenario import load_scenario
+    from tagvio.sim.writer import simulate
+
+    data = tmp_path / "ds"
+    simulate(load_scenario("default"), data, duration_s=0.5, seed=1, render=True, detections=False)
+    for png in (data / "mav0" / "cam0" / "data").glob("*.png"):
+        png.write_bytes(b"not a png")
+    s = _run_no_state(data, tmp_path / "out", capsys)
+    assert s["reason"] == ("no state estimated: none of the images of the 11 frames could be read "
+                           "(images_unreadable 11; the notes name the first files) (counts: "
+                           "frames_waiting_for_initialization 11, images_unreadable 11)")
+
+
+def test_a_full_batch_that_never_initializes(sim2: Path, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    data = _copy(sim2, tmp_path / "ds")
+    _header_only(data / "mav0" / "imu0" / "data.csv")
+    s = _run_no_state(data, tmp_path / "out", capsys, "--full-batch")
+    assert s["reason"].startswith("no state estimated: in 41 frames; the estimator's last status: the "
+                                  "estimator the full batch starts from never initialized")
+
+
+def test_a_full_batch_stopped_before_convergence_says_so(sim2: Path, tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "run.yaml"
+    config.write_text("estimator:\n  batch_max_iterations: 1\n")
+    out = tmp_path / "out"
+    code = main(["run", str(sim2), "--out", str(out), "--full-batch", "--config", str(config)])
+    captured = capsys.readouterr()
+    s = json.loads((out / "summary.json").read_text())
+    assert code == EXIT_NOT_CONVERGED == 4
+    assert s["status"] == "not_converged" and s["states"] > 30
+    b = s["batch"]
+    assert b["iterations"] == 1 and b["converged"] is False and b["stop_reason"] == "max_iterations"
+    assert b["final_error"] < b["initial_error"]
+    assert s["reason"] == (f"full batch not converged: batch_max_iterations reached before convergence "
+                           f"(iterations 1, cost {b['initial_error']:.6g} -> {b['final_error']:.6g})")
+    assert f"tagvio run: not_converged: {s['reason']} (exit code 4)" in captured.err
+    assert (f"full batch: 1 iterations, cost {b['initial_error']:.6g} -> {b['final_error']:.6g}, "
+            "not converged (batch_max_iterations reached before convergence)") in captured.out
