@@ -97,7 +97,8 @@ def _run_and_signal(data: Path, out: Path, mode: str, sig: int, times: int) -> t
     ("tags+vo", signal.SIGTERM, 1),
     ("tags+vo", signal.SIGINT, 3),  # three Ctrl-C in a row
 ])
-def test_a_signal_finishes_every_output(rendered: Path, tmp_path: Path, mode: str, sig: int, times: int) -> None:
+def test_a_signal_finishes_every_output(rendered: Path, tmp_path: Path, mode: str, sig: int,
+                                        times: int) -> None:
     out = tmp_path / "run"
     code, err, at_signal, kids = _run_and_signal(rendered, out, mode, sig, times)
     name = signal.Signals(sig).name

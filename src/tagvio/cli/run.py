@@ -139,8 +139,8 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
             from tagvio.estimator.batch import STOP_REASONS
 
             verdict += f" ({STOP_REASONS.get(str(stop), stop)})"
-        lines.append(f"full batch: {batch['iterations']} iterations, cost {float(batch['initial_error']):.6g} -> "
-                     f"{float(batch['final_error']):.6g}, {verdict}")
+        cost = f"{float(batch['initial_error']):.6g} -> {float(batch['final_error']):.6g}"
+        lines.append(f"full batch: {batch['iterations']} iterations, cost {cost}, {verdict}")
     if s.get("reprojection_rms_px") is not None:
         lines.append(f"tag corner reprojection RMS: {s['reprojection_rms_px']:.3f} px")
     if s.get("ate") is not None:
