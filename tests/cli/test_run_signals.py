@@ -22,19 +22,20 @@ import pytest
 from tagvio.io.calibration import read_kalibr_camchain
 from tagvio.io.tagmap import read_tag_map
 from tagvio.io.trajectory import read_trajectory
+from tagvio.mapping.ply import read_ply
 
 SRC = Path(__file__).resolve().parents[2] / "src"
 
 
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """8 s of the default scenario with rendered images and no recorded detections (a run is
+    """5 s of the default scenario with rendered images and no recorded detections (a run is
     stopped long before its end)."""
     from tagvio.sim.scenario import load_scenario
     from tagvio.sim.writer import simulate
 
-    out = tmp_path_factory.mktemp("sim") / "rendered8"
-    simulate(load_scenario("default"), out, duration_s=8.0, seed=2, render=True, detections=False)
+    out = tmp_path_factory.mktemp("sim") / "rendered5"
+    simulate(load_scenario("default"), out, duration_s=5.0, seed=2, render=True, detections=False)
     return out
 
 
@@ -59,6 +60,22 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return "?"
+
+
+def _left_behind(pids: set[int], wait_s: float = 10.0) -> set[int]:
+    """Those of ``pids`` still alive after up to ``wait_s`` (a process ending on its parent's exit
+    needs a moment to see it)."""
+    deadline = time.monotonic() + wait_s
+    while (alive := {p for p in pids if _alive(p)}) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return alive
 
 
 def _state_lines(path: Path) -> int:
@@ -105,11 +122,12 @@ def test_a_signal_finishes_every_output(rendered: Path, tmp_path: Path, mode: st
     assert code == 128 + sig, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert f"tagvio run: interrupted: {name} received (exit code {128 + sig})" in err
-    assert kids and not any(_alive(k) for k in kids)  # the matching process (and any other) is gone
+    # the matching process is gone; multiprocessing's resource tracker ends on the parent's exit
+    assert kids and not _left_behind(kids), [_cmdline(k) for k in _left_behind(kids)]
 
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "interrupted" and s["reason"] == f"{name} received"
-    assert 0 < s["frames"] < 161  # stopped before the end of the 8 s at 20 Hz
+    assert 0 < s["frames"] < 101  # stopped before the end of the 5 s at 20 Hz
     # the window was finished: every state of the run is in trajectory.tum, up to the newest one
     traj = read_trajectory(out / "trajectory.tum")
     online = read_trajectory(out / "trajectory_online.tum")
@@ -121,10 +139,9 @@ def test_a_signal_finishes_every_output(rendered: Path, tmp_path: Path, mode: st
     assert len(read_tag_map(out / "tags_estimated.yaml")) > 0
     assert s["ate"]["matched"] == s["states"] and s["ate"]["translation_m"]["rmse"] < 0.01
     if mode == "tags+vo":  # the map points: the matching process's map when the run stopped
-        header = (out / "map.ply").read_text().split("end_header")[0]
-        n = int(next(ln.split()[2] for ln in header.splitlines() if ln.startswith("element vertex")))
-        assert n == s["map"]["points"] > 0
-        pts = np.loadtxt(out / "map.ply", skiprows=len(header.splitlines()) + 1)
-        assert pts.shape == (n, 5) and np.all(np.isfinite(pts))
+        pts = read_ply(out / "map.ply")
+        by_state = s["map"]["by_state"]  # candidates have no position yet
+        assert len(pts.ids) == by_state["tracked"] + by_state.get("triangulated", 0) > 50
+        assert np.all(np.isfinite(pts.xyz))
     else:
         assert not (out / "map.ply").exists()

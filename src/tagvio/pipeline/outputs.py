@@ -329,19 +329,29 @@ class RunOutputs:
     # --- lifetime -------------------------------------------------------------------------------
 
     def close(self) -> None:
+        """Close every file (each one even if another fails); the first write error raised."""
         if self._closed:
             return
         self._closed = True
-        self._smoothed.close()
-        self._online.close()
-        self._states_f.close()
-        self._timing_f.close()
+        first: OutputWriteError | None = None
+        for name, f in (("trajectory.tum", self._smoothed), ("trajectory_online.tum", self._online),
+                        ("states.csv", self._states_f), ("timing.csv", self._timing_f)):
+            try:
+                f.close()
+            except OSError as exc:  # what is still buffered cannot be written (a full disk)
+                first = first or _write_error(self.out_dir / name, exc)
+        if first is not None:
+            raise first
 
     def __enter__(self) -> RunOutputs:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        try:
+            self.close()
+        except OutputWriteError:
+            if exc_type is None:  # else the error in flight is the one to report
+                raise
 
 
 def static_to_json(static: StaticParameters, estimated_extrinsics: Sequence[str] = ()) -> dict[str, Any]:
