@@ -33,7 +33,8 @@ def sim5(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def test_an_output_folder_under_a_file(sim5: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_an_output_folder_under_a_file(sim5: Path, tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
     (tmp_path / "file").write_text("x")
     out = tmp_path / "file" / "run"
     assert main(["run", str(sim5), "--out", str(out)]) == 1
@@ -68,7 +69,8 @@ def test_a_file_system_filling_up_during_the_run(sim5: Path, tmp_path: Path) -> 
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
     assert proc.stderr.startswith(f"tagvio run: error: {out}/")
-    assert "cannot write (File too large); free space on that file system or choose another --out" in proc.stderr
+    assert ("cannot write (File too large); free space on that file system or choose another --out"
+            in proc.stderr)
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "failed" and "cannot write (File too large)" in s["reason"]
     assert 0 < s["states"] < 100
@@ -101,15 +103,17 @@ class _FullDisk:
         monkeypatch.setattr(outputs, "write_json_atomic", full_write_json)
 
 
-def test_a_full_disk_leaves_a_short_failed_summary(sim5: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+def test_a_full_disk_leaves_a_short_failed_summary(sim5: Path, tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     _FullDisk(monkeypatch, after=30)
     out = tmp_path / "run"
     assert main(["run", str(sim5), "--out", str(out), "--quiet"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("tagvio run: error: ") and err.count("\n") == 1
-    assert "cannot write (No space left on device); free space on that file system or choose another --out" in err
-    s = json.loads((out / "summary.json").read_text())  # the full summary needs new blocks: shortened in place
+    assert "cannot write (No space left on device); free space on that file system or choose another --out" \
+        in err
+    s = json.loads((out / "summary.json").read_text())  # a full summary needs new blocks: shortened in place
     assert s["status"] == "failed" and "No space left on device" in s["reason"]
     assert s["notes"] == ["summary.json shortened: the full summary could not be written"]
     assert s["states"] + s["online_states"] == 30  # the poses written before the disk filled up
