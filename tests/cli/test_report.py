@@ -81,3 +81,27 @@ def test_report_missing_reference_file(tmp_path: Path, capsys: pytest.CaptureFix
     assert main(["report", str(d), "--dpi", "40"]) == 1
     err = capsys.readouterr().err
     assert "gt.tum does not exist; pass --reference" in err
+
+
+def test_an_output_folder_is_refused_before_any_work(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    existing = tmp_path / "reports"
+    existing.mkdir()
+    # the run folder does not even exist: the --out check comes first
+    assert main(["report", str(tmp_path / "no-such-run"), "--out", str(existing)]) == 1
+    assert capsys.readouterr().err == (f"tagvio report: error: --out {existing}: is a folder; name the "
+                                       f"report file, e.g. --out {existing / 'report.html'}\n")
+    (tmp_path / "file").write_text("x")
+    assert main(["report", str(tmp_path / "no-such-run"), "--out", str(tmp_path / "file" / "r.html")]) == 1
+    assert capsys.readouterr().err == (f"tagvio report: error: --out {tmp_path / 'file' / 'r.html'}: "
+                                       f"{tmp_path / 'file'} is a file, not a folder; choose another --out\n")
+
+
+def test_a_run_without_states_gives_a_note_not_a_raw_warning(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    d = _run(tmp_path, "run1", 0.02)
+    (d / "states.csv").write_text("#timestamp [ns],p_RS_R_x [m]\n")  # a run that wrote no state
+    assert main(["report", str(d), "--dpi", "40"]) == 0
+    err = capsys.readouterr().err
+    states = d / "states.csv"
+    assert err == f'tagvio report: note: UserWarning: loadtxt: input contained no data: "{states}"\n'

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +42,41 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
+def _check_out(out: Path) -> None:
+    """Refuse an output path that cannot take the report before any work is done."""
+    if out.is_dir():
+        raise EvaluationError(f"--out {out}: is a folder; name the report file, e.g. "
+                              f"--out {out / 'report.html'}")
+    parent = out.parent
+    if parent.exists() and not parent.is_dir():
+        raise EvaluationError(f"--out {out}: {parent} is a file, not a folder; choose another --out")
+    if parent.is_dir() and not os.access(parent, os.W_OK):
+        raise EvaluationError(f"--out {out}: cannot write into {parent}; choose another --out")
+
+
 def run(args: argparse.Namespace) -> int:
+    # a warning (numpy, matplotlib) on a run with few or no poses becomes a note on stderr, never a
+    # raw warning with a source line
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            return _report(args)
+        finally:
+            _print_notes(caught)
+
+
+def _print_notes(caught: list[warnings.WarningMessage]) -> None:
+    seen: set[str] = set()
+    for w in caught:
+        text = f"{w.category.__name__}: {w.message}"
+        if text not in seen:
+            seen.add(text)
+            print(f"tagvio report: note: {text}", file=sys.stderr)
+
+
+def _report(args: argparse.Namespace) -> int:
+    if args.out:
+        _check_out(Path(args.out))
     runs = [read_run_folder(r) for r in args.runs]
     shared: Trajectory | None = None
     if args.reference:
@@ -63,11 +100,16 @@ def run(args: argparse.Namespace) -> int:
         if args.out
         else (runs[0].path / "report.html" if len(runs) == 1 else Path("report.html"))
     )
+    _check_out(out)
     cfg = EvaluationConfig(align=args.align, rpe_delta=args.delta, rpe_unit=args.delta_unit)
     title = args.title or ("tagvio report: " + ", ".join(r.name for r in runs))
     from tagvio.evaluation.report import write_report  # here: matplotlib (start-up of the other commands)
 
-    path, evals = write_report(runs, out, refs, cfg, title, dpi=args.dpi)
+    try:
+        path, evals = write_report(runs, out, refs, cfg, title, dpi=args.dpi)
+    except OSError as exc:
+        raise EvaluationError(f"--out {out}: cannot write the report ({exc.strerror or exc}); "
+                              "choose another --out") from exc
     for e in evals:
         ev = e.smoothed
         line = f"{e.run.name}: "
