@@ -105,3 +105,16 @@ def test_a_run_without_states_gives_a_note_not_a_raw_warning(tmp_path: Path,
     err = capsys.readouterr().err
     states = d / "states.csv"
     assert err == f'tagvio report: note: UserWarning: loadtxt: input contained no data: "{states}"\n'
+
+
+def test_the_report_says_why_a_run_did_not_complete(tmp_path: Path) -> None:
+    d = _run(tmp_path, "run1", 0.02)
+    s = json.loads((d / "summary.json").read_text())
+    s.update(status="not_converged", reason="full batch not converged: batch_max_iterations reached",
+             batch={"iterations": 1, "converged": False, "stop_reason": "max_iterations"})
+    (d / "summary.json").write_text(json.dumps(s))
+    assert main(["report", str(d), "--dpi", "40"]) == 0
+    html = (d / "report.html").read_text()
+    assert "<td>status</td><td>not_converged</td>" in html.replace("\n", "")
+    assert "full batch not converged: batch_max_iterations reached" in html
+    assert "1 iterations, not converged (max_iterations)" in html

@@ -124,6 +124,7 @@ _METRIC_HEADER = (
 # summary.json facts shown per run (pipeline/summary.py), in this order, where present
 _SUMMARY_KEYS = (
     "status",
+    "reason",
     "mode",
     "input",
     "ground_truth",
@@ -136,15 +137,22 @@ _SUMMARY_KEYS = (
     "wall_time_s",
     "real_time_factor",
     "reprojection_rms_px",
-    "error",
 )
 
 
 def _summary_rows(run: RunFolder) -> list[list[Any]]:
     rows = []
-    for k in _SUMMARY_KEYS:
-        if k in run.summary and not isinstance(run.summary[k], dict | list):
-            rows.append([k, run.summary[k]])
+    summary = dict(run.summary)
+    if summary.get("reason") is None and summary.get("error") is not None:  # a summary without a reason
+        summary["reason"] = summary["error"]
+    batch = summary.get("batch")
+    if isinstance(batch, dict) and "iterations" in batch:  # the full batch: did it converge?
+        summary["full batch"] = (f"{batch['iterations']} iterations, "
+                                 + ("converged" if batch.get("converged", True) else
+                                    f"not converged ({batch.get('stop_reason')})"))
+    for k in (*_SUMMARY_KEYS, "full batch"):
+        if k in summary and summary[k] is not None and not isinstance(summary[k], dict | list):
+            rows.append([k, summary[k]])
     return rows
 
 
