@@ -38,7 +38,8 @@ def test_the_first_signal_requests_a_burst_is_absorbed_a_late_one_forces(
             os.kill(os.getpid(), signal.SIGINT)
         assert stop.forced and stop.finishing
         os.kill(os.getpid(), signal.SIGINT)  # finishing: ignored
-    assert said == ["\ntagvio run: SIGTERM: stopping, finishing the outputs (again after 3 s to stop at once)\n",
+    assert said == ["\ntagvio run: SIGTERM: stopping, finishing the outputs (again after 3 s to stop at "
+                    "once)\n",
                     "tagvio run: SIGINT: still finishing the outputs, a few seconds\n",
                     "tagvio run: SIGINT: still finishing the outputs, a few seconds\n"]
     # after a stop the process is ending: both stay ignored
