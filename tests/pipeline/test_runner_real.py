@@ -47,7 +47,8 @@ def test_euroc_micro_images_without_tags_is_reported_not_a_crash(euroc_micro: Pa
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     # V1_01 has no AprilTags: the estimator never starts, and the run says so (status failed)
     assert s == res.summary and s["status"] == "failed" and s["error"] is None
-    assert s["reason"].startswith("no state estimated: in 95 frames; the estimator's last status: initializing")
+    assert s["reason"].startswith("no state estimated: in 95 frames; the estimator's last status: "
+                                  "initializing")
     assert s["tag_detections"] == {"cam1": "images"}
     # cam1/data.csv lists 99 images of which 95 exist: the missing ones are reported and skipped
     assert s["frames"] == 95

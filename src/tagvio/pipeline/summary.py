@@ -41,7 +41,9 @@ Keys (all present in every summary; ``null`` where not applicable):
   detections, ``full_frames`` (images searched in full; the others around the previous tags) and
   ``roi_edge_dropped``; ``null`` otherwise.
 - ``reprojection_rms_px``: RMS tag corner reprojection error (px) of the final estimates.
-- ``batch``: for a full batch, LM iterations, initial and final cost, the MHE time it started from.
+- ``batch``: for a full batch, LM ``iterations``, ``initial_error`` and ``final_error`` (cost),
+  ``converged`` and ``stop_reason`` (:data:`~tagvio.estimator.batch.STOP_REASONS`; not converged:
+  status ``not_converged``), the MHE time it started from.
 - ``ate`` / ``ate_online``: ATE of ``trajectory.tum`` / ``trajectory_online.tum`` against the
   input's ground truth (association by evo's rule within ``evaluation.max_diff_ms``, alignment
   ``evaluation.align``), translation (m) and rotation (deg) statistics; ``{"error": ...}`` when it
