@@ -223,7 +223,7 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
                 _finish(setup, items, frontend, est, out, summary, True, after_error=True)
             else:
                 # the estimator may be inconsistent: only what already left the window is kept
-                _close(items, frontend)
+                _guard(summary, "failure", lambda: _close(items, frontend))
                 if est is not None:
                     _guard(summary, "failure", lambda: _collect(summary, est))
             error = None if interrupted else _error_text(exc)
@@ -298,7 +298,10 @@ def _finish(setup: RunSetup, items: Iterator[Any] | None, frontend: FrameFronten
             _guard(summary, when, lambda: _collect_vo(summary, frontend, out))
         else:
             _collect_vo(summary, frontend, out)
-    _close(items, frontend)
+    if after_error:
+        _guard(summary, when, lambda: _close(items, frontend))
+    else:
+        _close(items, frontend)
 
 
 def _items(setup: RunSetup, assembler: FrameAssembler,

@@ -262,7 +262,8 @@ class ProcessVoFrontend(VoFrontend):
             raise TagvioError("ProcessVoFrontend.map_summary before the run")
         final = proc.finish() if proc.ended else proc.finish_early()
         if final is None:
-            raise TagvioError("the matching process did not send its map in time after the stop")
+            raise TagvioError("map.ply not written: the matching process did not send its map (it had "
+                              "stopped, or did not answer within 5 s)")
         return final.snapshot, final.summary
 
     def close(self) -> None:
