@@ -53,6 +53,7 @@ __all__ = [
     "estimated_tag_map",
     "static_to_json",
     "write_json_atomic",
+    "writing",
 ]
 
 OUTPUT_FILES = ("trajectory.tum", "trajectory_online.tum", "states.csv", "calibration.yaml",

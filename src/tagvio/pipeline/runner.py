@@ -51,7 +51,7 @@ from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.config import RunConfig
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream, threaded
-from tagvio.pipeline.outputs import OutputWriteError, RunOutputs
+from tagvio.pipeline.outputs import OutputWriteError, RunOutputs, writing
 from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
 from tagvio.pipeline.stop import StopRequest
@@ -338,7 +338,8 @@ def _collect_vo(summary: SummaryBuilder, frontend: FrameFrontend, out: RunOutput
     from tagvio.mapping.ply import write_map_ply
 
     snapshot, summary.vo = frontend.map_summary()
-    write_map_ply(out.out_dir / "map.ply", snapshot)
+    with writing(out.out_dir / "map.ply"):
+        write_map_ply(out.out_dir / "map.ply", snapshot)
 
 
 def _finite_or_none(x: Any) -> float | None:
