@@ -40,7 +40,7 @@ def _run_no_state(data: Path, out: Path, capsys: pytest.CaptureFixture[str], *ex
     s = json.loads((out / "summary.json").read_text())
     assert code == EXIT_NO_STATE == 3
     assert s["status"] == "failed" and s["error"] is None and s["states"] == 0
-    assert f"tagvio run: failed: {s['reason']} (exit code 3)" in err
+    assert err == f"tagvio run: failed: {s['reason']} (exit code 3)\n"  # one line, no raw warning
     return s
 
 
