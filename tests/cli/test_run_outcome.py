@@ -53,12 +53,17 @@ def test_header_only_detections_file(sim2: Path, tmp_path: Path, capsys: pytest.
                            "records read): check the camera files (data.csv, tag_detections.csv) or --topics")
 
 
+NO_IMU = ("no state estimated: no IMU sample reached the estimator in 41 frames (an empty IMU file, a bag "
+          "without its IMU topic, IMU samples all later than the images): check the IMU data or --topics "
+          "imu=..., or run without it (estimator.use_imu: false) (counts: "
+          "frames_waiting_for_initialization 41)")
+
+
 def test_empty_imu_file(sim2: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     data = _copy(sim2, tmp_path / "ds")
     _header_only(data / "mav0" / "imu0" / "data.csv")
     s = _run_no_state(data, tmp_path / "out", capsys)
-    assert s["reason"] == ("no state estimated: in 41 frames; the estimator's last status: initializing: "
-                           "waiting for IMU data (counts: frames_waiting_for_initialization 41)")
+    assert s["reason"] == NO_IMU and s["imu_samples"] == 0
 
 
 def test_imu_samples_all_later_than_the_images(sim2: Path, tmp_path: Path,
@@ -69,8 +74,29 @@ def test_imu_samples_all_later_than_the_images(sim2: Path, tmp_path: Path,
     shifted = [f"{int(t) + 10_000_000_000},{rest}" for t, rest in (ln.split(",", 1) for ln in lines[1:])]
     imu.write_text("\n".join([lines[0], *shifted]) + "\n")
     s = _run_no_state(data, tmp_path / "out", capsys)
-    assert s["reason"].startswith("no state estimated: in 41 frames; the estimator's last status: "
-                                  "initializing: waiting for IMU data")
+    assert s["reason"] == NO_IMU
+
+
+def test_a_bag_without_its_imu_topic(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rosbags.rosbag1 import Reader, Writer
+
+    from tagvio.sim.scenario import load_scenario
+    from tagvio.sim.writer import simulate
+
+    full = tmp_path / "full.bag"
+    simulate(load_scenario("default"), full, fmt="rosbag1", duration_s=2.0, seed=4, render=False)
+    bag = tmp_path / "noimu.bag"
+    with Reader(full) as r, Writer(bag) as w:  # the same bag without /imu0
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+                 for c in r.connections if c.topic != "/imu0"}
+        for c, t, raw in r.messages():
+            if c.id in conns:
+                w.write(conns[c.id], t, raw)
+    calib = tmp_path / "noimu.bag.calibration"  # the IMU calibration stays, its topic is auto-detected
+    shutil.copytree(tmp_path / "full.bag.calibration", calib)
+    (calib / "topics.yaml").unlink()
+    s = _run_no_state(bag, tmp_path / "out", capsys)
+    assert s["reason"] == NO_IMU
 
 
 def test_a_tag_map_without_tags(sim2: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -109,10 +135,12 @@ def test_unreadable_images(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 def test_a_full_batch_that_never_initializes(sim2: Path, tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     data = _copy(sim2, tmp_path / "ds")
-    _header_only(data / "mav0" / "imu0" / "data.csv")
+    text = (data / "tags.yaml").read_text()  # a tag map none of whose tags is seen
+    (data / "tags.yaml").write_text(re.sub(r"id: (\d+)", lambda m: f"id: {int(m.group(1)) + 300}", text))
     s = _run_no_state(data, tmp_path / "out", capsys, "--full-batch")
-    assert s["reason"].startswith("no state estimated: in 41 frames; the estimator's last status: the "
-                                  "estimator the full batch starts from never initialized")
+    assert s["reason"] == ("no state estimated: in 41 frames; the estimator's last status: the estimator "
+                           "the full batch starts from never initialized (counts: "
+                           "frames_waiting_for_initialization 41, init_no_pose 41)")
 
 
 def test_a_full_batch_stopped_before_convergence_says_so(sim2: Path, tmp_path: Path,

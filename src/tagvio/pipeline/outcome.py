@@ -48,6 +48,10 @@ def no_state_reason(summary: Mapping[str, Any], last_status: str | None) -> str:
         if images and unreadable >= frames:
             why = (f"none of the images of the {frames} frames could be read (images_unreadable "
                    f"{unreadable}; the notes name the first files)")
+        elif summary.get("imu") and summary.get("imu_samples") == 0:
+            why = (f"no IMU sample reached the estimator in {frames} frames (an empty IMU file, a bag "
+                   "without its IMU topic, IMU samples all later than the images): check the IMU "
+                   "data or --topics imu=..., or run without it (estimator.use_imu: false)")
         else:
             status = last_status or "unknown"
             why = f"in {frames} frames; the estimator's last status: {status}"

@@ -374,6 +374,7 @@ def _run_online(setup: RunSetup, assembler: FrameAssembler, items: Iterator[ImuS
         if isinstance(item, ImuSample):
             if setup.use_imu:
                 est.add_imu(item)
+                summary.imu_samples += 1
             continue
         fm, frontend_ms = item.measurements, item.frontend_ms
         timing_fe: dict[str, float] = {}
@@ -416,6 +417,7 @@ def _run_batch(setup: RunSetup, items: Iterator[ImuSample | MeasuredFrame], fron
                                  f"({len(frames)} collected)")
             return True
         if isinstance(item, ImuSample):
+            summary.imu_samples += 1
             t_imu.append(int(item.t_ns))
             gyro.append(item.gyro)
             accel.append(item.accel)

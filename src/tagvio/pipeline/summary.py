@@ -12,7 +12,8 @@ Keys (all present in every summary; ``null`` where not applicable):
 - ``tagvio_version``, ``input``, ``output``, ``ground_truth`` (the input's ground-truth file, for
   ``tagvio report``), ``config_file``, ``config`` (the full configuration
   echo, re-readable with ``tagvio run --config``), ``mode``, ``full_batch``, ``cameras``,
-  ``tag_detections`` (per camera: ``file`` or ``images``), ``tag_families``, ``tag_map``, ``imu``.
+  ``tag_detections`` (per camera: ``file`` or ``images``), ``tag_families``, ``tag_map``, ``imu``,
+  ``imu_samples`` (IMU samples given to the estimator).
 - ``frames`` (frames given to the estimator), ``frames_with_state``, ``states`` (states written
   to ``trajectory.tum``), ``online_states``, ``frame_status`` (frames per estimator status,
   e.g. ``ok``, ``initializing``, ``skipped``).
@@ -173,6 +174,7 @@ class SummaryBuilder:
         self.setup = setup
         self.out_dir = out_dir
         self.frames = 0
+        self.imu_samples = 0  # IMU samples given to the estimator
         self.frames_with_state = 0
         self.frame_status: dict[str, int] = {}
         self.frontend_ms: list[float] = []
@@ -325,6 +327,7 @@ class SummaryBuilder:
             "tag_map": s.tag_map_origin,
             "ground_truth": _ground_truth_file(s),
             "imu": s.use_imu,
+            "imu_samples": self.imu_samples,
             "frames": self.frames,
             "frames_with_state": self.frames_with_state,
             "states": out.n_states,
