@@ -13,6 +13,7 @@ import pytest
 
 from tagvio.io.trajectory import read_trajectory
 from tagvio.pipeline import stop as stop_module
+from tagvio.pipeline.config import RunConfig
 from tagvio.pipeline.runner import run
 from tagvio.pipeline.stop import StopRequest, exit_code_for_signal, handle_stop_signals
 
@@ -85,3 +86,24 @@ def test_a_stopped_run_finishes_its_outputs_and_returns(tmp_path: Path) -> None:
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["status"] == "interrupted" and s["frames"] == 10 and s["states"] == 10
     assert len(read_trajectory(tmp_path / "out" / "trajectory.tum")) == 10
+
+
+def test_a_full_batch_stopped_while_collecting_is_not_solved(tmp_path: Path) -> None:
+    data = synthetic.write_dataset(tmp_path / "ds")
+    stop = StopRequest()
+    solved: list[int] = []
+
+    def progress(info: Any) -> None:
+        if info.frames == 5:
+            stop.request("stopped by the caller")
+
+    def solver(*args: Any) -> Any:
+        solved.append(1)
+        raise AssertionError("not to be called")
+
+    cfg = RunConfig().with_overrides(full_batch=True)
+    res = run(data, tmp_path / "out", cfg, progress=progress, batch_solver=solver, stop=stop)
+    assert not solved and res.status == "interrupted" and res.summary["states"] == 0
+    assert res.summary["frames"] == 5
+    notes = res.summary["notes"]
+    assert "the full batch was not solved: stopped while collecting frames (5 collected)" in notes
