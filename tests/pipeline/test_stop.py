@@ -107,3 +107,12 @@ def test_a_full_batch_stopped_while_collecting_is_not_solved(tmp_path: Path) -> 
     assert res.summary["frames"] == 5
     notes = res.summary["notes"]
     assert "the full batch was not solved: stopped while collecting frames (5 collected)" in notes
+
+
+def test_a_stop_before_the_run_starts_writes_nothing(tmp_path: Path) -> None:
+    data = synthetic.write_dataset(tmp_path / "ds")
+    stop = StopRequest()
+    stop.request("stopped by the caller")
+    with pytest.raises(KeyboardInterrupt):
+        run(data, tmp_path / "out", estimator_factory=lambda *a: FakeEstimator(*a), stop=stop)
+    assert not (tmp_path / "out").exists()

@@ -196,6 +196,8 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
         else:
             est = (estimator_factory or _default_estimator)(setup.rig, setup.tag_map, setup.estimator)
     try:
+        if stop is not None and stop.requested:  # stopped while the input was opened: an earlier
+            raise KeyboardInterrupt               # run's files in out_dir stay as they are
         outputs = RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras, vo=vo)
     except BaseException:
         frontend.close()
