@@ -105,7 +105,7 @@ def pnp_inliers(
     if not ok or inl is None or len(inl) < min_points:
         return np.ones(n, dtype=bool), None
     mask = np.zeros(n, dtype=bool)
-    mask[np.asarray(inl).ravel()] = True
+    mask[np.asarray(inl, dtype=np.intp).ravel()] = True
     T_c_w = np.eye(4)
     T_c_w[:3, :3] = cv2.Rodrigues(rvec)[0]
     T_c_w[:3, 3] = np.asarray(tvec).ravel()

@@ -136,7 +136,7 @@ def _surface_mips(shape: tuple[int, int], seed: int, texel: float) -> tuple[F32,
 def _tag_mips(family: str, tag_id: int) -> tuple[F32, ...]:
     bits = np.flipud(tag_bits(family, tag_id)).astype(np.float32)  # row index grows with b (up)
     tex = np.kron(bits, np.ones((_TAG_TEXELS_PER_CELL, _TAG_TEXELS_PER_CELL), dtype=np.float32))
-    return mip_pyramid(tex * 0.88 + 0.05)  # printed black and white, not the extremes
+    return mip_pyramid((tex * 0.88 + 0.05).astype(np.float32))  # printed black and white, not the extremes
 
 
 def _plane(
