@@ -111,6 +111,10 @@ def test_nan_and_non_unit_quaternions_are_rejected() -> None:
         associate(est, Trajectory(ref.t_ns, ref.p, q))
 
 
-def test_unsorted_times_are_rejected() -> None:
-    with pytest.raises(TrajectoryError, match=r"reference: timestamps must strictly increase.*pose 2"):
-        associate(_traj([0, 10, 20]), _traj([0, 10, 10, 20]))
+def test_repeated_and_backward_times_are_matched_as_evo_does() -> None:
+    # sorted with repeats (binary search): from above the last copy, from below the first one
+    i_s, i_l = matching_time_indices(np.array([10, 12, 8, 30]), np.array([0, 10, 10, 10, 20]), 5)
+    assert i_s.tolist() == [0, 1, 2] and i_l.tolist() == [3, 3, 1]
+    # times that go back (linear search): the first pose in file order among the nearest
+    i_s, i_l = matching_time_indices(np.array([10, 15, 21, 40]), np.array([20, 10, 10, 0, 20]), 5)
+    assert i_s.tolist() == [0, 1, 2] and i_l.tolist() == [1, 0, 0]

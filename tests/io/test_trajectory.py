@@ -18,6 +18,8 @@ from tagvio.io.trajectory import (
     format_seconds_ns,
     parse_seconds_ns,
     read_trajectory,
+    read_trajectory_with_order,
+    time_order,
     write_trajectory,
 )
 
@@ -115,8 +117,13 @@ def test_detection_comments_and_override(tmp_path: Path) -> None:
     assert detect_trajectory_format(p) == "euroc" and read_trajectory(p).t_ns.tolist() == [5]
     with pytest.raises(TrajectoryError, match="unknown trajectory format 'g2o'"):
         read_trajectory(p, "g2o")
-    with pytest.raises(TrajectoryError, match=r"cannot tell the trajectory format.*pass fmt="):
-        read_trajectory(_write(tmp_path, "odd.txt", "1 2 3\n"))
+    odd = _write(tmp_path, "odd.txt", "1 2 3\n")
+    with pytest.raises(TrajectoryError) as err:
+        read_trajectory(odd)
+    assert str(err.value) == (
+        f"{odd}: cannot tell the trajectory format: expected TUM (8 space-separated columns), EuRoC CSV "
+        "(t[ns], p, q wxyz, comma-separated) or KITTI (12 columns); name it with --format tum|euroc|kitti"
+    )
 
 
 @pytest.mark.parametrize(
@@ -126,9 +133,9 @@ def test_detection_comments_and_override(tmp_path: Path) -> None:
         ("1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0.5 1\n", r"line 2: quaternion \(qx qy qz qw\) .* norm 1\.11803"),
         (
             "1.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n",
-            r"line 2: timestamp 1000000000 repeats.*on_disorder='sort'",
+            r"line 2: timestamp 1000000000 repeats.*choose with --on-disorder: keep",
         ),
-        ("2.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n", r"line 2: timestamp 1000000000 is earlier than"),
+        ("2.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n", r"line 2: timestamp 1000000000 is not later than"),
         ("1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0\n", r"line 2 has 7 fields, expected 8.*truncated"),
         ("# only a comment\n", r"no poses in the file"),
         ("1.0 0 0 0 0 0 0 1\n2,0 0 0 0 0 0 0 1\n", r"line 2: time '2,0' is not a time in seconds"),
@@ -143,6 +150,39 @@ def test_disorder_options(tmp_path: Path) -> None:
     p = _write(tmp_path, "d.tum", "2.0 2 0 0 0 0 0 1\n1.0 1 0 0 0 0 0 1\n3.0 3 0 0 0 0 0 1\n")
     assert read_trajectory(p, on_disorder="sort").p[:, 0].tolist() == [1.0, 2.0, 3.0]
     assert read_trajectory(p, on_disorder="drop").p[:, 0].tolist() == [2.0, 3.0]
+    assert read_trajectory(p, on_disorder="keep").p[:, 0].tolist() == [2.0, 1.0, 3.0]
+    with pytest.raises(TrajectoryError) as err:
+        read_trajectory(p, on_disorder="shuffle")
+    assert str(err.value) == f"{p}: on_disorder 'shuffle' is not one of ['error', 'keep', 'sort', 'drop']"
+
+
+def test_repeated_timestamps_kept_sorted_dropped_and_counted(tmp_path: Path) -> None:
+    # poses 2 and 3 repeat t = 1 s, pose 5 goes back to 0.5 s, pose 6 repeats 2 s
+    text = "".join(f"{t} {x} 0 0 0 0 0 1\n" for t, x in
+                   [("0.0", 0), ("1.0", 1), ("1.0", 2), ("1.0", 3), ("2.0", 4), ("0.5", 5), ("2.0", 6),
+                    ("3.0", 7)])
+    p = _write(tmp_path, "rep.tum", text)
+    traj, order = read_trajectory_with_order(p, on_disorder="keep")
+    assert traj.p[:, 0].tolist() == [0, 1, 2, 3, 4, 5, 6, 7]
+    assert (order.n_read, order.n_kept, order.n_repeated, order.n_backwards, order.action) == (
+        8, 8, 3, 1, "kept")
+    assert order.describe() == (
+        f"{p}: 3 pose(s) repeat an earlier timestamp, 1 pose(s) go back in time; kept in file order, as evo "
+        "keeps them (--on-disorder sort or drop to remove them, error to refuse the file)")
+    traj, order = read_trajectory_with_order(p, on_disorder="sort")
+    assert traj.p[:, 0].tolist() == [0, 5, 1, 4, 7] and order.n_kept == 5 and order.action == "sorted"
+    assert order.describe().endswith("; sorted by time, 3 repeated pose(s) dropped (the first kept)")
+    traj, order = read_trajectory_with_order(p, on_disorder="drop")
+    assert traj.p[:, 0].tolist() == [0, 1, 4, 7] and order.describe().endswith("; 4 pose(s) dropped")
+    with pytest.raises(TrajectoryError) as err:
+        read_trajectory(p)
+    assert str(err.value) == (
+        f"{p}: line 3: timestamp 1000000000 repeats the one before it (1000000000); 3 repeated and 1 "
+        "backward timestamps in all; choose with --on-disorder: keep (every pose in file order, as evo "
+        "does), sort (by time, the first of equal times kept) or drop (every pose not later than all "
+        "before it)")
+    clean, order = read_trajectory_with_order(p, on_disorder="sort")
+    assert time_order(clean.t_ns).clean and time_order(clean.t_ns).describe() == ""
 
 
 def test_writer_flushes_every_line_and_checks_input(tmp_path: Path) -> None:

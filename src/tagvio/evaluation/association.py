@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import EvaluationError, GeometryError, TrajectoryError
 from tagvio.geometry.lie import interpolate_poses, se3_from_pos_quat_xyzw
-from tagvio.io.trajectory import Trajectory
+from tagvio.io.trajectory import Trajectory, time_order
 
 __all__ = ["Association", "associate", "matching_time_indices", "trajectory_matrices"]
 
@@ -68,8 +68,9 @@ class Association:
 def trajectory_matrices(traj: Trajectory, name: str) -> FloatArray:
     """Validated (N, 4, 4) poses of a trajectory; ``name`` (e.g. "estimate") is used in messages.
 
-    Rejects fewer than two poses, times that do not strictly increase, NaN or infinite values and
-    quaternions whose norm is off by more than 1e-3 (they are normalized otherwise).
+    Rejects fewer than two poses, NaN or infinite values and quaternions whose norm is off by more
+    than 1e-3 (they are normalized otherwise). Repeated or out-of-order times are accepted, as evo
+    accepts them (the readers' ``on_disorder`` decides whether they reach this point).
     """
     n = len(traj)
     if n < 2:
@@ -77,13 +78,6 @@ def trajectory_matrices(traj: Trajectory, name: str) -> FloatArray:
     t = np.asarray(traj.t_ns)
     if not np.issubdtype(t.dtype, np.integer):
         raise TrajectoryError(f"{name}: t_ns must be integers of nanoseconds, got dtype {t.dtype}")
-    steps = np.diff(t)
-    if np.any(steps <= 0):
-        i = int(np.argmax(steps <= 0)) + 1
-        raise TrajectoryError(
-            f"{name}: timestamps must strictly increase, but pose {i} (t_ns={int(t[i])}) does not "
-            f"come after pose {i - 1} (t_ns={int(t[i - 1])}); sort the file or remove duplicates"
-        )
     for field, arr in (("position", traj.p), ("quaternion", traj.q_xyzw)):
         bad = ~np.all(np.isfinite(arr), axis=1)
         if np.any(bad):
@@ -112,12 +106,17 @@ def matching_time_indices(
 ) -> tuple[IntArray, IntArray]:
     """evo's nearest-time rule, vectorized: indices (short, long) of the matched pairs.
 
-    ``t_long_ns`` must be sorted ascending. For each short time the nearest long time within
-    ``max_diff_ns`` is taken; on a tie the earlier one (evo's ``diff_lb <= diff_ub``).
+    For each short time the nearest long time within ``max_diff_ns`` is taken. Where ``t_long_ns``
+    never decreases (repeats allowed) this is evo's binary search: on a tie the earlier time wins
+    (``diff_lb <= diff_ub``), so of repeated long times the last one is taken from above and the first
+    from below. Where it goes back, evo falls back to a linear search (``argmin |t_long - t|``: the
+    first pose in file order among the nearest), and so does this.
     """
     s = np.asarray(t_short_ns, dtype=np.int64)
     lg = np.asarray(t_long_ns, dtype=np.int64)
     n = lg.shape[0]
+    if n > 1 and np.any(np.diff(lg) < 0):
+        return _matching_unsorted(s, lg, max_diff_ns)
     in_range = (s >= lg[0] - max_diff_ns) & (s <= lg[-1] + max_diff_ns)
     idx = np.minimum(np.searchsorted(lg, s, side="right"), n - 1)
     diff_ub = lg[idx] - s
@@ -129,6 +128,27 @@ def matching_time_indices(
     ok = in_range & (take_ub | take_lb)
     best = np.where(take_ub, idx, idx - 1)
     return np.flatnonzero(ok).astype(np.int64), best[ok].astype(np.int64)
+
+
+def _matching_unsorted(s: IntArray, lg: IntArray, max_diff_ns: int) -> tuple[IntArray, IntArray]:
+    """evo's linear search for a long trajectory whose times go back: for every short time the
+    first index (file order) of the long times nearest to it, kept within ``max_diff_ns``."""
+    vals, inverse = np.unique(lg, return_inverse=True)
+    first = np.full(vals.shape[0], lg.shape[0], dtype=np.int64)
+    np.minimum.at(first, inverse.reshape(-1), np.arange(lg.shape[0], dtype=np.int64))
+    m = vals.shape[0]
+    k = np.searchsorted(vals, s, side="left")  # vals[k - 1] < s <= vals[k]
+    hi = np.minimum(k, m - 1)
+    lo = np.maximum(k - 1, 0)
+    big = np.iinfo(np.int64).max
+    d_hi = np.where(k < m, vals[hi] - s, big)
+    d_lo = np.where(k > 0, s - vals[lo], big)
+    best = np.minimum(d_hi, d_lo)
+    cand_hi = np.where(d_hi == best, first[hi], big)
+    cand_lo = np.where(d_lo == best, first[lo], big)
+    idx = np.minimum(cand_hi, cand_lo)
+    ok = best <= max_diff_ns
+    return np.flatnonzero(ok).astype(np.int64), idx[ok].astype(np.int64)
 
 
 def associate(
@@ -151,6 +171,13 @@ def associate(
     t_e = np.asarray(est.t_ns, dtype=np.int64)
     t_r = np.asarray(ref.t_ns, dtype=np.int64)
     if interpolate:
+        if len(t_r) > 1 and np.any(np.diff(t_r) <= 0):
+            o = time_order(t_r, "reference")
+            raise EvaluationError(
+                f"reference: {o.n_repeated} repeated and {o.n_backwards} backward timestamps: "
+                "--interpolate needs reference times that increase strictly; drop --interpolate or "
+                "repair the reference with --on-disorder sort or drop"
+            )
         tq = t_e + offset_ns
         lo = np.searchsorted(t_r, tq, side="right") - 1
         inside = (tq >= t_r[0]) & (tq <= t_r[-1])

@@ -149,6 +149,6 @@ def evaluate_trajectories(
         segments=segs,
         nees=res_nees,
         path_length_m=float(accumulated_distances(a.T_ref[:, :3, 3])[-1]),
-        duration_s=float((a.t_est_ns[-1] - a.t_est_ns[0]) * 1e-9),
+        duration_s=float((a.t_est_ns.max() - a.t_est_ns.min()) * 1e-9),
         skipped=skipped,
     )
