@@ -113,3 +113,31 @@ def test_bad_input_gives_clear_errors(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "bad.tum: line 2: quaternion" in capsys.readouterr().err
     assert main(["evaluate", str(est), str(ref), "--delta", "1000"]) == 0
     assert "rpe: not computed: RPE: delta = 1000 metres produced no pose pairs" in capsys.readouterr().out
+
+
+def test_rpe_line_names_the_path_the_pairs_are_picked_on(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # a reference moving 0.102 m and an estimate that stands still (a failed run): the RPE line used
+    # to say "from a path of 0.000 m" beside "reference path 0.102 m"
+    t = (1_700_000_000_000_000_000 + np.arange(52) * 100_000_000).astype(np.int64)
+    x = np.arange(52) * 0.002
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (52, 1))
+    write_trajectory(tmp_path / "ref.tum", Trajectory(t, np.stack([x, 0 * x, 0 * x], 1), q), "tum")
+    write_trajectory(tmp_path / "est.tum", Trajectory(t, np.zeros((52, 3)), q), "tum")
+    assert main(["evaluate", str(tmp_path / "est.tum"), str(tmp_path / "ref.tum"), "--align", "none"]) == 0
+    out = capsys.readouterr().out
+    assert "reference path 0.102 m" in out
+    assert (
+        "rpe: not computed: RPE: delta = 1 metres produced no pose pairs from the aligned estimate's path "
+        "of 0.000 m (pairs are picked on the estimate, as evo does; the reference's path is 0.102 m: "
+        "--pairs-from-reference picks them there); use a smaller --delta\n"
+    ) in out
+    args = ["evaluate", str(tmp_path / "est.tum"), str(tmp_path / "ref.tum"), "--pairs-from-reference"]
+    assert main([*args, "--align", "none"]) == 0
+    assert (
+        "rpe: not computed: RPE: delta = 1 metres produced no pose pairs from the reference's path of "
+        "0.102 m (pairs picked on the reference); use a smaller --delta\n"
+    ) in capsys.readouterr().out
+    assert main([*args, "--align", "none", "--delta", "0.05"]) == 0
+    assert "RPE translation [m] (d=0.05 m)" in capsys.readouterr().out

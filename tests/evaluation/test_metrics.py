@@ -100,7 +100,8 @@ def test_rpe_in_seconds() -> None:
 def test_rpe_bad_input() -> None:
     T = _line(50, 0.01)
     with pytest.raises(
-        EvaluationError, match=r"delta = 5 metres produced no pose pairs from a path of 0\.490 m"
+        EvaluationError, match=r"delta = 5 metres produced no pose pairs from the aligned estimate's path of "
+        r"0\.490 m"
     ):
         rpe(T, T, 5.0, "m")
     with pytest.raises(EvaluationError, match="delta in frames must be an integer"):

@@ -136,6 +136,23 @@ def pairs_by_path(steps: FloatArray, delta: float, tol: float, all_pairs: bool) 
     return np.stack([a[:-1], a[1:]], axis=1).reshape(-1, 2)
 
 
+def _span_text(est: FloatArray, ref: FloatArray, unit: str, pairs_from_reference: bool,
+               t_ns: IntArray | None) -> str:
+    """What the pairs were picked on, for the message of an RPE without pairs."""
+    n = est.shape[0]
+    if unit == "f":
+        return f"{n} matched poses"
+    if unit == "s":
+        assert t_ns is not None
+        return f"{n} matched poses over {(int(t_ns[-1]) - int(t_ns[0])) * 1e-9:.3f} s"
+    d_est = float(accumulated_distances(est[:, :3, 3])[-1])
+    d_ref = float(accumulated_distances(ref[:, :3, 3])[-1])
+    if pairs_from_reference:
+        return f"the reference's path of {d_ref:.3f} m (pairs picked on the reference)"
+    return (f"the aligned estimate's path of {d_est:.3f} m (pairs are picked on the estimate, as evo "
+            f"does; the reference's path is {d_ref:.3f} m: --pairs-from-reference picks them there)")
+
+
 @dataclass(frozen=True)
 class RpeResult:
     """RPE for one delta: pairs (K, 2) of matched-pose indices and their errors."""
@@ -194,14 +211,15 @@ def rpe(
     else:
         if t_ns is None:
             raise EvaluationError("RPE: a delta in seconds needs the pose times t_ns")
-        ts = (np.asarray(t_ns, dtype=np.int64) - int(t_ns[0])).astype(np.float64) * 1e-9
-        pairs = pairs_by_path(np.diff(ts), float(delta), delta * rel_tol, all_pairs)
+        steps_s = np.diff(np.asarray(t_ns, dtype=np.int64)).astype(np.float64) * 1e-9
+        if np.any(steps_s < 0):
+            raise EvaluationError("RPE: a delta in seconds needs times that never go back; use a delta "
+                                  "in m or f (--delta-unit), or --on-disorder sort or drop")
+        pairs = pairs_by_path(steps_s, float(delta), delta * rel_tol, all_pairs)
     if pairs.shape[0] == 0:
-        what = {"f": f"{n} matched poses", "m": f"a path of {accumulated_distances(src[:, :3, 3])[-1]:.3f} m"}
-        raise EvaluationError(
-            f"RPE: delta = {delta:g} {_UNITS[unit]} produced no pose pairs from "
-            f"{what.get(unit, f'{n} matched poses')}; use a smaller delta"
-        )
+        raise EvaluationError(f"RPE: delta = {delta:g} {_UNITS[unit]} produced no pose pairs from "
+                              f"{_span_text(est, ref, unit, pairs_from_reference, t_ns)}; use a smaller "
+                              "--delta")
     e_t, e_r = relative_errors(est, ref, pairs)
     t = np.asarray(t_ns, dtype=np.int64)[pairs[:, 1]] if t_ns is not None else pairs[:, 1].astype(np.int64)
     return RpeResult(
