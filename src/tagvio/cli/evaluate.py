@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
 from tagvio.errors import EvaluationError
 from tagvio.evaluation.alignment import ALIGN_METHODS
 from tagvio.evaluation.evaluate import Evaluation, EvaluationConfig, evaluate_trajectories
-from tagvio.io.trajectory import TRAJECTORY_FORMATS, read_trajectory
+from tagvio.io.trajectory import TRAJECTORY_FORMATS, TimeOrder, Trajectory, read_trajectory_with_order
 
 
 def register(subparsers: Any) -> None:
@@ -23,8 +24,27 @@ def register(subparsers: Any) -> None:
             "(see docs/metrics.md)."
         ),
     )
-    p.add_argument("est", help="estimated trajectory (TUM, EuRoC CSV or KITTI)")
-    p.add_argument("ref", help="reference trajectory (ground truth)")
+    p.add_argument("est", help="estimated trajectory: TUM, EuRoC CSV or KITTI file, or a bag (--est-topic)")
+    p.add_argument("ref", help="reference trajectory (ground truth): a file or a bag (--ref-topic)")
+    p.add_argument(
+        "--est-topic",
+        default=None,
+        metavar="TOPIC",
+        help="EST is a bag: its pose topic (PoseStamped, PoseWithCovarianceStamped, TransformStamped, "
+        "Odometry) or a tf frame pair as evo names it, TOPIC:PARENT.CHILD (e.g. /tf:map.base_link); "
+        "default: the bag's only pose topic",
+    )
+    p.add_argument(
+        "--ref-topic", default=None, metavar="TOPIC", help="REF is a bag: its pose topic (as --est-topic)"
+    )
+    p.add_argument(
+        "--on-disorder",
+        choices=("keep", "sort", "drop", "error"),
+        default="keep",
+        help="poses whose timestamp repeats or goes back: keep them in file order as evo does (default, "
+        "with a warning), sort by time (the first of equal times kept), drop those not later than all "
+        "before them, or error",
+    )
     p.add_argument("--align", choices=ALIGN_METHODS, default="se3", help="alignment (default: se3)")
     p.add_argument("--n-align", type=int, default=None, metavar="K", help="align on the first K poses only")
     p.add_argument(
@@ -164,11 +184,39 @@ def write_plots(
     return [plots.save_figure(fig, out_dir / f"{name}.{fmt}", dpi=dpi) for name, fig in figs.items()]
 
 
+def load_input(path: str, fmt: str | None, topic: str | None, on_disorder: str,
+               which: str) -> tuple[Trajectory, TimeOrder, str | None]:
+    """One trajectory of the command line (``which``: "est" or "ref"): a file, or a bag's pose topic.
+    Returns it, what its times held, and the topic read (None for a file)."""
+    from tagvio.io.bag_poses import is_bag, read_bag_trajectory
+
+    if is_bag(path):
+        if fmt is not None:
+            raise EvaluationError(f"{path} is a bag: --{which}-format/--format are for trajectory files; "
+                                  f"choose its pose topic with --{which}-topic")
+        traj, order = read_bag_trajectory(path, topic, on_disorder=on_disorder, option=f"--{which}-topic")
+        return traj, order, order.source[len(str(Path(path))) + 1:]
+    if topic is not None:
+        raise EvaluationError(f"--{which}-topic {topic}: {path} is not a bag (a .bag file, a ROS 2 bag "
+                              "folder or a .db3/.mcap file); leave the option out for a trajectory file")
+    traj, order = read_trajectory_with_order(path, fmt, on_disorder=on_disorder)
+    return traj, order, None
+
+
+def _order_dict(o: TimeOrder) -> dict[str, Any]:
+    return {"poses_read": o.n_read, "poses_kept": o.n_kept, "repeated": o.n_repeated,
+            "backwards": o.n_backwards, "action": o.action}
+
+
 def run(args: argparse.Namespace) -> int:
     est_fmt = args.est_format or args.format
     ref_fmt = args.ref_format or args.format
-    est = read_trajectory(args.est, est_fmt)
-    ref = read_trajectory(args.ref, ref_fmt)
+    est, est_order, est_topic = load_input(args.est, est_fmt, args.est_topic, args.on_disorder, "est")
+    ref, ref_order, ref_topic = load_input(args.ref, ref_fmt, args.ref_topic, args.on_disorder, "ref")
+    for order in (est_order, ref_order):
+        if not order.clean:
+            print(f"{'warning' if order.action == 'kept' else 'note'}: {order.describe()}", file=sys.stderr)
+    est_name = Path(args.est).name + (f":{est_topic}" if est_topic else "")
     if args.n_align is not None and args.n_align < 1:
         raise EvaluationError(f"--n-align must be >= 1, got {args.n_align}")
     cfg = EvaluationConfig(
@@ -185,9 +233,16 @@ def run(args: argparse.Namespace) -> int:
         segments_m=_segments(args.segments),
     )
     ev = evaluate_trajectories(est, ref, cfg)
-    print(format_table(ev, Path(args.est).name))
+    print(format_table(ev, est_name))
     if args.json:
-        out = {"estimate": str(args.est), "reference": str(args.ref), **ev.to_dict()}
+        out = {
+            "estimate": str(args.est),
+            "reference": str(args.ref),
+            "estimate_topic": est_topic,
+            "reference_topic": ref_topic,
+            "time_order": {"estimate": _order_dict(est_order), "reference": _order_dict(ref_order)},
+            **ev.to_dict(),
+        }
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
         print(f"results written to {args.json}")
