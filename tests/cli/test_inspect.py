@@ -174,3 +174,58 @@ def test_inspect_tf_ground_truth(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "tf frame pairs on /tf: world -> vicon/body" in out and "  ground truth: none" in out
     assert main(["inspect", str(path), "--tf-frames", "world", "vicon/body"]) == 0
     assert "  ground truth: /tf" in capsys.readouterr().out
+
+
+def test_inspect_names_the_options_tagvio_run_has(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Two ground-truth topics: the advice is tagvio run's --topics / source.topics, which inspect takes
+    too (it used to name a --ground-truth-topic that only inspect had)."""
+    path = tmp_path / "two_gt.bag"
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (3, 1))
+    with BagWriter(path, "rosbag1") as w:
+        w.add_imu(T0, np.zeros(3), np.zeros(3))
+        for topic in ("/vicon/a", "/vicon/b"):
+            w._gt_topic = topic
+            w.write_ground_truth(
+                GroundTruth(
+                    T0 + np.arange(3, dtype=np.int64) * 10_000_000,
+                    np.zeros((3, 3)),
+                    q,
+                    np.zeros((3, 3)),
+                    np.zeros((3, 3)),
+                    np.zeros((3, 3)),
+                )
+            )
+    (tmp_path / "two_gt.bag.calibration" / "topics.yaml").unlink()
+    assert main(["inspect", "--quick", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert (
+        "selection: not automatic: " + str(path) + ": 2 ground-truth topics, choose one: /vicon/a "
+        "[nav_msgs/msg/Odometry, 3]; /vicon/b [nav_msgs/msg/Odometry, 3] (tagvio run/inspect --topics "
+        "ground_truth=TOPIC, config key source.topics.ground_truth; BagTopics(ground_truth=...))\n"
+    ) in out
+    assert main(["inspect", "--quick", str(path), "--topics", "ground_truth=/vicon/b", "imu=/imu0"]) == 0
+    out = capsys.readouterr().out
+    assert "  imu: /imu0\n  ground truth: /vicon/b\n" in out
+    assert (
+        "  (choose others with tagvio run --topics imu=/imu0 ground_truth=/vicon/b; "
+        "config key source.topics)\n" in out
+    )
+    with pytest.raises(SystemExit):
+        main(["inspect", "--help"])
+    helptext = capsys.readouterr().out
+    assert "--topics KEY=TOPIC" in helptext and "--ground-truth-topic" not in helptext
+    assert "--imu-topic" not in helptext
+
+
+def test_inspect_lists_tagslam_tf_pairs_as_evaluate_names_them(
+    tagslam_case: object, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bag = tagslam_case(2) / "reference.bag"  # type: ignore[operator]
+    assert main(["inspect", "--quick", str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert "tf frame pairs on /tf: map -> perch, map -> rig, " in out  # ROS 1 tf/tfMessage, listed
+    assert (
+        "  (a run is evaluated against one with tagvio evaluate RUN/trajectory.tum reference.bag "
+        "--ref-topic /tf:PARENT.CHILD, e.g. /tf:map.perch)\n"
+    ) in out
+    assert "  ground truth: /tagslam/odom/body_rig\n" in out

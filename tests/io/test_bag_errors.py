@@ -55,8 +55,8 @@ def test_ambiguous_imu_lists_candidates_and_how_to_choose(tmp_path: Path) -> Non
     with pytest.raises(
         BagError,
         match=r"2 IMU topics, choose one: /imu_a \[sensor_msgs/msg/Imu, 400\]; "
-        r"/imu_b \[sensor_msgs/msg/Imu, 400\] \(BagTopics\(imu=\.\.\.\) or the "
-        r"CLI option --imu-topic\)",
+        r"/imu_b \[sensor_msgs/msg/Imu, 400\] \(tagvio run/inspect --topics imu=TOPIC, config key "
+        r"source\.topics\.imu; BagTopics\(imu=\.\.\.\)\)",
     ):
         BagSource(path)
     assert len(BagSource(path, BagTopics(imu="/imu_b")).imu()) == 400
@@ -80,7 +80,9 @@ def test_tag_topics_that_cannot_be_matched_to_cameras(tmp_path: Path) -> None:
                 TagDetectionsMessage(T0, cam, (TagDetection("tag36h11", 0, np.zeros((4, 2))),))
             )
     (path.with_name(path.name + ".calibration") / "topics.yaml").unlink()
-    with pytest.raises(BagError, match=r"cannot tell which camera each tag topic belongs to.*--tags-topic"):
+    with pytest.raises(
+        BagError, match=r"cannot tell which camera each tag topic belongs to.*--topics cam0\.tags=TOPIC"
+    ):
         BagSource(path)
     src = BagSource(path, BagTopics(tags={"cam1": "/y/tags"}))
     assert src.topics.images == {"cam0": "/a/img", "cam1": "/b/img", "cam2": "/c/img"}

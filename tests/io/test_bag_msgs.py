@@ -276,5 +276,9 @@ def test_ground_truth_from_a_tf_frame_pair(tmp_path: Path, fmt: str) -> None:
     with pytest.raises(BagError, match=r"no transform world -> nothing on /tf; frame pairs there: "
                                        r"\['world -> other', 'world -> vicon/body'\]"):
         BagSource(path, tf_frames=("world", "nothing")).ground_truth()
-    with pytest.raises(BagError, match=r"topic '/tf' is a tf2_msgs/TFMessage: choose the frame pair"):
+    with pytest.raises(BagError) as err:
         BagSource(path, BagTopics(ground_truth="/tf"))
+    assert str(err.value) == (
+        f"{path}: topic '/tf' is a tf2_msgs/TFMessage, not a ground-truth topic; evaluate a run against one "
+        "of its frame pairs with tagvio evaluate RUN/trajectory.tum BAG --ref-topic /tf:PARENT.CHILD (tagvio "
+        "inspect --tf-frames PARENT CHILD shows it as ground truth; BagSource(tf_frames=...))")

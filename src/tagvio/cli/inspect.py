@@ -23,14 +23,19 @@ def register(subparsers: Any) -> None:
                     "or a ROS 1/ROS 2 bag, the topics tagvio would read, and whether calibration, a tag "
                     "map and ground truth exist.")
     p.add_argument("path", help="EuRoC folder, .bag file, ROS 2 bag folder, or .db3/.mcap file")
-    p.add_argument("--imu-topic", help="IMU topic (bags; default: the only sensor_msgs/Imu topic)")
-    p.add_argument("--image-topic", action="append", default=None, metavar="CAM=TOPIC",
-                   help="image topic of a camera, repeatable (bags; default: image topics as cam0, ...)")
-    p.add_argument("--tags-topic", action="append", default=None, metavar="CAM=TOPIC",
-                   help="AprilTag detection topic of a camera, repeatable (bags)")
-    p.add_argument("--ground-truth-topic", help="ground-truth topic (bags)")
+    p.add_argument("--topics", nargs="+", metavar="KEY=TOPIC",
+                   help="bag topics, as tagvio run --topics (config key source.topics): "
+                        "imu=/imu0 cam0=/cam0/image_raw cam0.tags=/cam0/tags ground_truth=/gt; "
+                        "default: automatic")
+    # The per-sensor spellings of earlier versions, kept working; --topics is what tagvio run takes.
+    p.add_argument("--imu-topic", help=argparse.SUPPRESS)
+    for old in ("--image-topic", "--tags-topic"):
+        p.add_argument(old, action="append", default=None, metavar="CAM=TOPIC", help=argparse.SUPPRESS)
+    p.add_argument("--ground-truth-topic", help=argparse.SUPPRESS)
     p.add_argument("--tf-frames", nargs=2, metavar=("PARENT", "CHILD"),
-                   help="bags: ground truth is this frame pair of /tf (or of --ground-truth-topic)")
+                   help="bags: show this frame pair of /tf (or of --topics ground_truth=TOPIC) as the "
+                        "ground truth (tagvio run reads none from tf: evaluate a run against it with "
+                        "tagvio evaluate RUN/trajectory.tum BAG --ref-topic /tf:PARENT.CHILD)")
     p.add_argument("--time-source", choices=("header", "receive"), default="header",
                    help="bag times from header.stamp (default) or the bag's receive time")
     p.add_argument("--quick", action="store_true",
@@ -48,6 +53,30 @@ def _pairs(values: Sequence[str] | None, option: str) -> dict[str, str] | None:
             raise BagError(f"{option} {v!r}: expected CAM=TOPIC, e.g. cam0=/cam0/image_raw")
         out[cam] = topic
     return out
+
+
+def _requested(args: argparse.Namespace) -> Any:
+    """The topics asked for: --topics (tagvio run's syntax), then the older per-sensor options."""
+    from tagvio.io.bag import BagTopics
+    from tagvio.pipeline.config import parse_topics
+
+    t = parse_topics(args.topics) if args.topics else None
+    imu = args.imu_topic or (t.imu if t else None)
+    images = _pairs(args.image_topic, "--image-topic") or (dict(t.images) if t and t.images else None)
+    tags = _pairs(args.tags_topic, "--tags-topic") or (dict(t.tags) if t and t.tags else None)
+    gt = args.ground_truth_topic or (t.ground_truth if t else None)
+    if imu is None and images is None and tags is None and gt is None:
+        return None
+    return BagTopics(imu, images, tags, gt)
+
+
+def _topics_args(t: Any) -> str:
+    """The --topics items of a selection (what tagvio run would be given to read the same)."""
+    items = [f"imu={t.imu}"] if t.imu else []
+    items += [f"{cam}={topic}" for cam, topic in sorted(t.images.items())]
+    items += [f"{cam}.tags={topic}" for cam, topic in sorted(t.tags.items())]
+    items += [f"ground_truth={t.ground_truth}"] if t.ground_truth else []
+    return " ".join(items) or "KEY=TOPIC ..."
 
 
 def _span(t0: int, t1: int) -> str:
@@ -70,8 +99,8 @@ def _rig_lines(rig: Any, where: str) -> list[str]:
 
 
 def _inspect_bag(args: argparse.Namespace, path: Path) -> list[str]:
-    from tagvio.io.bag import BagSource, BagTopics, bag_kind, calibration_dir, list_topics
-    from tagvio.io.bag_msgs import TF_MESSAGE
+    from tagvio.io.bag import BagSource, bag_kind, calibration_dir, list_topics
+    from tagvio.io.bag_poses import TF_TYPES
     from tagvio.io.bag_scan import scan_stamps
     from tagvio.io.bag_topics import tf_frame_pairs
 
@@ -100,12 +129,14 @@ def _inspect_bag(args: argparse.Namespace, path: Path) -> list[str]:
                          f"{_span(s.first_ns, s.last_ns)}{note}")
         if stats:
             lines.append(f"time span: {_span(min(s.first_ns for s in stats), max(s.last_ns for s in stats))}")
-    requested = None
-    if args.imu_topic or args.image_topic or args.tags_topic or args.ground_truth_topic:
-        requested = BagTopics(args.imu_topic, _pairs(args.image_topic, "--image-topic"),
-                              _pairs(args.tags_topic, "--tags-topic"), args.ground_truth_topic)
-    for topic in sorted({s.name for s in list_topics(path) if s.msgtype == TF_MESSAGE}):
-        lines.append(f"tf frame pairs on {topic}: {', '.join(tf_frame_pairs(path, topic)) or 'none'}")
+    requested = _requested(args)
+    for topic in sorted({s.name for s in list_topics(path) if s.msgtype in TF_TYPES}):
+        pairs = tf_frame_pairs(path, topic)
+        lines.append(f"tf frame pairs on {topic}: {', '.join(pairs) or 'none'}")
+        if pairs:
+            first = pairs[0].replace(" -> ", ".")
+            lines.append(f"  (a run is evaluated against one with tagvio evaluate RUN/trajectory.tum "
+                         f"{path.name} --ref-topic {topic}:PARENT.CHILD, e.g. {topic}:{first})")
     side = calibration_dir(path)
     try:
         src = BagSource(path, requested, time_source=args.time_source,
@@ -122,6 +153,9 @@ def _inspect_bag(args: argparse.Namespace, path: Path) -> list[str]:
     for cam in src.camera_names:
         lines.append(f"  {cam}: images {t.images.get(cam, 'none')}, tags {t.tags.get(cam, 'none')}")
     lines.append(f"  ground truth: {t.ground_truth or 'none'}")
+    if not src.tf_frames:
+        lines.append(f"  (choose others with tagvio run --topics {_topics_args(t)}; "
+                     "config key source.topics)")
     lines += _rig_lines(src.rig, f"no {side.name}/camchain.yaml; pass a Kalibr camchain.yaml")
     lines.append(f"tag map: {len(src.tag_map)} tags" if src.tag_map is not None
                  else f"tag map: none (no {side.name}/tags.yaml)")

@@ -139,7 +139,10 @@ def tf_frame_pairs(path: str | Path, topic: str = "/tf", limit: int = 2000) -> l
     """The ``parent -> child`` frame pairs in the first ``limit`` messages of a TFMessage topic."""
     pairs: set[str] = set()
     with open_reader(path) as reader:
-        conns = [c for c in reader.connections if c.topic == topic and c.msgtype == TF_MESSAGE]
+        conns = [c for c in reader.connections
+                 if c.topic == topic and c.msgtype in (TF_MESSAGE, "tf/msg/tfMessage")]
+        if not conns:  # rosbags reads every topic when given no connection
+            return []
         for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
             if k >= limit:
                 break
@@ -169,7 +172,8 @@ def _auto_single(infos: list[TopicInfo], types: tuple[str, ...], what: str, opti
     if len(cands) > 1:
         raise BagError(
             f"{path}: {len(cands)} {what} topics, choose one: {_listing(cands)} "
-            f"(BagTopics({option}=...) or the CLI option --{option.replace('_', '-')}-topic)"
+            f"(tagvio run/inspect --topics {option}=TOPIC, config key source.topics.{option}; "
+            f"BagTopics({option}=...))"
         )
     return cands[0].name
 
@@ -184,7 +188,8 @@ def _auto_images(infos: list[TopicInfo], path: Path) -> dict[str, str]:
     if same:  # /camera/image_raw and /camera/image_rect: one camera, two streams
         raise BagError(
             f"{path}: image topics {same[0]} look like one camera (same namespace); choose the topic of "
-            "each camera with BagTopics(images={'cam0': ...}) or --image-topic cam0=TOPIC"
+            "each camera with --topics cam0=TOPIC (tagvio run/inspect; config key source.topics.images; "
+            "BagTopics(images={'cam0': ...}))"
         )
     return {f"cam{i}": n for i, n in enumerate(chosen)}
 
@@ -211,7 +216,8 @@ def _auto_tags(infos: list[TopicInfo], images: Mapping[str, str], path: Path) ->
         return dict(zip(sorted(images), tags))
     raise BagError(
         f"{path}: cannot tell which camera each tag topic belongs to: tags {tags}, images "
-        f"{dict(images)}; give BagTopics(tags={{'cam0': ...}}) or --tags-topic cam0=TOPIC"
+        f"{dict(images)}; give --topics cam0.tags=TOPIC (tagvio run/inspect; config key source.topics.tags; "
+        "BagTopics(tags={'cam0': ...}))"
     )
 
 
@@ -220,8 +226,10 @@ def _check(infos: list[TopicInfo], topic: str, types: tuple[str, ...], what: str
     if topic not in by_name:
         raise BagError(f"{path}: topic {topic!r} ({what}) is not in the bag; it holds: {_listing(infos)}")
     if by_name[topic].msgtype == TF_MESSAGE and TF_MESSAGE not in types:
-        raise BagError(f"{path}: topic {topic!r} is a tf2_msgs/TFMessage: choose the frame pair of the "
-                       "ground truth with tf_frames=(parent, child) (CLI: --tf-frames PARENT CHILD)")
+        raise BagError(f"{path}: topic {topic!r} is a tf2_msgs/TFMessage, not a ground-truth topic; "
+                       "evaluate a run against one of its frame pairs with tagvio evaluate "
+                       "RUN/trajectory.tum BAG --ref-topic /tf:PARENT.CHILD (tagvio inspect --tf-frames "
+                       "PARENT CHILD shows it as ground truth; BagSource(tf_frames=...))")
     if by_name[topic].msgtype not in types:
         raise BagError(
             f"{path}: topic {topic!r} has type {by_name[topic].msgtype}, expected {what} "
