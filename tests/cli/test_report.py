@@ -81,3 +81,29 @@ def test_report_missing_reference_file(tmp_path: Path, capsys: pytest.CaptureFix
     assert main(["report", str(d), "--dpi", "40"]) == 1
     err = capsys.readouterr().err
     assert "gt.tum does not exist; pass --reference" in err
+
+
+def test_report_reference_with_repeated_stamps(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A ground truth whose stamps repeat: kept as evo keeps them (with the count), or as --on-disorder
+    says; the advice names options tagvio report has."""
+    d = _run(tmp_path, "run1", 0.02)
+    lines = (tmp_path / "gt.tum").read_text().splitlines(keepends=True)
+    gt = tmp_path / "gt_rep.tum"
+    gt.write_text("".join(lines[:11] + [lines[10]] * 3 + lines[11:]))  # line 11 (10th pose) three more times
+    assert (
+        main(["report", str(d), "--reference", str(gt), "--dpi", "30", "--out", str(tmp_path / "r.html")])
+        == 0
+    )
+    captured = capsys.readouterr()
+    assert captured.err == (
+        f"warning: {gt}: 3 pose(s) repeat an earlier timestamp; kept in file order, as evo "
+        "keeps them (--on-disorder sort or drop to remove them, error to refuse the file)\n"
+    )
+    assert captured.out.startswith("run1: ATE RMSE 0.0")
+    assert main(["report", str(d), "--reference", str(gt), "--on-disorder", "error"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"tagvio report: error: {gt}: line 12: timestamp ") and "--on-disorder: keep" in err
+    odd = tmp_path / "odd.txt"
+    odd.write_text("1 2 3\n")
+    assert main(["report", str(d), "--reference", str(odd)]) == 1
+    assert capsys.readouterr().err.endswith("; name it with --reference-format tum|euroc|kitti\n")

@@ -37,14 +37,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--ref-topic", default=None, metavar="TOPIC", help="REF is a bag: its pose topic (as --est-topic)"
     )
-    p.add_argument(
-        "--on-disorder",
-        choices=("keep", "sort", "drop", "error"),
-        default="keep",
-        help="poses whose timestamp repeats or goes back: keep them in file order as evo does (default, "
-        "with a warning), sort by time (the first of equal times kept), drop those not later than all "
-        "before them, or error",
-    )
+    add_on_disorder(p)
     p.add_argument("--align", choices=ALIGN_METHODS, default="se3", help="alignment (default: se3)")
     p.add_argument("--n-align", type=int, default=None, metavar="K", help="align on the first K poses only")
     p.add_argument(
@@ -184,6 +177,33 @@ def write_plots(
     return [plots.save_figure(fig, out_dir / f"{name}.{fmt}", dpi=dpi) for name, fig in figs.items()]
 
 
+def add_on_disorder(p: argparse.ArgumentParser) -> None:
+    """The --on-disorder option (evaluate, and report/view for their --reference)."""
+    p.add_argument(
+        "--on-disorder",
+        choices=("keep", "sort", "drop", "error"),
+        default="keep",
+        help="poses whose timestamp repeats or goes back: keep them in file order as evo does (default, "
+        "with a warning), sort by time (the first of equal times kept), drop those not later than all "
+        "before them, or error",
+    )
+
+
+def warn_order(order: TimeOrder, command: str = "") -> None:
+    """Print what a trajectory's times held (nothing when they increase strictly)."""
+    if not order.clean:
+        kind = "warning" if order.action == "kept" else "note"
+        print(f"{command + ': ' if command else ''}{kind}: {order.describe()}", file=sys.stderr)
+
+
+def read_reference(path: str | Path, fmt: str | None, on_disorder: str, command: str = "") -> Trajectory:
+    """A --reference file of tagvio report/view, read with --on-disorder, its disorder printed."""
+    traj, order = read_trajectory_with_order(path, fmt, on_disorder=on_disorder,
+                                             format_option="--reference-format")
+    warn_order(order, command)
+    return traj
+
+
 def load_input(path: str, fmt: str | None, topic: str | None, on_disorder: str,
                which: str) -> tuple[Trajectory, TimeOrder, str | None]:
     """One trajectory of the command line (``which``: "est" or "ref"): a file, or a bag's pose topic.
@@ -214,8 +234,7 @@ def run(args: argparse.Namespace) -> int:
     est, est_order, est_topic = load_input(args.est, est_fmt, args.est_topic, args.on_disorder, "est")
     ref, ref_order, ref_topic = load_input(args.ref, ref_fmt, args.ref_topic, args.on_disorder, "ref")
     for order in (est_order, ref_order):
-        if not order.clean:
-            print(f"{'warning' if order.action == 'kept' else 'note'}: {order.describe()}", file=sys.stderr)
+        warn_order(order)
     est_name = Path(args.est).name + (f":{est_topic}" if est_topic else "")
     if args.n_align is not None and args.n_align < 1:
         raise EvaluationError(f"--n-align must be >= 1, got {args.n_align}")

@@ -6,11 +6,12 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from tagvio.cli.evaluate import add_on_disorder, read_reference
 from tagvio.errors import EvaluationError
 from tagvio.evaluation.alignment import ALIGN_METHODS
 from tagvio.evaluation.evaluate import EvaluationConfig
 from tagvio.evaluation.run_folder import find_reference, read_run_folder
-from tagvio.io.trajectory import TRAJECTORY_FORMATS, Trajectory, read_trajectory
+from tagvio.io.trajectory import TRAJECTORY_FORMATS, Trajectory
 
 
 def register(subparsers: Any) -> None:
@@ -31,6 +32,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--reference", default=None, metavar="GT", help="ground truth for every run")
     p.add_argument("--reference-format", choices=TRAJECTORY_FORMATS, default=None)
+    add_on_disorder(p)
     p.add_argument("--align", choices=ALIGN_METHODS, default="se3", help="alignment (default: se3)")
     p.add_argument("--delta", type=float, default=1.0, help="RPE delta (default 1.0)")
     p.add_argument("--delta-unit", choices=("m", "f", "s"), default="m")
@@ -43,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     runs = [read_run_folder(r) for r in args.runs]
     shared: Trajectory | None = None
     if args.reference:
-        shared = read_trajectory(args.reference, args.reference_format)
+        shared = read_reference(args.reference, args.reference_format, args.on_disorder)
     refs: list[Trajectory | None] = []
     for r in runs:
         if shared is not None:
@@ -57,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
                 f"{r.path / 'summary.json'}: the ground truth {path} does not exist; pass --reference"
             )
         else:
-            refs.append(read_trajectory(path, args.reference_format))
+            refs.append(read_reference(path, args.reference_format, args.on_disorder))
     out = (
         Path(args.out)
         if args.out

@@ -6,10 +6,11 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from tagvio.cli.evaluate import add_on_disorder, read_reference
 from tagvio.evaluation.alignment import ALIGN_METHODS
 from tagvio.evaluation.run_folder import read_run_folder
 from tagvio.evaluation.viewer import require_rerun, scene_of_run, send_scene
-from tagvio.io.trajectory import TRAJECTORY_FORMATS, read_trajectory
+from tagvio.io.trajectory import TRAJECTORY_FORMATS
 
 
 def register(subparsers: Any) -> None:
@@ -29,6 +30,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--reference", default=None, metavar="GT",
                    help="ground truth (default: the one named in summary.json)")
     p.add_argument("--reference-format", choices=TRAJECTORY_FORMATS, default=None)
+    add_on_disorder(p)
     p.add_argument("--align", choices=ALIGN_METHODS, default="se3",
                    help="alignment of the ground truth (default: se3)")
     p.set_defaults(func=run)
@@ -37,7 +39,8 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     rr = require_rerun()
     folder = read_run_folder(args.run)
-    ref = read_trajectory(args.reference, args.reference_format) if args.reference else None
+    ref = (read_reference(args.reference, args.reference_format, args.on_disorder, "tagvio view")
+           if args.reference else None)
     scene = scene_of_run(folder, ref, align=args.align)
     for note in scene.notes:
         print(f"tagvio view: note: {note}")

@@ -250,8 +250,9 @@ def apply_time_order(t_ns: NDArray[np.int64], lines: NDArray[np.int64] | None, p
 # ------------------------------------------------------------------------------------------ reading
 
 
-def detect_trajectory_format(path: str | os.PathLike[str]) -> str:
-    """``"tum"``, ``"euroc"`` or ``"kitti"`` from the first data line (and the extension if empty)."""
+def detect_trajectory_format(path: str | os.PathLike[str], option: str = "--format") -> str:
+    """``"tum"``, ``"euroc"`` or ``"kitti"`` from the first data line (and the extension if empty);
+    ``option`` is the CLI option that names the format, for the message when it cannot be told."""
     p = Path(path)
     try:
         with open(p, encoding="utf-8") as f:
@@ -284,7 +285,7 @@ def detect_trajectory_format(path: str | os.PathLike[str]) -> str:
         raise TrajectoryError(f"{p}: cannot read ({exc})") from None
     raise TrajectoryError(
         f"{p}: cannot tell the trajectory format: expected TUM (8 space-separated columns), EuRoC CSV "
-        "(t[ns], p, q wxyz, comma-separated) or KITTI (12 columns); name it with --format tum|euroc|kitti"
+        f"(t[ns], p, q wxyz, comma-separated) or KITTI (12 columns); name it with {option} tum|euroc|kitti"
     )
 
 
@@ -329,13 +330,14 @@ def read_trajectory(path: str | os.PathLike[str], fmt: str | None = None, *,
 
 def read_trajectory_with_order(path: str | os.PathLike[str], fmt: str | None = None, *,
                                times: str | os.PathLike[str] | ArrayLike | None = None,
-                               kitti_rate_hz: float = 10.0,
-                               on_disorder: str = "error") -> tuple[Trajectory, TimeOrder]:
-    """:func:`read_trajectory` that also says what it found and did about the order of the times."""
+                               kitti_rate_hz: float = 10.0, on_disorder: str = "error",
+                               format_option: str = "--format") -> tuple[Trajectory, TimeOrder]:
+    """:func:`read_trajectory` that also says what it found and did about the order of the times
+    (``format_option``: the CLI option that names the format, for messages)."""
     p = Path(path)
     if on_disorder not in ON_DISORDER:
         raise TrajectoryError(f"{p}: on_disorder {on_disorder!r} is not one of {list(ON_DISORDER)}")
-    f = fmt.lower() if fmt is not None else detect_trajectory_format(p)
+    f = fmt.lower() if fmt is not None else detect_trajectory_format(p, format_option)
     if f not in TRAJECTORY_FORMATS:
         raise TrajectoryError(f"{p}: unknown trajectory format {fmt!r}; "
                               f"use one of {list(TRAJECTORY_FORMATS)}")
