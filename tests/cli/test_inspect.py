@@ -229,3 +229,9 @@ def test_inspect_lists_tagslam_tf_pairs_as_evaluate_names_them(
         "--ref-topic /tf:PARENT.CHILD, e.g. /tf:map.perch)\n"
     ) in out
     assert "  ground truth: /tagslam/odom/body_rig\n" in out
+    assert main(["inspect", "--quick", str(bag), "--tf-frames", "map", "rig"]) == 0
+    assert "  ground truth: /tf\n" in capsys.readouterr().out
+    from tagvio.io.bag import BagSource
+
+    gt = BagSource(bag, tf_frames=("map", "rig")).ground_truth()  # ROS 1 tf/tfMessage read as tf2's
+    assert gt is not None and len(gt) == 461

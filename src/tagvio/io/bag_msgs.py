@@ -46,6 +46,7 @@ __all__ = [
     "IMU_TYPE",
     "TAG_TYPES",
     "TF_MESSAGE",
+    "TF_TYPES",
     "decode_image",
     "ground_truth_from_msg",
     "imu_from_raw",
@@ -67,6 +68,8 @@ TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
 GROUND_TRUTH_TYPES = (POSE_STAMPED, TRANSFORM_STAMPED, ODOMETRY)
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"  # ground truth only with a chosen frame pair
+#: tf topics' types: tf2 (ROS 1 and 2) and ROS 1's older tf (TagSLAM's bags); the same layout.
+TF_TYPES = (TF_MESSAGE, "tf/msg/tfMessage")
 
 # christianrauch/apriltag_msgs (ROS 2, released layout).
 _ROS2_DEFS = {

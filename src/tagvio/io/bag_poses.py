@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from tagvio.errors import BagError
-from tagvio.io.bag_msgs import ODOMETRY, POSE_STAMPED, TRANSFORM_STAMPED, stamp_ns
+from tagvio.io.bag_msgs import ODOMETRY, POSE_STAMPED, TF_TYPES, TRANSFORM_STAMPED, stamp_ns
 from tagvio.io.bag_topics import TopicInfo, bag_kind, open_reader, topic_infos
 from tagvio.io.trajectory import TimeOrder, Trajectory, apply_time_order
 
@@ -43,8 +43,6 @@ __all__ = [
 POSE_WITH_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 #: Message types with one pose each (rosbags' normalized names).
 POSE_TYPES: tuple[str, ...] = (POSE_STAMPED, POSE_WITH_COV_STAMPED, TRANSFORM_STAMPED, ODOMETRY)
-#: Message types of tf topics (ROS 2 / ROS 1 tf2, and ROS 1's older tf).
-TF_TYPES: tuple[str, ...] = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import BagError
 from tagvio.io.bag_msgs import (
-    TF_MESSAGE,
+    TF_TYPES,
     TRANSFORM_STAMPED,
     decode_image,
     ground_truth_from_msg,
@@ -229,7 +229,7 @@ class BagSource:
                 i = index[topic]
                 index[topic] += 1
                 msg: Any = None
-                if msgtype == TF_MESSAGE:  # ground truth as one frame pair of /tf
+                if msgtype in TF_TYPES:  # ground truth as one frame pair of /tf
                     for tr in deser(raw, msgtype).transforms:
                         if (tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/")) != self.tf_frames:
                             continue

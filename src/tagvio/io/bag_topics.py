@@ -24,6 +24,7 @@ from tagvio.io.bag_msgs import (
     IMU_TYPE,
     TAG_TYPES,
     TF_MESSAGE,
+    TF_TYPES,
     make_typestore,
 )
 
@@ -140,7 +141,7 @@ def tf_frame_pairs(path: str | Path, topic: str = "/tf", limit: int = 2000) -> l
     pairs: set[str] = set()
     with open_reader(path) as reader:
         conns = [c for c in reader.connections
-                 if c.topic == topic and c.msgtype in (TF_MESSAGE, "tf/msg/tfMessage")]
+                 if c.topic == topic and c.msgtype in TF_TYPES]
         if not conns:  # rosbags reads every topic when given no connection
             return []
         for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
@@ -225,7 +226,7 @@ def _check(infos: list[TopicInfo], topic: str, types: tuple[str, ...], what: str
     by_name = {t.name: t for t in infos}
     if topic not in by_name:
         raise BagError(f"{path}: topic {topic!r} ({what}) is not in the bag; it holds: {_listing(infos)}")
-    if by_name[topic].msgtype == TF_MESSAGE and TF_MESSAGE not in types:
+    if by_name[topic].msgtype in TF_TYPES and TF_MESSAGE not in types:
         raise BagError(f"{path}: topic {topic!r} is a tf2_msgs/TFMessage, not a ground-truth topic; "
                        "evaluate a run against one of its frame pairs with tagvio evaluate "
                        "RUN/trajectory.tum BAG --ref-topic /tf:PARENT.CHILD (tagvio inspect --tf-frames "
@@ -259,7 +260,7 @@ def resolve_topics(infos: list[TopicInfo], requested: BagTopics | None, path: Pa
     imu = req.imu if req.imu is not None else _auto_single(infos, (IMU_TYPE,), "IMU", "imu", path)
     images = dict(req.images) if req.images is not None else _auto_images(infos, path)
     tags = dict(req.tags) if req.tags is not None else _auto_tags(infos, images, path)
-    gt_types = (TF_MESSAGE,) if tf else GROUND_TRUTH_TYPES
+    gt_types = TF_TYPES if tf else GROUND_TRUTH_TYPES
     gt: str | None
     if req.ground_truth is not None:
         gt = req.ground_truth
