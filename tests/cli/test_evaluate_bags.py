@@ -184,3 +184,51 @@ def test_tagslam_reference_bag(
     assert main(["evaluate", str(tmp_path / "est.tum"), str(bag), "--json", str(js)]) == 0
     _check(json.loads(js.read_text()), ev)
     assert ev["n"] == 461 and 0.01 < ev["ate"] < 0.05
+
+
+def test_tagslam_tf_with_a_repeated_stamp(
+    evo: Any, tagslam_case: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """TagSLAM publishes its last map -> rig transform twice (the same stamp): kept as evo keeps it,
+    with a warning; a perturbed copy (the two copies then differ) gives evo's numbers."""
+    bag = tagslam_case(8) / "reference.bag"
+    js = tmp_path / "r.json"
+    assert main(["evaluate", str(bag), str(bag), "--est-topic", "/tf:map.rig", "--json", str(js)]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == (
+        f"warning: {bag}:/tf:map.rig: 1 pose(s) repeat an earlier timestamp; kept in file order, as evo "
+        "keeps them (--on-disorder sort or drop to remove them, error to refuse the file)\n"
+    )
+    assert captured.out.startswith("reference.bag:/tf:map.rig: 158 of 159 poses matched with 158 reference")
+    d = json.loads(js.read_text())
+    assert d["ate"]["translation_m"]["max"] < 1e-12
+    assert d["time_order"]["estimate"] == {
+        "poses_read": 159,
+        "poses_kept": 159,
+        "repeated": 1,
+        "backwards": 0,
+        "action": "kept",
+    }
+    tf, _ = read_bag_trajectory(bag, "/tf:map.rig", on_disorder="keep")
+    rng = np.random.default_rng(8)
+    xi = np.concatenate([rng.normal(0, 0.01, (len(tf), 3)), rng.normal(0, 0.02, (len(tf), 3))], 1)
+    noisy = Trajectory.from_matrices(tf.t_ns, tf.matrices() @ se3_exp(xi))
+    est = tmp_path / "est.tum"  # written row by row: tagvio's writer refuses a repeated stamp
+    est.write_text(
+        "".join(
+            f"{t // 10**9}.{t % 10**9:09d} " + " ".join(repr(float(v)) for v in (*p, *q)) + "\n"
+            for t, p, q in zip(noisy.t_ns.tolist(), noisy.p, noisy.q_xyzw)
+        )
+    )
+    ev = _evo_numbers(
+        evo,
+        evo["file_interface"].read_tum_trajectory_file(str(est)),
+        _evo_bag(evo, bag, "/tagslam/odom/body_rig"),
+    )
+    assert main(["evaluate", str(est), str(bag), "--json", str(js)]) == 0
+    _check(json.loads(js.read_text()), ev)
+    assert ev["n"] == 158
+    # sorted instead: one copy of the repeated pose is kept
+    assert main(["evaluate", str(est), str(bag), "--on-disorder", "sort", "--json", str(js)]) == 0
+    d = json.loads(js.read_text())
+    assert (d["estimate_poses"], d["matched_poses"]) == (158, 158)
