@@ -109,8 +109,9 @@ def matching_time_indices(
     For each short time the nearest long time within ``max_diff_ns`` is taken. Where ``t_long_ns``
     never decreases (repeats allowed) this is evo's binary search: on a tie the earlier time wins
     (``diff_lb <= diff_ub``); of repeated long times a time above them takes the last copy, one below
-    the first, one equal to them the last (the one before it at the very end of ``t_long_ns``). Where it goes back, evo falls back to a linear search (``argmin |t_long - t|``: the
-    first pose in file order among the nearest), and so does this.
+    the first, one equal to them the last (the one before it at the very end of ``t_long_ns``). Where
+    it goes back, evo falls back to a linear search (``argmin |t_long - t|``: the first pose in file
+    order among the nearest), and so does this.
     """
     s = np.asarray(t_short_ns, dtype=np.int64)
     lg = np.asarray(t_long_ns, dtype=np.int64)
