@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tagvio.errors import BagError, TrajectoryError
-from tagvio.geometry.lie import se3_exp
+from tagvio.geometry.lie import interpolate_poses, se3_exp, se3_from_pos_quat_xyzw, se3_inv
 from tagvio.io.bag_msgs import make_typestore
 from tagvio.io.bag_poses import parse_pose_topic, pose_topic_choices, read_bag_trajectory
 from tagvio.io.bag_topics import BagTopics
@@ -150,6 +150,20 @@ def test_tf_frame_pair_as_evo_names_it(tmp_path: Path, ros2: bool) -> None:
             )
 
         msgs.append(("/tf", "tf2_msgs/msg/TFMessage", t, build))
+    p_imu, q_imu = np.array([0.1, -0.2, 0.05]), np.array([0.0, 0.0, np.sin(0.2), np.cos(0.2)])
+    msgs.append(
+        (
+            "/tf_static",
+            "tf2_msgs/msg/TFMessage",
+            T0,
+            lambda T: T["tf2_msgs/msg/TFMessage"](
+                transforms=[
+                    _tf(T, T0, "rig", "imu", p_imu, q_imu, ros2),
+                    _tf(T, T0, "world", "odom", p_imu, q_imu, ros2),
+                ]
+            ),
+        )
+    )
     bag = _write_raw(tmp_path / ("tf" if ros2 else "tf.bag"), ros2, msgs)
     got, _ = read_bag_trajectory(bag, "/tf:map.rig")  # the leading "/" of a frame name is ignored
     np.testing.assert_array_equal(got.t_ns, traj.t_ns)
@@ -158,9 +172,27 @@ def test_tf_frame_pair_as_evo_names_it(tmp_path: Path, ros2: bool) -> None:
     np.testing.assert_array_equal(got.t_ns, traj.t_ns + 5)
     np.testing.assert_array_equal(got.q_xyzw, cam.q_xyzw)
     assert pose_topic_choices(bag) == ["/tf:map.rig", "/tf:rig.cam0"]
+    # composed along the tree: at map -> rig's stamps within rig -> cam0's span, cam0 interpolated
+    got, order = read_bag_trajectory(bag, "/tf:map.cam0")
+    assert order.clean
+    np.testing.assert_array_equal(got.t_ns, traj.t_ns[1:])
+    want = traj.matrices()[1:] @ interpolate_poses(traj.t_ns[1:], traj.t_ns + 5, cam.matrices())
+    np.testing.assert_allclose(got.matrices(), want, atol=1e-12)
+    # against an edge's direction (its inverse), and through a static transform of /tf_static
+    got, _ = read_bag_trajectory(bag, "/tf:imu.map")
+    want = se3_inv(traj.matrices() @ se3_from_pos_quat_xyzw(p_imu, q_imu))
+    np.testing.assert_allclose(got.matrices(), want, atol=1e-12)
     with pytest.raises(BagError) as err:
-        read_bag_trajectory(bag, "/tf:map.cam0", option="--ref-topic")
-    assert str(err.value) == f"{bag}: no poses on /tf:map.cam0; frame pairs there: /tf:map.rig, /tf:rig.cam0"
+        read_bag_trajectory(bag, "/tf:map.odom", option="--ref-topic")
+    assert str(err.value) == (
+        f"{bag}:/tf:map.odom: no transform from map to odom, directly or through other frames; frame pairs "
+        "there: /tf:map.rig, /tf:rig.cam0, /tf:rig.imu (static), /tf:world.odom (static)"
+    )
+    with pytest.raises(BagError) as err:
+        read_bag_trajectory(bag, "/tf:world.odom")
+    assert str(err.value) == (
+        f"{bag}:/tf:world.odom: world -> odom is made of static transforms only: a constant, not a trajectory"
+    )
     with pytest.raises(BagError) as err:
         read_bag_trajectory(bag, "/tf", option="--ref-topic")
     assert str(err.value) == (
@@ -261,3 +293,17 @@ def test_tagslam_reference_bag_odometry_and_tf(tagslam_case: Any) -> None:
         reader.close()
     np.testing.assert_array_equal(ev.positions_xyz, odom.p)
     assert "/tf:rig.cam1" in pose_topic_choices(bag)
+
+
+def test_tagslam_camera_trajectory_composed_through_the_rig(tagslam_case: Any) -> None:
+    """TagSLAM publishes map -> rig and rig -> cam0: map -> cam0 is their product at map -> rig's
+    stamps (rig -> cam0 is published at each of them, so nothing is interpolated)."""
+    bag = tagslam_case(2) / "reference.bag"
+    rig, _ = read_bag_trajectory(bag, "/tf:map.rig")
+    cam, _ = read_bag_trajectory(bag, "/tf:rig.cam0", on_disorder="sort")
+    got, order = read_bag_trajectory(bag, "/tf:map.cam0")
+    assert order.clean and len(got) == 461
+    np.testing.assert_array_equal(got.t_ns, rig.t_ns)
+    i = np.searchsorted(cam.t_ns, got.t_ns)
+    np.testing.assert_array_equal(cam.t_ns[i], got.t_ns)
+    np.testing.assert_allclose(got.matrices(), rig.matrices() @ cam.matrices()[i], atol=1e-12)

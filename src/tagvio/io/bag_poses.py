@@ -5,11 +5,12 @@ A pose topic is named as evo names it:
 - a topic of ``geometry_msgs/PoseStamped``, ``geometry_msgs/PoseWithCovarianceStamped``,
   ``geometry_msgs/TransformStamped`` or ``nav_msgs/Odometry``: one pose per message, T_frame_child
   (the header's frame to the message's child or body frame);
-- ``TOPIC:PARENT.CHILD`` (evo's tf ID, e.g. ``/tf:map.rig``): the transforms PARENT -> CHILD carried by
-  the ``tf2_msgs/TFMessage`` (or ROS 1 ``tf/tfMessage``) topic TOPIC, one pose per transform. Only
-  transforms published directly between the two frames are read (evo also composes chains of frames
-  through its tf buffer and resamples them at 10 Hz); a third part (evo's ``:/tf_static``) is accepted
-  and not needed. Frame names are compared without a leading ``/``.
+- ``TOPIC:PARENT.CHILD`` (evo's tf ID, e.g. ``/tf:map.rig``, optionally ``:STATIC_TOPIC``, default
+  ``/tf_static``): T_PARENT_CHILD from the ``tf2_msgs/TFMessage`` (or ROS 1 ``tf/tfMessage``) topic
+  TOPIC. A pair published as one transform gives one pose per transform, as published; other frames
+  of the same tree are composed along the path between them (:mod:`tagvio.io.bag_tf`: at the stamps
+  of the path's sparsest dynamic transform, the others interpolated, static ones constant). evo
+  samples its tf buffer at 10 Hz instead. Frame names are compared without a leading ``/``.
 
 Times are the header stamps (integer ns, exact), poses in bag order, as evo reads them; what
 happens to repeated or out-of-order stamps is the caller's ``on_disorder``
@@ -24,9 +25,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from tagvio.errors import BagError
+from tagvio.geometry.lie import se3_to_pos_quat_xyzw
 from tagvio.io.bag_msgs import ODOMETRY, POSE_STAMPED, TF_TYPES, TRANSFORM_STAMPED, stamp_ns
+from tagvio.io.bag_tf import chain_trajectory, read_tf_edges
 from tagvio.io.bag_topics import TopicInfo, bag_kind, open_reader, topic_infos
 from tagvio.io.trajectory import TimeOrder, Trajectory, apply_time_order
 
@@ -52,6 +56,7 @@ class PoseTopic:
     topic: str
     parent: str | None = None
     child: str | None = None
+    static_topic: str = "/tf_static"
 
     @property
     def is_tf(self) -> bool:
@@ -75,14 +80,15 @@ def parse_pose_topic(text: str, option: str = "--topic") -> PoseTopic:
         if not topic:
             raise BagError(f"{option}: empty topic; give a topic such as /odom or /tf:map.base_link")
         return PoseTopic(topic)
+    static = "/tf_static"
     if ":" in rest:
-        rest = rest.rpartition(":")[0]
+        rest, _, static = rest.rpartition(":")
     parent, dot, child = rest.partition(".")
     parent, child = parent.strip().lstrip("/"), child.strip().lstrip("/")
-    if not topic or not dot or not parent or not child:
+    if not topic or not dot or not parent or not child or not static:
         raise BagError(f"{option} {text!r}: a tf trajectory is named TOPIC:PARENT.CHILD as in evo, "
                        "e.g. /tf:map.base_link")
-    return PoseTopic(topic, parent, child)
+    return PoseTopic(topic, parent, child, static)
 
 
 def _tf_pairs(reader: Any, topic: str, limit: int = 2000) -> list[str]:
@@ -108,7 +114,7 @@ def _choices(reader: Any, infos: list[TopicInfo]) -> list[str]:
     out = [f"{t.name} ({t.msgtype.replace('/msg/', '/')}, {t.count})" for t in infos
            if t.msgtype in POSE_TYPES]
     for t in infos:
-        if t.msgtype in TF_TYPES:
+        if t.msgtype in TF_TYPES and not t.name.endswith("_static"):  # static transforms are no trajectory
             out += _tf_pairs(reader, t.name)
     return out
 
@@ -119,6 +125,41 @@ def _pose_of(msgtype: str) -> Callable[[Any], tuple[Any, Any]]:
     if msgtype == POSE_STAMPED:
         return lambda m: (m.pose.position, m.pose.orientation)
     return lambda m: (m.pose.pose.position, m.pose.pose.orientation)  # Odometry, PoseWithCovariance
+
+
+Arrays = tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]
+
+
+def _pose_messages(reader: Any, topic: str, msgtype: str) -> Arrays:
+    """(t_ns, p, q_xyzw) of every message of a pose topic, in bag order, at the header stamps."""
+    t_ns: list[int] = []
+    vals: list[tuple[float, ...]] = []
+    get = _pose_of(msgtype)
+    for conn, _, raw in reader.messages(connections=[c for c in reader.connections if c.topic == topic]):
+        msg = reader.deserialize(raw, conn.msgtype)
+        tr, rot = get(msg)
+        t_ns.append(stamp_ns(msg.header.stamp))
+        vals.append((float(tr.x), float(tr.y), float(tr.z), float(rot.x), float(rot.y), float(rot.z),
+                     float(rot.w)))
+    v = np.array(vals, dtype=np.float64).reshape(-1, 7)
+    return np.array(t_ns, dtype=np.int64), v[:, :3].copy(), v[:, 3:].copy()
+
+
+def _tf_poses(reader: Any, pt: PoseTopic, by_name: dict[str, TopicInfo], where: str) -> Arrays:
+    """T_parent_child of a tf ID: the published transforms of that pair, else composed (module doc)."""
+    assert pt.parent is not None and pt.child is not None
+    info = by_name.get(pt.static_topic)
+    static = pt.static_topic if info is not None and info.msgtype in TF_TYPES else None
+    edges = read_tf_edges(reader, pt.topic, static)
+    direct = edges.dynamic.get((pt.parent, pt.child))
+    if direct is not None:
+        return direct
+    chain = chain_trajectory(edges, pt.parent, pt.child, where)
+    if chain is None:
+        raise BagError(f"{where}: no transform from {pt.parent} to {pt.child}, directly or through other "
+                       f"frames; frame pairs there: {', '.join(edges.pairs(pt.topic)) or 'none'}")
+    pos, q = se3_to_pos_quat_xyzw(chain[1])
+    return chain[0], pos, q
 
 
 def read_bag_trajectory(path: str | Path, topic: str | PoseTopic | None, *, on_disorder: str = "error",
@@ -150,34 +191,16 @@ def read_bag_trajectory(path: str | Path, topic: str | PoseTopic | None, *, on_d
                     else "pose topics there: " + (', '.join(_choices(reader, infos)) or "none"))
             raise BagError(f"{p}: topic {pt.topic} has type {info.msgtype.replace('/msg/', '/')}, not a "
                            f"{'tf' if pt.is_tf else 'pose'} topic; {hint}")
-        t_ns: list[int] = []
-        xyz: list[tuple[float, float, float]] = []
-        quat: list[tuple[float, float, float, float]] = []
-        conns = [c for c in reader.connections if c.topic == pt.topic]
-        get = _pose_of(info.msgtype)
-        for conn, _, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            if pt.is_tf:
-                items = [(tr.header.stamp, tr.transform.translation, tr.transform.rotation)
-                         for tr in msg.transforms
-                         if tr.header.frame_id.lstrip("/") == pt.parent
-                         and tr.child_frame_id.lstrip("/") == pt.child]
-            else:
-                items = [(msg.header.stamp, *get(msg))]
-            for stamp, tr, rot in items:
-                t_ns.append(stamp_ns(stamp))
-                xyz.append((float(tr.x), float(tr.y), float(tr.z)))
-                quat.append((float(rot.x), float(rot.y), float(rot.z), float(rot.w)))
-        if not t_ns:
-            extra = (f"; frame pairs there: {', '.join(_tf_pairs(reader, pt.topic)) or 'none'}"
-                     if pt.is_tf else "")
-            raise BagError(f"{p}: no poses on {pt}{extra}")
-    pos, q = np.array(xyz, dtype=np.float64), np.array(quat, dtype=np.float64)
+        if pt.is_tf:
+            t, pos, q = _tf_poses(reader, pt, by_name, f"{p}:{pt}")
+        else:
+            t, pos, q = _pose_messages(reader, pt.topic, info.msgtype)
+            if t.size == 0:
+                raise BagError(f"{p}: no poses on {pt}")
     bad = ~(np.isfinite(pos).all(axis=1) & np.isfinite(q).all(axis=1))
     if bad.any():
         i = int(np.argmax(bad))
         raise BagError(f"{p}: {pt}: {int(bad.sum())} pose(s) with NaN or infinite values, the first is pose "
-                       f"{i} (t = {t_ns[i]} ns)")
-    t = np.array(t_ns, dtype=np.int64)
+                       f"{i} (t = {int(t[i])} ns)")
     keep, order = apply_time_order(t, None, on_disorder, f"{p}:{pt}")
     return Trajectory(t[keep], np.ascontiguousarray(pos[keep]), np.ascontiguousarray(q[keep])), order
