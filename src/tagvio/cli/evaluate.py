@@ -20,8 +20,10 @@ def register(subparsers: Any) -> None:
         help="compare an estimated trajectory with a reference (ATE, RPE, relative errors)",
         description=(
             "Associate EST with REF by time (evo's rule), align, and print ATE, RPE and rpg-style "
-            "relative errors per sub-trajectory length. Metrics agree with evo 1.38 "
-            "(see docs/metrics.md)."
+            "relative errors per sub-trajectory length. EST and REF are trajectory files or bags (as "
+            "evo_ape tum/euroc/kitti/bag read them). Metrics agree with evo 1.38; docs/metrics.md "
+            "'Coming from evo' maps evo_ape's and evo_rpe's options to these (the defaults differ: "
+            "--align se3, RPE --delta 1 m)."
         ),
     )
     p.add_argument("est", help="estimated trajectory: TUM, EuRoC CSV or KITTI file, or a bag (--est-topic)")
