@@ -307,3 +307,27 @@ def test_tagslam_camera_trajectory_composed_through_the_rig(tagslam_case: Any) -
     i = np.searchsorted(cam.t_ns, got.t_ns)
     np.testing.assert_array_equal(cam.t_ns[i], got.t_ns)
     np.testing.assert_allclose(got.matrices(), rig.matrices() @ cam.matrices()[i], atol=1e-12)
+
+
+def test_poses_without_orientation_are_refused(tmp_path: Path) -> None:
+    """Odometry publishers that fill no orientation write (0, 0, 0, 0): named, not evaluated as NaN."""
+    traj = _traj(5, seed=4)
+    q = traj.q_xyzw.copy()
+    q[3] = 0.0
+    msgs = [
+        (
+            "/odom_like",
+            "geometry_msgs/msg/PoseWithCovarianceStamped",
+            T0 + i,
+            lambda T, i=i: _pose_cov(T, int(traj.t_ns[i]), traj.p[i], q[i], True),
+        )
+        for i in range(5)
+    ]
+    bag = _write_raw(tmp_path / "noq", True, msgs)
+    with pytest.raises(BagError) as err:
+        read_bag_trajectory(bag, None)
+    assert str(err.value) == (
+        f"{bag}: /odom_like: 1 pose(s) whose orientation is not a unit quaternion, the first is pose 3 "
+        f"(t = {int(traj.t_ns[3])} ns, x y z w = 0 0 0 0); a topic whose messages carry no orientation "
+        "cannot be evaluated"
+    )

@@ -32,6 +32,7 @@ from tagvio.geometry.lie import se3_to_pos_quat_xyzw
 from tagvio.io.bag_msgs import ODOMETRY, POSE_STAMPED, TF_TYPES, TRANSFORM_STAMPED, stamp_ns
 from tagvio.io.bag_tf import chain_trajectory, read_tf_edges
 from tagvio.io.bag_topics import TopicInfo, bag_kind, open_reader, topic_infos
+from tagvio.io.csvio import QUAT_TOLERANCE
 from tagvio.io.trajectory import TimeOrder, Trajectory, apply_time_order
 
 __all__ = [
@@ -202,5 +203,12 @@ def read_bag_trajectory(path: str | Path, topic: str | PoseTopic | None, *, on_d
         i = int(np.argmax(bad))
         raise BagError(f"{p}: {pt}: {int(bad.sum())} pose(s) with NaN or infinite values, the first is pose "
                        f"{i} (t = {int(t[i])} ns)")
+    norm = np.linalg.norm(q, axis=1)
+    off = np.abs(norm - 1.0) > QUAT_TOLERANCE
+    if off.any():
+        i = int(np.argmax(off))
+        raise BagError(f"{p}: {pt}: {int(off.sum())} pose(s) whose orientation is not a unit quaternion, the "
+                       f"first is pose {i} (t = {int(t[i])} ns, x y z w = {' '.join(f'{v:g}' for v in q[i])}); "
+                       "a topic whose messages carry no orientation cannot be evaluated")
     keep, order = apply_time_order(t, None, on_disorder, f"{p}:{pt}")
     return Trajectory(t[keep], np.ascontiguousarray(pos[keep]), np.ascontiguousarray(q[keep])), order
