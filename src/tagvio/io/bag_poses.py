@@ -207,8 +207,9 @@ def read_bag_trajectory(path: str | Path, topic: str | PoseTopic | None, *, on_d
     off = np.abs(norm - 1.0) > QUAT_TOLERANCE
     if off.any():
         i = int(np.argmax(off))
+        xyzw = " ".join(f"{v:g}" for v in q[i])
         raise BagError(f"{p}: {pt}: {int(off.sum())} pose(s) whose orientation is not a unit quaternion, the "
-                       f"first is pose {i} (t = {int(t[i])} ns, x y z w = {' '.join(f'{v:g}' for v in q[i])}); "
-                       "a topic whose messages carry no orientation cannot be evaluated")
+                       f"first is pose {i} (t = {int(t[i])} ns, x y z w = {xyzw}); a topic whose messages "
+                       "carry no orientation cannot be evaluated")
     keep, order = apply_time_order(t, None, on_disorder, f"{p}:{pt}")
     return Trajectory(t[keep], np.ascontiguousarray(pos[keep]), np.ascontiguousarray(q[keep])), order
