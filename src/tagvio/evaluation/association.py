@@ -36,7 +36,8 @@ QUAT_NORM_TOL = 1e-3
 
 @dataclass(frozen=True)
 class Association:
-    """Matched poses of an estimate and a reference, in the estimate's time order.
+    """Matched poses of an estimate and a reference, in the row order of the trajectory with fewer
+    poses (time order unless its times were kept out of order, as evo keeps them).
 
     ``t_est_ns``/``t_ref_ns`` (N,) are each trajectory's own times of the matched poses (for an
     interpolated reference ``t_ref_ns = t_est_ns + offset_ns``); ``est_index``/``ref_index`` (N,)
