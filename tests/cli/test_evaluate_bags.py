@@ -232,3 +232,95 @@ def test_tagslam_tf_with_a_repeated_stamp(
     assert main(["evaluate", str(est), str(bag), "--on-disorder", "sort", "--json", str(js)]) == 0
     d = json.loads(js.read_text())
     assert (d["estimate_poses"], d["matched_poses"]) == (158, 158)
+
+
+def _two_topic_bag(path: Path, ref: Trajectory, est: Trajectory) -> Path:
+    """A ROS 1 bag with the reference as nav_msgs/Odometry on /gt and the estimate as PoseStamped on
+    /est (as evo_ape bag takes both from one bag)."""
+    from rosbags.rosbag1 import Writer
+
+    from tagvio.io.bag_msgs import make_typestore
+
+    store = make_typestore(1)
+    T = store.types
+
+    def pose(p: Any, q: Any) -> Any:
+        return T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+        )
+
+    def header(t: int) -> Any:
+        stamp = T["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9)
+        return T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="map")
+
+    zero = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    rows = [(int(t), "gt", p, q) for t, p, q in zip(ref.t_ns, ref.p, ref.q_xyzw)]
+    rows += [(int(t), "est", p, q) for t, p, q in zip(est.t_ns, est.p, est.q_xyzw)]
+    with Writer(path) as w:
+        c_gt = w.add_connection("/gt", "nav_msgs/msg/Odometry", typestore=store)
+        c_est = w.add_connection("/est", "geometry_msgs/msg/PoseStamped", typestore=store)
+        for t, kind, p, q in sorted(rows, key=lambda r: (r[0], r[1])):
+            if kind == "gt":
+                msg = T["nav_msgs/msg/Odometry"](
+                    header=header(t),
+                    child_frame_id="body",
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose(p, q), covariance=np.zeros(36)),
+                    twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                        twist=T["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=np.zeros(36)
+                    ),
+                )
+                w.write(c_gt, t, store.serialize_ros1(msg, "nav_msgs/msg/Odometry"))
+            else:
+                msg = T["geometry_msgs/msg/PoseStamped"](header=header(t), pose=pose(p, q))
+                w.write(c_est, t, store.serialize_ros1(msg, "geometry_msgs/msg/PoseStamped"))
+    return path
+
+
+def _evo_cli(tool: str, args: list[str], tmp_path: Path) -> dict[str, float]:
+    """Run evo's own command (evo_ape / evo_rpe) and read the statistics it saves."""
+    import shutil
+    import subprocess
+    import sys
+    import zipfile
+
+    exe = shutil.which(tool, path=str(Path(sys.executable).parent)) or shutil.which(tool)
+    if exe is None:
+        pytest.skip(f"{tool} is not installed")
+    out = tmp_path / f"{tool}.zip"
+    env = {**os.environ, "HOME": str(tmp_path), "MPLBACKEND": "Agg"}
+    subprocess.run(
+        [exe, *args, "--save_results", str(out), "--no_warnings"],
+        check=True,
+        env=env,
+        capture_output=True,
+        timeout=300,
+    )
+    with zipfile.ZipFile(out) as z:
+        return dict(json.loads(z.read("stats.json")))
+
+
+def test_equals_evo_ape_and_evo_rpe_commands_on_a_bag(tmp_path: Path) -> None:
+    t, T = _motion(400, 3)
+    rng = np.random.default_rng(5)
+    keep = np.sort(rng.choice(400, 300, replace=False))
+    G = se3_from_rt(so3_exp(np.array([0.1, 0.0, -0.4])), np.array([0.5, 1.0, -0.2]))
+    xi = np.concatenate([rng.normal(0, 0.01, (300, 3)), rng.normal(0, 0.03, (300, 3))], 1)
+    est = Trajectory.from_matrices(
+        t[keep] + rng.integers(-3_000_000, 3_000_000, 300), G @ T[keep] @ se3_exp(xi)
+    )
+    bag = _two_topic_bag(tmp_path / "run.bag", Trajectory.from_matrices(t, T), est)
+    ape = _evo_cli("evo_ape", ["bag", str(bag), "/gt", "/est", "-a"], tmp_path)
+    rpe = _evo_cli(
+        "evo_rpe", ["bag", str(bag), "/gt", "/est", "-a", "--delta", "1", "--delta_unit", "m"], tmp_path
+    )
+    js = tmp_path / "r.json"
+    assert (
+        main(["evaluate", str(bag), str(bag), "--est-topic", "/est", "--ref-topic", "/gt", "--json", str(js)])
+        == 0
+    )
+    d = json.loads(js.read_text())
+    for k in ("rmse", "mean", "median", "std", "min", "max"):
+        assert d["ate"]["translation_m"][k] == pytest.approx(ape[k], abs=1e-9), k
+        assert d["rpe"]["translation_m"][k] == pytest.approx(rpe[k], abs=1e-9), k
+    assert 0.02 < ape["rmse"] < 0.1
