@@ -29,21 +29,26 @@ from tagvio.io.csvio import (
     QUAT_TOLERANCE,
     CsvRows,
     check_unit_quaternions,
-    enforce_order,
     parse_float_block,
     read_csv_rows,
     read_numeric_csv,
 )
+from tagvio.io.time_order import ON_DISORDER, TimeOrder, apply_time_order, time_order
 from tagvio.io.yamlio import format_float
 
 __all__ = [
+    "ON_DISORDER",
     "TRAJECTORY_FORMATS",
+    "TimeOrder",
     "Trajectory",
     "TrajectoryWriter",
+    "apply_time_order",
     "detect_trajectory_format",
     "format_seconds_ns",
     "parse_seconds_ns",
     "read_trajectory",
+    "read_trajectory_with_order",
+    "time_order",
     "write_trajectory",
 ]
 
@@ -58,9 +63,11 @@ TUM_HEADER = "# timestamp[s] tx ty tz qx qy qz qw"
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Stamped poses: ``t_ns`` (N,) int64 strictly increasing, ``p`` (N, 3), ``q_xyzw`` (N, 4).
+    """Stamped poses: ``t_ns`` (N,) int64, ``p`` (N, 3), ``q_xyzw`` (N, 4).
 
-    The pose at i is T_w_b(t_ns[i]) (frames are the caller's: world and body by default).
+    The pose at i is T_w_b(t_ns[i]) (frames are the caller's: world and body by default). Times
+    increase strictly unless the trajectory was read with ``on_disorder="keep"`` (repeated or
+    out-of-order times kept in file order, as evo keeps them; :func:`time_order` counts them).
     ``cov`` optionally holds (N, 6, 6) pose covariances in GTSAM's tangent order [omega, v].
     """
 
@@ -147,8 +154,9 @@ def _parse_times_column(table: CsvRows, col: int, what: str) -> NDArray[np.int64
 # ------------------------------------------------------------------------------------------ reading
 
 
-def detect_trajectory_format(path: str | os.PathLike[str]) -> str:
-    """``"tum"``, ``"euroc"`` or ``"kitti"`` from the first data line (and the extension if empty)."""
+def detect_trajectory_format(path: str | os.PathLike[str], option: str = "--format") -> str:
+    """``"tum"``, ``"euroc"`` or ``"kitti"`` from the first data line (and the extension if empty);
+    ``option`` is the CLI option that names the format, for the message when it cannot be told."""
     p = Path(path)
     try:
         with open(p, encoding="utf-8") as f:
@@ -181,7 +189,7 @@ def detect_trajectory_format(path: str | os.PathLike[str]) -> str:
         raise TrajectoryError(f"{p}: cannot read ({exc})") from None
     raise TrajectoryError(
         f"{p}: cannot tell the trajectory format: expected TUM (8 space-separated columns), EuRoC CSV "
-        "(t[ns], p, q wxyz, comma-separated) or KITTI (12 columns); pass fmt='tum'|'euroc'|'kitti'"
+        f"(t[ns], p, q wxyz, comma-separated) or KITTI (12 columns); name it with {option} tum|euroc|kitti"
     )
 
 
@@ -215,12 +223,25 @@ def read_trajectory(path: str | os.PathLike[str], fmt: str | None = None, *,
 
     KITTI files have no times: ``times`` (a file of seconds, one per line, or an array of t_ns) gives
     them, otherwise pose i gets ``t_ns = round(i * 1e9 / kitti_rate_hz)``. Times must increase
-    strictly; ``on_disorder="sort"|"drop"`` sorts or drops offending poses instead of raising.
+    strictly unless ``on_disorder`` says otherwise (see :func:`apply_time_order`: ``"keep"`` keeps
+    every pose in file order as evo does, ``"sort"`` and ``"drop"`` repair the order).
     NaN/inf values, non-unit quaternions, wrong column counts and empty files raise a
     :class:`TrajectoryError` naming the file and line.
     """
+    return read_trajectory_with_order(path, fmt, times=times, kitti_rate_hz=kitti_rate_hz,
+                                      on_disorder=on_disorder)[0]
+
+
+def read_trajectory_with_order(path: str | os.PathLike[str], fmt: str | None = None, *,
+                               times: str | os.PathLike[str] | ArrayLike | None = None,
+                               kitti_rate_hz: float = 10.0, on_disorder: str = "error",
+                               format_option: str = "--format") -> tuple[Trajectory, TimeOrder]:
+    """:func:`read_trajectory` that also says what it found and did about the order of the times
+    (``format_option``: the CLI option that names the format, for messages)."""
     p = Path(path)
-    f = fmt.lower() if fmt is not None else detect_trajectory_format(p)
+    if on_disorder not in ON_DISORDER:
+        raise TrajectoryError(f"{p}: on_disorder {on_disorder!r} is not one of {list(ON_DISORDER)}")
+    f = fmt.lower() if fmt is not None else detect_trajectory_format(p, format_option)
     if f not in TRAJECTORY_FORMATS:
         raise TrajectoryError(f"{p}: unknown trajectory format {fmt!r}; "
                               f"use one of {list(TRAJECTORY_FORMATS)}")
@@ -257,8 +278,8 @@ def read_trajectory(path: str | os.PathLike[str], fmt: str | None = None, *,
         lines = table.lines
     if len(t) == 0:
         raise TrajectoryError(f"{p}: no poses in the file (empty or only comments)")
-    keep, _ = enforce_order(t, lines, on_disorder, str(p), error=TrajectoryError)
-    return Trajectory(t[keep], np.ascontiguousarray(pos[keep]), np.ascontiguousarray(q[keep]))
+    keep, order = apply_time_order(t, lines, on_disorder, str(p))
+    return Trajectory(t[keep], np.ascontiguousarray(pos[keep]), np.ascontiguousarray(q[keep])), order
 
 
 # ------------------------------------------------------------------------------------------ writing
