@@ -198,3 +198,25 @@ def test_a_matching_process_started_ahead_is_stopped_when_the_run_does_not_take_
     with pytest.raises(RuntimeError, match="taken or closed already"):
         child.take()
     assert not mp.active_children()
+
+
+@pytest.mark.parametrize("lag", [1, None])
+def test_finish_early_returns_the_childs_map_mid_stream(scene, lag) -> None:  # type: ignore[no-untyped-def]
+    """A run stopped before the stream's end (SIGINT, SIGTERM) still gets the map: the child takes
+    the estimator's last writes, sends its map as it is and exits normally."""
+    rec, src, det = scene
+    spec = DriveSpec(src, rec.rig, ("cam0",), detector=det, tag_map=rec.tag_map)
+    with MatchingProcess(spec, lag=lag) as proc:
+        est = vo_estimator(rec.rig, rec.tag_map, CFG, proc.mirror)
+        frames = drive_process(proc, est)  # held: closing the stream would stop the child
+        for k, _ in enumerate(frames):
+            if k == 30:  # 1.5 s of 2.5 s
+                break
+        est.finish()
+        assert not proc.ended
+        final = proc.finish_early(timeout_s=30.0)
+    assert final is not None and final.summary["map"]["points"] > 20
+    assert len(final.snapshot.ids) == final.summary["map"]["points"]
+    assert not proc._proc.is_alive() and proc._proc.exitcode == 0
+    assert proc.finish_early() is final  # idempotent once it has the map
+    frames.close()
