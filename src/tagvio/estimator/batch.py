@@ -110,6 +110,7 @@ def run_full_batch(
         g,
         tuple(sorted(st.variable_tags)),
         st.time_offsets_s(),
+        prior_tags=st.prior_tag_keys,
     )
     sq, n = 0.0, 0
     for r in est.history_factors:

@@ -189,7 +189,7 @@ class TagMeasurementModel:
                 if key in seen:
                     counts["skipped_duplicate_tag"] += 1
                     continue
-                slot = statics.tag(key)
+                slot = statics.tag(key, create=True)
                 if slot is None:
                     size = statics.tag_size(key)
                     if not cfg.estimate_unknown_tags or size is None:
@@ -203,7 +203,7 @@ class TagMeasurementModel:
                     counts["tags_added"] += 1
                 m = len(tag_T)
                 seen[key] = m
-                tag_T.append(slot.T_w_t)
+                tag_T.append(slot.T_w_t if slot.key is None else None)  # a variable: its key
                 tag_k.append(slot.key)
                 uv.append(corners)
                 P.append(tag_corners(slot.size))

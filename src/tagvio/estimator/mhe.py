@@ -252,6 +252,7 @@ class MovingHorizonEstimator:
             T_w_m=np.eye(4) if self.world_is_map else None,
             gravity_w=self.gravity_w() if self.use_imu else np.zeros(3),
             estimated_tags=tuple(self._estimated_tags()),
+            prior_tags=self.statics.prior_tag_keys,
             time_offset_s=self.statics.time_offsets_s(),
         )
 
@@ -484,6 +485,8 @@ class MovingHorizonEstimator:
                 self.history_values.insert(fresh)
         for f in facs:
             self._add(f, "prior")
+        for f in self.statics.take_repeated_priors():  # in the history once: the window only
+            self.window.add(f, "prior")
 
     def _build_measurements(
         self, frame: FrameMeasurements, i: int, T_guess: FloatArray, counts: Counter[str]

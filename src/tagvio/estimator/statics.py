@@ -5,9 +5,12 @@ variables (initial value + prior factor) on first use, and reads the estimates b
 
 - ``T_b_c``: a variable ``E(k)`` with a prior around the calibration (sigmas from the config) for
   the cameras in ``EstimatorConfig.estimate_extrinsics``; a constant otherwise.
-- Tag poses ``T_w_t``: constants for tags of the tag map (``w = m``); variables ``T(j)`` for tags
-  seen but not in the map when ``estimate_unknown_tags`` (initialized from first sight, no prior:
-  the corners constrain all 6 DoF); tags frozen by a re-initialization become constants.
+- Tag poses ``T_w_t``: constants for tags of the tag map (``w = m``) without a prior; variables
+  ``T(j)`` for map tags with a prior (``TagSpec.has_prior``: created at first use, initialized at
+  the map pose, with :func:`~tagvio.estimator.tag_priors.tag_prior_factors`) and for tags seen but
+  not in the map when ``estimate_unknown_tags`` (initialized from first sight, no prior: the
+  corners constrain all 6 DoF); tags estimated online and frozen by a re-initialization become
+  constants, map tags with a prior restart at their estimate with the same prior.
 - Camera-IMU time offset ``t_d``: with ``estimate_time_offset``, one Vector1 variable ``D`` shared
   by all cameras (t_imu = t_cam + t_d, on top of each camera's calibrated ``timeshift_ns``) with a
   prior ``time_offset_s`` +- ``time_offset_sigma_s``; None otherwise (no key, no cost).
@@ -24,6 +27,7 @@ from numpy.typing import NDArray
 from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.keys import GRAVITY, TIME_OFFSET, E, T
+from tagvio.estimator.tag_priors import PriorTag, tag_prior_factors
 from tagvio.estimator.types import TagKey
 from tagvio.io.calibration import CameraCalibration, SensorRig
 from tagvio.io.tagmap import TagMap
@@ -35,7 +39,11 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class TagSlot:
-    """How a tag enters a factor: a constant pose ``T_w_t`` or a variable ``key``; edge ``size``."""
+    """How a tag enters a factor: a constant pose ``T_w_t`` or a variable ``key``; edge ``size``.
+
+    A map tag with a prior has a known pose and is a variable: ``T_w_t`` is then its current
+    estimate (for PnP and checks) and ``key`` its variable (for factors; None until the variable
+    exists, see :meth:`StaticRegistry.tag`)."""
 
     size: float
     T_w_t: FloatArray | None
@@ -57,9 +65,18 @@ class StaticRegistry:
             )
         self._cam_index = {c.name: k for k, c in enumerate(rig.cameras)}
         self._const_tags: dict[TagKey, tuple[float, FloatArray]] = {}
+        self._prior_tags: dict[TagKey, PriorTag] = {}  # map tags with a prior, estimated
+        self._prior_keys: dict[TagKey, int] = {}  # their variables (one key per tag for the run)
+        self._prior_live: set[TagKey] = set()  # those whose variable is in the current window
+        self._prior_current: dict[TagKey, FloatArray] = {}  # estimate of a tag not live now
+        self.repeated_prior_factors: list[gtsam.NonlinearFactor] = []  # after a re-initialization
         if tag_map is not None:
             for spec in tag_map.tags:
-                self._const_tags[spec.key] = (float(spec.size), np.asarray(spec.T_m_t, dtype=np.float64))
+                T_m_t = np.asarray(spec.T_m_t, dtype=np.float64)
+                if spec.has_prior:
+                    self._prior_tags[spec.key] = PriorTag.of(spec)
+                else:
+                    self._const_tags[spec.key] = (float(spec.size), T_m_t)
         self._var_tags: dict[TagKey, tuple[float, int]] = {}
         self._ext_keys: dict[str, int] = {}
         self._ext_centre: dict[str, FloatArray] = {
@@ -71,7 +88,7 @@ class StaticRegistry:
         self.pending_values = gtsam.Values()
         self.pending_factors: list[gtsam.NonlinearFactor] = []
         self._estimates: dict[int, FloatArray] = {}
-        sizes = {s for s, _ in self._const_tags.values()}
+        sizes = {s for s, _ in self._const_tags.values()} | {p.size for p in self._prior_tags.values()}
         self.default_tag_size: float | None = config.tag_size_m
         if self.default_tag_size is None and len(sizes) == 1:
             self.default_tag_size = sizes.pop()
@@ -136,15 +153,47 @@ class StaticRegistry:
 
     # --------------------------------------------------------------------------------- tags
 
-    def tag(self, tag: TagKey) -> TagSlot | None:
-        """The slot of a known (map, frozen or already estimated) tag, or None if unknown."""
+    def tag(self, tag: TagKey, create: bool = False) -> TagSlot | None:
+        """The slot of a known (map, frozen or already estimated) tag, or None if unknown.
+
+        A map tag with a prior: its current estimate and its variable; ``create`` (a factor is
+        about to use it) makes the variable (initial value and prior factors pending) where it
+        does not exist yet, else its key is None until then."""
         c = self._const_tags.get(tag)
         if c is not None:
             return TagSlot(c[0], c[1], None)
         v = self._var_tags.get(tag)
         if v is not None:
             return TagSlot(v[0], None, v[1])
+        p = self._prior_tags.get(tag)
+        if p is not None:
+            if tag not in self._prior_live and create:
+                self._activate_prior_tag(tag, p)
+            if tag in self._prior_live:
+                key = self._prior_keys[tag]
+                return TagSlot(p.size, self._estimates[key], key)
+            return TagSlot(p.size, self._prior_current.get(tag, p.T_m_t), None)
         return None
+
+    def _activate_prior_tag(self, tag: TagKey, p: PriorTag) -> None:
+        """The variable of a map tag with a prior, at its current estimate (the map pose at first),
+        with its prior factors; after a re-initialization the same key and the same prior (the
+        factors are kept apart in ``repeated_prior_factors``: a full batch holds them once)."""
+        key = self._prior_keys.get(tag)
+        first = key is None
+        if key is None:
+            key = T(self._next_tag)
+            self._next_tag += 1
+            self._prior_keys[tag] = key
+        T0 = self._prior_current.pop(tag, p.T_m_t)
+        self.pending_values.insert(key, gtsam.Pose3(T0))
+        self._estimates[key] = T0
+        facs = tag_prior_factors(key, p)
+        if first:
+            self.pending_factors.extend(facs)
+        else:
+            self.repeated_prior_factors.extend(facs)
+        self._prior_live.add(tag)
 
     def tag_size(self, tag: TagKey) -> float | None:
         slot = self.tag(tag)
@@ -152,7 +201,7 @@ class StaticRegistry:
 
     def add_tag(self, tag: TagKey, size: float, T_w_t: FloatArray) -> TagSlot:
         """Create the variable of a tag estimated online, initialized at ``T_w_t``."""
-        if tag in self._const_tags or tag in self._var_tags:
+        if tag in self._const_tags or tag in self._var_tags or tag in self._prior_tags:
             raise EstimatorError(f"tag {tag} is already a static parameter")
         key = T(self._next_tag)
         self._next_tag += 1
@@ -167,11 +216,23 @@ class StaticRegistry:
 
     @property
     def variable_tags(self) -> dict[TagKey, int]:
+        """The tags estimated online (not in the tag map) and their variables."""
         return {k: v[1] for k, v in self._var_tags.items()}
 
     @property
+    def prior_tags(self) -> dict[TagKey, int]:
+        """The map tags with a prior whose variable exists in the current window, and their keys."""
+        return {k: self._prior_keys[k] for k in sorted(self._prior_live)}
+
+    @property
+    def prior_tag_keys(self) -> tuple[TagKey, ...]:
+        """Every map tag with a prior (estimated where seen), sorted."""
+        return tuple(sorted(self._prior_tags))
+
+    @property
     def map_tag_keys(self) -> set[TagKey]:
-        return set(self._const_tags)
+        """The tags of known pose: constants (map, frozen) and map tags with a prior."""
+        return set(self._const_tags) | set(self._prior_tags)
 
     def reset_for_reinitialization(self) -> None:
         """Before a re-initialization: every estimated tag becomes a constant at its current
@@ -183,6 +244,10 @@ class StaticRegistry:
         for name, key in list(self._ext_keys.items()):
             self._ext_centre[name] = self._estimates.pop(key)
             del self._ext_keys[name]
+        for tag in list(self._prior_live):  # the same variable and prior, from its estimate
+            self._prior_current[tag] = self._estimates.pop(self._prior_keys[tag])
+        self._prior_live.clear()
+        self.repeated_prior_factors = []
         if self._td is not None:  # the time offset restarts from its estimate (new prior centre)
             self._td_centre, self._td = self._td, None
         self.pending_values = gtsam.Values()
@@ -191,16 +256,28 @@ class StaticRegistry:
     # ------------------------------------------------------------------------ estimates
 
     def take_pending(self) -> tuple[gtsam.Values, list[gtsam.NonlinearFactor]]:
+        """New static variables and their prior factors (first made); see also
+        :meth:`take_repeated_priors`."""
         v, f = self.pending_values, self.pending_factors
         self.pending_values = gtsam.Values()
         self.pending_factors = []
         return v, f
 
+    def take_repeated_priors(self) -> list[gtsam.NonlinearFactor]:
+        """Prior factors of map tags re-created after a re-initialization: for the window only
+        (the run's history holds the first ones)."""
+        f, self.repeated_prior_factors = self.repeated_prior_factors, []
+        return f
+
     def refresh(self, values: gtsam.Values) -> None:
-        """Read the current estimates of every static variable from ``values``."""
+        """Read the current estimates of every static variable from ``values`` (also those of map
+        tags with a prior whose variable is not in the window now: a full batch's values)."""
         for key in list(self._estimates):
             if values.exists(key):
                 self._estimates[key] = values.atPose3(key).matrix()
+        for tag, key in self._prior_keys.items():
+            if tag not in self._prior_live and values.exists(key):
+                self._prior_current[tag] = values.atPose3(key).matrix()
         if self._td is not None and values.exists(TIME_OFFSET):
             self._td = float(values.atVector(TIME_OFFSET)[0])
 
@@ -215,6 +292,12 @@ class StaticRegistry:
         out = {k: v[1] for k, v in self._const_tags.items()}
         for k, (_, key) in self._var_tags.items():
             out[k] = self._estimates[key]
+        for k, p in self._prior_tags.items():
+            pk = self._prior_keys.get(k)
+            if k in self._prior_live and pk is not None:
+                out[k] = self._estimates[pk]
+            else:
+                out[k] = self._prior_current.get(k, p.T_m_t)
         return out
 
     def marginal_covariances(self, graph: gtsam.NonlinearFactorGraph,
@@ -226,7 +309,7 @@ class StaticRegistry:
         out: dict[str, FloatArray] = {}
         for name, key in self.extrinsic_keys.items():
             out[f"T_b_c:{name}"] = np.asarray(m.marginalCovariance(key))
-        for (fam, tid), key in self.variable_tags.items():
+        for (fam, tid), key in (self.variable_tags | self.prior_tags).items():
             out[f"T_w_t:{fam}:{tid}"] = np.asarray(m.marginalCovariance(key))
         for name, key in (("gravity", GRAVITY), ("time_offset", TIME_OFFSET)):
             if values.exists(key):

@@ -74,6 +74,8 @@ class StaticParameters:
       world is a tag map frame that is not gravity-aligned; ``[0, 0, -g]`` otherwise; zeros
       for a run without an IMU).
     - ``estimated_tags``: keys of the tags estimated online (not from the tag map).
+    - ``prior_tags``: keys of the tag map's tags with a prior (estimated where seen; the others of
+      the map are fixed).
     - ``time_offset_s``: per camera name, the estimated camera-IMU time offset ``t_d`` (s) beyond
       the camera's calibrated ``timeshift_ns`` (Kalibr's convention, ``t_imu = t_cam + t_d``; the
       camera's total shift is ``timeshift_ns * 1e-9 + t_d``); empty when not estimated.
@@ -85,6 +87,7 @@ class StaticParameters:
     gravity_w: FloatArray
     estimated_tags: tuple[TagKey, ...] = ()
     time_offset_s: dict[str, float] = field(default_factory=dict)
+    prior_tags: tuple[TagKey, ...] = ()
 
 
 @dataclass(frozen=True)

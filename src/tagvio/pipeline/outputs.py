@@ -283,7 +283,7 @@ def static_to_json(static: StaticParameters, estimated_extrinsics: Sequence[str]
     def mat(T: NDArray[np.float64]) -> list[list[float]]:
         return [[float(v) for v in row] for row in np.asarray(T)]
 
-    estimated = set(static.estimated_tags)
+    estimated = set(static.estimated_tags) | set(static.prior_tags)  # online, or the map's with a prior
     return {
         "T_b_c": {name: mat(T) for name, T in sorted(static.T_b_c.items())},
         "extrinsics_estimated": sorted(estimated_extrinsics),
