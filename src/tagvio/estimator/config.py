@@ -47,8 +47,13 @@ class EstimatorConfig:
     Static parameters
         ``estimate_extrinsics``: camera names whose T_b_c is estimated (others fixed), with a
         prior of ``extrinsic_prior_sigma_rot_rad`` / ``extrinsic_prior_sigma_pos_m`` around the
-        calibration. ``estimate_unknown_tags``: tags seen but not in the tag map are estimated
-        (initialized from PnP at first sight); else their detections are skipped and counted.
+        calibration. ``extrinsics_unknown``: camera names whose T_b_c is not known at all (the
+        calibration's is ignored): initialized from the data (:mod:`tagvio.estimator.extrinsic_init`:
+        PnP on tags of known or estimated pose in frames whose body pose other cameras fix), then
+        estimated with a very weak prior; until then their detections are held back (counted as
+        ``detections_held_extrinsics_unknown``). ``estimate_unknown_tags``: tags seen but not in
+        the tag map are estimated (initialized from PnP at first sight); else their detections are
+        skipped and counted.
         ``tag_size_m``: edge length of tags not in the tag map (default: the map's size when all
         its tags share one; without either, unknown tags are skipped and counted).
         ``tag_map_gravity_aligned``: True: the map's z is up (gravity ``-z``, fixed); False or
@@ -120,6 +125,7 @@ class EstimatorConfig:
     huber_k: float = 2.0
     min_tag_side_px: float = 4.0
     estimate_extrinsics: tuple[str, ...] = ()
+    extrinsics_unknown: tuple[str, ...] = ()
     extrinsic_prior_sigma_rot_rad: float = 0.05
     extrinsic_prior_sigma_pos_m: float = 0.05
     estimate_unknown_tags: bool = True
@@ -224,12 +230,13 @@ class EstimatorConfig:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
             raise ConfigError(f"estimator.vo_condition_refresh must be a number >= 0, got {v!r}")
         object.__setattr__(self, "vo_condition_refresh", float(v))
-        ext = self.estimate_extrinsics
-        if isinstance(ext, str):
-            ext = tuple(s.strip() for s in ext.split(",") if s.strip())
-        if not all(isinstance(s, str) for s in ext):
-            raise ConfigError(f"estimator.estimate_extrinsics must be camera names, got {ext!r}")
-        object.__setattr__(self, "estimate_extrinsics", tuple(ext))
+        for name in ("estimate_extrinsics", "extrinsics_unknown"):
+            ext = getattr(self, name)
+            if isinstance(ext, str):
+                ext = tuple(s.strip() for s in ext.split(",") if s.strip())
+            if not isinstance(ext, (tuple, list)) or not all(isinstance(s, str) and s for s in ext):
+                raise ConfigError(f"estimator.{name} must be a list of camera names, got {ext!r}")
+            object.__setattr__(self, name, tuple(ext))
         for name in ("keyframe_interval_s", "vo_keyframe_interval_s", "init_settle_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:

@@ -170,7 +170,9 @@ class TagMeasurementModel:
             msg = frame.tags[cam_name]
             cal = statics.camera(cam_name)
             if cal is None:
-                counts["skipped_uncalibrated_camera"] += len(msg.detections)
+                held = not statics.extrinsic_known(cam_name)  # extrinsics_unknown, not found yet
+                skip = "detections_held_extrinsics_unknown" if held else "skipped_uncalibrated_camera"
+                counts[skip] += len(msg.detections)
                 continue
             ext_key, T_b_c = statics.extrinsic(cam_name)
             uv: list[FloatArray] = []

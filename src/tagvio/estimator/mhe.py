@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.extrinsic_init import ExtrinsicInitModel
 from tagvio.estimator.imu import (
     ImuBuffer,
     imu_behind,
@@ -107,6 +108,8 @@ class MovingHorizonEstimator:
         self.models: list[MeasurementModel] = [
             TagMeasurementModel(self.config, self._body_rate if self.config.estimate_time_offset else None)
         ]
+        if self.config.extrinsics_unknown:  # cameras without a known pose: T_b_c from the data
+            self.models.append(ExtrinsicInitModel(self.config))
         self.imu = ImuBuffer()
         self.counts: Counter[str] = Counter()
         self.reprojection = ReprojectionStats()

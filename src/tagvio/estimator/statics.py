@@ -18,7 +18,7 @@ variables (initial value + prior factor) on first use, and reads the estimates b
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -32,9 +32,13 @@ from tagvio.estimator.types import TagKey
 from tagvio.io.calibration import CameraCalibration, SensorRig
 from tagvio.io.tagmap import TagMap
 
-__all__ = ["StaticRegistry", "TagSlot"]
+__all__ = ["UNKNOWN_EXTRINSIC_PRIOR_SIGMA", "StaticRegistry", "TagSlot"]
 
 FloatArray = NDArray[np.float64]
+
+#: rad and m: the very weak prior on the T_b_c of a camera of ``extrinsics_unknown`` around its
+#: initialization from the data (only keeps the problem well-posed; the corners decide).
+UNKNOWN_EXTRINSIC_PRIOR_SIGMA = 1.0
 
 
 @dataclass(frozen=True)
@@ -58,11 +62,20 @@ class StaticRegistry:
         self.config = config
         self.tag_map = tag_map
         names = [c.name for c in rig.cameras]
-        unknown = [c for c in config.estimate_extrinsics if c not in names]
-        if unknown:
+        for opt in ("estimate_extrinsics", "extrinsics_unknown"):
+            unknown = [c for c in getattr(config, opt) if c not in names]
+            if unknown:
+                raise EstimatorError(
+                    f"estimator.{opt} names camera(s) {unknown} that the rig does not have; it has {names}"
+                )
+        self._unknown_ext = set(config.extrinsics_unknown)  # T_b_c unknown: found from the data
+        if self._unknown_ext and self._unknown_ext >= set(names):
             raise EstimatorError(
-                f"estimate_extrinsics names camera(s) {unknown} that the rig does not have; it has {names}"
+                f"estimator.extrinsics_unknown lists every camera ({', '.join(names)}): at least one "
+                "camera needs a known pose on the body (T_b_c) to find the others' from"
             )
+        self._unknown_found: dict[str, FloatArray] = {}  # their T_b_c once initialized
+        self._cal_cache: dict[str, CameraCalibration] = {}
         self._cam_index = {c.name: k for k, c in enumerate(rig.cameras)}
         self._const_tags: dict[TagKey, tuple[float, FloatArray]] = {}
         self._prior_tags: dict[TagKey, PriorTag] = {}  # map tags with a prior, estimated
@@ -96,15 +109,55 @@ class StaticRegistry:
     # ----------------------------------------------------------------------------- cameras
 
     def camera(self, name: str) -> CameraCalibration | None:
-        """The calibration of camera ``name`` or None (its detections are skipped and counted)."""
+        """The calibration of camera ``name`` or None (its detections are skipped and counted).
+
+        A camera of ``extrinsics_unknown``: None until its T_b_c is initialized, then its
+        calibration with T_b_c at the current estimate."""
+        k = self._cam_index.get(name)
+        if k is None:
+            return None
+        if name not in self._unknown_ext:
+            return self.rig.cameras[k]
+        if name not in self._unknown_found:
+            return None
+        cal = self._cal_cache.get(name)
+        T_b_c = self.extrinsic(name)[1]
+        if cal is None or cal.T_b_c is not T_b_c:
+            cal = replace(self.rig.cameras[k], T_b_c=T_b_c)
+            self._cal_cache[name] = cal
+        return cal
+
+    def calibration(self, name: str) -> CameraCalibration | None:
+        """The rig's calibration of camera ``name`` (None if the rig has no such camera)."""
         k = self._cam_index.get(name)
         return None if k is None else self.rig.cameras[k]
+
+    def extrinsic_known(self, name: str) -> bool:
+        """False for a camera of ``extrinsics_unknown`` not initialized yet."""
+        return name not in self._unknown_ext or name in self._unknown_found
+
+    @property
+    def extrinsics_pending(self) -> tuple[str, ...]:
+        """The cameras of ``extrinsics_unknown`` not initialized yet."""
+        return tuple(sorted(self._unknown_ext - set(self._unknown_found)))
+
+    def set_unknown_extrinsic(self, name: str, T_b_c: FloatArray) -> None:
+        """Initialize the T_b_c of camera ``name`` of ``extrinsics_unknown`` (from the data); its
+        variable is made at its next use."""
+        if name not in self._unknown_ext:
+            raise EstimatorError(f"camera {name!r} is not in estimator.extrinsics_unknown")
+        self._unknown_found[name] = np.asarray(T_b_c, dtype=np.float64)
+        self._ext_centre[name] = self._unknown_found[name]
 
     def extrinsic(self, name: str) -> tuple[int | None, FloatArray]:
         """``(key or None, T_b_c)``: the current estimate of camera ``name``'s extrinsics; creates the
         variable with its prior on first use when the camera's extrinsics are estimated."""
         cal = self.rig.cameras[self._cam_index[name]]
-        if name not in self.config.estimate_extrinsics:
+        unknown = name in self._unknown_ext
+        if unknown and name not in self._unknown_found:
+            raise EstimatorError(f"camera {name!r}: its extrinsics (extrinsics_unknown) are not "
+                                 "initialized yet")
+        if name not in self.config.estimate_extrinsics and not unknown:
             return None, np.asarray(cal.T_b_c, dtype=np.float64)
         key = self._ext_keys.get(name)
         if key is None:
@@ -113,7 +166,8 @@ class StaticRegistry:
             T0 = self._ext_centre[name]
             self.pending_values.insert(key, gtsam.Pose3(T0))
             cfg = self.config
-            sig = np.r_[[cfg.extrinsic_prior_sigma_rot_rad] * 3, [cfg.extrinsic_prior_sigma_pos_m] * 3]
+            sig = (np.full(6, UNKNOWN_EXTRINSIC_PRIOR_SIGMA) if unknown else
+                   np.r_[[cfg.extrinsic_prior_sigma_rot_rad] * 3, [cfg.extrinsic_prior_sigma_pos_m] * 3])
             self.pending_factors.append(
                 gtsam.PriorFactorPose3(key, gtsam.Pose3(T0), gtsam.noiseModel.Diagonal.Sigmas(sig))
             )
@@ -195,6 +249,16 @@ class StaticRegistry:
             self.repeated_prior_factors.extend(facs)
         self._prior_live.add(tag)
 
+    def tag_pose(self, tag: TagKey) -> FloatArray | None:
+        """The current pose ``T_w_t`` of a known tag (constant, map tag with a prior, or estimated
+        online), None for a tag not known (yet)."""
+        slot = self.tag(tag)
+        if slot is None:
+            return None
+        if slot.T_w_t is not None:
+            return slot.T_w_t
+        return self._estimates.get(slot.key) if slot.key is not None else None
+
     def tag_size(self, tag: TagKey) -> float | None:
         slot = self.tag(tag)
         return slot.size if slot is not None else self.default_tag_size
@@ -244,6 +308,8 @@ class StaticRegistry:
         for name, key in list(self._ext_keys.items()):
             self._ext_centre[name] = self._estimates.pop(key)
             del self._ext_keys[name]
+            if name in self._unknown_found:
+                self._unknown_found[name] = self._ext_centre[name]
         for tag in list(self._prior_live):  # the same variable and prior, from its estimate
             self._prior_current[tag] = self._estimates.pop(self._prior_keys[tag])
         self._prior_live.clear()

@@ -250,10 +250,15 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
                           "square's edge in metres, in a --config file) to estimate the tags online"
                           + (", or run --mode vo (visual-inertial odometry, started without tags)"
                              if rig.imu is not None else ""))
-    for cam in est_cfg.estimate_extrinsics:
-        if cam not in cameras:
-            raise ConfigError(f"{config.origin}: estimator.estimate_extrinsics names camera {cam!r}, which "
-                              f"this run does not use (cameras: {', '.join(cameras)})")
+    for opt in ("estimate_extrinsics", "extrinsics_unknown"):
+        for cam in getattr(est_cfg, opt):
+            if cam not in cameras:
+                raise ConfigError(f"{config.origin}: estimator.{opt} names camera {cam!r}, which "
+                                  f"this run does not use (cameras: {', '.join(cameras)})")
+    if est_cfg.extrinsics_unknown and set(est_cfg.extrinsics_unknown) >= set(cameras):
+        raise ConfigError(f"{config.origin}: estimator.extrinsics_unknown lists every camera of the run "
+                          f"({', '.join(cameras)}): at least one needs a known pose on the body to find "
+                          "the others' from; remove one from the list or add a camera with --cameras")
     if config.frontend.families is not None:
         families = config.frontend.families
     elif tag_map is not None and len(tag_map):

@@ -324,7 +324,8 @@ class SummaryBuilder:
             "timing_ms": timing,
             "batch_ms": self.batch_ms,
             "batch": self.batch_info,
-            "static_parameters": (static_to_json(self.static, s.estimator.estimate_extrinsics)
+            "static_parameters": (static_to_json(self.static, tuple(set(s.estimator.estimate_extrinsics)
+                                                                | set(s.estimator.extrinsics_unknown)))
                                   if self.static is not None else None),
             "skips": skips,
             "estimator_counts": dict(self.estimator_counts),
