@@ -78,6 +78,9 @@ class EstimatorConfig:
         A random-walk pose process model between consecutive states: a between factor
         (identity) with sigmas ``motion_sigma_rot`` (rad/sqrt(s)) and ``motion_sigma_pos``
         (m/sqrt(s)) times sqrt(dt).
+    Odometry (:mod:`tagvio.estimator.odometry`; frames with ``FrameMeasurements.odometry``)
+        ``odometry_sigma_rot_rad`` (rad), ``odometry_sigma_pos_m`` (m): sigmas of each
+        relative-pose measurement between consecutive states (gtsam's ``BetweenFactorPose3``).
     Initialization
         ``init_still_gyro_std`` (rad/s) and ``init_still_accel_std`` (m/s^2): the IMU is still
         over ``init_still_window_s`` when the sample standard deviations are below these.
@@ -142,6 +145,8 @@ class EstimatorConfig:
     integration_sigma: float = 1e-4
     motion_sigma_rot: float = 1.0
     motion_sigma_pos: float = 1.0
+    odometry_sigma_rot_rad: float = 0.01
+    odometry_sigma_pos_m: float = 0.01
     init_still_gyro_std: float = 0.03
     init_still_accel_std: float = 0.2
     init_still_window_s: float = 0.25
@@ -192,6 +197,8 @@ class EstimatorConfig:
             "integration_sigma",
             "motion_sigma_rot",
             "motion_sigma_pos",
+            "odometry_sigma_rot_rad",
+            "odometry_sigma_pos_m",
             "init_still_gyro_std",
             "init_still_accel_std",
             "init_still_window_s",

@@ -52,6 +52,7 @@ from tagvio.estimator.keys import (
     state_index,
 )
 from tagvio.estimator.measurements import MeasurementModel, TagMeasurementModel
+from tagvio.estimator.odometry import OdometryLinks
 from tagvio.estimator.propagation import add_state
 from tagvio.estimator.settling import Settling
 from tagvio.estimator.statics import StaticRegistry
@@ -173,6 +174,7 @@ class MovingHorizonEstimator:
                 )
                 return self._result(None, marginalized, timing, st, counts, t_start)
             timing["optimize"] = self._last_opt_ms
+            self.odometry.mark(self._slots[-1][0], frame)
             return self._result(
                 state, marginalized, timing, status if status != "ok" else "ok: initialized", counts, t_start
             )
@@ -297,6 +299,7 @@ class MovingHorizonEstimator:
         self._slots: deque[tuple[int, int]] = deque()  # (index, t_ns)
         self._kf = KeyframePolicy(self.config.keyframe_interval_s, self.config.non_keyframe_lag)
         self._settle = Settling(self.config, self.use_imu)  # which states must stay for now
+        self.odometry = OdometryLinks(self.config)  # relative-pose factors from FrameMeasurements.odometry
         self._initialized = False
         self._last_t: int | None = None
         self._bias = gtsam.imuBias.ConstantBias()

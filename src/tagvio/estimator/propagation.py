@@ -74,6 +74,9 @@ def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Cou
         est.imu.drop_before(est._slots[0][1])
     else:
         T_pred = extrapolate(est, frame.t_ns)
+        T_odo = est.odometry.predict(T_prev, i_prev, frame)  # the odometry's relative pose, if any
+        if T_odo is not None:
+            T_pred = T_odo
         # PnP only when the constant-velocity prediction does not explain the tags of known pose
         if known_tags_rms_px(frame, est.statics, T_pred) > 3.0 * est.config.init_max_reproj_px:
             fix, _ = pose_from_known_tags(
@@ -84,7 +87,7 @@ def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Cou
         new.insert(X(i), gtsam.Pose3(T_pred))
         est.window.insert(new)
         n = est._build_measurements(frame, i, T_pred, counts)
-        if n == 0:
+        if n == 0 and est.odometry.relative(i_prev, frame) is None:  # odometry alone keeps a state
             est.window.values.erase(X(i))
             counts["skipped_frames_without_measurements"] += 1
             return False
@@ -96,6 +99,11 @@ def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Cou
             ),
             "motion",
         )
+    odo = est.odometry.factor(i_prev, i, frame)  # tagvio.estimator.odometry
+    if odo is not None:
+        est._add(odo, "odometry")
+        counts["odometry_factors"] += 1
+    est.odometry.mark(i, frame)
     est._next_index += 1
     est._kf.mark(i, frame.t_ns, est._slots)
     est._slots.append((i, frame.t_ns))

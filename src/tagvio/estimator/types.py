@@ -36,11 +36,15 @@ class FrameMeasurements:
     synchronized rig share the time stamp; a camera with no detections may be left out).
     ``points`` maps a camera name to the visual frontend's result for its image (map point
     observations; used by :class:`~tagvio.estimator.landmarks.MapPointModel`).
+    ``odometry``: the body pose ``T_o_b`` (4, 4) in the odometry frame at ``t_ns`` (interpolated
+    from an odometry topic), or None; consecutive states' poses give relative-pose factors
+    (:mod:`tagvio.estimator.odometry`).
     """
 
     t_ns: int
     tags: Mapping[str, TagDetectionsMessage] = field(default_factory=dict)
     points: Mapping[str, FrontendResult] = field(default_factory=dict)
+    odometry: FloatArray | None = None
 
     @property
     def n_tag_detections(self) -> int:
