@@ -66,6 +66,7 @@ from tagvio.io.records import (
     TagDetectionsMessage,
 )
 from tagvio.io.tagmap import TagMap
+from tagvio.io.trajectory import Trajectory
 
 __all__ = ["BagSource", "Stamper"]
 
@@ -404,6 +405,22 @@ class BagSource:
         return GroundTruth(np.array([r.t_ns for r in recs], dtype=np.int64), stack("p_w_b", 3),
                            stack("q_w_b_xyzw", 4), stack("v_w_b", 3), stack("b_gyro", 3),
                            stack("b_accel", 3))
+
+    def odometry(self) -> Trajectory | None:
+        """The odometry topic (``topics.odometry``, ``nav_msgs/Odometry``: the pose ``T_o_b`` of the
+        message's child frame, the body, in its odometry frame ``o``) as a trajectory; None
+        without one. Bad or out-of-order samples per ``on_disorder``; fewer than two poses are
+        an error naming the topic."""
+        topic = self.topics.odometry
+        if not topic:
+            return None
+        recs = [r for _, r in self._series("gt", topic) if isinstance(r, GroundTruthState)]
+        if len(recs) < 2:
+            raise BagError(f"{self.path}: odometry topic {topic} has {len(recs)} usable message(s); "
+                           "relative-pose measurements need at least two (check source.topics.odometry)")
+        return Trajectory(np.array([r.t_ns for r in recs], dtype=np.int64),
+                          np.array([r.p_w_b for r in recs], dtype=np.float64).reshape(-1, 3),
+                          np.array([r.q_w_b_xyzw for r in recs], dtype=np.float64).reshape(-1, 4))
 
     def images(self, camera: str) -> Iterator[ImageMessage]:
         """The images of one camera, lazily decoded, in time order."""

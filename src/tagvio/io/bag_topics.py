@@ -22,6 +22,7 @@ from tagvio.io.bag_msgs import (
     GROUND_TRUTH_TYPES,
     IMAGE_TYPES,
     IMU_TYPE,
+    ODOMETRY,
     TAG_TYPES,
     TF_MESSAGE,
     make_typestore,
@@ -50,31 +51,35 @@ class BagTopics:
     ``image_raw`` and ``image_rect``, are ambiguous), the tag topics matched to those cameras by the
     longest shared namespace (or in sorted order), and the only ground-truth topic
     (PoseStamped/TransformStamped/Odometry). Where that is ambiguous a :class:`BagError` lists the
-    candidates.
+    candidates. ``odometry``: a ``nav_msgs/Odometry`` topic of the body's odometry (``T_o_b``, the
+    estimator's relative-pose measurements); never selected automatically (``""``, the default:
+    none), and left out of the automatic ground-truth choice.
     """
 
     imu: str | None = None
     images: Mapping[str, str] | None = None
     tags: Mapping[str, str] | None = None
     ground_truth: str | None = None
+    odometry: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {"imu": self.imu, "images": None if self.images is None else dict(self.images),
-                "tags": None if self.tags is None else dict(self.tags), "ground_truth": self.ground_truth}
+                "tags": None if self.tags is None else dict(self.tags), "ground_truth": self.ground_truth,
+                "odometry": self.odometry}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "topics") -> BagTopics:
-        unknown = set(d) - {"imu", "images", "tags", "ground_truth"}
+        unknown = set(d) - {"imu", "images", "tags", "ground_truth", "odometry"}
         if unknown:
             raise BagError(f"{source}: unknown keys {sorted(unknown)}; allowed: imu, images, tags, "
-                           "ground_truth")
+                           "ground_truth, odometry")
         images, tags = d.get("images"), d.get("tags")
         for key, m in (("images", images), ("tags", tags)):
             if m is not None and not isinstance(m, Mapping):
                 raise BagError(f"{source}: {key} must map camera names to topics, got {m!r}")
         return cls(d.get("imu"), None if images is None else {str(k): str(v) for k, v in images.items()},
                    None if tags is None else {str(k): str(v) for k, v in tags.items()},
-                   d.get("ground_truth"))
+                   d.get("ground_truth"), str(d.get("odometry") or ""))
 
 
 def bag_kind(path: Path) -> str | None:
@@ -252,13 +257,15 @@ def resolve_topics(infos: list[TopicInfo], requested: BagTopics | None, path: Pa
     images = dict(req.images) if req.images is not None else _auto_images(infos, path)
     tags = dict(req.tags) if req.tags is not None else _auto_tags(infos, images, path)
     gt_types = (TF_MESSAGE,) if tf else GROUND_TRUTH_TYPES
+    odom = req.odometry
     gt: str | None
     if req.ground_truth is not None:
         gt = req.ground_truth
     elif tf:
         gt = "/tf"
     else:
-        gt = _auto_single(infos, GROUND_TRUTH_TYPES, "ground-truth", "ground_truth", path)
+        gt = _auto_single([i for i in infos if i.name != odom], GROUND_TRUTH_TYPES, "ground-truth",
+                          "ground_truth", path)
     if imu:
         _check(infos, imu, (IMU_TYPE,), "IMU", path)
     for cam, topic in images.items():
@@ -267,4 +274,6 @@ def resolve_topics(infos: list[TopicInfo], requested: BagTopics | None, path: Pa
         _check(infos, topic, TAG_TYPES, f"tag detections of {cam}", path)
     if gt:
         _check(infos, gt, gt_types, "ground truth", path)
-    return BagTopics(imu or "", images, tags, gt or "")
+    if odom:
+        _check(infos, odom, (ODOMETRY,), "odometry (source.topics.odometry)", path)
+    return BagTopics(imu or "", images, tags, gt or "", odom)

@@ -58,16 +58,20 @@ ALIGNMENTS: tuple[str, ...] = ("se3", "sim3", "posyaw", "none")
 
 @dataclass(frozen=True)
 class TopicsConfig:
-    """Bag topics. ``images``/``tags`` map camera names to topics; empty means auto-detect."""
+    """Bag topics. ``images``/``tags`` map camera names to topics; empty means auto-detect.
+    ``odometry``: a nav_msgs/Odometry topic of the body (relative-pose measurements between the
+    estimator's states); None: none (never chosen automatically)."""
 
     imu: str | None = None
     images: Mapping[str, str] = field(default_factory=dict)
     tags: Mapping[str, str] = field(default_factory=dict)
     ground_truth: str | None = None
+    odometry: str | None = None
 
     @property
     def empty(self) -> bool:
-        return self.imu is None and not self.images and not self.tags and self.ground_truth is None
+        return (self.imu is None and not self.images and not self.tags and self.ground_truth is None
+                and self.odometry is None)
 
 
 @dataclass(frozen=True)
@@ -214,7 +218,7 @@ class RunConfig:
                 "calibration": _path_str(self.source.calibration),
                 "imu_calibration": _path_str(self.source.imu_calibration),
                 "topics": {"imu": t.imu, "images": dict(t.images), "tags": dict(t.tags),
-                           "ground_truth": t.ground_truth},
+                           "ground_truth": t.ground_truth, "odometry": t.odometry},
                 "sync_tolerance_ms": self.source.sync_tolerance_ms,
             },
             "frontend": {
@@ -375,13 +379,15 @@ def _topic_map(value: Any, source: str, key: str) -> dict[str, str]:
 
 def _parse_topics(value: Any, source: str) -> TopicsConfig:
     d = _mapping(value, source, "source.topics")
-    _check_keys(d, ("imu", "images", "tags", "ground_truth"), source, "source.topics.")
+    _check_keys(d, ("imu", "images", "tags", "ground_truth", "odometry"), source, "source.topics.")
     return TopicsConfig(
         imu=_str(d["imu"], source, "source.topics.imu") if d.get("imu") is not None else None,
         images=_topic_map(d.get("images"), source, "source.topics.images"),
         tags=_topic_map(d.get("tags"), source, "source.topics.tags"),
         ground_truth=(_str(d["ground_truth"], source, "source.topics.ground_truth")
                       if d.get("ground_truth") is not None else None),
+        odometry=(_str(d["odometry"], source, "source.topics.odometry")
+                  if d.get("odometry") is not None else None),
     )
 
 

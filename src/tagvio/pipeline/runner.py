@@ -42,6 +42,7 @@ from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.config import RunConfig
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream, threaded
+from tagvio.pipeline.odometry import OdometryTrack, with_odometry
 from tagvio.pipeline.outputs import RunOutputs
 from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
@@ -212,12 +213,13 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
 def _items(setup: RunSetup, assembler: FrameAssembler,
            frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
     """The measurement stream, in a thread of its own where there are images to detect tags in."""
+    odometry = OdometryTrack(setup.odometry) if setup.odometry is not None else None  # source.topics.odometry
     if isinstance(frontend, (VoFrontend, ProcessTagsFrontend)):  # matching thread or process, in sequence
-        return frontend.items(setup, assembler)
+        return with_odometry(frontend.items(setup, assembler), odometry)
     items = measurement_stream(setup, assembler, frontend)
     if setup.config.frontend.threaded and "images" in setup.detections.values():
-        return threaded(items)
-    return items
+        return with_odometry(threaded(items), odometry)
+    return with_odometry(items, odometry)
 
 
 def _pose_covariance(est: Any) -> Any:

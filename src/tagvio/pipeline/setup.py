@@ -25,6 +25,7 @@ from tagvio.io.calibration import (
 from tagvio.io.euroc import IMU_TAIL_S, EurocDataset
 from tagvio.io.source import Source, open_source, source_kind
 from tagvio.io.tagmap import TagMap, read_tag_map
+from tagvio.io.trajectory import Trajectory
 from tagvio.pipeline.config import RunConfig
 
 __all__ = ["DEFAULT_FAMILIES", "RunSetup", "prepare_run"]
@@ -43,6 +44,7 @@ class RunSetup:
     says whether IMU samples drive the estimator (the rig has an IMU and the estimator uses it);
     ``image_clock``: cameras with recorded detections whose image list (cheap to read: a dataset
     folder's data.csv) gives the frame times, so that frames without any tag are not lost.
+    ``odometry``: the poses ``T_o_b`` of ``source.topics.odometry`` (bags only), or None.
     """
 
     path: Path
@@ -58,6 +60,7 @@ class RunSetup:
     config: RunConfig
     notes: tuple[str, ...] = ()
     image_clock: tuple[str, ...] = ()
+    odometry: Trajectory | None = None
 
 
 def _euroc_imu(path: Path) -> ImuCalibration | None:
@@ -74,13 +77,16 @@ def _open(path: Path, config: RunConfig, rig: SensorRig | None, notes: list[str]
     if rig is not None:
         options["rig"] = rig
     t = config.source.topics
+    if t.odometry and source_kind(path) == "euroc":
+        raise ConfigError(f"{config.origin}: source.topics.odometry ({t.odometry}) reads a bag topic, but "
+                          f"{path} is a dataset folder; run on the bag, or drop source.topics.odometry")
     if not t.empty and source_kind(path) == "euroc":
         notes.append(f"source.topics ({config.origin}) ignored: {path} is a dataset folder, not a bag")
     elif not t.empty:
         from tagvio.io.bag import BagTopics
 
         options["topics"] = BagTopics(imu=t.imu, images=dict(t.images) or None, tags=dict(t.tags) or None,
-                                      ground_truth=t.ground_truth)
+                                      ground_truth=t.ground_truth, odometry=t.odometry or "")
     try:
         return open_source(path, **options)
     except CalibrationError as exc:
@@ -88,6 +94,18 @@ def _open(path: Path, config: RunConfig, rig: SensorRig | None, notes: list[str]
             raise
         raise CalibrationError(f"{exc} (tagvio run: --calibration camchain.yaml replaces the dataset's "
                                "calibration)") from exc
+
+
+def _odometry(source: Source, config: RunConfig) -> Trajectory | None:
+    """The odometry poses of ``source.topics.odometry`` (a bag's), or None."""
+    if not config.source.topics.odometry:
+        return None
+    read = getattr(source, "odometry", None)
+    traj = read() if callable(read) else None
+    if traj is None:
+        raise ConfigError(f"{config.origin}: source.topics.odometry ({config.source.topics.odometry}): "
+                          f"{source.path} gives no odometry; name a nav_msgs/Odometry topic of the bag")
+    return traj  # type: ignore[no-any-return]
 
 
 def _read(what: str, reader: Callable[[Path], T], path: Path) -> T:
@@ -278,4 +296,4 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
     return RunSetup(path=p, source=source, rig=rig, tag_map=tag_map, tag_map_origin=tag_map_origin,
                     cameras=cameras, detections=detections, families=tuple(families), estimator=est_cfg,
                     use_imu=use_imu, config=config, notes=tuple(notes),
-                    image_clock=_image_clock(source, detections))
+                    image_clock=_image_clock(source, detections), odometry=_odometry(source, config))
