@@ -177,3 +177,37 @@ def test_tag_spec_prior_reaches_the_registry_sigmas() -> None:
     f_pos, f_rot = tag_prior_factors(1, p)
     np.testing.assert_allclose(f_pos.noiseModel().sigmas(), [0.01, 0.02, 0.03])
     np.testing.assert_allclose(f_rot.noiseModel().sigmas(), [0.1, 0.2, 0.3])
+
+
+def test_prior_tags_survive_a_reinitialization_with_their_prior_once_in_the_batch(rec: Recording) -> None:
+    """An IMU hole re-initializes the estimator: the prior tags go on from their estimate with
+    the same variable and, as prior, their marginal in the last window (measured: 0.07-0.22 deg
+    at the end, as without the hole; with the map's prior again 0.98 deg); the full batch holds
+    each map prior once."""
+    from tagvio.io.records import ImuData
+
+    frames = frames_from(rec.tag_detections)
+    keep = (rec.imu.t_ns < rec.imu.t_ns[0] + 3_000_000_000) | (rec.imu.t_ns > rec.imu.t_ns[0] + 3_800_000_000)
+    imu = ImuData(rec.imu.t_ns[keep], rec.imu.gyro[keep], rec.imu.accel[keep])
+    tm, _ = _perturbed_map(rec, 0.1, 0.1)
+    truth = {t.key: t.T_m_t for t in rec.tag_map.tags}
+    cfg = EstimatorConfig(pixel_sigma_px=SIGMA)
+    res = run_full_batch(rec.rig, tm, imu, frames, cfg)
+    assert res.counts["reinitializations"] >= 1
+    for key in MOVED:
+        dt, dr = _pose_err(truth[key], res.static.tags[key])
+        assert dt < 3e-3 and dr < 0.3
+    est = MovingHorizonEstimator(rec.rig, tm, cfg, keep_history=True)
+    run_mhe(est, imu, frames)
+    assert est.counts["reinitializations"] >= 1
+    n_priors = sum(isinstance(r.factor, (gtsam.PoseTranslationPrior3D, gtsam.PoseRotationPrior3D))
+                   for r in est.history_factors)
+    assert n_priors == 2 * len(MOVED)
+    prior_keys = set(est.statics.prior_tags.values())
+    assert not any(isinstance(r.factor, gtsam.PriorFactorPose3) and set(r.keys) & prior_keys
+                   for r in est.history_factors)  # the restart priors stay out of the history
+    for key in prior_keys:  # each tag of the new window has a prior: its marginal from the last
+        assert any(set(r.keys) == {key} for r in est.window.records)  # window, or the map's
+    for key in MOVED:
+        dt, dr = _pose_err(truth[key], est.static_parameters().tags[key])
+        assert dt < 2e-3 and dr < 0.3

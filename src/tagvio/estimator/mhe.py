@@ -160,7 +160,7 @@ class MovingHorizonEstimator:
             if gap is not None:
                 marginalized = self._flush()
                 self.counts["reinitializations"] += 1
-                self.statics.reset_for_reinitialization()
+                self.statics.reset_for_reinitialization(self.window.graph(), self.window.values)
                 self._reset()
                 status = f"reinitialized: {gap}"
         if not self._initialized:

@@ -82,6 +82,7 @@ class StaticRegistry:
         self._prior_keys: dict[TagKey, int] = {}  # their variables (one key per tag for the run)
         self._prior_live: set[TagKey] = set()  # those whose variable is in the current window
         self._prior_current: dict[TagKey, FloatArray] = {}  # estimate of a tag not live now
+        self._prior_restart: dict[TagKey, tuple[FloatArray, FloatArray]] = {}  # (T, cov) after a reinit
         self.repeated_prior_factors: list[gtsam.NonlinearFactor] = []  # after a re-initialization
         if tag_map is not None:
             for spec in tag_map.tags:
@@ -242,11 +243,14 @@ class StaticRegistry:
         T0 = self._prior_current.pop(tag, p.T_m_t)
         self.pending_values.insert(key, gtsam.Pose3(T0))
         self._estimates[key] = T0
-        facs = tag_prior_factors(key, p)
         if first:
-            self.pending_factors.extend(facs)
-        else:
-            self.repeated_prior_factors.extend(facs)
+            self.pending_factors.extend(tag_prior_factors(key, p))
+        else:  # after a re-initialization: what the last window knew, else the map's prior
+            restart = self._prior_restart.pop(tag, None)
+            self.repeated_prior_factors.extend(
+                tag_prior_factors(key, p) if restart is None else
+                [gtsam.PriorFactorPose3(key, gtsam.Pose3(restart[0]),
+                                        gtsam.noiseModel.Gaussian.Covariance(restart[1]))])
         self._prior_live.add(tag)
 
     def tag_pose(self, tag: TagKey) -> FloatArray | None:
@@ -298,10 +302,17 @@ class StaticRegistry:
         """The tags of known pose: constants (map, frozen) and map tags with a prior."""
         return set(self._const_tags) | set(self._prior_tags)
 
-    def reset_for_reinitialization(self) -> None:
+    def reset_for_reinitialization(self, graph: gtsam.NonlinearFactorGraph | None = None,
+                                   values: gtsam.Values | None = None) -> None:
         """Before a re-initialization: every estimated tag becomes a constant at its current
         estimate (so the world frame stays the same), and estimated extrinsics restart from their
-        current estimate (the centre of their new prior)."""
+        current estimate (the centre of their new prior).
+
+        Map tags with a prior: given the window's ``graph`` and ``values`` (a sound window, e.g.
+        before an IMU gap), each restarts at its estimate with a prior of its marginal covariance
+        there (what the window knew of it, its map prior included); without them (a divergence:
+        the window is not to be trusted), or where the marginals fail, from the map pose with
+        the map's prior."""
         for tag, (size, key) in list(self._var_tags.items()):
             self._const_tags[tag] = (size, self._estimates.pop(key))
         self._var_tags.clear()
@@ -310,8 +321,27 @@ class StaticRegistry:
             del self._ext_keys[name]
             if name in self._unknown_found:
                 self._unknown_found[name] = self._ext_centre[name]
-        for tag in list(self._prior_live):  # the same variable and prior, from its estimate
-            self._prior_current[tag] = self._estimates.pop(self._prior_keys[tag])
+        marg = None
+        if graph is not None and values is not None and self._prior_live:
+            try:
+                marg = gtsam.Marginals(graph, values)
+            except RuntimeError:  # an indeterminate system: the map's priors instead
+                marg = None
+        self._prior_restart = {}
+        for tag in list(self._prior_live):
+            key = self._prior_keys[tag]
+            est = self._estimates.pop(key)
+            cov = None
+            if marg is not None:
+                try:
+                    cov = np.asarray(marg.marginalCovariance(key))
+                except RuntimeError:
+                    cov = None
+            if cov is not None and np.all(np.isfinite(cov)):
+                self._prior_current[tag] = est
+                self._prior_restart[tag] = (est, cov)
+            else:
+                self._prior_current.pop(tag, None)  # from the map pose
         self._prior_live.clear()
         self.repeated_prior_factors = []
         if self._td is not None:  # the time offset restarts from its estimate (new prior centre)
