@@ -4,7 +4,6 @@ data, not from the calibration, then estimated; detections held back until then.
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +18,7 @@ from tagvio.sim.recording import Recording, generate
 from tagvio.sim.scenario import load_scenario
 
 from ._helpers import frames_from, position_errors, run_mhe
+from ._tagslam import tagslam_detections, tagslam_rig, tf_pose
 
 SIGMA = 0.3  # the simulator's detection noise (px)
 
@@ -113,69 +113,24 @@ def test_a_pending_camera_is_hidden_until_initialized(rec: Recording) -> None:
     np.testing.assert_allclose(facs[0].noiseModel().sigmas(), np.ones(6))  # very weak prior
 
 
-def _tagslam_rig(case: Path) -> SensorRig:
-    """The cameras of a TagSLAM case's cameras.yaml, every pose unknown (identity)."""
-    import yaml
-
-    from tagvio.geometry.camera import PinholeCamera
-    from tagvio.io.calibration import CameraCalibration
-
-    d = yaml.safe_load((case / "cameras.yaml").read_text())
-    cams = []
-    for name in sorted(d):
-        c = d[name]
-        fx, fy, cx, cy = c["intrinsics"]
-        w, h = c["resolution"]
-        model = {"equidistant": "equidistant", "plumb_bob": "radtan"}[c["distortion_model"]]
-        pinhole = PinholeCamera(w, h, fx, fy, cx, cy, model, tuple(c["distortion_coeffs"]))
-        cams.append(CameraCalibration(name, pinhole, np.eye(4)))
-    return SensorRig(None, tuple(cams))
-
-
-def _tf_pose(bag: Path, parent: str, child: str) -> np.ndarray:
-    """The last ``parent -> child`` transform on the /tf of a ROS 1 bag."""
-    from rosbags.highlevel import AnyReader
-
-    from tagvio.geometry.lie import se3_from_pos_quat_xyzw
-
-    found = None
-    with AnyReader([bag]) as r:
-        for c, _, raw in r.messages(connections=[c for c in r.connections if c.topic == "/tf"]):
-            for tr in r.deserialize(raw, c.msgtype).transforms:
-                if (tr.header.frame_id, tr.child_frame_id) == (parent, child):
-                    p, q = tr.transform.translation, tr.transform.rotation
-                    found = se3_from_pos_quat_xyzw(np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))
-    assert found is not None, f"no {parent} -> {child} on /tf of {bag}"
-    return found
-
-
 def test_tagslam_stereo_case_finds_the_camera_missing_from_camera_poses(tagslam_case) -> None:  # type: ignore[no-untyped-def]
     """TagSLAM's test_2: cam1 is missing from camera_poses.yaml (it looks about 90 deg away from
     cam0); one tag (306) is known, the 12 others are estimated online. tagvio finds cam1's pose
     from the data within 3 mm / 0.4 deg of TagSLAM's estimate (measured over 120 frames from the
     first sight of tag 306: 1.6 mm / 0.20 deg; over the whole run 1.4 mm / 0.19 deg)."""
-    from tagvio.io.bag import BagSource, BagTopics
-    from tagvio.io.records import TagDetectionsMessage
     from tagvio.io.tagmap import TagMap, TagSpec
 
     case = tagslam_case(2)
-    cams = {"cam0": "/stereo/left/tags", "cam1": "/stereo/right/tags"}
-    src = BagSource(case / "tag_detections.bag",
-                    topics=BagTopics(imu="", images={}, tags=cams, ground_truth=""))
-    dets = {}
-    for cam in cams:  # the MIT detector's family name as tag36h11 (the family rule is not tested here)
-        dets[cam] = [TagDetectionsMessage(m.t_ns, m.camera, tuple(replace(d, family="tag36h11")
-                                                                  for d in m.detections))
-                     for m in src.tag_detections(cam) or []]
+    dets = tagslam_detections(case, {"cam0": "/stereo/left/tags", "cam1": "/stereo/right/tags"})
     frames = frames_from(dets)
     k0 = next(k for k, f in enumerate(frames)
               if "cam0" in f.tags and any(d.tag_id == 306 for d in f.tags["cam0"].detections))
     tags = TagMap((TagSpec("tag36h11", 306, 0.16, np.eye(4)),))  # tagslam.yaml: tag 306 at the origin
     cfg = EstimatorConfig(extrinsics_unknown=("cam1",), use_imu=False, tag_size_m=0.16)
-    est = MovingHorizonEstimator(_tagslam_rig(case), tags, cfg)
+    est = MovingHorizonEstimator(tagslam_rig(case), tags, cfg)
     run_mhe(est, None, frames[k0:k0 + 120])
     assert est.counts["extrinsics_initialized"] == 1
-    dt, dr = _err(_tf_pose(case / "reference.bag", "rig", "cam1"), est.static_parameters().T_b_c["cam1"])
+    dt, dr = _err(tf_pose(case / "reference.bag", "rig", "cam1"), est.static_parameters().T_b_c["cam1"])
     print(f"test_2 cam1 against TagSLAM: {dt * 1e3:.2f} mm, {dr:.3f} deg; corner RMS "
           f"{est.reprojection_rms_px:.2f} px")
     assert dt < 3e-3 and dr < 0.4

@@ -105,15 +105,16 @@ def rec() -> Recording:
     return generate(load_scenario("default"), seed=1, duration_s=6.0)
 
 
-def _perturbed_map(rec: Recording, pos_sigma: float, rot_sigma: float) -> tuple[TagMap, dict]:
+def _perturbed_map(rec: Recording, pos_sigma: float, rot_sigma: float, off_m: float = 0.03,
+                   off_deg: float = 2.0) -> tuple[TagMap, dict]:
     rng = np.random.default_rng(3)
     specs = []
     given = {}
     for t in rec.tag_map.tags:
         if t.key in MOVED:
             d = np.r_[rng.normal(0, 1, 3), rng.normal(0, 1, 3)]
-            d[:3] *= np.radians(2.0) / np.linalg.norm(d[:3])
-            d[3:] *= 0.03 / np.linalg.norm(d[3:])  # 3 cm, 2 deg off the truth
+            d[:3] *= np.radians(off_deg) / np.linalg.norm(d[:3])
+            d[3:] *= off_m / np.linalg.norm(d[3:])  # 3 cm, 2 deg off the truth by default
             T = t.T_m_t @ se3_exp(d)
             given[t.key] = T
             specs.append(replace(t, T_m_t=T, position_sigma_m=(pos_sigma,) * 3,
@@ -211,3 +212,62 @@ def test_prior_tags_survive_a_reinitialization_with_their_prior_once_in_the_batc
     for key in MOVED:
         dt, dr = _pose_err(truth[key], est.static_parameters().tags[key])
         assert dt < 2e-3 and dr < 0.3
+
+
+def test_prior_tags_far_off_their_given_pose_start_from_the_data(rec: Recording) -> None:
+    """Tags given 0.5 m / 10 deg off (sigmas 1 m / 0.5 rad): the start-up PnP keeps to the tags
+    that agree (the fixed grid), each prior tag starts from its first sighting, and the estimate
+    recovers the truth as from a few centimetres off."""
+    frames = frames_from(rec.tag_detections)
+    tm, _ = _perturbed_map(rec, 1.0, 0.5, off_m=0.5, off_deg=10.0)
+    truth = {t.key: t.T_m_t for t in rec.tag_map.tags}
+    est = MovingHorizonEstimator(rec.rig, tm, EstimatorConfig(pixel_sigma_px=SIGMA))
+    states, _ = run_mhe(est, rec.imu, frames)
+    assert est.counts["prior_tags_started_from_data"] == len(MOVED)
+    assert est.counts.get("divergences", 0) == 0
+    assert len(states) == len(frames) - est.counts["frames_waiting_for_initialization"]  # the IMU's 0.25 s
+    assert est.counts["frames_waiting_for_initialization"] <= 5
+    st = est.static_parameters()
+    for key in MOVED:
+        dt, dr = _pose_err(truth[key], st.tags[key])
+        assert dt < 3e-3 and dr < 0.3
+    assert np.median(position_errors(states, rec.pose_at)) < 2e-3
+
+
+def test_tagslam_case_tags_given_far_off_with_priors_move_to_fit_the_data(tagslam_case) -> None:  # type: ignore[no-untyped-def]
+    """TagSLAM's test_2 (real detections, cam0): its 12 tags besides the fixed tag 306 given
+    0.9 m / 10 deg away from TagSLAM's estimate of them, with priors of 1 m / 0.5 rad. tagvio
+    moves them back to within 3 cm / 3 deg of TagSLAM's estimates (measured over 100 frames:
+    10.9 mm median, 23 mm / 2.0 deg at most; TagSLAM used both cameras and all 817 frames) with
+    corners at 0.18 px RMS. With the same poses fixed the run cannot fit (measured over 200
+    frames: 48 divergences, 175 px RMS)."""
+    from tagvio.io.calibration import SensorRig
+
+    from ._tagslam import tagslam_detections, tagslam_rig, tf_poses
+
+    case = tagslam_case(2)
+    ref = {int(k[4:]): T for k, T in tf_poses(case / "reference.bag", "perch", "tag_").items()}
+    frames = frames_from(tagslam_detections(case, {"cam0": "/stereo/left/tags"}))
+    k0 = next(k for k, f in enumerate(frames) if any(d.tag_id == 306 for d in f.tags["cam0"].detections))
+    frames = frames[k0:k0 + 100]
+    rng = np.random.default_rng(1)
+    specs = []
+    for tid, T in sorted(ref.items()):
+        if tid == 306:  # tagslam.yaml: tag 306 at the origin, fixed
+            specs.append(TagSpec("tag36h11", tid, 0.16, np.eye(4)))
+            continue
+        d = np.r_[rng.normal(0, 1, 3), rng.normal(0, 1, 3)]
+        d[:3] *= np.radians(10.0) / np.linalg.norm(d[:3])
+        d[3:] *= 0.9 / np.linalg.norm(d[3:])
+        specs.append(TagSpec("tag36h11", tid, 0.16, T @ se3_exp(d), (1.0,) * 3, (0.5,) * 3))
+    rig = SensorRig(None, tagslam_rig(case).cameras[:1])
+    est = MovingHorizonEstimator(rig, TagMap(tuple(specs)), EstimatorConfig(use_imu=False))
+    states, _ = run_mhe(est, None, frames)
+    assert len(states) == len(frames) and est.counts.get("divergences", 0) == 0
+    st = est.static_parameters()
+    seen = {d.tag_id for f in frames for d in f.tags["cam0"].detections}
+    errs = np.array([_pose_err(ref[tid], st.tags[("tag36h11", tid)]) for tid in sorted(seen - {306})])
+    print(f"test_2 tags given 0.9 m off: now {np.median(errs[:, 0]) * 1e3:.1f} mm median, "
+          f"{errs[:, 0].max() * 1e3:.1f} mm max from TagSLAM's; corners {est.reprojection_rms_px:.2f} px")
+    assert errs[:, 0].max() < 0.03 and errs[:, 1].max() < 3.0
+    assert est.reprojection_rms_px < 0.5

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 from tagvio.estimator.imu import ImuBuffer
 from tagvio.estimator.pnp import check_corners, pnp_points, pnp_tag, reprojection_rms_px
 from tagvio.estimator.statics import StaticRegistry
+from tagvio.estimator.tag_pnp import consistent_tags_pose
 from tagvio.estimator.types import FrameMeasurements, TagKey
 from tagvio.geometry.lie import so3_exp
 from tagvio.io.tagmap import tag_corners
@@ -55,6 +56,7 @@ def pose_from_known_tags(
             continue
         P_w: list[FloatArray] = []
         uv: list[FloatArray] = []
+        fixed: list[bool] = []
         largest: tuple[float, FloatArray, float, FloatArray] | None = None
         for det in frame.tags[cam_name].detections:
             c = np.asarray(det.corners, dtype=np.float64)
@@ -66,6 +68,7 @@ def pose_from_known_tags(
             pts = tag_corners(slot.size) @ slot.T_w_t[:3, :3].T + slot.T_w_t[:3, 3]
             P_w.append(pts)
             uv.append(c)
+            fixed.append(not statics.is_prior_tag((det.family, int(det.tag_id))))
             side = float(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1).min())
             if largest is None or side > largest[0]:
                 largest = (side, c, slot.size, slot.T_w_t)
@@ -82,11 +85,16 @@ def pose_from_known_tags(
             if refined is not None:
                 T_c_w = refined
         rms = reprojection_rms_px(cal.camera, T_c_w, Pa, ua)
+        n_used = len(P_w)
+        if rms > max_rms_px and len(P_w) > 1:  # a tag off its given pose (a prior): the consistent ones
+            alt = consistent_tags_pose(cal.camera, P_w, uv, max_rms_px, fixed)
+            if alt is not None:
+                T_c_w, rms, n_used = alt[0], alt[1], len(alt[2])
         if rms > max_rms_px:
             reason = f"tag PnP reprojects with {rms:.1f} px RMS (limit {max_rms_px} px)"
             continue
         T_w_b = np.linalg.inv(T_c_w) @ np.linalg.inv(cal.T_b_c)
-        fix = PoseFix(T_w_b, len(P_w), rms, cam_name)
+        fix = PoseFix(T_w_b, n_used, rms, cam_name)
         if best is None or fix.n_tags > best.n_tags:
             best = fix
     return best, ("" if best is not None else reason)

@@ -149,6 +149,31 @@ class TagMeasurementModel:
     def reset(self) -> None:
         self._pending = PendingTags(self.config.init_max_reproj_px)
 
+    def _start_prior_tag(self, key: tuple[str, int], camera: Any, corners: FloatArray, T_w_c: FloatArray,
+                         statics: StaticRegistry, counts: Counter[str]) -> None:
+        """A map tag with a prior seen first where its given pose does not explain its corners
+        (beyond ``init_max_reproj_px``) starts from this sighting instead (the IPPE solution
+        closest in rotation to the given pose, if one fits); its prior stays on the given pose."""
+        T0 = statics.tag_pose(key)
+        size = statics.tag_size(key)
+        if T0 is None or size is None:
+            return
+        P = tag_corners(size)
+        lim = self.config.init_max_reproj_px
+        if reprojection_rms_px(camera, np.linalg.inv(T_w_c) @ T0, P, corners) <= lim:
+            return
+        best, best_ang = None, np.inf
+        for T_c_t in pnp_tag_candidates(camera, corners, size):
+            if reprojection_rms_px(camera, T_c_t, P, corners) > lim:
+                continue
+            T = T_w_c @ T_c_t
+            ang = float(np.arccos(np.clip((np.trace(T0[:3, :3].T @ T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+            if ang < best_ang:
+                best, best_ang = T, ang
+        if best is not None:
+            statics.start_prior_tag_at(key, best)
+            counts["prior_tags_started_from_data"] += 1
+
     def build(
         self,
         frame: FrameMeasurements,
@@ -191,6 +216,8 @@ class TagMeasurementModel:
                 if key in seen:
                     counts["skipped_duplicate_tag"] += 1
                     continue
+                if statics.prior_tag_pending(key):  # first sighting of a map tag with a prior
+                    self._start_prior_tag(key, cal.camera, corners, T_w_b @ T_b_c, statics, counts)
                 slot = statics.tag(key, create=True)
                 if slot is None:
                     size = statics.tag_size(key)

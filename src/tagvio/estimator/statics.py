@@ -292,6 +292,21 @@ class StaticRegistry:
         """The map tags with a prior whose variable exists in the current window, and their keys."""
         return {k: self._prior_keys[k] for k in sorted(self._prior_live)}
 
+    def prior_tag_pending(self, tag: TagKey) -> bool:
+        """Whether ``tag`` is a map tag with a prior whose variable is not in the window (yet)."""
+        return tag in self._prior_tags and tag not in self._prior_live
+
+    def start_prior_tag_at(self, tag: TagKey, T_w_t: FloatArray) -> None:
+        """The initial value of a pending map tag with a prior (its first sighting disagrees with
+        the map pose); the prior stays around the map pose."""
+        if not self.prior_tag_pending(tag):
+            raise EstimatorError(f"tag {tag} is not a pending map tag with a prior")
+        self._prior_current[tag] = np.asarray(T_w_t, dtype=np.float64)
+
+    def is_prior_tag(self, tag: TagKey) -> bool:
+        """Whether ``tag`` is a map tag with a prior."""
+        return tag in self._prior_tags
+
     @property
     def prior_tag_keys(self) -> tuple[TagKey, ...]:
         """Every map tag with a prior (estimated where seen), sorted."""
