@@ -96,3 +96,23 @@ def test_odometry_topic_on_a_dataset_folder_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"source.topics.odometry \(/odom\) reads a bag topic, but .* is a "
                                           r"dataset folder; run on the bag, or drop source.topics.odometry"):
         run(data, tmp_path / "out", cfg)
+
+
+def test_frames_without_an_odometry_pose_are_noted() -> None:
+    from tagvio.estimator.types import FrameMeasurements
+    from tagvio.io.trajectory import Trajectory
+    from tagvio.pipeline.measure import MeasuredFrame
+    from tagvio.pipeline.odometry import with_odometry
+
+    q = np.array([[0.0, 0.0, 0.0, 1.0]] * 3)
+    traj = Trajectory(np.array([0, 100_000_000, 900_000_000], dtype=np.int64),
+                      np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]]), q)
+    items = [MeasuredFrame(FrameMeasurements(t), 0.0) for t in (50_000_000, 500_000_000, 2_000_000_000)]
+    notes: list[str] = []
+    out = list(with_odometry(iter(items), OdometryTrack(traj), notes))
+    assert out[0].measurements.odometry is not None
+    np.testing.assert_allclose(out[0].measurements.odometry[:3, 3], [0.5, 0.0, 0.0])
+    assert out[1].measurements.odometry is None  # in the 0.8 s hole
+    assert out[2].measurements.odometry is None  # after the topic's end
+    assert notes == ["source.topics.odometry: 2 of 3 frames had no odometry pose (outside the topic's time "
+                     "span or in a hole over 0.5 s): no relative-pose factor to or from their states"]

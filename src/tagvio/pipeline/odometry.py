@@ -62,10 +62,17 @@ class OdometryTrack:
         return replace(item, measurements=replace(item.measurements, odometry=T))  # type: ignore[return-value]
 
 
-def with_odometry(items: Iterator[Item], track: OdometryTrack | None) -> Iterator[Item]:
-    """The measurement stream with the odometry poses on its frames (unchanged without a track)."""
+def with_odometry(items: Iterator[Item], track: OdometryTrack | None,
+                  notes: list[str] | None = None) -> Iterator[Item]:
+    """The measurement stream with the odometry poses on its frames (unchanged without a track);
+    at its end a line on the frames left without one goes to ``notes``."""
     if track is None:
         yield from items
         return
     for item in items:
         yield track.attach(item)
+    if track.frames_without and notes is not None:
+        notes.append(f"source.topics.odometry: {track.frames_without} of "
+                     f"{track.frames_with + track.frames_without} frames had no odometry pose (outside "
+                     f"the topic's time span or in a hole over {MAX_GAP_S:g} s): no relative-pose factor "
+                     "to or from their states")

@@ -210,16 +210,17 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
     return RunResult(Path(out_dir), final)
 
 
-def _items(setup: RunSetup, assembler: FrameAssembler,
-           frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
-    """The measurement stream, in a thread of its own where there are images to detect tags in."""
-    odometry = OdometryTrack(setup.odometry) if setup.odometry is not None else None  # source.topics.odometry
+def _items(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend,
+           notes: list[str]) -> Iterator[ImuSample | MeasuredFrame]:
+    """The measurement stream, in a thread of its own where there are images to detect tags in;
+    the frames with their odometry poses (``source.topics.odometry``; a note on those without)."""
+    odometry = OdometryTrack(setup.odometry) if setup.odometry is not None else None
     if isinstance(frontend, (VoFrontend, ProcessTagsFrontend)):  # matching thread or process, in sequence
-        return with_odometry(frontend.items(setup, assembler), odometry)
+        return with_odometry(frontend.items(setup, assembler), odometry, notes)
     items = measurement_stream(setup, assembler, frontend)
     if setup.config.frontend.threaded and "images" in setup.detections.values():
-        return with_odometry(threaded(items), odometry)
-    return with_odometry(items, odometry)
+        return with_odometry(threaded(items), odometry, notes)
+    return with_odometry(items, odometry, notes)
 
 
 def _pose_covariance(est: Any) -> Any:
@@ -272,7 +273,7 @@ def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFront
     every = setup.config.output.static_every_frames
     want_cov = setup.config.output.covariance and hasattr(est, "covariance_newest")
 
-    for item in _items(setup, assembler, frontend):
+    for item in _items(setup, assembler, frontend, summary.notes):
         if isinstance(item, ImuSample):
             if setup.use_imu:
                 est.add_imu(item)
@@ -308,7 +309,7 @@ def _run_batch(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFronte
     gyro: list[Any] = []
     accel: list[Any] = []
 
-    for item in _items(setup, assembler, frontend):
+    for item in _items(setup, assembler, frontend, summary.notes):
         if isinstance(item, ImuSample):
             t_imu.append(int(item.t_ns))
             gyro.append(item.gyro)
