@@ -111,6 +111,7 @@ def run_full_batch(
         tuple(sorted(st.variable_tags)),
         st.time_offsets_s(),
         prior_tags=st.prior_tag_keys,
+        extrinsics_uninitialized=st.extrinsics_pending,
     )
     sq, n = 0.0, 0
     for r in est.history_factors:

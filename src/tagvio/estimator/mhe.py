@@ -259,6 +259,7 @@ class MovingHorizonEstimator:
             estimated_tags=tuple(self._estimated_tags()),
             prior_tags=self.statics.prior_tag_keys,
             time_offset_s=self.statics.time_offsets_s(),
+            extrinsics_uninitialized=self.statics.extrinsics_pending,
         )
 
     def gravity_w(self) -> FloatArray:

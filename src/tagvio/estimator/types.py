@@ -80,6 +80,8 @@ class StaticParameters:
     - ``estimated_tags``: keys of the tags estimated online (not from the tag map).
     - ``prior_tags``: keys of the tag map's tags with a prior (estimated where seen; the others of
       the map are fixed).
+    - ``extrinsics_uninitialized``: cameras of ``extrinsics_unknown`` whose pose the run never
+      found (their ``T_b_c`` here is the input's, not an estimate; their detections went unused).
     - ``time_offset_s``: per camera name, the estimated camera-IMU time offset ``t_d`` (s) beyond
       the camera's calibrated ``timeshift_ns`` (Kalibr's convention, ``t_imu = t_cam + t_d``; the
       camera's total shift is ``timeshift_ns * 1e-9 + t_d``); empty when not estimated.
@@ -92,6 +94,7 @@ class StaticParameters:
     estimated_tags: tuple[TagKey, ...] = ()
     time_offset_s: dict[str, float] = field(default_factory=dict)
     prior_tags: tuple[TagKey, ...] = ()
+    extrinsics_uninitialized: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -286,7 +286,7 @@ def static_to_json(static: StaticParameters, estimated_extrinsics: Sequence[str]
     estimated = set(static.estimated_tags) | set(static.prior_tags)  # online, or the map's with a prior
     return {
         "T_b_c": {name: mat(T) for name, T in sorted(static.T_b_c.items())},
-        "extrinsics_estimated": sorted(estimated_extrinsics),
+        "extrinsics_estimated": sorted(set(estimated_extrinsics) - set(static.extrinsics_uninitialized)),
         "tags": [
             {"family": fam, "id": int(tid), "T_w_t": mat(T), "estimated": (fam, tid) in estimated}
             for (fam, tid), T in sorted(static.tags.items())
@@ -294,4 +294,5 @@ def static_to_json(static: StaticParameters, estimated_extrinsics: Sequence[str]
         "T_w_m": mat(static.T_w_m) if static.T_w_m is not None else None,
         "gravity_w": [float(v) for v in np.asarray(static.gravity_w).reshape(3)],
         "time_offset_s": {name: float(v) for name, v in sorted(static.time_offset_s.items())},
+        "extrinsics_uninitialized": list(static.extrinsics_uninitialized),
     }

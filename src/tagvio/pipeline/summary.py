@@ -291,6 +291,12 @@ class SummaryBuilder:
                 nees_online = compute_nees(self.online_cov, gt, cfg.evaluation.align, max_diff)
         notes = list(s.notes) + [str(w) for w in getattr(s.source, "warnings", None) or []]
         notes += list(self.notes) + [f"unreadable image: {e}" for e in frontend.errors]
+        pending = self.static.extrinsics_uninitialized if self.static is not None else ()
+        if pending:
+            notes.append(f"estimator.extrinsics_unknown: the pose of {', '.join(pending)} was never "
+                         "found (no frame in which a camera of known pose and it saw tags of known or "
+                         "estimated pose that agreed): its detections went unused and calibration.yaml "
+                         "holds its input T_b_c, not an estimate")
         if self.frames and not self.frames_with_state and not cfg.full_batch:
             notes.append(f"the estimator produced no state in {self.frames} frames; its last status: "
                          f"{self.last_status}")
