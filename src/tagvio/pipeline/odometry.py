@@ -64,13 +64,21 @@ class OdometryTrack:
 
 def with_odometry(items: Iterator[Item], track: OdometryTrack | None,
                   notes: list[str] | None = None) -> Iterator[Item]:
-    """The measurement stream with the odometry poses on its frames (unchanged without a track);
-    at its end a line on the frames left without one goes to ``notes``."""
+    """The measurement stream with the odometry poses on its frames (``items`` itself without a
+    track); at its end a line on the frames left without one goes to ``notes``."""
     if track is None:
-        yield from items
-        return
-    for item in items:
-        yield track.attach(item)
+        return items
+    return _attached(items, track, notes)
+
+
+def _attached(items: Iterator[Item], track: OdometryTrack, notes: list[str] | None) -> Iterator[Item]:
+    try:
+        for item in items:
+            yield track.attach(item)
+    finally:
+        close = getattr(items, "close", None)
+        if callable(close):  # a stream stopped early (an error, Ctrl-C) stops its source too
+            close()
     if track.frames_without and notes is not None:
         notes.append(f"source.topics.odometry: {track.frames_without} of "
                      f"{track.frames_with + track.frames_without} frames had no odometry pose (outside "
