@@ -96,3 +96,25 @@ def test_bad_odometry_sigmas_are_rejected() -> None:
         EstimatorConfig(odometry_sigma_pos_m=0)
     with pytest.raises(ConfigError, match=r"estimator.odometry_sigma_rot_rad must be a positive number"):
         EstimatorConfig.from_dict({"odometry_sigma_rot_rad": "x"})
+
+
+def test_with_an_imu_the_odometry_factors_sit_beside_the_imu_factors() -> None:
+    """Measured (6 s, tags all along): 0.35 mm median without, 0.34 mm with odometry of 1 mm /
+    1 mrad per frame; one factor per consecutive pair of states."""
+    rec = generate(load_scenario("default"), seed=1, duration_s=6.0)
+    frames = frames_from(rec.tag_detections)
+    T = rec.pose_at(np.array([f.t_ns for f in frames]))
+    rng = np.random.default_rng(0)
+    odo = [T[0]]
+    for k in range(1, len(frames)):
+        odo.append(odo[-1] @ np.linalg.inv(T[k - 1]) @ T[k] @ se3_exp(rng.normal(0.0, STEP, 6)))
+    cfg = EstimatorConfig(pixel_sigma_px=SIGMA, odometry_sigma_pos_m=STEP, odometry_sigma_rot_rad=STEP)
+    err = {}
+    for with_odo in (False, True):
+        F = [FrameMeasurements(f.t_ns, f.tags, odometry=o if with_odo else None) for f, o in zip(frames, odo)]
+        est = MovingHorizonEstimator(rec.rig, rec.tag_map, cfg)
+        states, _ = run_mhe(est, rec.imu, F)
+        err[with_odo] = float(np.median(position_errors(states, rec.pose_at)))
+        if with_odo:
+            assert est.counts["odometry_factors"] == len(states) - 1
+    assert err[True] < 1.1 * err[False] and err[True] < 1e-3
