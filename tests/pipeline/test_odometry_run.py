@@ -116,3 +116,14 @@ def test_frames_without_an_odometry_pose_are_noted() -> None:
     assert out[2].measurements.odometry is None  # after the topic's end
     assert notes == ["source.topics.odometry: 2 of 3 frames had no odometry pose (outside the topic's time "
                      "span or in a hole over 0.5 s): no relative-pose factor to or from their states"]
+
+
+def test_cli_topics_take_the_odometry_topic() -> None:
+    from tagvio.pipeline.config import parse_topics
+
+    t = parse_topics(["odometry=/wheel/odom", "cam0.tags=/t0"])
+    assert t.odometry == "/wheel/odom" and dict(t.images) == {} and dict(t.tags) == {"cam0": "/t0"}
+    cfg = RunConfig.from_dict({"source": {"topics": {"odometry": "/wheel/odom"}}})
+    assert RunConfig.from_dict(cfg.to_dict()).source.topics.odometry == "/wheel/odom"
+    with pytest.raises(ConfigError, match=r"source.topics.odometry"):
+        RunConfig.from_dict({"source": {"topics": {"odometry": 5}}})

@@ -55,7 +55,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--imu-calibration", type=Path, metavar="IMU_YAML",
                    help="Kalibr imu.yaml replacing the dataset's IMU noise model")
     p.add_argument("--topics", nargs="+", metavar="KEY=TOPIC",
-                   help="bag topics: imu=/imu0 cam0=/cam0/image_raw cam0.tags=/cam0/tags ground_truth=/gt")
+                   help="bag topics: imu=/imu0 cam0=/cam0/image_raw cam0.tags=/cam0/tags ground_truth=/gt "
+                        "odometry=/odom")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no printed summary")
     p.set_defaults(func=main)
 

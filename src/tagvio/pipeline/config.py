@@ -263,10 +263,11 @@ def load_run_config(path: str | Path) -> RunConfig:
 
 
 def parse_topics(items: Sequence[str], source: str = "--topics") -> TopicsConfig:
-    """Parse ``KEY=TOPIC`` items: ``imu=/imu0``, ``ground_truth=/gt``, ``cam0=/cam0/image_raw``
-    (an image topic), ``cam0.tags=/cam0/tags`` (a tag detection topic)."""
+    """Parse ``KEY=TOPIC`` items: ``imu=/imu0``, ``ground_truth=/gt``, ``odometry=/odom``,
+    ``cam0=/cam0/image_raw`` (an image topic), ``cam0.tags=/cam0/tags`` (a tag detection topic)."""
     imu: str | None = None
     gt: str | None = None
+    odom: str | None = None
     images: dict[str, str] = {}
     tags: dict[str, str] = {}
     for item in items:
@@ -279,13 +280,15 @@ def parse_topics(items: Sequence[str], source: str = "--topics") -> TopicsConfig
             imu = topic
         elif key == "ground_truth":
             gt = topic
+        elif key == "odometry":
+            odom = topic
         elif key.endswith(".tags"):
             tags[key.removesuffix(".tags")] = topic
         elif key.endswith(".images"):
             images[key.removesuffix(".images")] = topic
         else:
             images[key] = topic
-    return TopicsConfig(imu=imu, images=images, tags=tags, ground_truth=gt)
+    return TopicsConfig(imu=imu, images=images, tags=tags, ground_truth=gt, odometry=odom)
 
 
 # --- validation helpers -------------------------------------------------------------------------
