@@ -13,7 +13,7 @@ import pytest
 
 from tagvio.estimator import EstimatorConfig, MovingHorizonEstimator, run_full_batch
 from tagvio.estimator.statics import StaticRegistry
-from tagvio.estimator.tag_priors import PriorTag, tag_prior_factors
+from tagvio.estimator.tag_priors import FIXED_BELOW, PriorTag, tag_prior_factors
 from tagvio.geometry.lie import se3_exp
 from tagvio.io.tagmap import TagMap, TagSpec
 from tagvio.sim.recording import Recording, generate
@@ -159,15 +159,27 @@ def test_mhe_and_batch_recover_perturbed_prior_tags_and_keep_fixed_tags(rec: Rec
             np.testing.assert_array_equal(res.static.tags[t.key], t.T_m_t)
 
 
-def test_a_tiny_prior_holds_the_given_pose(rec: Recording) -> None:
+def test_a_tight_prior_holds_the_given_pose(rec: Recording) -> None:
+    """Tags 30 mm / 2 deg off with sigmas of 0.2 mm / 0.2 mrad (3 s of data): the rotation stays
+    at the given one and the position moves less than halfway to the truth (measured 8-12 mm: the
+    corners locate a tag to about 0.25 mm here, the prior and the data meet in between); sigmas
+    of at most FIXED_BELOW make the tags constants at the given poses."""
     frames = frames_from(rec.tag_detections)[:60]
-    tm, given = _perturbed_map(rec, 1e-6, 1e-6)
+    tm, given = _perturbed_map(rec, 2e-4, 2e-4)
     est = MovingHorizonEstimator(rec.rig, tm, EstimatorConfig(pixel_sigma_px=SIGMA))
     run_mhe(est, rec.imu, frames)
     st = est.static_parameters()
+    assert st.prior_tags == tuple(sorted(MOVED))
     for key in MOVED:
         dt, dr = _pose_err(given[key], st.tags[key])
-        assert dt < 1e-5 and dr < 1e-3
+        assert dt < 0.015 and dr < 0.05
+    tm, given = _perturbed_map(rec, FIXED_BELOW, FIXED_BELOW)
+    est = MovingHorizonEstimator(rec.rig, tm, EstimatorConfig(pixel_sigma_px=SIGMA))
+    run_mhe(est, rec.imu, frames)
+    st = est.static_parameters()
+    assert st.prior_tags == ()
+    for key in MOVED:
+        np.testing.assert_array_equal(st.tags[key], given[key])
 
 
 def test_tag_spec_prior_reaches_the_registry_sigmas() -> None:

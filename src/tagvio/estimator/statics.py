@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.keys import GRAVITY, TIME_OFFSET, E, T
-from tagvio.estimator.tag_priors import PriorTag, tag_prior_factors
+from tagvio.estimator.tag_priors import PriorTag, is_practically_fixed, tag_prior_factors
 from tagvio.estimator.types import TagKey
 from tagvio.io.calibration import CameraCalibration, SensorRig
 from tagvio.io.tagmap import TagMap
@@ -87,7 +87,7 @@ class StaticRegistry:
         if tag_map is not None:
             for spec in tag_map.tags:
                 T_m_t = np.asarray(spec.T_m_t, dtype=np.float64)
-                if spec.has_prior:
+                if spec.has_prior and not is_practically_fixed(spec):  # else a constant
                     self._prior_tags[spec.key] = PriorTag.of(spec)
                 else:
                     self._const_tags[spec.key] = (float(spec.size), T_m_t)

@@ -26,9 +26,15 @@ from numpy.typing import NDArray
 
 from tagvio.io.tagmap import TagSpec
 
-__all__ = ["PriorTag", "tag_prior_factors"]
+__all__ = ["FIXED_BELOW", "PriorTag", "is_practically_fixed", "tag_prior_factors"]
 
 FloatArray = NDArray[np.float64]
+
+#: A prior whose sigmas are all at most this (m and rad) makes its tag a constant: its estimate
+#: could move by a fraction of a millimetre (TagSLAM writes 1e-4 m / 1e-5 rad for "known"),
+#: while a variable costs about 10x the estimator's CPU when every tag is one (measured on the
+#: simulator's 33 tags: 3.7 s against 43 s for 6 s of data; docs/estimator.md).
+FIXED_BELOW = 1e-4
 
 
 @dataclass(frozen=True)
@@ -49,6 +55,13 @@ class PriorTag:
             np.asarray(spec.position_sigma_m, dtype=np.float64).reshape(3),
             np.asarray(spec.rotation_sigma_rad, dtype=np.float64).reshape(3),
         )
+
+
+def is_practically_fixed(spec: TagSpec) -> bool:
+    """Whether a tag's prior is so tight (every sigma <= ``FIXED_BELOW``) that it is a constant."""
+    if spec.position_sigma_m is None or spec.rotation_sigma_rad is None:
+        return True
+    return max(*spec.position_sigma_m, *spec.rotation_sigma_rad) <= FIXED_BELOW
 
 
 def tag_prior_factors(key: int, prior: PriorTag) -> list[gtsam.NonlinearFactor]:
