@@ -35,8 +35,8 @@ from tagvio.geometry.camera import PinholeCamera
 from tagvio.io.records import TagDetectionsMessage
 from tagvio.io.tagmap import tag_corners
 
-__all__ = ["AGREE_M", "AGREE_RAD", "MAX_SAMPLES", "N_SAMPLES", "ExtrinsicInitModel", "camera_pose_from_tags",
-           "mean_pose"]
+__all__ = ["AGREE_M", "AGREE_RAD", "MAX_SAMPLES", "N_SAMPLES", "ExtrinsicInitModel", "agreeing",
+           "camera_pose_from_tags", "mean_pose"]
 
 FloatArray = NDArray[np.float64]
 
