@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.extrinsic_init import ExtrinsicInitModel
 from tagvio.estimator.imu import (
     ImuBuffer,
     imu_behind,
@@ -51,6 +52,7 @@ from tagvio.estimator.keys import (
     state_index,
 )
 from tagvio.estimator.measurements import MeasurementModel, TagMeasurementModel
+from tagvio.estimator.odometry import OdometryLinks
 from tagvio.estimator.propagation import add_state
 from tagvio.estimator.settling import Settling
 from tagvio.estimator.statics import StaticRegistry
@@ -107,6 +109,8 @@ class MovingHorizonEstimator:
         self.models: list[MeasurementModel] = [
             TagMeasurementModel(self.config, self._body_rate if self.config.estimate_time_offset else None)
         ]
+        if self.config.extrinsics_unknown:  # cameras without a known pose: T_b_c from the data
+            self.models.append(ExtrinsicInitModel(self.config))
         self.imu = ImuBuffer()
         self.counts: Counter[str] = Counter()
         self.reprojection = ReprojectionStats()
@@ -156,7 +160,7 @@ class MovingHorizonEstimator:
             if gap is not None:
                 marginalized = self._flush()
                 self.counts["reinitializations"] += 1
-                self.statics.reset_for_reinitialization()
+                self.statics.reset_for_reinitialization(self.window.graph(), self.window.values)
                 self._reset()
                 status = f"reinitialized: {gap}"
         if not self._initialized:
@@ -170,6 +174,7 @@ class MovingHorizonEstimator:
                 )
                 return self._result(None, marginalized, timing, st, counts, t_start)
             timing["optimize"] = self._last_opt_ms
+            self.odometry.mark(self._slots[-1][0], frame)
             return self._result(
                 state, marginalized, timing, status if status != "ok" else "ok: initialized", counts, t_start
             )
@@ -252,7 +257,9 @@ class MovingHorizonEstimator:
             T_w_m=np.eye(4) if self.world_is_map else None,
             gravity_w=self.gravity_w() if self.use_imu else np.zeros(3),
             estimated_tags=tuple(self._estimated_tags()),
+            prior_tags=self.statics.prior_tag_keys,
             time_offset_s=self.statics.time_offsets_s(),
+            extrinsics_uninitialized=self.statics.extrinsics_pending,
         )
 
     def gravity_w(self) -> FloatArray:
@@ -293,6 +300,7 @@ class MovingHorizonEstimator:
         self._slots: deque[tuple[int, int]] = deque()  # (index, t_ns)
         self._kf = KeyframePolicy(self.config.keyframe_interval_s, self.config.non_keyframe_lag)
         self._settle = Settling(self.config, self.use_imu)  # which states must stay for now
+        self.odometry = OdometryLinks(self.config)  # relative-pose factors from FrameMeasurements.odometry
         self._initialized = False
         self._last_t: int | None = None
         self._bias = gtsam.imuBias.ConstantBias()
@@ -484,6 +492,8 @@ class MovingHorizonEstimator:
                 self.history_values.insert(fresh)
         for f in facs:
             self._add(f, "prior")
+        for f in self.statics.take_repeated_priors():  # in the history once: the window only
+            self.window.add(f, "prior")
 
     def _build_measurements(
         self, frame: FrameMeasurements, i: int, T_guess: FloatArray, counts: Counter[str]

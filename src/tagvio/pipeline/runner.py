@@ -51,6 +51,7 @@ from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.config import RunConfig
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream, threaded
+from tagvio.pipeline.odometry import OdometryTrack, with_odometry
 from tagvio.pipeline.outputs import OutputWriteError, RunOutputs, writing
 from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
@@ -207,7 +208,7 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
         items: Iterator[ImuSample | MeasuredFrame] | None = None
         try:
             summary.write_progress(out, assembler, frontend, clock)  # status "running" from the start
-            items = _items(setup, assembler, frontend)
+            items = _items(setup, assembler, frontend, summary.notes)
             if est is None:
                 stopped = _run_batch(setup, items, frontend, out, summary, batch_solver or _default_batch,
                                      progress, span, stop)
@@ -306,15 +307,17 @@ def _finish(setup: RunSetup, items: Iterator[Any] | None, frontend: FrameFronten
         _close(items, frontend)
 
 
-def _items(setup: RunSetup, assembler: FrameAssembler,
-           frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
-    """The measurement stream, in a thread of its own where there are images to detect tags in."""
+def _items(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend,
+           notes: list[str]) -> Iterator[ImuSample | MeasuredFrame]:
+    """The measurement stream, in a thread of its own where there are images to detect tags in;
+    the frames with their odometry poses (``source.topics.odometry``; a note on those without)."""
+    odometry = OdometryTrack(setup.odometry) if setup.odometry is not None else None
     if isinstance(frontend, (VoFrontend, ProcessTagsFrontend)):  # matching thread or process, in sequence
-        return frontend.items(setup, assembler)
+        return with_odometry(frontend.items(setup, assembler), odometry, notes)
     items = measurement_stream(setup, assembler, frontend)
     if setup.config.frontend.threaded and "images" in setup.detections.values():
-        return threaded(items)
-    return items
+        return with_odometry(threaded(items), odometry, notes)
+    return with_odometry(items, odometry, notes)
 
 
 def _pose_covariance(est: Any) -> Any:
