@@ -281,7 +281,7 @@ def test_kalibr_rostopics_choose_the_topics(tmp_path: Path) -> None:
     # a rig whose camera names do not match the bag's
     lone = SensorRig(None, (CameraCalibration("left", cam, np.eye(4)),))
     assert BagSource(path, rig=lone).warnings == [
-        "cameras ['cam0', 'cam1'] have topics but no calibration (the rig has ['left']); give "
-        "topics=BagTopics(images={name: topic}) with the rig's camera names",
+        "cameras ['cam0', 'cam1'] have topics but no calibration (the calibration has ['left']); name "
+        "the topics with the calibration's camera names: --topics left=TOPIC (source.topics.images)",
         "calibrated cameras ['left'] have no image or tag topic in the bag",
     ]

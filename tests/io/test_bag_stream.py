@@ -12,6 +12,7 @@ import pytest
 from tagvio.errors import BagError
 from tagvio.io.bag import BagSource
 from tagvio.io.bag_msgs import make_typestore
+from tagvio.io.imu_checks import ImuLimits
 from tagvio.io.records import ImageMessage, ImuSample
 
 T0 = 1_600_000_000_123_456_789
@@ -124,7 +125,8 @@ def test_stream_orders_by_header_stamp(tmp_path: Path, fmt: str) -> None:
 def test_lag_beyond_window_is_reported_or_dropped(tmp_path: Path) -> None:
     path = bag_path(tmp_path, "rosbag1")
     delayed_bag(path, "rosbag1", 30 * MS)
-    with pytest.raises(BagError, match=r"topic /cam/image: a message stamped .* raise reorder_window_s"):
+    with pytest.raises(BagError, match=r"topic /cam/image: a message stamped .* raise "
+                       r"source.reorder_window_s"):
         list(BagSource(path, reorder_window_s=0.01).stream())
     src = BagSource(path, reorder_window_s=0.01, on_disorder="drop")
     recs = list(src.stream())
@@ -188,7 +190,8 @@ def test_non_finite_imu_sample(tmp_path: Path) -> None:
             for k in range(4)
         ],
     )
-    with pytest.raises(BagError, match=r"topic /imu, message 2 .*non-finite IMU sample"):
+    with pytest.raises(BagError, match=r"topic /imu, message 2 .*gyro x is nan .*"
+                       r"source.on_invalid_imu: drop"):
         BagSource(path).imu()
     assert len(BagSource(path, on_disorder="drop").imu()) == 3
 
@@ -231,3 +234,27 @@ def test_row_padding_is_removed(tmp_path: Path) -> None:
     write_raw(path, "rosbag1", [("/img", "sensor_msgs/msg/Image", T0, padded)])
     img = next(iter(BagSource(path).images("cam0"))).image()
     np.testing.assert_array_equal(img, np.arange(18).reshape(3, 6))
+
+
+@pytest.mark.parametrize("fmt", ["rosbag1", "rosbag2"])
+def test_physically_impossible_imu_values_name_topic_and_stamp_or_are_dropped(tmp_path: Path,
+                                                                               fmt: str) -> None:
+    """#18.2: random bytes decoding to -1.26e302 reached the preintegration (LinAlgError)."""
+    path = bag_path(tmp_path, fmt)
+    write_raw(path, fmt, [("/imu", "sensor_msgs/msg/Imu", T0 + k, imu_msg(T0 + k, -1.26e302 if k in (1, 3)
+                                                                          else 0.5)) for k in range(5)])
+    expected = (f"{path}: topic /imu, message 1 (t = {T0 + 1} ns): gyro x = -1.26e+302 rad/s is beyond the "
+                "physically possible range +-100 rad/s")
+    with pytest.raises(BagError) as err:
+        BagSource(path).imu()
+    assert str(err.value).startswith(expected + " (2 such messages); set source.on_invalid_imu: drop")
+    with pytest.raises(BagError) as err:
+        list(BagSource(path).stream())
+    assert str(err.value).startswith(expected + "; set source.on_invalid_imu: drop")
+    src = BagSource(path, imu_limits=ImuLimits(on_invalid="drop"))
+    assert len(src.imu()) == 3 and src.skips == {"imu_samples_invalid": 2} and src.dropped == {"/imu": 2}
+    src = BagSource(path, imu_limits=ImuLimits(on_invalid="drop"))
+    got = [r.t_ns - T0 for r in src.stream() if isinstance(r, ImuSample)]
+    assert got == [0, 2, 4] and src.skips == {"imu_samples_invalid": 2}
+    # under a larger limit the values are kept (then nothing is wrong with 0.5 rad/s either)
+    assert len(BagSource(path, imu_limits=ImuLimits(max_gyro_rad_s=1e303)).imu()) == 5

@@ -98,7 +98,8 @@ def test_order_error_names_line_and_the_option() -> None:
     with pytest.raises(
         DatasetError,
         match=r"f.csv: line 4: timestamp 20 repeats the one before it \(20\); "
-        r"1 out-of-order and 1 duplicated .*on_disorder='sort'.*'drop'",
+        r"1 out-of-order and 1 duplicated .*Set source.on_disorder in the run configuration "
+        r"\(--config\) to 'sort'.*'drop'",
     ):
         enforce_order(T, LINES, "error", "f.csv")
 
@@ -124,7 +125,7 @@ def test_order_allow_equal_and_clean_and_bad_policy() -> None:
     assert keep.tolist() == [0, 1, 2, 3, 4] and rep.clean
     with pytest.raises(DatasetError, match=r"x: sample 2: timestamp 0 is earlier than"):
         enforce_order(np.array([1, 1, 0]), None, "error", "x", allow_equal=True)
-    with pytest.raises(DatasetError, match=r"on_disorder='fix' is not one of"):
+    with pytest.raises(DatasetError, match=r"'fix' is not a setting of"):
         enforce_order(T, LINES, "fix", "x")
 
 

@@ -13,6 +13,7 @@ from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.lie import se3_exp, se3_from_pos_quat_xyzw, se3_inv, se3_to_pos_quat_xyzw
 from tagvio.io.calibration import CameraCalibration, ImuCalibration, SensorRig
 from tagvio.io.euroc import EurocDataset, EurocWriter
+from tagvio.io.imu_checks import ImuLimits
 from tagvio.io.records import (
     GroundTruth,
     ImageMessage,
@@ -297,7 +298,8 @@ def test_disorder_is_an_error_by_default_and_sorted_or_dropped_on_request(tmp_pa
     with pytest.raises(
         DatasetError,
         match=r"imu0/data\.csv: line 4: timestamp 20 is earlier than the one "
-        r"before it \(30\); 1 out-of-order and 1 duplicated.*on_disorder='sort'",
+        r"before it \(30\); 1 out-of-order and 1 duplicated.*source.on_disorder in the run "
+        r"configuration \(--config\) to 'sort'",
     ):
         EurocDataset.open(tmp_path)
     ds = EurocDataset.open(tmp_path, on_disorder="sort")
@@ -312,8 +314,9 @@ def test_disorder_is_an_error_by_default_and_sorted_or_dropped_on_request(tmp_pa
 @pytest.mark.parametrize(
     ("rows", "match"),
     [
-        (["10,1,0,0,0,0,9", "20,nan,0,0,0,0,9"], r"imu0/data\.csv: line 3: column w_RS_S_x is 'nan'"),
-        (["10,1,0,0,0,0,9", "20,1,0,0,0,0,inf"], r"line 3: column a_RS_S_z is 'inf'"),
+        (["10,1,0,0,0,0,9", "20,nan,0,0,0,0,9"],
+         r"imu0/data\.csv: line 3: w_RS_S_x is nan .*source.on_invalid_imu: drop"),
+        (["10,1,0,0,0,0,9", "20,1,0,0,0,0,inf"], r"line 3: a_RS_S_z is inf"),
         (["10,1,0,0,0,0,9", "20,1,0,0,0"], r"line 3 has 5 fields, expected 7 .*truncated"),
         (["10,1,0,0,0,0,9,7", "20,1,0,0,0,0,9"], r"line 2 has 8 fields, expected 7"),
     ],
@@ -452,3 +455,48 @@ def test_pose_only_ground_truth_round_trip(tmp_path: Path) -> None:
     assert gt is not None and ds.ground_truth_kind == "pose"
     assert np.array_equal(gt.p_w_b, p) and np.array_equal(gt.q_w_b_xyzw, q)
     assert np.allclose(se3_inv(T[0]) @ se3_from_pos_quat_xyzw(gt.p_w_b[0], gt.q_w_b_xyzw[0]), np.eye(4))
+
+
+def test_physically_impossible_imu_values_name_the_line_or_are_dropped_and_counted(tmp_path: Path) -> None:
+    """#18.2: a gyro sample of -1.26e302 reached the preintegration (LinAlgError: SVD did not converge)."""
+    _imu_csv(tmp_path, ["10,1,0,0,0,0,9", "20,0,-1.26e302,0,0,0,9", "30,1,0,0,0,0,9", "40,0,0,0,0,0,2000",
+                        "50,1,0,0,0,0,9"])
+    with pytest.raises(DatasetError) as err:
+        EurocDataset.open(tmp_path)
+    assert str(err.value) == (
+        f"{tmp_path / 'mav0' / 'imu0' / 'data.csv'}: line 3: w_RS_S_y = -1.26e+302 rad/s is beyond the "
+        "physically possible range +-100 rad/s (2 such lines); repair or delete that line, or set "
+        "source.on_invalid_imu: drop in the run configuration (--config) to drop and count such samples "
+        "(source.max_gyro_rad_s and source.max_accel_m_s2 set the limits)")
+    ds = EurocDataset.open(tmp_path, imu_limits=ImuLimits(on_invalid="drop"))
+    assert ds.imu().t_ns.tolist() == [10, 30, 50] and ds.skips == {"imu_samples_invalid": 2}
+    assert any("2 IMU samples non-finite or beyond +-100 rad/s, +-1000 m/s^2 dropped" in w
+               for w in ds.warnings)
+    # the limits are settings: 2000 m/s^2 is accepted under a limit of 3000
+    with pytest.raises(DatasetError, match=r"line 3: w_RS_S_y = -1\.26e\+302 rad/s .*\(1 such line\)"):
+        EurocDataset.open(tmp_path, imu_limits=ImuLimits(max_accel_m_s2=3000.0))
+    # a NaN follows the same setting
+    _imu_csv(tmp_path, ["10,1,0,0,0,0,9", "20,nan,0,0,0,0,9"])
+    assert len(EurocDataset.open(tmp_path, imu_limits=ImuLimits(on_invalid="drop")).imu()) == 1
+
+
+def test_ground_truth_with_nan_rows_is_used_without_them_and_an_unreadable_one_is_a_warning(
+        tmp_path: Path) -> None:
+    """#18.6: a ground-truth file with a NaN aborted the whole run (ground truth is optional)."""
+    _imu_csv(tmp_path, ["10,1,0,0,0,0,9", "20,1,0,0,0,0,9"])
+    gt_dir = tmp_path / "mav0" / "state_groundtruth_estimate0"
+    gt_dir.mkdir()
+    row = ",0,0,0,1,0,0,0,0,0,0,0,0,0,0,0,0"
+    (gt_dir / "data.csv").write_text("#t\n10" + row + "\n20,nan" + row[2:] + "\n30" + row + "\n")
+    ds = EurocDataset.open(tmp_path)
+    gt = ds.ground_truth()
+    assert gt is not None and gt.t_ns.tolist() == [10, 30] and ds.skips == {"ground_truth_rows_invalid": 1}
+    assert any("1 rows with NaN or infinite values skipped" in w for w in ds.warnings)
+    # asked for by name, the file must be right
+    with pytest.raises(DatasetError,
+                       match=r"state_groundtruth_estimate0/data\.csv: line 3: column p_x is 'nan'"):
+        EurocDataset.open(tmp_path, ground_truth="state_groundtruth_estimate0")
+    (gt_dir / "data.csv").write_text("#t\n10" + row + "\n20,0,0\n")
+    ds = EurocDataset.open(tmp_path)
+    assert ds.ground_truth() is None
+    assert any(w.startswith("ground truth not used: ") and "line 3 has 3 fields" in w for w in ds.warnings)

@@ -126,7 +126,7 @@ def test_detection_comments_and_override(tmp_path: Path) -> None:
         ("1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0.5 1\n", r"line 2: quaternion \(qx qy qz qw\) .* norm 1\.11803"),
         (
             "1.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n",
-            r"line 2: timestamp 1000000000 repeats.*on_disorder='sort'",
+            r"line 2: timestamp 1000000000 repeats.*'sort'",
         ),
         ("2.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n", r"line 2: timestamp 1000000000 is earlier than"),
         ("1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0\n", r"line 2 has 7 fields, expected 8.*truncated"),

@@ -127,7 +127,11 @@ def test_unknown_keys_are_rejected_naming_file_and_key(tmp_path: Path, text: str
         ("source: [1, 2]\n", "'source' must be a mapping"),
         ("estimator:\n  batch_size: 1\n", "estimator.batch_size must be an integer in 2..50"),
         ("- just a list\n", "a run configuration is a mapping of keys"),
-        ("mode: [unclosed\n", "not valid YAML"),
+        ("mode: [unclosed\n", "invalid YAML"),
+        ("mode: tags\nestimator:\n  batch_size: 8\n  batch_size: 9\n",
+         ": line 4, column 3: key 'batch_size' appears twice in one mapping (first on line 3); remove one"),
+        ("mode: tags\nmode: vo\n",
+         ": line 2, column 1: key 'mode' appears twice in one mapping (first on line 1)"),
     ],
 )
 def test_invalid_values_are_rejected(tmp_path: Path, text: str, message: str) -> None:

@@ -132,7 +132,7 @@ def test_unknown_scenario_name_and_invalid_yaml(tmp_path: Path) -> None:
         load_scenario("nope")
     p = tmp_path / "broken.yaml"
     p.write_text("name: [unclosed\n")
-    with pytest.raises(ScenarioError, match=r"broken\.yaml: not valid YAML"):
+    with pytest.raises(ScenarioError, match=r"broken\.yaml: line 2, column 1: invalid YAML"):
         load_scenario(p)
 
 

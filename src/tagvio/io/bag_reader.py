@@ -11,11 +11,19 @@ by the bag's length. At equal ``t_ns``: IMU first, then tag detections, then ima
 truth. Images are decoded lazily: an :class:`ImageMessage` holds the serialized message and decodes
 it when :meth:`ImageMessage.image` is called.
 
-Bad samples within one topic (a stamp equal to or older than the previous one on that topic, a NaN
-or infinite IMU or ground-truth value) are handled by ``on_disorder``: ``"error"`` (default) raises a
-:class:`BagError` naming topic, message index and time; ``"drop"`` drops them; ``"sort"`` keeps
-out-of-order samples (ordered by stamp; in a stream only within the reorder window) and drops exact
-duplicates and non-finite samples. Dropped samples are counted in :attr:`BagSource.dropped`.
+Bad samples within one topic (a stamp equal to or older than the previous one on that topic) are
+handled by ``on_disorder``: ``"error"`` (default) raises a :class:`BagError` naming topic, message
+index and time; ``"drop"`` drops them; ``"sort"`` keeps out-of-order samples (ordered by stamp; in a
+stream only within the reorder window) and drops exact duplicates. IMU samples that are NaN, infinite
+or beyond ``imu_limits`` (:class:`~tagvio.io.imu_checks.ImuLimits`: 100 rad/s, 1000 m/s^2) are an
+error naming topic, message and stamp unless ``imu_limits.on_invalid`` is ``"drop"`` or
+``on_disorder`` is not ``"error"``: then they are dropped. Ground-truth messages with a NaN or infinite
+pose are always dropped (ground truth is optional). Dropped samples are counted in
+:attr:`BagSource.dropped` (by topic) and :attr:`BagSource.skips` (by reason).
+
+Images must fit the calibration: an image whose size differs from its camera's calibrated
+resolution (``rig``) cannot be decoded (``ImageMessage.image()`` raises a :class:`BagError` naming
+topic, message and both sizes; the run counts it as unreadable).
 
 Calibration and tag map: bags carry none. ``rig``/``tag_map`` may be given (objects or file paths);
 otherwise they are looked up in the side-car folder ``<bag>.calibration/`` that :class:`BagWriter`
@@ -36,10 +44,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.errors import BagError
+from tagvio.io.bag_images import ImageFormat, first_image_format, lazy_image
 from tagvio.io.bag_msgs import (
     TF_MESSAGE,
     TRANSFORM_STAMPED,
-    decode_image,
     ground_truth_from_msg,
     imu_from_raw,
     stamp_ns,
@@ -56,6 +64,7 @@ from tagvio.io.bag_topics import (
     topic_infos,
 )
 from tagvio.io.calibration import SensorRig
+from tagvio.io.imu_checks import INVALID_IMU_HINT, ImuLimits
 from tagvio.io.records import (
     GroundTruth,
     GroundTruthState,
@@ -67,7 +76,7 @@ from tagvio.io.records import (
 )
 from tagvio.io.tagmap import TagMap
 
-__all__ = ["BagSource", "Stamper"]
+__all__ = ["BagSource", "ImageFormat", "Stamper"]  # ImageFormat: from bag_images
 
 OnDisorder = Literal["error", "drop", "sort"]
 _PRIO = {"imu": 0, "tags": 1, "image": 2, "gt": 3}
@@ -121,6 +130,7 @@ class BagSource:
         on_disorder: ``"error"``, ``"drop"`` or ``"sort"`` (see the module docstring).
         tf_frames: ``(parent, child)``: ground truth is T_parent_child from a ``tf2_msgs/TFMessage``
             topic (``/tf`` unless ``topics.ground_truth`` names another), e.g. ``("world", "vicon/body")``.
+        imu_limits: what IMU samples are possible (see the module docstring).
     """
 
     def __init__(
@@ -135,19 +145,22 @@ class BagSource:
         reorder_window_s: float = 0.5,
         on_disorder: OnDisorder = "error",
         tf_frames: tuple[str, str] | None = None,
+        imu_limits: ImuLimits | None = None,
     ) -> None:
         if time_source not in ("header", "receive"):
-            raise BagError(f"time_source must be 'header' or 'receive', got {time_source!r}")
+            raise BagError(f"source.time_source must be 'header' or 'receive', got {time_source!r}")
         if on_disorder not in ("error", "drop", "sort"):
-            raise BagError(f"on_disorder must be 'error', 'drop' or 'sort', got {on_disorder!r}")
+            raise BagError(f"source.on_disorder must be 'error', 'drop' or 'sort', got {on_disorder!r}")
         if not reorder_window_s >= 0.0:
-            raise BagError(f"reorder_window_s must be >= 0, got {reorder_window_s}")
+            raise BagError(f"source.reorder_window_s must be >= 0, got {reorder_window_s}")
         self.path = Path(path)
         self.time_source = time_source
         self.tag_pixel_offset = float(tag_pixel_offset)
         self.reorder_window_ns = round(reorder_window_s * 1e9)
         self.on_disorder: OnDisorder = on_disorder
         self.dropped: Counter[str] = Counter()
+        self.skips: Counter[str] = Counter()  # dropped samples by reason (summary.json's skips)
+        self.imu_limits = imu_limits if imu_limits is not None else ImuLimits()
         self.tf_frames = None if tf_frames is None else (tf_frames[0].strip("/"), tf_frames[1].strip("/"))
         with open_reader(self.path) as reader:
             self.topic_infos: list[TopicInfo] = topic_infos(reader)
@@ -164,9 +177,9 @@ class BagSource:
         if self.rig is not None:
             calibrated = {c.name for c in self.rig.cameras}
             if missing := [c for c in self.camera_names if c not in calibrated]:
-                self.warnings.append(f"cameras {missing} have topics but no calibration (the rig has "
-                                     f"{sorted(calibrated)}); give topics=BagTopics(images={{name: topic}}) "
-                                     "with the rig's camera names")
+                self.warnings.append(f"cameras {missing} have topics but no calibration (the calibration has "
+                                     f"{sorted(calibrated)}); name the topics with the calibration's camera "
+                                     f"names: --topics {sorted(calibrated)[0]}=TOPIC (source.topics.images)")
             if unused := sorted(calibrated - set(self.camera_names)):
                 self.warnings.append(f"calibrated cameras {unused} have no image or tag topic in the bag")
 
@@ -207,10 +220,21 @@ class BagSource:
         """Handle one bad sample: raise under on_disorder="error", else count it as dropped."""
         if self.on_disorder == "error":
             raise BagError(
-                f"{self.path}: topic {topic}, message {index} (t = {t_ns} ns): {why}; pass "
-                "on_disorder='drop' (or 'sort' for out-of-order samples) to continue without it"
+                f"{self.path}: topic {topic}, message {index} (t = {t_ns} ns): {why}; set "
+                "source.on_disorder in the run configuration (--config) to 'drop' (or 'sort' for "
+                "out-of-order samples) to continue without it"
             )
         self.dropped[topic] += 1
+
+    def _bad_imu(self, topic: str, index: int, t_ns: int, gyro: Any, accel: Any, n: int = 1) -> None:
+        """An invalid IMU sample (non-finite or beyond the limits): an error, or dropped and counted."""
+        lim = self.imu_limits
+        if lim.on_invalid == "error" and self.on_disorder == "error":
+            more = f" ({n} such messages)" if n > 1 else ""
+            raise BagError(f"{self.path}: topic {topic}, message {index} (t = {t_ns} ns): "
+                           f"{lim.why(gyro, accel)}{more}; {INVALID_IMU_HINT}")
+        self.dropped[topic] += n
+        self.skips["imu_samples_invalid"] += n
 
     def _messages(self, routes: dict[str, tuple[str, str]]) -> Iterator[tuple[int, int, str, Record]]:
         """(t_ns, priority, topic, record) in bag (receive) order, bad samples filtered per topic."""
@@ -275,18 +299,22 @@ class BagSource:
                 g, a = msg.angular_velocity, msg.linear_acceleration
                 g6 = (g.x, g.y, g.z, a.x, a.y, a.z)
             gyro, accel = np.array(g6[:3], dtype=np.float64), np.array(g6[3:], dtype=np.float64)
-            if not all(map(math.isfinite, g6)):
-                self._bad(topic, i, t, f"non-finite IMU sample gyro {gyro}, accel {accel}")
+            lim = self.imu_limits
+            if not all(math.isfinite(x) and abs(x) <= (lim.max_gyro_rad_s if j < 3 else lim.max_accel_m_s2)
+                       for j, x in enumerate(g6)):
+                self._bad_imu(topic, i, t, gyro, accel)
                 return None
             return ImuSample(t, gyro, accel)
         if kind == "tags":
             return TagDetectionsMessage(t, cam, tags_from_msg(msg, self.tag_pixel_offset, topic))
         if kind == "image":
             where = f"bag:{topic}#{i}"
-            return ImageMessage(t, cam, _lazy_image(raw, msgtype, store, ros2, where), where)
+            return ImageMessage(t, cam, lazy_image(raw, msgtype, store, ros2, where,
+                                                   self._calibrated_size(cam)), where)
         p, q, v = ground_truth_from_msg(msg, msgtype)
-        if not (np.isfinite(p).all() and np.isfinite(q).all()):
-            self._bad(topic, i, t, f"non-finite pose p {p}, q_xyzw {q}")
+        if not (np.isfinite(p).all() and np.isfinite(q).all()):  # ground truth is optional: skipped
+            self.dropped[topic] += 1
+            self.skips["ground_truth_rows_invalid"] += 1
             return None
         nan3 = np.full(3, np.nan)
         return GroundTruthState(t, p, q, v, nan3, nan3.copy())
@@ -308,8 +336,9 @@ class BagSource:
                 raise BagError(
                     f"{self.path}: topic {topic}: a message stamped {t} ns is read after messages up to "
                     f"{released[0]} ns were streamed: its stamp lags its bag position by more than the "
-                    f"re-ordering window ({window / 1e9:g} s); raise reorder_window_s, use "
-                    "time_source='receive', or on_disorder='drop'"
+                    f"re-ordering window ({window / 1e9:g} s); in the run configuration (--config) raise "
+                    "source.reorder_window_s, set source.time_source to 'receive', or "
+                    "source.on_disorder to 'drop'"
                 )
             heapq.heappush(heap, (t, prio, seq, rec))
             seq += 1
@@ -320,6 +349,20 @@ class BagSource:
                 yield r0
         while heap:
             yield heapq.heappop(heap)[3]
+
+    def _calibrated_size(self, camera: str) -> tuple[str, int, int] | None:
+        """(camera, width, height) of the camera's calibration, or None without one."""
+        if self.rig is None:
+            return None
+        cal = next((c for c in self.rig.cameras if c.name == camera), None)
+        return None if cal is None else (camera, cal.camera.width, cal.camera.height)
+
+    def first_image(self, camera: str) -> ImageFormat | None:
+        """The format of the first image on ``camera``'s topic (None without one); see
+        :func:`~tagvio.io.bag_images.first_image_format`."""
+        assert self.topics.images is not None
+        topic = self.topics.images.get(camera)
+        return first_image_format(self.path, topic) if topic else None
 
     # -- whole series --------------------------------------------------------------------------
     def _series(self, kind: str, topic: str, camera: str = "") -> list[tuple[int, Record]]:
@@ -353,12 +396,11 @@ class BagSource:
         t = np.array(ts, dtype=np.int64)
         v = np.array(vals, dtype=np.float64).reshape(-1, 6)
         idx = np.arange(t.shape[0])
-        finite = np.isfinite(v).all(axis=1)
-        if not finite.all():
-            i = int(np.argmin(finite))
-            self._bad(topic, i, int(t[i]), f"non-finite IMU sample gyro {v[i, :3]}, accel {v[i, 3:]}")
-            self.dropped[topic] += int((~finite).sum()) - 1
-            t, v, idx = t[finite], v[finite], idx[finite]
+        bad = self.imu_limits.invalid(v[:, :3], v[:, 3:])
+        if bad.any():
+            i = int(np.argmax(bad))
+            self._bad_imu(topic, i, int(t[i]), v[i, :3], v[i, 3:], int(bad.sum()))
+            t, v, idx = t[~bad], v[~bad], idx[~bad]
         keep = self._order(topic, t, idx)
         return ImuData(t[keep], v[keep, :3].copy(), v[keep, 3:].copy())
 
@@ -418,13 +460,3 @@ class BagSource:
             return None
         return [r for _, r in self._series("tags", self.topics.tags[camera], camera)  # type: ignore[misc]
                 if isinstance(r, TagDetectionsMessage)]
-
-
-def _lazy_image(raw: bytes, msgtype: str, store: Any, ros2: bool,
-                where: str) -> Callable[[], NDArray[np.uint8]]:
-    def decode() -> NDArray[np.uint8]:
-        msg = store.deserialize_cdr(raw, msgtype) if ros2 else store.deserialize_ros1(raw, msgtype)
-        return decode_image(msg, msgtype, where)
-
-    return decode
-

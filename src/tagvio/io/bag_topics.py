@@ -15,8 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from tagvio.errors import BagError
 from tagvio.io.bag_msgs import (
     GROUND_TRUTH_TYPES,
@@ -26,6 +24,7 @@ from tagvio.io.bag_msgs import (
     TF_MESSAGE,
     make_typestore,
 )
+from tagvio.io.yamlio import load_yaml
 
 __all__ = ["BagTopics", "TopicInfo", "bag_kind", "list_topics", "open_reader", "resolve_topics",
            "tf_frame_pairs"]
@@ -233,10 +232,7 @@ def read_topics_file(path: Path) -> BagTopics | None:
     """A ``topics.yaml`` (BagTopics as YAML) if it exists, else None."""
     if not path.is_file():
         return None
-    try:
-        d = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise BagError(f"{path}: invalid YAML ({exc}); fix or delete the file") from exc
+    d = load_yaml(path, error=BagError)
     if not isinstance(d, Mapping):
         raise BagError(f"{path}: expected a mapping with imu, images, tags, ground_truth")
     return BagTopics.from_dict(d, source=str(path))

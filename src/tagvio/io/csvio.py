@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from tagvio.errors import DatasetError, TagvioError
 
 __all__ = [
+    "DISORDER_OPTION",
     "CsvRows",
     "DisorderPolicy",
     "NumericCsv",
@@ -33,6 +34,8 @@ __all__ = [
 ]
 
 DisorderPolicy = Literal["error", "sort", "drop"]
+#: The setting a ``tagvio run`` user changes to sort or drop samples out of time order.
+DISORDER_OPTION = "source.on_disorder in the run configuration (--config)"
 _POLICIES = ("error", "sort", "drop")
 
 
@@ -275,17 +278,18 @@ class OrderReport:
 
 
 def enforce_order(t_ns: NDArray[np.int64], lines: NDArray[np.int64] | None, policy: str, source: str,
-                  *, allow_equal: bool = False, option: str = "on_disorder",
+                  *, allow_equal: bool = False, option: str = DISORDER_OPTION,
                   error: type[TagvioError] = DatasetError) -> tuple[NDArray[np.intp], OrderReport]:
     """Check that ``t_ns`` increases strictly (non-decreasing with ``allow_equal``).
 
     Returns the indices to keep, in time order, and a report. ``policy``: ``"error"`` raises on the
-    first offending sample (naming its line and the option to pass); ``"sort"`` sorts stably by time and
-    keeps the first of samples with equal times (unless ``allow_equal``); ``"drop"`` keeps file order
-    and drops every sample not later than (``allow_equal``: earlier than) all samples kept before it.
+    first offending sample (naming its line and the setting ``option`` that changes the policy);
+    ``"sort"`` sorts stably by time and keeps the first of samples with equal times (unless
+    ``allow_equal``); ``"drop"`` keeps file order and drops every sample not later than
+    (``allow_equal``: earlier than) all samples kept before it.
     """
     if policy not in _POLICIES:
-        raise error(f"{source}: {option}={policy!r} is not one of {list(_POLICIES)}")
+        raise error(f"{source}: {policy!r} is not a setting of {option} (one of: {', '.join(_POLICIES)})")
     t = np.asarray(t_ns, dtype=np.int64)
     n = int(t.shape[0])
     idx = np.arange(n)
@@ -305,8 +309,8 @@ def enforce_order(t_ns: NDArray[np.int64], lines: NDArray[np.int64] | None, poli
         raise error(
             f"{source}: {where}: timestamp {int(t[i])} {kind} the one before it "
             f"({int(t[i - 1])}); {n_ooo} out-of-order and {n_dup} duplicated timestamps in all. "
-            f"Pass {option}='sort' to sort them (keeping the first of equal timestamps) or "
-            f"{option}='drop' to drop every sample that goes back in time"
+            f"Set {option} to 'sort' to sort them (keeping the first of equal timestamps) or to "
+            "'drop' to drop every sample that goes back in time"
         )
     if policy == "sort":
         order = np.argsort(t, kind="stable")

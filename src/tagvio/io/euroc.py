@@ -38,10 +38,12 @@ from tagvio.io.euroc_csv import (
     ImageList,
     TagTable,
     read_ground_truth_csv,
+    read_ground_truth_csv_lenient,
     read_image_list,
     read_imu_csv,
     read_tag_detections_csv,
 )
+from tagvio.io.imu_checks import ImuLimits
 from tagvio.io.records import (
     GroundTruth,
     GroundTruthState,
@@ -99,14 +101,15 @@ class EurocDataset:
     or None), ``missing_images`` (camera -> names listed in ``data.csv`` but absent, skipped),
     ``order_reports`` (file -> :class:`OrderReport`, one per CSV read), ``ground_truth_source`` (folder
     name or None), ``ground_truth_kind`` (``"full"``, ``"pose"``, ``"position"`` or None),
-    ``warnings`` (human-readable notes on what was missing or repaired).
+    ``warnings`` (human-readable notes on what was missing or repaired), ``skips`` (reason -> samples
+    or rows dropped while reading: ``imu_samples_invalid``, ``ground_truth_rows_invalid``).
     """
 
     def __init__(self, root: Path, mav0: Path, rig: SensorRig, camera_names: tuple[str, ...],
                  tag_map: TagMap | None, imu: ImuData | None, images: dict[str, ImageList],
                  tags: dict[str, TagTable], ground_truth: GroundTruth | None, gt_source: str | None,
                  gt_kind: str | None, missing: dict[str, tuple[str, ...]], reports: dict[str, OrderReport],
-                 warnings: list[str]) -> None:
+                 warnings: list[str], skips: dict[str, int] | None = None) -> None:
         self.root = root
         self.mav0 = mav0
         self.path = root
@@ -122,13 +125,14 @@ class EurocDataset:
         self.missing_images = missing
         self.order_reports = reports
         self.warnings = warnings
+        self.skips: dict[str, int] = dict(skips or {})  # dropped while reading, by reason (summary.json)
 
     # ------------------------------------------------------------------------------------ opening
 
     @classmethod
     def open(cls, path: str | os.PathLike[str], *, on_disorder: str = "error", rig: SensorRig | None = None,
-             ground_truth: str = "auto", tag_map: str | os.PathLike[str] | TagMap | None = None
-             ) -> EurocDataset:
+             ground_truth: str = "auto", tag_map: str | os.PathLike[str] | TagMap | None = None,
+             imu_limits: ImuLimits | None = None) -> EurocDataset:
         """Open and check a dataset folder (the folder containing ``mav0``, or ``mav0`` itself).
 
         ``on_disorder``: duplicated or out-of-order timestamps in any CSV are an error by default
@@ -136,13 +140,18 @@ class EurocDataset:
         times) and ``"drop"`` drops samples that go back in time; what was done is in
         :attr:`order_reports` and :attr:`warnings`. ``rig`` replaces the ``sensor.yaml`` calibration.
         ``ground_truth``: ``"auto"`` (the first of :data:`GROUND_TRUTH_FOLDERS` present), a folder
-        name, or ``"none"``. ``tag_map``: a ``tags.yaml`` path or a :class:`TagMap` instead of the root
-        ``tags.yaml``.
+        name, or ``"none"``; with ``"auto"`` ground truth is optional: a file that cannot be read is a
+        warning (the dataset opens without ground truth) and rows with NaN or infinite values are
+        skipped and counted (:attr:`skips` ``ground_truth_rows_invalid``). ``tag_map``: a ``tags.yaml``
+        path or a :class:`TagMap` instead of the root ``tags.yaml``. ``imu_limits``: IMU samples that
+        are non-finite or beyond the limits are an error naming the line, or dropped and counted
+        (:attr:`skips` ``imu_samples_invalid``) (:class:`~tagvio.io.imu_checks.ImuLimits`).
         """
         mav0 = find_mav0(path)
         root = mav0.parent if mav0.name == "mav0" else mav0
         warnings: list[str] = []
         reports: dict[str, OrderReport] = {}
+        skips: dict[str, int] = {}
 
         def note(rep: OrderReport) -> None:
             reports[rep.source] = rep
@@ -163,8 +172,13 @@ class EurocDataset:
             if not (imu_dir / "data.csv").exists():
                 raise DatasetError(f"{imu_dir / 'data.csv'}: file not found; "
                                    "the imu0 folder needs its data.csv")
-            imu, rep = read_imu_csv(imu_dir / "data.csv", on_disorder)
+            imu, rep, n_invalid = read_imu_csv(imu_dir / "data.csv", on_disorder, imu_limits)
             note(rep)
+            if n_invalid:
+                skips["imu_samples_invalid"] = n_invalid
+                lim = imu_limits or ImuLimits()
+                warnings.append(f"{imu_dir / 'data.csv'}: {n_invalid} IMU samples non-finite or beyond "
+                                f"+-{lim.max_gyro_rad_s:g} rad/s, +-{lim.max_accel_m_s2:g} m/s^2 dropped")
             if (imu_dir / "sensor.yaml").exists():
                 imu_cal = read_euroc_imu(imu_dir / "sensor.yaml")
             elif rig is None:
@@ -207,7 +221,8 @@ class EurocDataset:
             if rig is None:
                 if not (cdir / "sensor.yaml").exists():
                     raise CalibrationError(f"{cdir / 'sensor.yaml'}: file not found; every camera folder "
-                                           "needs its EuRoC sensor.yaml, or pass rig= to EurocDataset.open")
+                                           "needs its EuRoC sensor.yaml, or give the cameras' calibration "
+                                           "with --calibration camchain.yaml (source.calibration)")
                 cams.append(read_euroc_camera(cdir / "sensor.yaml", name))
 
         cameras = tuple(used)
@@ -216,11 +231,16 @@ class EurocDataset:
         else:
             have = {c.name for c in rig.cameras}
             lacking = [n for n in cameras if n not in have]
-            if lacking:
-                raise CalibrationError(f"the rig given to EurocDataset.open has no calibration for {lacking} "
-                                       f"(it has {sorted(have)})")
+            if lacking:  # the given calibration's cameras are the dataset's (``tagvio run --cameras``)
+                warnings.append(f"{mav0}: cameras {lacking} have data but no calibration in the one given "
+                                f"(it has {sorted(have)}); they are not read")
+                cameras = tuple(n for n in cameras if n in have)
+                images = {k: v for k, v in images.items() if k in have}
+                tags = {k: v for k, v in tags.items() if k in have}
+                missing = {k: v for k, v in missing.items() if k in have}
 
-        gt, gt_source, gt_kind = cls._open_ground_truth(mav0, ground_truth, on_disorder, note, warnings)
+        gt, gt_source, gt_kind = cls._open_ground_truth(mav0, ground_truth, on_disorder, note, warnings,
+                                                        skips)
 
         tmap: TagMap | None
         if isinstance(tag_map, TagMap):
@@ -234,11 +254,12 @@ class EurocDataset:
         else:
             tmap = None
         return cls(root, mav0, rig, cameras, tmap, imu, images, tags, gt, gt_source, gt_kind, missing,
-                   reports, warnings)
+                   reports, warnings, skips)
 
     @staticmethod
     def _open_ground_truth(mav0: Path, choice: str, on_disorder: str, note: Callable[[OrderReport], None],
-                           warnings: list[str]) -> tuple[GroundTruth | None, str | None, str | None]:
+                           warnings: list[str], skips: dict[str, int]
+                           ) -> tuple[GroundTruth | None, str | None, str | None]:
         if choice == "none":
             return None, None, None
         if choice == "auto":
@@ -250,7 +271,18 @@ class EurocDataset:
             if not (mav0 / folder / "data.csv").exists():
                 raise DatasetError(f"{mav0 / folder / 'data.csv'}: file not found (ground_truth={choice!r}); "
                                    f"use 'auto', 'none' or one of {list(GROUND_TRUTH_FOLDERS)}")
-        gt, rep, kind = read_ground_truth_csv(mav0 / folder / "data.csv", on_disorder)
+        if choice != "auto":  # asked for by name: what is wrong with it is an error
+            gt, rep, kind = read_ground_truth_csv(mav0 / folder / "data.csv", on_disorder)
+        else:
+            try:
+                gt, rep, kind, n_bad = read_ground_truth_csv_lenient(mav0 / folder / "data.csv", on_disorder)
+            except DatasetError as exc:
+                warnings.append(f"ground truth not used: {exc}")
+                return None, None, None
+            if n_bad:
+                skips["ground_truth_rows_invalid"] = n_bad
+                warnings.append(f"{mav0 / folder / 'data.csv'}: {n_bad} rows with NaN or infinite values "
+                                "skipped")
         note(rep)
         yaml_path = mav0 / folder / "sensor.yaml"
         if yaml_path.exists():

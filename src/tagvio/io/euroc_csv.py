@@ -26,6 +26,7 @@ from tagvio.io.csvio import (
     read_csv_rows,
     read_numeric_csv,
 )
+from tagvio.io.imu_checks import INVALID_IMU_HINT, ImuLimits
 from tagvio.io.records import GroundTruth, ImuData, TagDetection, TagDetectionsMessage
 from tagvio.io.tagmap import TAG_FAMILIES
 
@@ -40,6 +41,7 @@ __all__ = [
     "format_imu_row",
     "format_tag_rows",
     "read_ground_truth_csv",
+    "read_ground_truth_csv_lenient",
     "read_image_list",
     "read_imu_csv",
     "read_tag_detections_csv",
@@ -59,7 +61,7 @@ _IMU_NAMES = ("w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y", "a_RS_
 _GT_NAMES = ("p_x", "p_y", "p_z", "q_w", "q_x", "q_y", "q_z", "v_x", "v_y", "v_z",
              "b_w_x", "b_w_y", "b_w_z", "b_a_x", "b_a_y", "b_a_z")
 _CORNER_NAMES = ("u0", "v0", "u1", "v1", "u2", "v2", "u3", "v3")
-_HINT = "pass on_disorder='sort' or 'drop' to EurocDataset.open"
+_HINT = "set source.on_disorder in the run configuration (--config) to 'sort' or 'drop'"
 
 
 def format_float(x: float) -> str:
@@ -72,14 +74,31 @@ def _readonly(*arrays: NDArray[np.generic]) -> None:
         a.setflags(write=False)
 
 
-def read_imu_csv(path: str | os.PathLike[str], on_disorder: str = "error") -> tuple[ImuData, OrderReport]:
-    """``imu0/data.csv``: t_ns, gyro (rad/s), accel (m/s^2). Times must increase strictly."""
-    csv = read_numeric_csv(path, _IMU_NAMES, hint="an EuRoC IMU file is mav0/imu0/data.csv")
-    keep, report = enforce_order(csv.t_ns, csv.lines, on_disorder, str(csv.path))
-    t, v = csv.t_ns[keep], csv.values[keep]
+def read_imu_csv(path: str | os.PathLike[str], on_disorder: str = "error", limits: ImuLimits | None = None
+                 ) -> tuple[ImuData, OrderReport, int]:
+    """``imu0/data.csv``: t_ns, gyro (rad/s), accel (m/s^2). Times must increase strictly.
+
+    Samples that are non-finite or beyond ``limits`` (default :class:`ImuLimits`) are an error naming
+    the line, or with ``limits.on_invalid == "drop"`` dropped; returns ``(data, report, n_invalid)``
+    (``n_invalid``: samples dropped as invalid, before the time-order check)."""
+    lim = limits if limits is not None else ImuLimits()
+    csv = read_numeric_csv(path, _IMU_NAMES, hint="an EuRoC IMU file is mav0/imu0/data.csv",
+                           allow_nonfinite=True)
+    t, v, lines = csv.t_ns, csv.values, csv.lines
+    bad = lim.invalid(v[:, :3], v[:, 3:])
+    n_invalid = int(bad.sum())
+    if n_invalid:
+        if lim.on_invalid == "error":
+            i = int(np.argmax(bad))
+            raise DatasetError(f"{csv.path}: line {int(lines[i])}: {lim.why(v[i, :3], v[i, 3:], _IMU_NAMES)} "
+                               f"({n_invalid} such line{'s' if n_invalid > 1 else ''}); repair or delete "
+                               f"that line, or {INVALID_IMU_HINT}")
+        t, v, lines = t[~bad], v[~bad], lines[~bad]
+    keep, report = enforce_order(t, lines, on_disorder, str(csv.path))
+    t, v = t[keep], v[keep]
     data = ImuData(t, np.ascontiguousarray(v[:, :3]), np.ascontiguousarray(v[:, 3:]))
     _readonly(data.t_ns, data.gyro, data.accel)
-    return data, report
+    return data, report, n_invalid
 
 
 def format_imu_row(t_ns: int, gyro: Sequence[float] | NDArray[np.float64],
@@ -208,7 +227,22 @@ def format_tag_rows(msg: TagDetectionsMessage) -> list[str]:
 
 def read_ground_truth_csv(path: str | os.PathLike[str], on_disorder: str = "error"
                           ) -> tuple[GroundTruth, OrderReport, str]:
-    """A ground-truth CSV; returns ``(ground truth, report, kind)``.
+    """A ground-truth CSV; returns ``(ground truth, report, kind)`` (see
+    :func:`read_ground_truth_csv_lenient`; here a NaN or infinite value is an error naming the line)."""
+    gt, report, kind, _ = _read_ground_truth(path, on_disorder, skip_nonfinite=False)
+    return gt, report, kind
+
+
+def read_ground_truth_csv_lenient(path: str | os.PathLike[str], on_disorder: str = "error"
+                                  ) -> tuple[GroundTruth, OrderReport, str, int]:
+    """:func:`read_ground_truth_csv` that skips rows with a NaN or infinite value (ground truth is
+    optional: a motion-capture dropout must not stop a run); returns their count last."""
+    return _read_ground_truth(path, on_disorder, skip_nonfinite=True)
+
+
+def _read_ground_truth(path: str | os.PathLike[str], on_disorder: str, *, skip_nonfinite: bool
+                       ) -> tuple[GroundTruth, OrderReport, str, int]:
+    """A ground-truth CSV; returns ``(ground truth, report, kind, rows skipped as non-finite)``.
 
     ``kind`` is ``"full"`` for EuRoC's 17 columns (t, p, q wxyz, v, b_w, b_a; more ignored),
     ``"pose"`` for 8 to 16 columns (t, p, q wxyz: a Vicon ``vicon0``; v and biases are NaN, meaning
@@ -220,9 +254,16 @@ def read_ground_truth_csv(path: str | os.PathLike[str], on_disorder: str = "erro
         raise DatasetError(f"{path}: the first data row has {ncols} fields; a ground-truth file needs at "
                            "least t, p_x, p_y, p_z (EuRoC: 17 columns)")
     names = (*_GT_NAMES, *(f"column {j + 2}" for j in range(16, ncols - 1)))[: ncols - 1]
-    csv = read_numeric_csv(path, names, hint="ground truth is mav0/state_groundtruth_estimate0/data.csv")
+    csv = read_numeric_csv(path, names, hint="ground truth is mav0/state_groundtruth_estimate0/data.csv",
+                           allow_nonfinite=skip_nonfinite)
     kind = "full" if ncols >= 17 else "pose" if ncols >= 8 else "position"
     t, vals, lines = csv.t_ns, csv.values, csv.lines
+    n_bad = 0
+    if skip_nonfinite:
+        used = 16 if kind == "full" else 7 if kind == "pose" else 3
+        good = np.isfinite(vals[:, :used]).all(axis=1)
+        n_bad = int((~good).sum())
+        t, vals, lines = t[good], vals[good], lines[good]
     n = len(t)
     nan3 = np.full((n, 3), np.nan)
     p = vals[:, 0:3]
@@ -235,7 +276,7 @@ def read_ground_truth_csv(path: str | os.PathLike[str], on_disorder: str = "erro
     arrays = [np.ascontiguousarray(a[keep]) for a in (p, q, v, bw, ba)]
     gt = GroundTruth(t[keep], *arrays)
     _readonly(gt.t_ns, *arrays)
-    return gt, report, kind
+    return gt, report, kind, n_bad
 
 
 def _first_row_fields(path: Path) -> int:

@@ -25,6 +25,7 @@ from tagvio.errors import CalibrationError, TagvioError
 
 __all__ = [
     "EUROC_YAML_HEADER",
+    "DuplicateKeyError",
     "check_rigid",
     "field_float",
     "field_float_list",
@@ -43,8 +44,31 @@ EUROC_YAML_HEADER = "%YAML:1.0"
 _OPENCV_DIRECTIVE = re.compile(r"^%YAML[: ]?\s*1\.\d+\s*$")
 
 
+class DuplicateKeyError(yaml.constructor.ConstructorError):
+    """A mapping names one key twice (plain YAML parsers silently keep the last value)."""
+
+
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that also accepts OpenCV's ``!!opencv-matrix`` / ``!!opencv-nd-matrix`` mappings."""
+    """SafeLoader that also accepts OpenCV's ``!!opencv-matrix`` / ``!!opencv-nd-matrix`` mappings
+    and rejects a key repeated within one mapping (naming its two lines)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue  # '<<' merges are YAML's way of overriding on purpose
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.get(key)
+                except TypeError:  # an unhashable key: SafeLoader reports it
+                    continue
+                if first is not None:
+                    raise DuplicateKeyError(
+                        None, None, f"key {key!r} appears twice in one mapping (first on line {first}); "
+                        "remove one of them", key_node.start_mark)
+                seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
 
 
 def _opencv_matrix(loader: yaml.SafeLoader, node: yaml.Node) -> dict[Any, Any]:
@@ -67,7 +91,7 @@ def load_yaml(path: str | os.PathLike[str], *, error: type[TagvioError] = Calibr
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a UTF-8 byte order mark (Windows editors) is dropped
     except FileNotFoundError:
         raise error(f"{p}: file not found; check the path") from None
     except IsADirectoryError:
@@ -83,6 +107,8 @@ def load_yaml(path: str | os.PathLike[str], *, error: type[TagvioError] = Calibr
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f" line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        if isinstance(exc, DuplicateKeyError):
+            raise error(f"{p}:{where}: {exc.problem}") from None
         raise error(f"{p}:{where}: invalid YAML: {exc.problem or exc}; fix the file") from None
     except yaml.YAMLError as exc:
         raise error(f"{p}: invalid YAML: {exc}; fix the file") from None

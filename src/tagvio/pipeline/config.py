@@ -26,10 +26,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from tagvio.errors import ConfigError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.io.yamlio import load_yaml
 
 __all__ = [
     "DETECTION_SOURCES",
@@ -247,12 +246,7 @@ def load_run_config(path: str | Path) -> RunConfig:
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{p}: run configuration file not found")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{p}:{where} not valid YAML: {exc}") from exc
+    data = load_yaml(p, error=ConfigError)  # names file and line; rejects repeated keys
     if data is not None and not isinstance(data, Mapping):
         raise ConfigError(f"{p}: a run configuration is a mapping of keys, got {type(data).__name__}")
     return RunConfig.from_dict(data, source=str(p), base_dir=p.parent)

@@ -15,10 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from tagvio.errors import ScenarioError
 from tagvio.geometry.camera import PinholeCamera
+from tagvio.io.yamlio import load_yaml
 from tagvio.sim.imu import ImuErrorModel
 from tagvio.sim.motion import Sinusoid, SmoothSignal
 from tagvio.sim.scenario_schema import CAMERA_PRESETS, DISTORTION_NAMES, FieldReader
@@ -57,10 +57,7 @@ def scenario_path(name_or_path: str | Path) -> Path:
 
 
 def _read_raw(path: Path, depth: int = 0) -> dict[str, Any]:
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML: {exc}") from exc
+    raw = load_yaml(path, error=ScenarioError)  # names file and line; rejects repeated keys
     if not isinstance(raw, dict):
         raise ScenarioError(f"{path}: a scenario file must be a YAML mapping")
     base = raw.pop("extends", None)
