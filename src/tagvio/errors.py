@@ -14,6 +14,7 @@ __all__ = [
     "EstimatorError",
     "EvaluationError",
     "GeometryError",
+    "ImuCalibrationError",
     "InitializationError",
     "ScenarioError",
     "TagvioError",
@@ -39,6 +40,10 @@ class BagError(DatasetError):
 
 class CalibrationError(TagvioError):
     """A calibration file (sensor.yaml, camchain.yaml, imu.yaml, tags.yaml) is missing or invalid."""
+
+
+class ImuCalibrationError(CalibrationError):
+    """An IMU calibration file (EuRoC imu0/sensor.yaml, Kalibr imu.yaml) is missing or invalid."""
 
 
 class TrajectoryError(TagvioError):

@@ -29,6 +29,13 @@ source:
     images: {cam0: /cam0/image_raw}
     tags: {cam1: /cam1/tags}
   sync_tolerance_ms: 0.5
+  on_disorder: sort
+  max_gyro_rad_s: 40
+  max_accel_m_s2: 160.0
+  on_invalid_imu: drop
+  time_source: receive
+  reorder_window_s: 1.5
+  tf_frames: [world, vicon/body]
 frontend:
   detections: images
   families: [tag36h11, tag25h9]
@@ -58,6 +65,10 @@ def test_defaults_without_a_file() -> None:
     assert cfg.estimator == EstimatorConfig()
     assert cfg.frontend.detections == "auto" and cfg.frontend.families is None
     assert cfg.source.sync_tolerance_ms == 1.0 and cfg.source.topics.empty
+    s = cfg.source
+    assert (s.on_disorder, s.max_gyro_rad_s, s.max_accel_m_s2, s.on_invalid_imu) == ("error", 100.0, 1000.0,
+                                                                                     "error")
+    assert (s.time_source, s.reorder_window_s, s.tf_frames) == ("header", 0.5, None)
 
 
 def test_full_example_is_read_and_paths_resolve_against_the_file(tmp_path: Path) -> None:
@@ -70,6 +81,10 @@ def test_full_example_is_read_and_paths_resolve_against_the_file(tmp_path: Path)
         imu="/imu0", images={"cam0": "/cam0/image_raw"}, tags={"cam1": "/cam1/tags"}
     )
     assert cfg.source.sync_tolerance_ms == 0.5
+    s = cfg.source
+    assert (s.on_disorder, s.max_gyro_rad_s, s.max_accel_m_s2) == ("sort", 40.0, 160.0)
+    assert s.on_invalid_imu == "drop"
+    assert (s.time_source, s.reorder_window_s, s.tf_frames) == ("receive", 1.5, ("world", "vicon/body"))
     assert cfg.frontend.detections == "images" and cfg.frontend.families == ("tag36h11", "tag25h9")
     assert cfg.frontend.quad_decimate == 2.0 and cfg.frontend.tag_full_frame_interval == 5
     assert cfg.estimator.batch_size == 12 and cfg.estimator.pixel_sigma_px == 0.7
@@ -128,6 +143,12 @@ def test_unknown_keys_are_rejected_naming_file_and_key(tmp_path: Path, text: str
         ("estimator:\n  batch_size: 1\n", "estimator.batch_size must be an integer in 2..50"),
         ("- just a list\n", "a run configuration is a mapping of keys"),
         ("mode: [unclosed\n", "invalid YAML"),
+        ("source:\n  on_disorder: fix\n", "'source.on_disorder' = 'fix' is not one of: error, sort, drop"),
+        ("source:\n  on_invalid_imu: sort\n", "'source.on_invalid_imu' = 'sort' is not one of: error, drop"),
+        ("source:\n  max_gyro_rad_s: 0\n", "'source.max_gyro_rad_s' = 0 is out of range [0.001, 1000000.0]"),
+        ("source:\n  max_accel_m_s2: .nan\n", "'source.max_accel_m_s2' must be a number, got nan"),
+        ("source:\n  time_source: bag\n", "'source.time_source' = 'bag' is not one of: header, receive"),
+        ("source:\n  tf_frames: world\n", "'source.tf_frames' must be [parent, child]"),
         ("mode: tags\nestimator:\n  batch_size: 8\n  batch_size: 9\n",
          ": line 4, column 3: key 'batch_size' appears twice in one mapping (first on line 3); remove one"),
         ("mode: tags\nmode: vo\n",

@@ -42,6 +42,7 @@ __all__ = [
     "APRILTAG_ROS1",
     "APRILTAG_ROS2",
     "GROUND_TRUTH_TYPES",
+    "IMAGE_ENCODINGS",
     "IMAGE_TYPES",
     "IMU_TYPE",
     "TAG_TYPES",
@@ -206,6 +207,8 @@ _BAYER = {
 }
 _CHANNELS = {"mono8": 1, "8UC1": 1, "mono16": 1, "16UC1": 1, "bgr8": 3, "rgb8": 3, "bgra8": 4,
              "rgba8": 4, **{k: 1 for k in _BAYER}}
+#: Raw ``sensor_msgs/Image`` encodings :func:`decode_image` reads (as grayscale uint8).
+IMAGE_ENCODINGS: tuple[str, ...] = tuple(sorted(_CHANNELS))
 
 
 def decode_image(msg: Any, msgtype: str, where: str) -> NDArray[np.uint8]:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.errors import CalibrationError, GeometryError
+from tagvio.errors import CalibrationError, GeometryError, ImuCalibrationError
 from tagvio.geometry.camera import Distortion, PinholeCamera
 from tagvio.io.yamlio import (
     EUROC_YAML_HEADER,
@@ -221,7 +221,17 @@ def write_euroc_camera(path: str | os.PathLike[str], cam: CameraCalibration) -> 
 
 
 def read_euroc_imu(path: str | os.PathLike[str]) -> ImuCalibration:
-    """An IMU from an EuRoC ``imu0/sensor.yaml``: noise densities, random walks, rate_hz, T_BS."""
+    """An IMU from an EuRoC ``imu0/sensor.yaml``: noise densities, random walks, rate_hz, T_BS.
+    Errors are :class:`~tagvio.errors.ImuCalibrationError` (the IMU's, not a camera's)."""
+    try:
+        return _read_euroc_imu(path)
+    except ImuCalibrationError:
+        raise
+    except CalibrationError as exc:
+        raise ImuCalibrationError(str(exc)) from None
+
+
+def _read_euroc_imu(path: str | os.PathLike[str]) -> ImuCalibration:
     p = Path(path)
     d = load_yaml_mapping(p)
     _check_sensor_type(d, p, "imu")

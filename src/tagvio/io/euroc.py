@@ -132,7 +132,8 @@ class EurocDataset:
     @classmethod
     def open(cls, path: str | os.PathLike[str], *, on_disorder: str = "error", rig: SensorRig | None = None,
              ground_truth: str = "auto", tag_map: str | os.PathLike[str] | TagMap | None = None,
-             imu_limits: ImuLimits | None = None) -> EurocDataset:
+             imu_limits: ImuLimits | None = None, imu_calibration: ImuCalibration | None = None
+             ) -> EurocDataset:
         """Open and check a dataset folder (the folder containing ``mav0``, or ``mav0`` itself).
 
         ``on_disorder``: duplicated or out-of-order timestamps in any CSV are an error by default
@@ -146,6 +147,7 @@ class EurocDataset:
         path or a :class:`TagMap` instead of the root ``tags.yaml``. ``imu_limits``: IMU samples that
         are non-finite or beyond the limits are an error naming the line, or dropped and counted
         (:attr:`skips` ``imu_samples_invalid``) (:class:`~tagvio.io.imu_checks.ImuLimits`).
+        ``imu_calibration`` replaces ``imu0/sensor.yaml`` (which is then not read).
         """
         mav0 = find_mav0(path)
         root = mav0.parent if mav0.name == "mav0" else mav0
@@ -179,7 +181,11 @@ class EurocDataset:
                 lim = imu_limits or ImuLimits()
                 warnings.append(f"{imu_dir / 'data.csv'}: {n_invalid} IMU samples non-finite or beyond "
                                 f"+-{lim.max_gyro_rad_s:g} rad/s, +-{lim.max_accel_m_s2:g} m/s^2 dropped")
-            if (imu_dir / "sensor.yaml").exists():
+            if imu_calibration is not None:
+                imu_cal = imu_calibration
+            elif rig is not None:
+                pass  # the given rig's IMU (imu0/sensor.yaml is not read)
+            elif (imu_dir / "sensor.yaml").exists():
                 imu_cal = read_euroc_imu(imu_dir / "sensor.yaml")
             elif rig is None:
                 warnings.append(f"{imu_dir / 'sensor.yaml'}: not found; rig.imu is None (no IMU noise model)")

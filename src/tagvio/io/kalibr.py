@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.errors import CalibrationError
+from tagvio.errors import CalibrationError, ImuCalibrationError
 from tagvio.geometry.lie import se3_inv
 from tagvio.io.calibration import CameraCalibration, ImuCalibration, make_camera
 from tagvio.io.yamlio import (
@@ -156,7 +156,17 @@ _IMU_KEYS = ("accelerometer_noise_density", "accelerometer_random_walk", "gyrosc
 
 def read_kalibr_imu(path: str | os.PathLike[str], name: str = "imu0") -> ImuCalibration:
     """An IMU from a Kalibr ``imu.yaml``: either Kalibr's input form (keys at the top level) or its
-    output form (under ``imu0:``). ``T_i_b`` (T_s_b, default identity) is inverted into ``T_b_s``."""
+    output form (under ``imu0:``). ``T_i_b`` (T_s_b, default identity) is inverted into ``T_b_s``.
+    Errors are :class:`~tagvio.errors.ImuCalibrationError` (the IMU's, not a camera's)."""
+    try:
+        return _read_kalibr_imu(path, name)
+    except ImuCalibrationError:
+        raise
+    except CalibrationError as exc:
+        raise ImuCalibrationError(str(exc)) from None
+
+
+def _read_kalibr_imu(path: str | os.PathLike[str], name: str) -> ImuCalibration:
     p = Path(path)
     d = load_yaml_mapping(p)
     ctx = ""

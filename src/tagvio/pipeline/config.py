@@ -63,6 +63,7 @@ class TopicsConfig:
     images: Mapping[str, str] = field(default_factory=dict)
     tags: Mapping[str, str] = field(default_factory=dict)
     ground_truth: str | None = None
+    origin: str = field(default="source.topics", compare=False)  # "--topics" or "FILE: source.topics"
 
     @property
     def empty(self) -> bool:
@@ -77,6 +78,13 @@ class SourceConfig:
     calibration a dataset folder carries (its ``sensor.yaml`` files); a bag needs them.
     ``sync_tolerance_ms``: images of different cameras closer than this in time form one frame
     (a stereo pair); the frame takes the earliest stamp.
+    ``on_disorder``: samples out of time order (or repeated stamps) in a file or topic are an error
+    (``error``), sorted (``sort``: the first of equal stamps kept) or dropped (``drop``).
+    ``max_gyro_rad_s``, ``max_accel_m_s2``: IMU samples beyond these (per axis), or not finite, are
+    physically impossible: an error naming the line or message (``on_invalid_imu: error``) or dropped
+    and counted (``drop``). Bags: ``time_source`` (``header`` stamps or the bag's ``receive``
+    times), ``reorder_window_s`` (how far a message's stamp may lag its place in the bag),
+    ``tf_frames`` (``[parent, child]``: ground truth from that transform of ``/tf``).
     """
 
     tag_map: Path | None = None
@@ -84,6 +92,13 @@ class SourceConfig:
     imu_calibration: Path | None = None
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     sync_tolerance_ms: float = 1.0
+    on_disorder: str = "error"
+    max_gyro_rad_s: float = 100.0
+    max_accel_m_s2: float = 1000.0
+    on_invalid_imu: str = "error"
+    time_source: str = "header"
+    reorder_window_s: float = 0.5
+    tf_frames: tuple[str, str] | None = None
 
 
 @dataclass(frozen=True)
@@ -215,6 +230,13 @@ class RunConfig:
                 "topics": {"imu": t.imu, "images": dict(t.images), "tags": dict(t.tags),
                            "ground_truth": t.ground_truth},
                 "sync_tolerance_ms": self.source.sync_tolerance_ms,
+                "on_disorder": self.source.on_disorder,
+                "max_gyro_rad_s": self.source.max_gyro_rad_s,
+                "max_accel_m_s2": self.source.max_accel_m_s2,
+                "on_invalid_imu": self.source.on_invalid_imu,
+                "time_source": self.source.time_source,
+                "reorder_window_s": self.source.reorder_window_s,
+                "tf_frames": list(self.source.tf_frames) if self.source.tf_frames is not None else None,
             },
             "frontend": {
                 "detections": self.frontend.detections,
@@ -275,7 +297,7 @@ def parse_topics(items: Sequence[str], source: str = "--topics") -> TopicsConfig
             images[key.removesuffix(".images")] = topic
         else:
             images[key] = topic
-    return TopicsConfig(imu=imu, images=images, tags=tags, ground_truth=gt)
+    return TopicsConfig(imu=imu, images=images, tags=tags, ground_truth=gt, origin=source)
 
 
 # --- validation helpers -------------------------------------------------------------------------
@@ -376,14 +398,23 @@ def _parse_topics(value: Any, source: str) -> TopicsConfig:
         tags=_topic_map(d.get("tags"), source, "source.topics.tags"),
         ground_truth=(_str(d["ground_truth"], source, "source.topics.ground_truth")
                       if d.get("ground_truth") is not None else None),
+        origin=f"{source}: source.topics",
     )
 
 
 def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfig:
     d = _mapping(value, source, "source")
-    _check_keys(d, ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms"),
-                source, "source.")
+    _check_keys(d, ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms", "on_disorder",
+                    "max_gyro_rad_s", "max_accel_m_s2", "on_invalid_imu", "time_source", "reorder_window_s",
+                    "tf_frames"), source, "source.")
     dflt = SourceConfig()
+    tf = d.get("tf_frames")
+    tf_frames: tuple[str, str] | None = None
+    if tf is not None:
+        if not isinstance(tf, list | tuple) or len(tf) != 2:
+            raise ConfigError(f"{source}: 'source.tf_frames' must be [parent, child] (two frame names of "
+                              f"/tf, e.g. [world, vicon/body]), got {tf!r}")
+        tf_frames = (_str(tf[0], source, "source.tf_frames[0]"), _str(tf[1], source, "source.tf_frames[1]"))
     return SourceConfig(
         tag_map=_path(d.get("tag_map"), source, "source.tag_map", base_dir),
         calibration=_path(d.get("calibration"), source, "source.calibration", base_dir),
@@ -391,6 +422,19 @@ def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfi
         topics=_parse_topics(d.get("topics"), source),
         sync_tolerance_ms=_number(d.get("sync_tolerance_ms", dflt.sync_tolerance_ms), source,
                                   "source.sync_tolerance_ms", 0.0, 1000.0),
+        on_disorder=_choice(d.get("on_disorder", dflt.on_disorder), ("error", "sort", "drop"), source,
+                            "source.on_disorder"),
+        max_gyro_rad_s=_number(d.get("max_gyro_rad_s", dflt.max_gyro_rad_s), source, "source.max_gyro_rad_s",
+                               1e-3, 1e6),
+        max_accel_m_s2=_number(d.get("max_accel_m_s2", dflt.max_accel_m_s2), source, "source.max_accel_m_s2",
+                               1e-3, 1e7),
+        on_invalid_imu=_choice(d.get("on_invalid_imu", dflt.on_invalid_imu), ("error", "drop"), source,
+                               "source.on_invalid_imu"),
+        time_source=_choice(d.get("time_source", dflt.time_source), ("header", "receive"), source,
+                            "source.time_source"),
+        reorder_window_s=_number(d.get("reorder_window_s", dflt.reorder_window_s), source,
+                                 "source.reorder_window_s", 0.0, 60.0),
+        tf_frames=tf_frames,
     )
 
 

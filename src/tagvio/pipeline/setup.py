@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
-from tagvio.errors import CalibrationError, ConfigError, DatasetError, TagvioError
+from tagvio.errors import CalibrationError, ConfigError, DatasetError, ImuCalibrationError, TagvioError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.io.calibration import (
     CameraCalibration,
@@ -23,9 +23,11 @@ from tagvio.io.calibration import (
     read_kalibr_imu,
 )
 from tagvio.io.euroc import IMU_TAIL_S, EurocDataset
+from tagvio.io.imu_checks import ImuLimits
 from tagvio.io.source import Source, open_source, source_kind
 from tagvio.io.tagmap import TagMap, read_tag_map
 from tagvio.pipeline.config import RunConfig
+from tagvio.pipeline.source_checks import check_first_images, check_topic_keys, check_topics_match_calibration
 
 __all__ = ["DEFAULT_FAMILIES", "RunSetup", "prepare_run"]
 
@@ -69,25 +71,41 @@ def _euroc_imu(path: Path) -> ImuCalibration | None:
     return None
 
 
-def _open(path: Path, config: RunConfig, rig: SensorRig | None, notes: list[str]) -> Source:
-    options: dict[str, Any] = {}
+def _open(path: Path, config: RunConfig, rig: SensorRig | None, imu: ImuCalibration | None,
+          notes: list[str]) -> Source:
+    sc = config.source
+    options: dict[str, Any] = {
+        "on_disorder": sc.on_disorder,
+        "imu_limits": ImuLimits(sc.max_gyro_rad_s, sc.max_accel_m_s2, sc.on_invalid_imu),
+    }
     if rig is not None:
         options["rig"] = rig
-    t = config.source.topics
-    if not t.empty and source_kind(path) == "euroc":
+    t = sc.topics
+    euroc = source_kind(path) == "euroc"
+    if euroc and rig is None and imu is not None:
+        options["imu_calibration"] = imu  # (imu0/sensor.yaml is not read)
+    if not t.empty and euroc:
         notes.append(f"source.topics ({config.origin}) ignored: {path} is a dataset folder, not a bag")
     elif not t.empty:
         from tagvio.io.bag import BagTopics
 
         options["topics"] = BagTopics(imu=t.imu, images=dict(t.images) or None, tags=dict(t.tags) or None,
                                       ground_truth=t.ground_truth)
+    if not euroc:
+        options.update(time_source=sc.time_source, reorder_window_s=sc.reorder_window_s,
+                       tf_frames=sc.tf_frames)
     try:
         return open_source(path, **options)
+    except ImuCalibrationError as exc:
+        if imu is not None:
+            raise
+        raise ImuCalibrationError(f"{exc} (tagvio run: --imu-calibration imu.yaml replaces the dataset's "
+                                  "IMU calibration)") from exc
     except CalibrationError as exc:
         if rig is not None:
             raise
         raise CalibrationError(f"{exc} (tagvio run: --calibration camchain.yaml replaces the dataset's "
-                               "calibration)") from exc
+                               "camera calibration)") from exc
 
 
 def _read(what: str, reader: Callable[[Path], T], path: Path) -> T:
@@ -170,21 +188,33 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
     if cam_override is not None and source_kind(p) == "euroc":
         # The given camchain replaces the sensor.yaml files (which then need not exist). A bag
         # reads its side-car calibration, if any, and the overrides replace it below.
-        imu_in = imu_override if imu_override is not None else _euroc_imu(p)
+        try:
+            imu_in = imu_override if imu_override is not None else _euroc_imu(p)
+        except ImuCalibrationError as exc:
+            raise ImuCalibrationError(f"{exc} (tagvio run: --imu-calibration imu.yaml replaces the "
+                                      "dataset's IMU calibration)") from exc
         rig_in = SensorRig(imu=imu_in, cameras=tuple(cam_override))
     notes: list[str] = []
-    source = _open(p, config, rig_in, notes)
+    euroc = source_kind(p) == "euroc"
+    source = _open(p, config, rig_in, imu_override, notes)
     base = source.rig
     base_imu = base.imu if base is not None else None
     base_cams = base.cameras if base is not None else ()
     rig = SensorRig(imu=imu_override if imu_override is not None else base_imu,
                     cameras=tuple(cam_override) if cam_override is not None else base_cams)
+    if not euroc and rig.cameras and (cam_override is not None or imu_override is not None):
+        source = _open(p, config, rig, None, notes)  # the bag decodes and checks with the run's rig
     if not rig.cameras:
         where = ("sensor.yaml files in the dataset's mav0/camN folders" if source_kind(p) == "euroc"
                  else f"camchain.yaml (and imu.yaml) in the bag's side-car folder {p}.calibration/")
         raise CalibrationError(f"{p}: no camera calibration found; give --calibration camchain.yaml "
                                f"(Kalibr), or put {where}")
     calibrated = tuple(c.name for c in rig.cameras)
+    if not euroc:
+        check_topic_keys(config.source.topics, calibrated)
+        bag_images = getattr(getattr(source, "topics", None), "images", None) or {}
+        camchain = config.source.calibration or p.with_name(p.name + ".calibration") / "camchain.yaml"
+        check_topics_match_calibration(p, bag_images, camchain, config.source.topics.origin)
     if config.cameras is not None:
         for name in config.cameras:
             if name not in calibrated:
@@ -211,8 +241,15 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
         elif cam in with_images:
             detections[cam] = "images"
         else:
-            raise DatasetError(f"{p}: camera {cam!r} has neither images nor tag detections; leave it out "
-                               f"with --cameras {','.join(c for c in cameras if c != cam) or 'cam0'}")
+            others = [c for c in cameras if c != cam]
+            if others:
+                fix = f"leave it out with --cameras {','.join(others)}"
+            elif euroc:
+                fix = f"add its images (mav0/{cam}/data.csv and data/) or its tag_detections.csv"
+            else:
+                fix = (f"give its image or tag topic: --topics {cam}=IMAGE_TOPIC or {cam}.tags=TAG_TOPIC "
+                       "(source.topics in the run configuration); `tagvio inspect` lists the bag's topics")
+            raise DatasetError(f"{p}: camera {cam!r} has neither images nor tag detections; {fix}")
     if config.mode != "tags":
         blind = [c for c in cameras if c not in with_images]
         if blind:
@@ -223,6 +260,10 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
                     f"{','.join(seeing)}" if seeing else "use --mode tags")
             raise DatasetError(f"{p}: mode {config.mode!r} tracks features in every camera's images, but "
                                f"{which} only recorded tag detections, no images; {what}")
+
+    decoded = tuple(c for c in cameras  # the cameras whose images the run decodes
+                    if c in with_images and (detections[c] == "images" or config.mode != "tags"))
+    check_first_images(p, source, rig, decoded, config.source.calibration, euroc)
 
     tag_map: TagMap | None = None
     tag_map_origin: str | None = None

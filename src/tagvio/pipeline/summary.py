@@ -28,7 +28,8 @@ Keys (all present in every summary; ``null`` where not applicable):
   own stages) median, 95th percentile, mean and max; ``batch_ms`` for a full batch.
 - ``static_parameters``: T_b_c per camera, tag poses T_w_t, T_w_m, gravity_w (see
   :func:`~tagvio.pipeline.outputs.static_to_json`).
-- ``skips``: counts by reason: the pipeline's (unreadable images, ignored records), the
+- ``skips``: counts by reason: the reader's (``imu_samples_invalid``, ``ground_truth_rows_invalid``),
+  the pipeline's (unreadable images, ignored records), the
   estimator's skips (keys starting with one of :data:`SKIP_PREFIXES`) and the tag detector's
   rejections by reason.
 - ``estimator_counts``: all of the estimator's counters (corners, tag observations, states, skips).
@@ -260,7 +261,8 @@ class SummaryBuilder:
         if t0 is not None and t1 is not None and tf is not None:
             run_s = (min(tf, t1) - t0) * 1e-9
         skips: dict[str, int] = {}
-        for src in (assembler.counts, frontend.counts, out.skipped):
+        source_skips = getattr(s.source, "skips", None) or {}  # dropped by the reader (invalid IMU, ...)
+        for src in (assembler.counts, frontend.counts, out.skipped, source_skips):
             for k, v in src.items():
                 skips[k] = skips.get(k, 0) + int(v)
         for k, v in self.estimator_counts.items():
