@@ -55,8 +55,8 @@ def test_ambiguous_imu_lists_candidates_and_how_to_choose(tmp_path: Path) -> Non
     with pytest.raises(
         BagError,
         match=r"2 IMU topics, choose one: /imu_a \[sensor_msgs/msg/Imu, 400\]; "
-        r"/imu_b \[sensor_msgs/msg/Imu, 400\] \(BagTopics\(imu=\.\.\.\) or the "
-        r"CLI option --imu-topic\)",
+        r"/imu_b \[sensor_msgs/msg/Imu, 400\] \(tagvio run: --topics imu=TOPIC, or source\.topics\.imu "
+        r"in the run configuration; tagvio inspect: --imu-topic TOPIC\)$",
     ):
         BagSource(path)
     assert len(BagSource(path, BagTopics(imu="/imu_b")).imu()) == 400

@@ -283,7 +283,8 @@ def test_kalibr_chain_inconsistency_and_camera_only_chains(tmp_path: Path) -> No
     with pytest.raises(
         CalibrationError,
         match=r"camchain\.yaml: cam1\.T_cn_cnm1 disagrees with the T_cam_imu"
-        r".*difference 0\.01.*check_chain=False",
+        r".*difference 0\.01.*; fix the file, or delete cam1\.T_cn_cnm1 to use the T_cam_imu of each "
+        r"camera alone$",
     ):
         read_kalibr_camchain(_cam(tmp_path, bad, "camchain.yaml"))
     assert len(read_kalibr_camchain(_cam(tmp_path, bad, "camchain.yaml"), check_chain=False)) == 2

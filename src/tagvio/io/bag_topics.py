@@ -167,8 +167,9 @@ def _auto_single(infos: list[TopicInfo], types: tuple[str, ...], what: str, opti
         return None
     if len(cands) > 1:
         raise BagError(
-            f"{path}: {len(cands)} {what} topics, choose one: {_listing(cands)} "
-            f"(BagTopics({option}=...) or the CLI option --{option.replace('_', '-')}-topic)"
+            f"{path}: {len(cands)} {what} topics, choose one: {_listing(cands)} (tagvio run: --topics "
+            f"{option}=TOPIC, or source.topics.{option} in the run configuration; tagvio inspect: "
+            f"--{option.replace('_', '-')}-topic TOPIC)"
         )
     return cands[0].name
 
@@ -183,7 +184,8 @@ def _auto_images(infos: list[TopicInfo], path: Path) -> dict[str, str]:
     if same:  # /camera/image_raw and /camera/image_rect: one camera, two streams
         raise BagError(
             f"{path}: image topics {same[0]} look like one camera (same namespace); choose the topic of "
-            "each camera with BagTopics(images={'cam0': ...}) or --image-topic cam0=TOPIC"
+            "each camera (tagvio run: --topics cam0=TOPIC, or source.topics.images in the run "
+            "configuration; tagvio inspect: --image-topic cam0=TOPIC)"
         )
     return {f"cam{i}": n for i, n in enumerate(chosen)}
 
@@ -210,7 +212,8 @@ def _auto_tags(infos: list[TopicInfo], images: Mapping[str, str], path: Path) ->
         return dict(zip(sorted(images), tags))
     raise BagError(
         f"{path}: cannot tell which camera each tag topic belongs to: tags {tags}, images "
-        f"{dict(images)}; give BagTopics(tags={{'cam0': ...}}) or --tags-topic cam0=TOPIC"
+        f"{dict(images)}; choose them (tagvio run: --topics cam0.tags=TOPIC, or source.topics.tags in the "
+        "run configuration; tagvio inspect: --tags-topic cam0=TOPIC)"
     )
 
 
@@ -220,7 +223,8 @@ def _check(infos: list[TopicInfo], topic: str, types: tuple[str, ...], what: str
         raise BagError(f"{path}: topic {topic!r} ({what}) is not in the bag; it holds: {_listing(infos)}")
     if by_name[topic].msgtype == TF_MESSAGE and TF_MESSAGE not in types:
         raise BagError(f"{path}: topic {topic!r} is a tf2_msgs/TFMessage: choose the frame pair of the "
-                       "ground truth with tf_frames=(parent, child) (CLI: --tf-frames PARENT CHILD)")
+                       "ground truth (tagvio run: source.tf_frames: [parent, child] in the run "
+                       "configuration; tagvio inspect: --tf-frames PARENT CHILD)")
     if by_name[topic].msgtype not in types:
         raise BagError(
             f"{path}: topic {topic!r} has type {by_name[topic].msgtype}, expected {what} "

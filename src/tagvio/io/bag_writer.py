@@ -233,7 +233,7 @@ class BagWriter:
     def add_imu(self, t_ns: int, gyro: ArrayLike, accel: ArrayLike) -> None:
         """One IMU sample: angular velocity (rad/s) and specific force (m/s^2) in the IMU frame."""
         if not self._imu_topic:
-            raise BagError(f"{self.path}: no IMU topic (BagTopics(imu='')); cannot write IMU samples")
+            raise BagError(f"{self.path}: the bag was opened without an IMU topic; cannot write IMU samples")
         g = np.asarray(gyro, dtype=np.float64).reshape(3)
         a = np.asarray(accel, dtype=np.float64).reshape(3)
         if not (np.isfinite(g).all() and np.isfinite(a).all()):
@@ -331,7 +331,7 @@ class BagWriter:
         """One ground-truth state T_w_b (as Odometry also the velocity, NaN passing through; biases are
         not stored). p and q must be finite."""
         if not self._gt_topic:
-            raise BagError(f"{self.path}: no ground-truth topic (BagTopics(ground_truth=''))")
+            raise BagError(f"{self.path}: the bag was opened without a ground-truth topic; cannot write ground truth")
         from tagvio.geometry.lie import quat_xyzw_to_matrix
 
         pos = np.asarray(s.p_w_b, dtype=np.float64).reshape(3)

@@ -56,8 +56,8 @@ class EurocWriter:
         self.root = p.parent if p.name == "mav0" else p
         self.mav0 = self.root / "mav0"
         if self.mav0.exists() and any(self.mav0.iterdir()) and not overwrite:
-            raise DatasetError(f"{self.mav0}: already exists and is not empty; choose a new folder or pass "
-                               "overwrite=True")
+            raise DatasetError(f"{self.mav0}: already exists and is not empty; write into a new folder (for "
+                               "tagvio simulate: another --out), or delete this one first")
         self.mav0.mkdir(parents=True, exist_ok=True)
         self._files: dict[str, IO[str]] = {}
         self._closed = False

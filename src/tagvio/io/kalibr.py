@@ -96,8 +96,8 @@ def read_kalibr_camchain(path: str | os.PathLike[str], *, check_chain: bool = Tr
                 if err > CHAIN_TOLERANCE:
                     raise CalibrationError(
                         f"{p}: {key}.T_cn_cnm1 disagrees with the T_cam_imu of {key} and the camera before "
-                        f"it (max entry difference {err:.3g} > {CHAIN_TOLERANCE:g}); fix the file or pass "
-                        "check_chain=False to use T_cam_imu"
+                        f"it (max entry difference {err:.3g} > {CHAIN_TOLERANCE:g}); fix the file, or delete "
+                        f"{key}.T_cn_cnm1 to use the T_cam_imu of each camera alone"
                     )
         elif i == 0:
             if any(isinstance(d[k], dict) and d[k].get("T_cam_imu") is not None for k in d):
