@@ -345,7 +345,8 @@ def test_missing_things(tmp_path: Path) -> None:
     assert EurocDataset.open(tmp_path / "ds", rig=_rig()).rig.camera("cam1").camera.fx == 10.5
     with pytest.raises(DatasetError, match=r"no camera 'cam7'"):
         EurocDataset.open(tmp_path / "ds", rig=_rig()).images("cam7")
-    with pytest.raises(DatasetError, match=r"vicon0/data\.csv: file not found \(ground truth 'vicon0' asked for\)"):
+    with pytest.raises(DatasetError,
+                       match=r"vicon0/data\.csv: file not found \(ground truth 'vicon0' asked for\)"):
         EurocDataset.open(tmp_path / "ds", rig=_rig(), ground_truth="vicon0")
 
 
@@ -435,8 +436,8 @@ def test_writer_checks_its_input(tmp_path: Path) -> None:
             w.add_tag_detections(TagDetectionsMessage(10, "cam0", (d, d)))
     with pytest.raises(DatasetError, match="the EurocWriter is closed"):
         w.add_imu(30, [0, 0, 0], [0, 0, 9.81])
-    with pytest.raises(DatasetError, match=r"already exists and is not empty; write into a new folder \(for tagvio "
-                       r"simulate: another --out\), or delete this one first"):
+    with pytest.raises(DatasetError, match=r"already exists and is not empty; write into a new folder "
+                       r"\(for tagvio simulate: another --out\), or delete this one first"):
         EurocWriter(tmp_path / "w")
     with EurocWriter(tmp_path / "w" / "mav0", overwrite=True) as w:
         w.add_imu(5, [0, 0, 0], [0, 0, 9.81])

@@ -331,7 +331,8 @@ class BagWriter:
         """One ground-truth state T_w_b (as Odometry also the velocity, NaN passing through; biases are
         not stored). p and q must be finite."""
         if not self._gt_topic:
-            raise BagError(f"{self.path}: the bag was opened without a ground-truth topic; cannot write ground truth")
+            raise BagError(f"{self.path}: the bag was opened without a ground-truth topic; cannot write "
+                           "ground truth")
         from tagvio.geometry.lie import quat_xyzw_to_matrix
 
         pos = np.asarray(s.p_w_b, dtype=np.float64).reshape(3)

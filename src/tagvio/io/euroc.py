@@ -275,8 +275,8 @@ class EurocDataset:
         else:
             folder = choice
             if not (mav0 / folder / "data.csv").exists():
-                raise DatasetError(f"{mav0 / folder / 'data.csv'}: file not found (ground truth {choice!r} asked for); "
-                                   f"use 'auto', 'none' or one of {list(GROUND_TRUTH_FOLDERS)}")
+                raise DatasetError(f"{mav0 / folder / 'data.csv'}: file not found (ground truth {choice!r} "
+                                   f"asked for); use 'auto', 'none' or one of {list(GROUND_TRUTH_FOLDERS)}")
         if choice != "auto":  # asked for by name: what is wrong with it is an error
             gt, rep, kind = read_ground_truth_csv(mav0 / folder / "data.csv", on_disorder)
         else:
