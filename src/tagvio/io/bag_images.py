@@ -8,6 +8,7 @@ whose size differs from the calibration (the run counts it as unreadable and goe
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +42,13 @@ def lazy_image(raw: bytes, msgtype: str, store: Any, ros2: bool, where: str,
     ``(camera, width, height)`` an image of another size raises a :class:`BagError` naming both."""
 
     def decode() -> NDArray[np.uint8]:
-        msg = store.deserialize_cdr(raw, msgtype) if ros2 else store.deserialize_ros1(raw, msgtype)
+        from rosbags.serde import SerdeError
+
+        try:
+            msg = store.deserialize_cdr(raw, msgtype) if ros2 else store.deserialize_ros1(raw, msgtype)
+        except (SerdeError, ValueError, IndexError, struct.error, MemoryError) as exc:
+            raise BagError(f"{where}: the image message cannot be deserialized ({type(exc).__name__}: "
+                           f"{exc}); the bag may be corrupt") from None
         img = decode_image(msg, msgtype, where)
         if calibrated is not None and (img.shape[1], img.shape[0]) != calibrated[1:]:
             cam, w, h = calibrated

@@ -101,12 +101,18 @@ def open_reader(path: str | Path) -> Iterator[Any]:
                        "metadata.yaml, or a .db3/.mcap file")
     # What rosbags, sqlite3 and struct raise on truncated or corrupt files (bags carry no checksums:
     # damage inside a message's payload goes unnoticed).
-    errors = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.DatabaseError,
-              struct.error, ValueError, AssertionError, EOFError, OSError)
+    # A corrupt length field makes a reader allocate a buffer of that length: MemoryError. rosbags
+    # reads ROS 2 sqlite3 storage through apsw.
+    errors: tuple[type[BaseException], ...] = (
+        AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.DatabaseError,
+        struct.error, ValueError, AssertionError, EOFError, OSError, MemoryError, *_apsw_errors())
+    # Opening runs rosbags' code only: a corrupt message definition fails there in any way.
+    open_errors: tuple[type[BaseException], ...] = (*errors, KeyError, IndexError, TypeError, AttributeError,
+                                                    RecursionError)
     try:
         reader = AnyReader([p], default_typestore=make_typestore(1 if kind == "rosbag1" else 2))
         reader.open()
-    except errors as exc:
+    except open_errors as exc:
         raise BagError(
             f"{p}: cannot open the bag ({type(exc).__name__}: {exc}); it may be truncated or corrupt: "
             "re-copy it, or for ROS 1 run `rosbag reindex` / for ROS 2 `ros2 bag reindex`"
@@ -120,6 +126,14 @@ def open_reader(path: str | Path) -> Iterator[Any]:
         ) from exc
     finally:
         reader.close()
+
+
+def _apsw_errors() -> tuple[type[Exception], ...]:
+    try:
+        import apsw
+    except ImportError:  # pragma: no cover - rosbags' sqlite3 storage needs it
+        return ()
+    return (apsw.Error,)
 
 
 def topic_infos(reader: Any) -> list[TopicInfo]:

@@ -219,7 +219,10 @@ def check_rigid(T: NDArray[np.float64], path: str | os.PathLike[str], name: str,
     if not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):
         raise CalibrationError(f"{path}: {name} last row is {T[3].tolist()}, must be [0, 0, 0, 1]")
     R = T[:3, :3]
-    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries: not a rotation (err inf or nan)
+        err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    if not np.isfinite(err):
+        err = float("inf")
     if err > tol:
         raise CalibrationError(
             f"{path}: {name} rotation is not orthonormal (|R^T R - I| = {err:.2g} > {tol:g}); "
