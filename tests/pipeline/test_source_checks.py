@@ -239,3 +239,21 @@ def test_a_run_drops_counts_and_reports_invalid_imu_samples_and_ground_truth_row
     s = res.summary
     assert s["skips"]["imu_samples_invalid"] == 1 and s["skips"]["ground_truth_rows_invalid"] == 1
     assert s["states"] > 0 and s["ate"]["translation_m"]["rmse"] < 0.01
+
+
+def test_a_bags_calibration_given_replaces_a_broken_side_car_and_its_rostopics_choose_the_topics(
+        tmp_path: Path) -> None:
+    path = _bag(tmp_path / "rec", [(80, 60)] * 2, cameras=("cam0", "cam1"))
+    side = path.with_name("rec.calibration")
+    (side / "topics.yaml").unlink()
+    (side / "camchain.yaml").write_text("cam0: [broken\n")
+    with pytest.raises(CalibrationError, match=r"camchain\.yaml: line 2, column 1: invalid YAML.*\(tagvio "
+                       r"run: --calibration camchain\.yaml replaces the dataset's camera calibration\)$"):
+        prepare_run(path, RunConfig())
+    chain = tmp_path / "camchain.yaml"  # one camera, on the bag's /cam1/image_raw
+    write_kalibr_camchain(chain, (CameraCalibration("cam0", CAM, np.eye(4)),),
+                          topics={"cam0": "/cam1/image_raw"})
+    setup = prepare_run(path, RunConfig().with_overrides(calibration=chain))
+    assert setup.cameras == ("cam0",) and setup.rig.imu is not None  # the side-car's imu.yaml
+    src = setup.source
+    assert isinstance(src, BagSource) and src.topics.images == {"cam0": "/cam1/image_raw"}

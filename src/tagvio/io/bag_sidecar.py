@@ -48,22 +48,23 @@ def kalibr_topics(files: tuple[Path, Path] | None, infos: list[TopicInfo]) -> Ba
     them is in the bag (a calibration made on another bag may name other topics: then None)."""
     if files is None:
         return None
-    import yaml
+    from tagvio.errors import TagvioError
+    from tagvio.io.yamlio import load_yaml
 
     names = {t.name for t in infos}
     images: dict[str, str] = {}
     imu: str | None = None
     try:
-        chain = yaml.safe_load(files[0].read_text())
+        chain = load_yaml(files[0])
         if isinstance(chain, dict):
             images = {str(k): str(v["rostopic"]) for k, v in chain.items()
                       if isinstance(v, dict) and v.get("rostopic")}
         if files[1].is_file():
-            d = yaml.safe_load(files[1].read_text())
+            d = load_yaml(files[1])
             if isinstance(d, dict):
                 node: dict[str, Any] = d["imu0"] if isinstance(d.get("imu0"), dict) else d
                 imu = str(node["rostopic"]) if node.get("rostopic") else None
-    except (OSError, yaml.YAMLError):
+    except TagvioError:
         return None  # the calibration readers report what is wrong with the files
     if not images or any(t not in names for t in images.values()) or (imu is not None and imu not in names):
         return None

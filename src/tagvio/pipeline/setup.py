@@ -71,6 +71,12 @@ def _euroc_imu(path: Path) -> ImuCalibration | None:
     return None
 
 
+def _sidecar_imu(path: Path) -> ImuCalibration | None:
+    """The IMU calibration of a bag's side-car folder (``<bag>.calibration/imu.yaml``), if any."""
+    f = path.with_name(path.name + ".calibration") / "imu.yaml"
+    return read_kalibr_imu(f) if f.is_file() else None
+
+
 def _open(path: Path, config: RunConfig, rig: SensorRig | None, imu: ImuCalibration | None,
           notes: list[str]) -> Source:
     sc = config.source
@@ -91,6 +97,16 @@ def _open(path: Path, config: RunConfig, rig: SensorRig | None, imu: ImuCalibrat
 
         options["topics"] = BagTopics(imu=t.imu, images=dict(t.images) or None, tags=dict(t.tags) or None,
                                       ground_truth=t.ground_truth)
+    elif not euroc and sc.calibration is not None and not (
+            path.with_name(path.name + ".calibration") / "topics.yaml").is_file():
+        # the given camchain's rostopics choose the topics (as the side-car's would)
+        from tagvio.io.bag_sidecar import kalibr_topics
+        from tagvio.io.bag_topics import list_topics
+
+        imu_file = sc.imu_calibration or sc.calibration.with_name("imu.yaml")
+        chosen = kalibr_topics((sc.calibration, imu_file), list_topics(path))
+        if chosen is not None:
+            options["topics"] = chosen
     if not euroc:
         options.update(time_source=sc.time_source, reorder_window_s=sc.reorder_window_s,
                        tf_frames=sc.tf_frames)
@@ -185,11 +201,12 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
                            "ROS bag (.bag, .mcap, or a ROS 2 bag folder)")
     cam_override, imu_override = _calibration_override(config)
     rig_in: SensorRig | None = None
-    if cam_override is not None and source_kind(p) == "euroc":
-        # The given camchain replaces the sensor.yaml files (which then need not exist). A bag
-        # reads its side-car calibration, if any, and the overrides replace it below.
+    if cam_override is not None:
+        # The given camchain replaces the sensor.yaml files or the bag's side-car camchain.yaml
+        # (which then need not exist); the IMU's stays the recording's unless given too.
         try:
-            imu_in = imu_override if imu_override is not None else _euroc_imu(p)
+            imu_in = imu_override if imu_override is not None else (
+                _euroc_imu(p) if source_kind(p) == "euroc" else _sidecar_imu(p))
         except ImuCalibrationError as exc:
             raise ImuCalibrationError(f"{exc} (tagvio run: --imu-calibration imu.yaml replaces the "
                                       "dataset's IMU calibration)") from exc
@@ -202,7 +219,7 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
     base_cams = base.cameras if base is not None else ()
     rig = SensorRig(imu=imu_override if imu_override is not None else base_imu,
                     cameras=tuple(cam_override) if cam_override is not None else base_cams)
-    if not euroc and rig.cameras and (cam_override is not None or imu_override is not None):
+    if not euroc and rig.cameras and cam_override is None and imu_override is not None:
         source = _open(p, config, rig, None, notes)  # the bag decodes and checks with the run's rig
     if not rig.cameras:
         where = ("sensor.yaml files in the dataset's mav0/camN folders" if source_kind(p) == "euroc"
