@@ -59,6 +59,11 @@ FOUND = [
     ("ros2 mcap bag", [Mutation("bad_utf8", 0.5842517929701989, 232),
                        Mutation("flip", 0.8564005663967557, 254)],
      "SerdeError decoding an image"),
+    ("ros2 mcap bag", [Mutation("swap_fields", 0.7262539009673059, 206)], "OverflowError of a length field"),
+    ("tags.yaml", [Mutation("number", 0.2657106580566675, 249, "-1.26e302")],
+     "a numpy overflow warning printed"),
+    ("tum trajectory", [Mutation("number", 0.17158938534360735, 77, "1e308")],
+     "a numpy overflow warning printed (csvio)"),
 ]
 
 

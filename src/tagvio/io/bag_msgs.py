@@ -191,9 +191,14 @@ def ground_truth_from_msg(msg: Any, msgtype: str) -> tuple[NDArray[np.float64], 
         t, r = msg.pose.pose.position, msg.pose.pose.orientation
     p = np.array([t.x, t.y, t.z], dtype=np.float64)
     q = np.array([r.x, r.y, r.z, r.w], dtype=np.float64)
-    if msgtype == ODOMETRY:
+    with np.errstate(over="ignore", invalid="ignore"):
+        unit = bool(abs(float(np.linalg.norm(q)) - 1.0) <= 1e-3)
+    if msgtype == ODOMETRY and unit:  # (a message with another q is the caller's to reject)
         lin = msg.twist.twist.linear
-        v = quat_xyzw_to_matrix(q) @ np.array([lin.x, lin.y, lin.z], dtype=np.float64)
+        with np.errstate(over="ignore", invalid="ignore"):
+            v = quat_xyzw_to_matrix(q) @ np.array([lin.x, lin.y, lin.z], dtype=np.float64)
+        if not np.isfinite(v).all():
+            v = np.full(3, np.nan)  # the velocity is optional: not measured
     else:
         v = np.full(3, np.nan)
     return p, q, v

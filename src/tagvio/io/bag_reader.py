@@ -312,7 +312,9 @@ class BagSource:
             return ImageMessage(t, cam, lazy_image(raw, msgtype, store, ros2, where,
                                                    self._calibrated_size(cam)), where)
         p, q, v = ground_truth_from_msg(msg, msgtype)
-        if not (np.isfinite(p).all() and np.isfinite(q).all()):  # ground truth is optional: skipped
+        with np.errstate(over="ignore", invalid="ignore"):
+            unit = bool(abs(float(np.linalg.norm(q)) - 1.0) <= 1e-3)
+        if not (np.isfinite(p).all() and unit):  # ground truth is optional: skipped and counted
             self.dropped[topic] += 1
             self.skips["ground_truth_rows_invalid"] += 1
             return None

@@ -105,7 +105,8 @@ def open_reader(path: str | Path) -> Iterator[Any]:
     # reads ROS 2 sqlite3 storage through apsw.
     errors: tuple[type[BaseException], ...] = (
         AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.DatabaseError,
-        struct.error, ValueError, AssertionError, EOFError, OSError, MemoryError, *_apsw_errors())
+        struct.error, ValueError, AssertionError, EOFError, OSError, MemoryError, OverflowError,
+        *_apsw_errors())
     # Opening runs rosbags' code only: a corrupt message definition fails there in any way.
     open_errors: tuple[type[BaseException], ...] = (*errors, KeyError, IndexError, TypeError, AttributeError,
                                                     RecursionError)

@@ -333,8 +333,9 @@ def check_unit_quaternions(q: NDArray[np.float64], path: str | os.PathLike[str],
     """Rows of ``q`` (N, 4) must have unit norm within :data:`QUAT_TOLERANCE`, else ``error`` names the
     line; rows off by more than 1e-12 are normalized (files written with few digits), others are kept
     bit for bit (exact round trips)."""
-    n = np.linalg.norm(q, axis=1)
-    bad = np.abs(n - 1.0) > QUAT_TOLERANCE
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries: norm inf, an error below
+        n = np.linalg.norm(q, axis=1)
+    bad = ~(np.abs(n - 1.0) <= QUAT_TOLERANCE)
     if bad.any():
         i = int(np.argmax(bad))
         raise error(f"{path}: line {int(lines[i])}: quaternion ({order}) {q[i].tolist()} has norm "

@@ -135,8 +135,9 @@ def _tag_from_entry(e: Any, i: int, path: Path) -> TagSpec:
     size = field_float(e["size"], path, f"tags[{i}].size", positive=True)
     pos = np.array(field_float_list(e["position"], path, f"tags[{i}].position", (3,)))
     q = np.array(field_float_list(e["quat_xyzw"], path, f"tags[{i}].quat_xyzw", (4,)))
-    norm = float(np.linalg.norm(q))
-    if abs(norm - 1.0) > QUAT_TOLERANCE:
+    with np.errstate(over="ignore"):  # a huge entry: norm inf, an error below (no warning printed)
+        norm = float(np.linalg.norm(q))
+    if not abs(norm - 1.0) <= QUAT_TOLERANCE:
         raise CalibrationError(f"{where} (family {family}, id {tag_id}): quat_xyzw {q.tolist()} has norm "
                                f"{norm:.6g}; it must be a unit quaternion [qx, qy, qz, qw]")
     T = se3_from_pos_quat_xyzw(pos, q, tol=QUAT_TOLERANCE)
