@@ -256,5 +256,6 @@ def test_physically_impossible_imu_values_name_topic_and_stamp_or_are_dropped(tm
     src = BagSource(path, imu_limits=ImuLimits(on_invalid="drop"))
     got = [r.t_ns - T0 for r in src.stream() if isinstance(r, ImuSample)]
     assert got == [0, 2, 4] and src.skips == {"imu_samples_invalid": 2}
+    assert len(src.imu()) == 3 and src.skips == {"imu_samples_invalid": 2}  # each message counts once
     # under a larger limit the values are kept (then nothing is wrong with 0.5 rad/s either)
     assert len(BagSource(path, imu_limits=ImuLimits(max_gyro_rad_s=1e303)).imu()) == 5

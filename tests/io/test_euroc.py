@@ -306,6 +306,7 @@ def test_disorder_is_an_error_by_default_and_sorted_or_dropped_on_request(tmp_pa
     assert ds.imu().t_ns.tolist() == [10, 20, 30, 40] and ds.imu().gyro[:, 0].tolist() == [1, 2, 3, 5]
     rep = next(iter(ds.order_reports.values()))
     assert (rep.n_out_of_order, rep.n_duplicates, rep.n_dropped, rep.action) == (1, 1, 1, "sorted")
+    assert ds.skips == {"samples_out_of_order": 1}
     assert any("1 out-of-order and 1 duplicated timestamps; sorted (1 dropped)" in w for w in ds.warnings)
     ds = EurocDataset.open(tmp_path, on_disorder="drop")
     assert ds.imu().t_ns.tolist() == [10, 30, 40]

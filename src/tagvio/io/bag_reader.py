@@ -159,7 +159,7 @@ class BagSource:
         self.reorder_window_ns = round(reorder_window_s * 1e9)
         self.on_disorder: OnDisorder = on_disorder
         self.dropped: Counter[str] = Counter()
-        self.skips: Counter[str] = Counter()  # dropped samples by reason (summary.json's skips)
+        self._skipped: dict[str, set[tuple[str, int]]] = {}  # reason -> (topic, message index)
         self.imu_limits = imu_limits if imu_limits is not None else ImuLimits()
         self.tf_frames = None if tf_frames is None else (tf_frames[0].strip("/"), tf_frames[1].strip("/"))
         with open_reader(self.path) as reader:
@@ -189,6 +189,15 @@ class BagSource:
         """Cameras with images or tag detections, sorted."""
         assert self.topics.images is not None and self.topics.tags is not None
         return tuple(sorted(set(self.topics.images) | set(self.topics.tags)))
+
+    @property
+    def skips(self) -> dict[str, int]:
+        """Samples dropped so far, by reason (``imu_samples_invalid``, ``ground_truth_rows_invalid``,
+        ``samples_out_of_order``); each message counts once however often it was read."""
+        return {k: len(v) for k, v in sorted(self._skipped.items()) if v}
+
+    def _skip(self, reason: str, topic: str, indices: Any) -> None:
+        self._skipped.setdefault(reason, set()).update((topic, int(i)) for i in np.atleast_1d(indices))
 
     def count(self, topic: str) -> int:
         return next((t.count for t in self.topic_infos if t.name == topic), 0)
@@ -225,16 +234,20 @@ class BagSource:
                 "out-of-order samples) to continue without it"
             )
         self.dropped[topic] += 1
+        self._skip("samples_out_of_order", topic, index)
 
-    def _bad_imu(self, topic: str, index: int, t_ns: int, gyro: Any, accel: Any, n: int = 1) -> None:
-        """An invalid IMU sample (non-finite or beyond the limits): an error, or dropped and counted."""
+    def _bad_imu(self, topic: str, index: int, t_ns: int, gyro: Any, accel: Any, all_bad: Any = None
+                 ) -> None:
+        """An invalid IMU sample (non-finite or beyond the limits): an error, or dropped and counted
+        (``all_bad``: the message indices of every such sample, when they are known at once)."""
         lim = self.imu_limits
+        bad = np.atleast_1d(index if all_bad is None else all_bad)
         if lim.on_invalid == "error" and self.on_disorder == "error":
-            more = f" ({n} such messages)" if n > 1 else ""
+            more = f" ({bad.size} such messages)" if bad.size > 1 else ""
             raise BagError(f"{self.path}: topic {topic}, message {index} (t = {t_ns} ns): "
                            f"{lim.why(gyro, accel)}{more}; {INVALID_IMU_HINT}")
-        self.dropped[topic] += n
-        self.skips["imu_samples_invalid"] += n
+        self.dropped[topic] += int(bad.size)
+        self._skip("imu_samples_invalid", topic, bad)
 
     def _messages(self, routes: dict[str, tuple[str, str]]) -> Iterator[tuple[int, int, str, Record]]:
         """(t_ns, priority, topic, record) in bag (receive) order, bad samples filtered per topic."""
@@ -316,7 +329,7 @@ class BagSource:
             unit = bool(abs(float(np.linalg.norm(q)) - 1.0) <= 1e-3)
         if not (np.isfinite(p).all() and unit):  # ground truth is optional: skipped and counted
             self.dropped[topic] += 1
-            self.skips["ground_truth_rows_invalid"] += 1
+            self._skip("ground_truth_rows_invalid", topic, i)
             return None
         nan3 = np.full(3, np.nan)
         return GroundTruthState(t, p, q, v, nan3, nan3.copy())
@@ -334,6 +347,7 @@ class BagSource:
             if released is not None and (t, prio) < released:
                 if self.on_disorder == "drop":
                     self.dropped[topic] += 1
+                    self._skip("samples_out_of_order", topic, -t)  # (not a message index: its stamp)
                     continue
                 raise BagError(
                     f"{self.path}: topic {topic}: a message stamped {t} ns is read after messages up to "
@@ -401,7 +415,7 @@ class BagSource:
         bad = self.imu_limits.invalid(v[:, :3], v[:, 3:])
         if bad.any():
             i = int(np.argmax(bad))
-            self._bad_imu(topic, i, int(t[i]), v[i, :3], v[i, 3:], int(bad.sum()))
+            self._bad_imu(topic, i, int(t[i]), v[i, :3], v[i, 3:], np.flatnonzero(bad))
             t, v, idx = t[~bad], v[~bad], idx[~bad]
         keep = self._order(topic, t, idx)
         return ImuData(t[keep], v[keep, :3].copy(), v[keep, 3:].copy())
@@ -423,10 +437,12 @@ class BagSource:
         if self.on_disorder == "drop":
             keep = np.concatenate([[True], ~bad])
             self.dropped[topic] += int(bad.sum())
+            self._skip("samples_out_of_order", topic, idx[1:][bad])
             return np.flatnonzero(keep)
         order = np.argsort(t, kind="stable")
         first = np.concatenate([[True], np.diff(t[order]) != 0])
         self.dropped[topic] += int((~first).sum())
+        self._skip("samples_out_of_order", topic, idx[order[~first]])
         return order[first]
 
     def ground_truth(self) -> GroundTruth | None:

@@ -157,6 +157,8 @@ class EurocDataset:
 
         def note(rep: OrderReport) -> None:
             reports[rep.source] = rep
+            if rep.n_dropped:
+                skips["samples_out_of_order"] = skips.get("samples_out_of_order", 0) + rep.n_dropped
             if not rep.clean:
                 warnings.append(f"{rep.source}: {rep.n_out_of_order} out-of-order and {rep.n_duplicates} "
                                 f"duplicated timestamps; {rep.action} ({rep.n_dropped} dropped)")
