@@ -258,8 +258,8 @@ class BagWriter:
     def _image_topic(self, camera: str) -> str:
         if camera not in self._image_topics:
             if self._images_given:
-                raise BagError(f"{self.path}: no image topic for camera {camera!r}; BagTopics(images=...) "
-                               f"has {sorted(self._image_topics)}")
+                raise BagError(f"{self.path}: no image topic for camera {camera!r}; the bag's image topics "
+                               f"are for {sorted(self._image_topics)}")
             suffix = "/compressed" if self.image_format == "png" else ""
             self._image_topics[camera] = f"/{camera}/image_raw{suffix}"
         return self._image_topics[camera]
@@ -294,7 +294,7 @@ class BagWriter:
         cam = msg.camera
         if cam not in self._tag_topics:
             if self._tags_given:
-                raise BagError(f"{self.path}: no tag topic for camera {cam!r}; BagTopics(tags=...) has "
+                raise BagError(f"{self.path}: no tag topic for camera {cam!r}; the bag's tag topics are for "
                                f"{sorted(self._tag_topics)}")
             self._tag_topics[cam] = f"/{cam}/tags"
         topic = self._tag_topics[cam]
