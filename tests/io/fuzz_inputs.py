@@ -32,7 +32,7 @@ __all__ = ["KINDS", "TARGETS", "TOKENS", "Mutation", "Prepared", "Target", "Verd
 
 KINDS = ("flip", "truncate", "dup_line", "drop_line", "number", "bom", "bad_utf8", "swap_fields")
 TOKENS = ("1e308", "-1.26e302", "1e999", "nan", "NaN", "-inf", ".inf", "abc", "", "99999999999999999999999",
-          "-1", "0", "0x1F", "1,5", "[]", "{", "'", "~", "2e-320", "9223372036854775808")
+          "-1", "0", "0x1F", "1,5", "[]", "{", "'", "~", "2e-320", "9223372036854775808", "1" + "0" * 400)
 _NUMBER = re.compile(rb"(?<![\w.])[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?")
 
 
@@ -298,6 +298,13 @@ def _read_run_config(path: Path) -> None:
     assert RunConfig.from_dict(cfg.to_dict(), source=cfg.origin) == cfg  # valid means it round-trips
 
 
+def _read_scenario(path: Path) -> None:
+    from tagvio.sim.scenario import load_scenario
+
+    sc = load_scenario(path)
+    assert sc.duration_s > 0
+
+
 def _read_trajectory(path: Path) -> None:
     from tagvio.io.trajectory import read_trajectory
 
@@ -312,7 +319,7 @@ def _read_trajectory(path: Path) -> None:
 class Target:
     """A reader under fuzzing: ``build(dir)`` writes a valid input and returns (the file to mutate,
     the path the reader opens); ``read(path)`` reads and checks it (raising what the reader raises).
-    ``area``: ``"inputs"`` (fixed by the input engineer) or ``"trajectory"`` (reported only)."""
+    ``area``: the part of tagvio the reader belongs to (``inputs``, ``trajectory``, ``sim``)."""
 
     name: str
     build: Callable[[Path], tuple[Path, Path]]
@@ -375,6 +382,19 @@ def _write_tags(p: Path) -> None:
     write_tag_map(p, _recording()["tag_map"])
 
 
+def _write_scenario(p: Path) -> None:
+    from tagvio.sim.scenario import SCENARIO_DIR
+
+    p.write_text((SCENARIO_DIR / "default.yaml").read_text())
+
+
+def _bag_side_car(name: str) -> Callable[[Path], tuple[Path, Path]]:
+    def build(d: Path) -> tuple[Path, Path]:
+        path = _bag(d, "rosbag1")
+        return path.with_name(path.name + ".calibration") / name, path
+    return build
+
+
 def _write_trajectory(fmt: str) -> Callable[[Path], None]:
     def write(p: Path) -> None:
         from tagvio.io.trajectory import Trajectory, write_trajectory
@@ -397,8 +417,11 @@ TARGETS: tuple[Target, ...] = (
     Target("kalibr camchain.yaml", _single("camchain.yaml", _write_camchain), _read_camchain),
     Target("kalibr imu.yaml", _single("imu.yaml", _write_kalibr_imu), _read_kalibr_imu),
     Target("ros1 bag", _bag_build("rosbag1"), _read_bag),
+    Target("bag side-car topics.yaml", _bag_side_car("topics.yaml"), _read_bag),
+    Target("bag side-car camchain.yaml", _bag_side_car("camchain.yaml"), _read_bag),
     Target("ros2 sqlite3 bag", _bag_build("rosbag2"), _read_bag),
     Target("ros2 mcap bag", _bag_build("mcap"), _read_bag),
+    Target("scenario yaml", _single("scenario.yaml", _write_scenario), _read_scenario, "sim"),
     Target("tum trajectory", _single("traj.tum", _write_trajectory("tum")), _read_trajectory, "trajectory"),
     Target("euroc trajectory", _single("traj.csv", _write_trajectory("euroc")), _read_trajectory,
            "trajectory"),

@@ -1,5 +1,5 @@
 """Fuzzing every reader with mutated valid files (fuzz_inputs.py): a TagvioError naming the file, or a
-valid result; never another exception. About 350 examples here (fixed: ``derandomize``), many more
+valid result; never another exception. About 400 examples here (fixed: ``derandomize``), many more
 seeded ones in ``benchmarks/fuzz_readers.py``."""
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 _BAGS = {t.name for t in TARGETS if "bag" in t.name}
+_TESTED = [t.name for t in TARGETS if t.area in ("inputs", "trajectory")]  # (sim's: the benchmark reports)
 
 mutation = st.builds(Mutation, st.sampled_from(KINDS), st.floats(0.0, 1.0, exclude_max=True),
                      st.integers(1, 255), st.sampled_from(TOKENS))
@@ -29,7 +30,7 @@ def _check(p: Prepared, muts: list[Mutation]) -> None:
     assert verdict.ok, f"{p.target.name}: {verdict.outcome}: {verdict.detail} after {muts}"
 
 
-@pytest.mark.parametrize("name", [t.name for t in TARGETS if t.name not in _BAGS])
+@pytest.mark.parametrize("name", [n for n in _TESTED if n not in _BAGS])
 @settings(max_examples=25, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(muts=mutations)
@@ -38,7 +39,7 @@ def test_text_readers_raise_errors_naming_the_file_or_read_valid_data(
     _check(prepared[name], muts)
 
 
-@pytest.mark.parametrize("name", sorted(_BAGS))
+@pytest.mark.parametrize("name", [n for n in _TESTED if n in _BAGS])
 @settings(max_examples=15, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(muts=mutations)
@@ -64,10 +65,13 @@ FOUND = [
      "a numpy overflow warning printed"),
     ("tum trajectory", [Mutation("number", 0.17158938534360735, 77, "1e308")],
      "a numpy overflow warning printed (csvio)"),
+    *[(name, [Mutation("number", 0.2841379952879156, 191, "1" + "0" * 400)],
+       "OverflowError of a huge YAML int")
+      for name in ("tags.yaml", "run config", "kalibr camchain.yaml", "kalibr imu.yaml")],
 ]
 
 
-@pytest.mark.parametrize(("name", "muts", "was"), FOUND, ids=[f[2] for f in FOUND])
+@pytest.mark.parametrize(("name", "muts", "was"), FOUND, ids=[f"{f[0]}: {f[2]}" for f in FOUND])
 def test_what_the_fuzzer_found_stays_fixed(prepared: dict[str, Prepared], name: str, muts: list[Mutation],
                                            was: str) -> None:
     _check(prepared[name], muts)

@@ -141,6 +141,9 @@ def field_float(value: Any, path: str | os.PathLike[str], name: str, *, positive
         x = float(value)
     except ValueError:
         raise CalibrationError(f"{path}: field {name} must be a number, got {value!r}") from None
+    except OverflowError:  # an integer of hundreds of digits
+        raise CalibrationError(f"{path}: field {name} is {str(value)[:20]}... ({len(str(value))} digits); "
+                               "it must be a finite number") from None
     if not math.isfinite(x):
         raise CalibrationError(f"{path}: field {name} is {x}; it must be finite")
     if positive and x <= 0.0:

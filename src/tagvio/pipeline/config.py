@@ -329,9 +329,18 @@ def _bool(value: Any, source: str, key: str) -> bool:
     return value
 
 
+def _finite(value: Any) -> bool:
+    """A finite number, also for an integer too large for a float (YAML reads 1000...0 as an int)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def _number(value: Any, source: str, key: str, lo: float, hi: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(f"{source}: {key!r} must be a number, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not _finite(value):
+        shown = value if not isinstance(value, int) else f"{str(value)[:20]}... ({len(str(value))} digits)"
+        raise ConfigError(f"{source}: {key!r} must be a finite number, got {shown}")
     if not lo <= value <= hi:
         raise ConfigError(f"{source}: {key!r} = {value} is out of range [{lo}, {hi}]")
     return float(value)

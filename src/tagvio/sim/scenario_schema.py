@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
-
-import numpy as np
 
 from tagvio.errors import ScenarioError
 from tagvio.geometry.camera import Distortion
@@ -73,6 +72,14 @@ DISTORTION_NAMES: dict[str, Distortion] = {
 }
 
 
+def _finite(x: int | float) -> bool:
+    """A finite number, also for an integer too large for a float (YAML reads 1000...0 as an int)."""
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
 class FieldReader:
     """Where we are in the file, for error messages."""
 
@@ -113,7 +120,7 @@ class FieldReader:
     ) -> float:
         v = d.get(key, default)
         path = f"{where}.{key}" if where else key
-        if v is None or isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        if v is None or isinstance(v, bool) or not isinstance(v, int | float) or not _finite(v):
             raise self.err(path, f"expected a finite number, got {v!r}")
         v = float(v)
         if lo is not None and (v < lo or (lo_open and v <= lo)):
@@ -126,7 +133,7 @@ class FieldReader:
         if (
             not isinstance(v, list | tuple)
             or len(v) != n
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x) for x in v)
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) and _finite(x) for x in v)
         ):
             raise self.err(path, f"expected a list of {n} numbers, got {v!r}")
         return tuple(float(x) for x in v)
