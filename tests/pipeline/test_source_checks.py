@@ -257,3 +257,18 @@ def test_a_bags_calibration_given_replaces_a_broken_side_car_and_its_rostopics_c
     assert setup.cameras == ("cam0",) and setup.rig.imu is not None  # the side-car's imu.yaml
     src = setup.source
     assert isinstance(src, BagSource) and src.topics.images == {"cam0": "/cam1/image_raw"}
+
+
+def test_topics_chosen_automatically_against_the_camchains_rostopics(tmp_path: Path) -> None:
+    """Sorted topic order gives cam0 the topic the camchain calibrates as cam1: an error, not a swap."""
+    path = _bag(tmp_path / "rec", [(80, 60)] * 2, cameras=("cam0", "cam1"))
+    side = path.with_name("rec.calibration")
+    (side / "topics.yaml").unlink()
+    chain = side / "camchain.yaml"
+    text = chain.read_text().replace("/cam0/image_raw", "/X").replace("/cam1/image_raw", "/cam0/image_raw")
+    chain.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        prepare_run(path, RunConfig())
+    assert str(err.value).startswith(
+        f"{path}: the topics chosen (topics.yaml or automatically): cam0 reads /cam0/image_raw, but {chain} "
+        "calibrates cam1 on /cam0/image_raw (rostopic) and cam0 on /X")

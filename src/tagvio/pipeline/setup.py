@@ -231,7 +231,9 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
         check_topic_keys(config.source.topics, calibrated)
         bag_images = getattr(getattr(source, "topics", None), "images", None) or {}
         camchain = config.source.calibration or p.with_name(p.name + ".calibration") / "camchain.yaml"
-        check_topics_match_calibration(p, bag_images, camchain, config.source.topics.origin)
+        t = config.source.topics
+        chosen_by = t.origin if not t.empty else f"{p}: the topics chosen (topics.yaml or automatically)"
+        check_topics_match_calibration(p, bag_images, camchain, chosen_by)
     if config.cameras is not None:
         for name in config.cameras:
             if name not in calibrated:
