@@ -5,6 +5,7 @@
 - :mod:`~tagvio.io.calibration` / :mod:`~tagvio.io.kalibr`: EuRoC ``sensor.yaml`` and Kalibr
   ``camchain.yaml`` / ``imu.yaml``.
 - :mod:`~tagvio.io.tagmap`: ``tags.yaml`` tag maps.
+- :mod:`~tagvio.io.imu_checks`: :class:`ImuLimits`, the physically possible IMU samples.
 - :mod:`~tagvio.io.trajectory`: TUM, EuRoC and KITTI trajectories.
 - :mod:`~tagvio.io.bag` and :mod:`~tagvio.io.source`: ROS bags and the common ``open_source``
   (imported from their modules; they pull in rosbags).
@@ -27,6 +28,7 @@ from tagvio.io.calibration import (
 )
 from tagvio.io.csvio import OrderReport
 from tagvio.io.euroc import EurocDataset, EurocWriter
+from tagvio.io.imu_checks import ImuLimits
 from tagvio.io.records import (
     GroundTruth,
     GroundTruthState,
@@ -50,6 +52,7 @@ __all__ = [
     "ImageMessage",
     "ImuCalibration",
     "ImuData",
+    "ImuLimits",
     "ImuSample",
     "OrderReport",
     "Record",
