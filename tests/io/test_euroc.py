@@ -281,7 +281,8 @@ def test_image_size_must_match_calibration(tmp_path: Path) -> None:
         ),
     )
     ds = EurocDataset.open(tmp_path / "ds", rig=small)
-    with pytest.raises(DatasetError, match=r"image is 16x12 but the camera's sensor.yaml says 8x6"):
+    with pytest.raises(DatasetError, match=r"image is 16x12 but the camera's calibration says 8x6; frame "
+                       r"skipped$"):
         next(ds.images("cam0")).image()
 
 

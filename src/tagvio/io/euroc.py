@@ -88,8 +88,8 @@ def read_image(path: str, expected_shape: tuple[int, int] | None = None) -> NDAr
         what = "missing" if not os.path.exists(path) else "not a readable image (corrupt or unknown format)"
         raise DatasetError(f"{path}: {what}; replace the file or remove its line from data.csv")
     if expected_shape is not None and img.shape != expected_shape:
-        raise DatasetError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but the camera's sensor.yaml "
-                           f"says {expected_shape[1]}x{expected_shape[0]}; fix the calibration resolution")
+        raise DatasetError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but the camera's calibration "
+                           f"says {expected_shape[1]}x{expected_shape[0]}; frame skipped")
     return np.asarray(img, dtype=np.uint8)
 
 
