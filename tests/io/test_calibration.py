@@ -367,3 +367,22 @@ def test_kalibr_imu_both_forms_and_round_trip(tmp_path: Path) -> None:
         read_kalibr_imu(_cam(tmp_path, KALIBR_IMU_INPUT.replace("update_rate: 200.0\n", ""), "imu.yaml"))
     with pytest.raises(CalibrationError, match=r"accelerometer_noise_density must be > 0"):
         read_kalibr_imu(_cam(tmp_path, KALIBR_IMU_INPUT.replace("0.002", "-0.002"), "imu.yaml"))
+
+
+def test_a_clock_offset_beyond_any_two_clocks_is_an_error(tmp_path: Path) -> None:
+    """Found by the fuzzer: timeshift_cam_imu 1e308 s was read as a 309-digit integer of ns."""
+    cam = CameraCalibration("cam0", PinholeCamera(64, 48, 60.0, 60.0, 31.5, 23.5), np.eye(4), 20.0, 1234)
+    p = tmp_path / "camchain.yaml"
+    write_kalibr_camchain(p, (cam,))
+    p.write_text(p.read_text().replace("timeshift_cam_imu: 0.000001234", "timeshift_cam_imu: 1e308"))
+    with pytest.raises(CalibrationError) as err:
+        read_kalibr_camchain(p)
+    assert str(err.value) == (f"{p}: cam0.timeshift_cam_imu = 1e+308 s is beyond +-4e+09 s (no two clocks "
+                              "differ by more); it is Kalibr's camera-to-IMU time offset in seconds")
+    p.write_text(p.read_text().replace("timeshift_cam_imu: 1e308", "timeshift_cam_imu: -1700000000.5"))
+    assert read_kalibr_camchain(p)[0].timeshift_ns == -1_700_000_000_500_000_000  # boot time vs Unix time
+    e = tmp_path / "sensor.yaml"
+    write_euroc_camera(e, cam)
+    e.write_text(e.read_text().replace("timeshift_ns: 1234", "timeshift_ns: " + "9" * 30))
+    with pytest.raises(CalibrationError, match=r"sensor\.yaml: field timeshift_ns = 9{30} is beyond"):
+        read_euroc_camera(e)

@@ -188,6 +188,9 @@ def read_euroc_camera(path: str | os.PathLike[str], name: str | None = None) -> 
     T_b_c = field_matrix4(require(d, "T_BS", p), p, "T_BS")
     rate = field_float(d["rate_hz"], p, "rate_hz", positive=True) if d.get("rate_hz") is not None else 20.0
     shift = field_int(d.get("timeshift_ns", 0), p, "timeshift_ns")
+    if abs(shift) > 4_000_000_000_000_000_000:  # (the limit of Kalibr's timeshift_cam_imu, in ns)
+        raise CalibrationError(f"{p}: field timeshift_ns = {shift} is beyond +-4e18 ns (127 years); it is "
+                               "the camera-to-IMU clock offset in nanoseconds")
     return CameraCalibration(name or _camera_name_from(p), cam, T_b_c, rate, shift)
 
 

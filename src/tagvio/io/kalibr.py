@@ -38,8 +38,16 @@ CHAIN_TOLERANCE = 1e-4
 _KALIBR_DISTORTION = {"radtan": "radtan", "equidistant": "equidistant", "none": "none"}
 
 
+#: Largest clock offset (s) accepted: 4e9 s (127 years) covers a camera stamped in time since boot
+#: and an IMU in Unix time; beyond it shifted stamps would not fit int64 nanoseconds.
+MAX_TIMESHIFT_S = 4e9
+
+
 def _seconds_to_ns(value: Any, path: Path, name: str) -> int:
     x = field_float(value, path, name)
+    if abs(x) > MAX_TIMESHIFT_S:
+        raise CalibrationError(f"{path}: {name} = {x:g} s is beyond +-{MAX_TIMESHIFT_S:g} s (no two clocks "
+                               "differ by more); it is Kalibr's camera-to-IMU time offset in seconds")
     try:
         return int((Decimal(repr(x)) * 1_000_000_000).to_integral_value())
     except InvalidOperation:  # pragma: no cover - finite floats always convert
