@@ -281,4 +281,5 @@ def test_ground_truth_from_a_tf_frame_pair(tmp_path: Path, fmt: str) -> None:
     assert str(err.value) == (
         f"{path}: topic '/tf' is a tf2_msgs/TFMessage, not a ground-truth topic; evaluate a run against one "
         "of its frame pairs with tagvio evaluate RUN/trajectory.tum BAG --ref-topic /tf:PARENT.CHILD (tagvio "
-        "inspect --tf-frames PARENT CHILD shows it as ground truth; BagSource(tf_frames=...))")
+        "inspect --tf-frames PARENT CHILD shows it as ground truth; tagvio run: source.tf_frames: [PARENT, "
+        "CHILD] in the run configuration)")

@@ -15,8 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from tagvio.errors import BagError
 from tagvio.io.bag_msgs import (
     GROUND_TRUTH_TYPES,
@@ -28,6 +26,7 @@ from tagvio.io.bag_msgs import (
     TF_TYPES,
     make_typestore,
 )
+from tagvio.io.yamlio import load_yaml
 
 __all__ = ["BagTopics", "TopicInfo", "bag_kind", "list_topics", "open_reader", "resolve_topics",
            "tf_frame_pairs"]
@@ -108,12 +107,19 @@ def open_reader(path: str | Path) -> Iterator[Any]:
                        "metadata.yaml, or a .db3/.mcap file")
     # What rosbags, sqlite3 and struct raise on truncated or corrupt files (bags carry no checksums:
     # damage inside a message's payload goes unnoticed).
-    errors = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.DatabaseError,
-              struct.error, ValueError, AssertionError, EOFError, OSError)
+    # A corrupt length field makes a reader allocate a buffer of that length: MemoryError. rosbags
+    # reads ROS 2 sqlite3 storage through apsw.
+    errors: tuple[type[BaseException], ...] = (
+        AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.DatabaseError,
+        struct.error, ValueError, AssertionError, EOFError, OSError, MemoryError, OverflowError,
+        *_apsw_errors())
+    # Opening runs rosbags' code only: a corrupt message definition fails there in any way.
+    open_errors: tuple[type[BaseException], ...] = (*errors, KeyError, IndexError, TypeError, AttributeError,
+                                                    RecursionError)
     try:
         reader = AnyReader([p], default_typestore=make_typestore(1 if kind == "rosbag1" else 2))
         reader.open()
-    except errors as exc:
+    except open_errors as exc:
         raise BagError(
             f"{p}: cannot open the bag ({type(exc).__name__}: {exc}); it may be truncated or corrupt: "
             "re-copy it, or for ROS 1 run `rosbag reindex` / for ROS 2 `ros2 bag reindex`"
@@ -127,6 +133,14 @@ def open_reader(path: str | Path) -> Iterator[Any]:
         ) from exc
     finally:
         reader.close()
+
+
+def _apsw_errors() -> tuple[type[Exception], ...]:
+    try:
+        import apsw
+    except ImportError:  # pragma: no cover - rosbags' sqlite3 storage needs it
+        return ()
+    return (apsw.Error,)
 
 
 def topic_infos(reader: Any) -> list[TopicInfo]:
@@ -235,7 +249,8 @@ def _check(infos: list[TopicInfo], topic: str, types: tuple[str, ...], what: str
         raise BagError(f"{path}: topic {topic!r} is a tf2_msgs/TFMessage, not a ground-truth topic; "
                        "evaluate a run against one of its frame pairs with tagvio evaluate "
                        "RUN/trajectory.tum BAG --ref-topic /tf:PARENT.CHILD (tagvio inspect --tf-frames "
-                       "PARENT CHILD shows it as ground truth; BagSource(tf_frames=...))")
+                       "PARENT CHILD shows it as ground truth; tagvio run: source.tf_frames: [PARENT, "
+                       "CHILD] in the run configuration)")
     if by_name[topic].msgtype not in types:
         raise BagError(
             f"{path}: topic {topic!r} has type {by_name[topic].msgtype}, expected {what} "
@@ -247,10 +262,7 @@ def read_topics_file(path: Path) -> BagTopics | None:
     """A ``topics.yaml`` (BagTopics as YAML) if it exists, else None."""
     if not path.is_file():
         return None
-    try:
-        d = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise BagError(f"{path}: invalid YAML ({exc}); fix or delete the file") from exc
+    d = load_yaml(path, error=BagError)
     if not isinstance(d, Mapping):
         raise BagError(f"{path}: expected a mapping with imu, images, tags, ground_truth")
     return BagTopics.from_dict(d, source=str(path))

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.errors import CalibrationError, GeometryError
+from tagvio.errors import CalibrationError, GeometryError, ImuCalibrationError
 from tagvio.geometry.camera import Distortion, PinholeCamera
 from tagvio.io.yamlio import (
     EUROC_YAML_HEADER,
@@ -188,6 +188,9 @@ def read_euroc_camera(path: str | os.PathLike[str], name: str | None = None) -> 
     T_b_c = field_matrix4(require(d, "T_BS", p), p, "T_BS")
     rate = field_float(d["rate_hz"], p, "rate_hz", positive=True) if d.get("rate_hz") is not None else 20.0
     shift = field_int(d.get("timeshift_ns", 0), p, "timeshift_ns")
+    if abs(shift) > 4_000_000_000_000_000_000:  # (the limit of Kalibr's timeshift_cam_imu, in ns)
+        raise CalibrationError(f"{p}: field timeshift_ns = {shift} is beyond +-4e18 ns (127 years); it is "
+                               "the camera-to-IMU clock offset in nanoseconds")
     return CameraCalibration(name or _camera_name_from(p), cam, T_b_c, rate, shift)
 
 
@@ -221,7 +224,17 @@ def write_euroc_camera(path: str | os.PathLike[str], cam: CameraCalibration) -> 
 
 
 def read_euroc_imu(path: str | os.PathLike[str]) -> ImuCalibration:
-    """An IMU from an EuRoC ``imu0/sensor.yaml``: noise densities, random walks, rate_hz, T_BS."""
+    """An IMU from an EuRoC ``imu0/sensor.yaml``: noise densities, random walks, rate_hz, T_BS.
+    Errors are :class:`~tagvio.errors.ImuCalibrationError` (the IMU's, not a camera's)."""
+    try:
+        return _read_euroc_imu(path)
+    except ImuCalibrationError:
+        raise
+    except CalibrationError as exc:
+        raise ImuCalibrationError(str(exc)) from None
+
+
+def _read_euroc_imu(path: str | os.PathLike[str]) -> ImuCalibration:
     p = Path(path)
     d = load_yaml_mapping(p)
     _check_sensor_type(d, p, "imu")
