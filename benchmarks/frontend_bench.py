@@ -342,7 +342,7 @@ def run_mode(rec: Any, frames: list[tuple[int, np.ndarray]], mode: str, threaded
     tm = rec.tag_map if rec.tag_map is not None and len(rec.tag_map) else None
     fams = tuple(sorted({t.family for t in tm.tags})) if tm is not None else ("tag36h11",)
     cfg = EstimatorConfig(pixel_sigma_px=0.3, init_without_tags=tm is None, **est_kw)
-    m = Map()
+    m = Map(max_retired=100_000)  # removed points too (the refinement statistics)
     est = MovingHorizonEstimator(rec.rig, tm, cfg) if mode == "tags" else vo_estimator(rec.rig, tm, cfg, m)
     meas = None if mode == "tags" else VisualMeasurer(rec.rig, ["cam0"], m)
     # as `tagvio run` detects them: quad_decimate 1, the map's tags predicted from the pose

@@ -32,7 +32,7 @@ def _drift(sequence, config: FrontendConfig) -> TrackDrift:  # type: ignore[no-u
     rec, frames = sequence
     cal = rec.rig.cameras[0]
     T_b_c = np.asarray(cal.T_b_c)
-    m = Map()
+    m = Map(max_retired=100_000)  # every removed point too
     fe = VisualFrontend(cal.camera, CAM, m, config)
     for t, img in frames:
         res = fe.process(img, t, rec.pose_at(t) @ T_b_c)

@@ -13,7 +13,7 @@ from tagvio.mapping.mappoint import PointState, RemovalReason
 
 
 def test_lifecycle_candidate_triangulated_tracked_removed() -> None:
-    m = Map()
+    m = Map(max_retired=10)  # keep removed points' snapshots (statistics)
     ids = m.add_candidates(10, "cam0", [[1.0, 2.0], [3.0, 4.0]], np.arange(64, dtype=np.uint8).reshape(2, 32))
     assert ids.tolist() == [0, 1]
     assert m.point(0).state == PointState.CANDIDATE and m.point(0).p_w_l is None
@@ -119,6 +119,27 @@ def test_observations_and_history_are_bounded_but_counted() -> None:
     p = m.point(i)
     assert p.n_obs == 10 and [o.t_ns for o in p.observations] == [7, 8, 9]
     assert len(p.position_history) == 2 and p.reproj_err_px == pytest.approx((0.8, 0.9))
+
+
+def test_removed_points_leave_only_their_ids_in_a_bounded_journal() -> None:
+    """By default a removed point keeps nothing (no archive: it grew the matching process by
+    ~70 KB a frame); its id is in the journal, the most recent ``removal_journal`` removals."""
+    m = Map(max_points=10, removal_journal=5)
+    for t in range(100):  # 100 frames: 3 new points, 3 removed (the oldest live ones)
+        m.add_candidates(t, "cam0", np.zeros((3, 2)))
+        if len(m) > 6:
+            m.remove(m.snapshot().ids[:3], RemovalReason.LOST)
+    assert m.retired() == () and len(m._retired) == 0  # no archive
+    assert len(m._journal) == 5 and m.n_removed == sum(m.removal_counts.values()) == 3 * 98
+    assert len(m) == 6 and m.alive([294, 299, 293, 1000]).tolist() == [True, True, False, False]
+    np.testing.assert_array_equal(m.removed_ids(m.n_removed - 3), [291, 292, 293])
+    np.testing.assert_array_equal(m.removed_ids(m.n_removed - 5), [289, 290, 291, 292, 293])
+    assert m.removed_ids(m.n_removed).size == 0
+    assert m.removed_ids(m.n_removed - 6) is None  # older than the journal holds
+    with pytest.raises(GeometryError, match="since=1000 is beyond the 294 removals"):
+        m.removed_ids(1000)
+    with pytest.raises(GeometryError, match="need removal_journal >= 1, got 0"):
+        Map(removal_journal=0)
 
 
 def test_left_window_and_unknown_ids() -> None:

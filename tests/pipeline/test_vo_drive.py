@@ -49,7 +49,7 @@ def _items(rec, frames, tags_until_s: float | None = None, images=None) -> Itera
 def _run(data, mode: str, *, threaded: bool = False, tags_until_s: float | None = None, images=None):  # type: ignore[no-untyped-def]
     rec, frames = data
     cfg = EstimatorConfig(pixel_sigma_px=0.3)
-    m = Map()
+    m = Map(max_retired=100_000)  # removed points too (the refinement statistics)
     est = MovingHorizonEstimator(rec.rig, rec.tag_map, cfg) if mode == "tags" else vo_estimator(
         rec.rig, rec.tag_map, cfg, m)
     meas = None if mode == "tags" else VisualMeasurer(rec.rig, [CAM], m)

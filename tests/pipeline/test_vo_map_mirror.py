@@ -20,9 +20,9 @@ def _result(m: Map, t_ns: int, ids: np.ndarray) -> FrontendResult:
                           np.zeros(0, np.int64), False, "none", "ok", {}, {})
 
 
-@pytest.mark.parametrize("max_retired", [20000, 0])  # 0: removals found by comparing live ids
-def test_mirror_matches_the_map_through_frontend_and_estimator_writes(max_retired: int) -> None:
-    m, mirror = Map(max_retired=max_retired), MapMirror()
+@pytest.mark.parametrize("journal", [None, 1])  # 1: removals found by comparing live ids
+def test_mirror_matches_the_map_through_frontend_and_estimator_writes(journal: int | None) -> None:
+    m, mirror = Map(removal_journal=journal), MapMirror()
     tracker = DeltaTracker(m)
     rng = np.random.default_rng(0)
     ids = m.add_candidates(100, "cam0", rng.uniform(0, 500, (6, 2)))

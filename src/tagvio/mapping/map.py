@@ -12,11 +12,18 @@ Frames and units: positions ``p_w_l`` in the world frame (metres); pixels raw, O
 Bounds: at most ``max_points`` live points (adding beyond evicts, oldest candidates first, then
 the points seen least recently, reason ``bounded_size``); per point at most ``max_observations``
 observations and ``max_history`` history entries are kept (``n_obs`` still counts them all).
-Removed points are kept as final snapshots in a bounded archive (``max_retired``) for statistics.
+Removed points leave nothing behind by default: a removed point's final snapshot (with its
+observations and histories, ~10-20 KB) is kept only in an archive that statistics and tests ask
+for (``max_retired`` > 0, the most recent ones; :meth:`Map.retired`). An archive in the run grew
+the matching process by ~70 KB a frame (several removals a frame) until its bound. What every
+consumer needs of a removal, its id, is in a journal of ids (:meth:`Map.removed_ids`, the most
+recent ``removal_journal`` removals, at least ``2 * max_points``): memory is bounded by the live
+points, whatever the length of the run.
 """
 
 from __future__ import annotations
 
+import itertools
 import threading
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
@@ -136,14 +143,18 @@ class Map:
         max_points: int = 5000,
         max_observations: int = 64,
         max_history: int = 64,
-        max_retired: int = 20000,
+        max_retired: int = 0,
         descriptor_bytes: int = 32,
+        removal_journal: int | None = None,
     ) -> None:
         if max_points < 1 or max_observations < 2 or max_history < 1 or max_retired < 0:
             raise GeometryError(
                 f"Map: need max_points >= 1, max_observations >= 2, max_history >= 1, max_retired >= 0; got "
                 f"{max_points}, {max_observations}, {max_history}, {max_retired}"
             )
+        journal = 2 * int(max_points) if removal_journal is None else int(removal_journal)
+        if journal < 1:
+            raise GeometryError(f"Map: need removal_journal >= 1, got {removal_journal}")
         self.max_points = int(max_points)
         self.max_observations = int(max_observations)
         self.max_history = int(max_history)
@@ -154,6 +165,8 @@ class Map:
         self._version = 0
         self._removed: dict[RemovalReason, int] = dict.fromkeys(RemovalReason, 0)
         self._retired: deque[MapPoint] = deque(maxlen=int(max_retired))
+        self._n_removed = 0  # removals ever (the journal's numbering)
+        self._journal: deque[int] = deque(maxlen=journal)  # ids of the most recent removals
 
     # ----------------------------------------------------------------------------- writers
 
@@ -289,7 +302,10 @@ class Map:
             if rec is None:
                 continue
             rec.state = PointState.REMOVED
-            self._retired.append(rec.freeze(reason))
+            if self._retired.maxlen:
+                self._retired.append(rec.freeze(reason))
+            self._journal.append(rec.id)
+            self._n_removed += 1
             self._removed[reason] += 1
             n += 1
         return n
@@ -320,6 +336,13 @@ class Map:
     def __contains__(self, pid: object) -> bool:
         with self._lock:
             return isinstance(pid, (int, np.integer)) and int(pid) in self._points
+
+    def alive(self, ids: ArrayLike) -> NDArray[np.bool_]:
+        """Mask (N,) of the given ids that are live points."""
+        pid = np.asarray(ids, dtype=np.int64).ravel()
+        with self._lock:
+            pts = self._points
+            return np.fromiter((i in pts for i in pid.tolist()), dtype=bool, count=pid.shape[0])
 
     def positions(self, ids: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """Positions (N, 3) of the given ids (NaN rows where a point is not live or has none) and
@@ -371,9 +394,31 @@ class Map:
             return tuple(self._points[int(i)].freeze() for i in ids if int(i) in self._points)
 
     def retired(self) -> tuple[MapPoint, ...]:
-        """Final snapshots of removed points (the most recent ``max_retired``), oldest first."""
+        """Final snapshots of removed points (the most recent ``max_retired``; none with the
+        default ``max_retired=0``), oldest first."""
         with self._lock:
             return tuple(self._retired)
+
+    @property
+    def n_removed(self) -> int:
+        """Points removed so far (every reason): the numbering of :meth:`removed_ids`."""
+        with self._lock:
+            return self._n_removed
+
+    def removed_ids(self, since: int) -> NDArray[np.int64] | None:
+        """The ids of the removals after the first ``since`` (``since`` an earlier
+        :attr:`n_removed`), oldest first; None when the journal no longer holds them all."""
+        with self._lock:
+            new = self._n_removed - int(since)
+            if new < 0:
+                raise GeometryError(
+                    f"Map.removed_ids: since={since} is beyond the {self._n_removed} removals")
+            if new > len(self._journal):
+                return None
+            out = np.fromiter(itertools.islice(self._journal, len(self._journal) - new, None),
+                              dtype=np.int64, count=new)
+        out.setflags(write=False)
+        return out
 
     @property
     def removal_counts(self) -> Mapping[str, int]:

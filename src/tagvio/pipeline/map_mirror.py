@@ -10,7 +10,7 @@ which returns the ids it removed). :class:`MapMirror` gives exactly those in the
 - **Child -> parent, per frame**: a :class:`MapDelta` made by :class:`DeltaTracker` right after the
   frame was measured: the ids observed in the frame (every camera; the map's ``last_t_ns`` of each
   becomes the frame time), the positions of those that have one, and the ids the map removed
-  since the previous delta (any reason, found as the newest entries of ``Map.retired()``).
+  since the previous delta (any reason, from the map's journal of removed ids, ``Map.removed_ids``).
 - **Parent -> child, per frame**: the estimator's writes, recorded by the mirror in order as
   :class:`MapOp` and replayed on the real map (:func:`apply_ops`) before the next frame it
   measures (with the feedback poses).
@@ -80,8 +80,10 @@ class DeltaTracker:
 
     def __init__(self, map_: Map) -> None:
         self.map = map_
-        self._n_removed = sum(map_.removal_counts.values())
-        self._known: set[int] = set()  # ids reported and not reported removed (the fallback's reference)
+        self._n_removed = map_.n_removed
+        # the live ids reported so far, less those reported removed: the fallback's reference
+        # (bounded by the live points: an id reported after its removal is not added)
+        self._known: set[int] = set()
 
     def delta(self, t_ns: int, results: Mapping[str, FrontendResult]) -> MapDelta:
         res = [results[c] for c in sorted(results)]
@@ -89,15 +91,14 @@ class DeltaTracker:
         has = np.concatenate([r.has_position for r in res]) if res else np.zeros(0, dtype=bool)
         with_pos = seen[has]
         pos, ok = self.map.positions(with_pos)
-        self._known.update(seen.tolist())
-        n = sum(self.map.removal_counts.values())
-        new, self._n_removed = n - self._n_removed, n
+        self._known.update(seen[self.map.alive(seen)].tolist())
+        since, self._n_removed = self._n_removed, self.map.n_removed
         removed = _EMPTY_IDS
-        if new > 0:
-            retired = self.map.retired()
-            if len(retired) >= new:  # the newest entries of the archive are this frame's removals
-                removed = np.fromiter((p.id for p in retired[len(retired) - new:]), dtype=np.int64, count=new)
-            else:  # an archive smaller than the removals (Map(max_retired=...)): compare with the live ids
+        if self._n_removed > since:
+            journal = self.map.removed_ids(since)  # this frame's removals, from the map's journal
+            if journal is not None:
+                removed = np.array(journal, dtype=np.int64)
+            else:  # more removals than the journal holds (Map(removal_journal=...)): the live ids
                 live = set(self.map.snapshot().ids.tolist())
                 removed = np.asarray(sorted(self._known - live), dtype=np.int64)
             self._known.difference_update(removed.tolist())

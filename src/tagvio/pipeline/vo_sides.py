@@ -58,6 +58,8 @@ __all__ = [
 
 ItemSource = Callable[[], Iterable[ImuSample | CameraFrame]]
 
+_KEEP_RETIRED = 1_000_000  # DriveSpec(keep_points=True): the removed points kept for statistics
+
 
 @dataclass(frozen=True)
 class ArrayFrames:
@@ -100,7 +102,9 @@ class DriveSpec:
     frontend: FrontendConfig | None = None
     detector: Callable[[], Any] | None = None
     integration_sigma: float = 1e-4
-    keep_points: bool = False  # send every live and retired map point at the end (statistics)
+    # send every live and removed map point at the end (statistics: the child then keeps every
+    # removed point's snapshot, ~10-20 KB each, for the whole run)
+    keep_points: bool = False
     tag_map: TagMap | None = None
 
     def build(self) -> Side:
@@ -110,7 +114,7 @@ class DriveSpec:
 class _DriveSide:
     def __init__(self, spec: DriveSpec) -> None:
         self.spec = spec
-        self.map = Map()
+        self.map = Map(max_retired=_KEEP_RETIRED if spec.keep_points else 0)
         self.measurer: VisualMeasurer | None = (
             None if spec.mode == "tags"
             else VisualMeasurer(spec.rig, spec.cameras, self.map, spec.frontend, spec.integration_sigma))
