@@ -137,3 +137,30 @@ def test_a_start_at_rest_without_tags_holds_still(resting) -> None:  # type: ign
     assert n_off == 0 and n >= 25  # of ~35 states after the start (measured 34)
     assert err < 0.001  # m; measured 0.04 mm (seeds 0, 1: 0.09, 0.05 mm)
     assert err_off > 0.01  # measured 22.5 mm without the updates (seeds 0, 1: 11.8, 65.0 mm)
+
+
+_TIE = """
+import numpy as np
+from tagvio.estimator.zupt import image_motion_px
+ids = np.arange(10, dtype=np.int64)
+uv = np.zeros((10, 2))
+a = {"cam0": (ids, uv, {}), "cam1": (ids, uv, {})}
+b = {"cam0": (ids, uv + [1.0, 0.0], {}), "cam1": (ids, uv + [3.0, 0.0], {})}
+print(image_motion_px(a, b))
+"""
+
+
+def test_two_cameras_tied_give_the_same_motion_in_every_process() -> None:
+    """Issue 18.7: with as many points in both cameras, the camera chosen must not depend on the
+    set order of their names (string hashes differ from process to process): cam0, in name order."""
+    import os
+    import subprocess
+    import sys
+
+    out = set()
+    for seed in range(6):
+        env = {**os.environ, "PYTHONHASHSEED": str(seed)}
+        res = subprocess.run([sys.executable, "-c", _TIE], env=env, capture_output=True, text=True,
+                             check=True)
+        out.add(res.stdout.strip())
+    assert out == {"1.0"}

@@ -384,7 +384,7 @@ class MapPointModel:
         ri = np.asarray(rows, dtype=np.intp)
         cams = np.asarray(tab.cameras, dtype=str)[tab.cam[ri]]
         T_w_c = {}
-        for cam in set(cams.tolist()):
+        for cam in sorted(set(cams.tolist())):
             _, ext_key, T_b_c = self._cams[cam]
             T_w_c[cam] = T_w_b @ (values.atPose3(ext_key).matrix() if ext_key is not None else T_b_c)
         info, mean = condition_priors(

@@ -52,7 +52,7 @@ def _frame_points(frame: FrameMeasurements) -> dict[str, _Points]:
     """Per camera: the tracked map points (ids, raw pixels) and the tag corners by (family, id,
     corner index)."""
     out: dict[str, _Points] = {}
-    for cam in set(frame.points) | set(frame.tags):
+    for cam in sorted(set(frame.points) | set(frame.tags)):
         res = frame.points.get(cam)
         ids = np.asarray(res.point_ids, dtype=np.int64) if res is not None else np.zeros(0, np.int64)
         uv = np.asarray(res.uv, dtype=np.float64).reshape(-1, 2) if res is not None else np.zeros((0, 2))
@@ -78,11 +78,11 @@ def image_motion_px(a: Mapping[str, _Points], b: Mapping[str, _Points]) -> float
     """The median motion (px) of the image points seen in both frames, over the camera with the
     most such points; None where no camera has :data:`MIN_MATCHES` of them."""
     best: FloatArray | None = None
-    for cam in set(a) & set(b):
+    for cam in sorted(set(a) & set(b)):  # in name order: a tie goes to the same camera in every run
         ids_a, uv_a, c_a = a[cam]
         ids_b, uv_b, c_b = b[cam]
         moves = [track_motion(ids_a, uv_a, ids_b, uv_b)]
-        common = c_a.keys() & c_b.keys()
+        common = sorted(c_a.keys() & c_b.keys())
         if common:
             moves.append(np.array([float(np.linalg.norm(c_b[k] - c_a[k])) for k in common]))
         m = np.concatenate(moves)
