@@ -250,10 +250,12 @@ def main() -> None:
         "load_avg_start": load0, "load_avg_end": os.getloadavg(), "cpus": os.cpu_count(),
         "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "accept_kb_per_frame": ACCEPT_KB, "runs": rows,
-        "samples": {r["mode"]: {"frames": r_["frames"][:: max(1, len(r_["frames"]) // 2000)],
-                                "samples": r_["samples"]} for r, r_ in zip(rows, raws)},
+        # (every 1/400th of the frames and samples: the plot's curves, kept small)
+        "samples": {r["mode"]: {"frames": r_["frames"][:: max(1, len(r_["frames"]) // 400)],
+                                "samples": r_["samples"][:: max(1, len(r_["samples"]) // 400)]}
+                    for r, r_ in zip(rows, raws)},
     }
-    path.write_text(json.dumps(doc, indent=1) + "\n")
+    path.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
     png = RESULTS / ("soak.png" if a.label == "current" else f"soak_{a.label}.png")
     plot(raws, png, a.label)
     print(f"wrote {path} ({a.label}) and {png}")
