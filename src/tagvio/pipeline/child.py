@@ -103,6 +103,6 @@ def _entry(data: Any, ctl: Any) -> None:
     # before the imports: Ctrl-C and SIGTERM are the parent's (it finishes the run and stops us)
     for sig in _STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
-    from tagvio.pipeline.vo_process import child_main
+    from tagvio.pipeline.matching_child import child_main
 
     child_main(data, ctl)

@@ -33,6 +33,7 @@ from tagvio.mapping.map import Map, MapSnapshot
 from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.map_mirror import MapMirror
+from tagvio.pipeline.matching_child import MatchingFinal, Side
 from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream
 from tagvio.pipeline.setup import RunSetup
 from tagvio.pipeline.vo import (
@@ -44,7 +45,7 @@ from tagvio.pipeline.vo import (
     match_items,
     vo_summary,
 )
-from tagvio.pipeline.vo_process import MatchingFinal, MatchingProcess, Side
+from tagvio.pipeline.vo_process import MatchingProcess
 
 __all__ = [
     "ArrayFrames",
