@@ -389,8 +389,13 @@ def test_tag_detection_rows(tmp_path: Path) -> None:
     msgs = ds.tag_detections("cam0")
     assert msgs is not None and [len(m.detections) for m in msgs] == [1, 1]
     assert next(iter(ds.order_reports.values())).n_duplicates == 1
-    (cam / "tag_detections.csv").write_text(head + "5" + row.format(f="36h11", i=1))
-    with pytest.raises(DatasetError, match=r"line 2: unknown tag family '36h11'"):
+    # detectors' spellings and names are read (the run resolves a detector's name: pipeline.families)
+    for written, read in (("36h11", "tag36h11"), ("tf36h11", "tag36h11"), ("", ""), ("MIT", "mit")):
+        (cam / "tag_detections.csv").write_text(head + "5" + row.format(f=written, i=1))
+        got = EurocDataset.open(tmp_path).tag_detections("cam0")
+        assert got is not None and got[0].detections[0].family == read
+    (cam / "tag_detections.csv").write_text(head + "5" + row.format(f="tag99h1", i=1))
+    with pytest.raises(DatasetError, match=r"line 2: unknown tag family 'tag99h1'; use one of tag36h11"):
         EurocDataset.open(tmp_path)
 
 

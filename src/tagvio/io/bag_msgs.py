@@ -16,12 +16,29 @@ Two families of detection messages carry corners:
   ``header``, ``apriltags[]`` of ``Apriltag`` (``id``, ``family``, ``hamming``, ``border``, ``bits``,
   ``center``, ``corners[4]`` of ``geometry_msgs/Point``).
 
-Both come from detectors built on the AprilTag 3 library, which reports corners in its own pixel
-convention, half a pixel away from OpenCV's (tagvio's): ``u_opencv = u_apriltag - 0.5``. Readers
-therefore add ``tag_pixel_offset = -0.5`` to every corner coordinate by default and writers add
-``+0.5`` (so a bag tagvio writes looks like one a ROS detector wrote). The corner order of AprilTag 3
-(bottom-left, bottom-right, top-right, top-left) is the conventions' order and is kept as is.
-Family names are normalized to the AprilTag 3 spelling (``tf36h11``/``36h11`` -> ``tag36h11``).
+Pixel convention and corner order depend on the detector that wrote the message, which the message
+only tells through its ``family`` field:
+
+* ``mit``: TagSLAM's detector wrapper (versatran01/apriltag's ``apriltag_ros``) writes the detector
+  type, not the family, into ``family``; ``mit`` is Kaess's C++ AprilTags (float corners). It fits
+  its edge lines through pixel positions whose centres are integers and samples the code at
+  ``int(x + 0.5)``: its corners are already in the OpenCV convention (offset 0).
+* everything else (``umich``, an empty name, ``tag36h11``/``36h11``/``tf36h11``...): the AprilTag
+  2/3 C library (UMich). Its line fit adds ``0.5`` ("adjust for pixel center bias") to the pixel
+  positions: ``u_opencv = u_apriltag - 0.5``. TagSLAM's wrapper leaves ``family`` empty for this
+  detector (on TagSLAM's shared test cases every empty-named message has float64 corners and
+  corrections of 2 bits, as only the C library gives; every ``mit`` one float32 corners).
+
+Readers therefore add ``tag_pixel_offset`` (default: per detector as above, ``detector_offset``) to
+every corner coordinate, and writers add ``+0.5`` (tagvio writes AprilTag 3 family names, so a bag
+tagvio writes looks like one an AprilTag 3 ROS detector wrote). Both detectors report the corners in
+the same order, bottom-left, bottom-right, top-right, top-left of the upright tag (AprilTag 3's
+``lb-rb-rt-lt``; TagSLAM's tag model has the same corner points in the same order): kept as is.
+
+Family names: ``tf36h11``/``36h11``/``t36h11`` become the AprilTag 3 spelling ``tag36h11``; detector
+names (``mit``, ``umich``) and an empty name are kept as they are (lower-case): they do not say
+the family, which only the run can decide from its tag map and configuration
+(:mod:`tagvio.pipeline.families`).
 """
 
 from __future__ import annotations
@@ -37,16 +54,19 @@ from rosbags.typesys.store import Typestore
 from tagvio.errors import BagError
 from tagvio.geometry.lie import quat_xyzw_to_matrix
 from tagvio.io.records import TagDetection
+from tagvio.io.tagnames import DETECTOR_NAMES, detector_offset, normalize_family
 
 __all__ = [
     "APRILTAG_ROS1",
     "APRILTAG_ROS2",
+    "DETECTOR_NAMES",
     "GROUND_TRUTH_TYPES",
     "IMAGE_TYPES",
     "IMU_TYPE",
     "TAG_TYPES",
     "TF_MESSAGE",
     "decode_image",
+    "detector_offset",
     "ground_truth_from_msg",
     "imu_from_raw",
     "make_typestore",
@@ -137,18 +157,6 @@ def imu_from_raw(raw: bytes | memoryview, ros2: bool
     return int(sec) * 1_000_000_000 + int(nsec), gyro, accel
 
 
-def normalize_family(name: str) -> str:
-    """The AprilTag 3 spelling of a family name: ``tf36h11``, ``36h11``, ``t36h11`` -> ``tag36h11``."""
-    n = name.strip()
-    if n.startswith("tag"):
-        return n
-    if n.startswith("tf"):
-        n = n[2:]
-    elif n.startswith("t") and n[1:2].isdigit():
-        n = n[1:]
-    return "tag" + n
-
-
 def _xy(points: Any) -> NDArray[np.float64]:
     """Corners as (4, 2) from a list of Point messages or a flat float64[8] array."""
     if isinstance(points, np.ndarray):
@@ -156,8 +164,9 @@ def _xy(points: Any) -> NDArray[np.float64]:
     return np.array([[p.x, p.y] for p in points], dtype=np.float64).reshape(-1, 2)
 
 
-def tags_from_msg(msg: Any, offset_px: float, topic: str) -> tuple[TagDetection, ...]:
-    """The detections of one AprilTag array message, corners shifted by ``offset_px`` (see module)."""
+def tags_from_msg(msg: Any, offset_px: float | None, topic: str) -> tuple[TagDetection, ...]:
+    """The detections of one AprilTag array message, corners shifted by ``offset_px``, or by the
+    detector's own offset (:func:`detector_offset`) where it is None (see module)."""
     if hasattr(msg, "detections"):
         items = msg.detections
     elif hasattr(msg, "apriltags"):
@@ -171,9 +180,11 @@ def tags_from_msg(msg: Any, offset_px: float, topic: str) -> tuple[TagDetection,
             raise BagError(
                 f"topic {topic}: tag {det.family}:{det.id} has {corners.shape[0]} corners, expected 4"
             )
-        if offset_px != 0.0:
-            corners = corners + offset_px
-        out.append(TagDetection(normalize_family(det.family), int(det.id), corners))
+        family = normalize_family(det.family)
+        offset = detector_offset(family) if offset_px is None else offset_px
+        if offset != 0.0:
+            corners = corners + offset
+        out.append(TagDetection(family, int(det.id), corners))
     return tuple(out)
 
 

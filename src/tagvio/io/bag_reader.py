@@ -115,8 +115,9 @@ class BagSource:
             them, or None (side-car folder, else no calibration).
         tag_map: TagMap, a ``tags.yaml`` path, or None (side-car folder, else no map).
         time_source: ``"header"`` (header.stamp) or ``"receive"`` (the bag's record time).
-        tag_pixel_offset: added to every corner coordinate of AprilTag messages; -0.5 converts the
-            AprilTag 3 convention of ROS detectors into OpenCV's (0.0 for corners already in OpenCV's).
+        tag_pixel_offset: added to every corner coordinate of AprilTag messages; None: by the
+            detector the message names (:func:`~tagvio.io.bag_msgs.detector_offset`: 0.0 for
+            ``mit``, -0.5 for the AprilTag 3 convention of every other); a number: for every message.
         reorder_window_s: stamp span (s) of the re-ordering buffer of :meth:`stream`.
         on_disorder: ``"error"``, ``"drop"`` or ``"sort"`` (see the module docstring).
         tf_frames: ``(parent, child)``: ground truth is T_parent_child from a ``tf2_msgs/TFMessage``
@@ -131,7 +132,7 @@ class BagSource:
         tag_map: TagMap | str | Path | None = None,
         *,
         time_source: Literal["header", "receive"] = "header",
-        tag_pixel_offset: float = -0.5,
+        tag_pixel_offset: float | None = None,
         reorder_window_s: float = 0.5,
         on_disorder: OnDisorder = "error",
         tf_frames: tuple[str, str] | None = None,
@@ -144,7 +145,7 @@ class BagSource:
             raise BagError(f"reorder_window_s must be >= 0, got {reorder_window_s}")
         self.path = Path(path)
         self.time_source = time_source
-        self.tag_pixel_offset = float(tag_pixel_offset)
+        self.tag_pixel_offset = None if tag_pixel_offset is None else float(tag_pixel_offset)
         self.reorder_window_ns = round(reorder_window_s * 1e9)
         self.on_disorder: OnDisorder = on_disorder
         self.dropped: Counter[str] = Counter()
@@ -179,6 +180,30 @@ class BagSource:
 
     def count(self, topic: str) -> int:
         return next((t.count for t in self.topic_infos if t.name == topic), 0)
+
+    def tag_family_names(self, cameras: Sequence[str] | None = None, max_messages: int = 200
+                         ) -> dict[str, int]:
+        """How many detections name each family (normalized: ``mit`` or an empty name stay as they
+        are) in the first ``max_messages`` messages of each tag topic of ``cameras`` (None: all)."""
+        assert self.topics.tags is not None
+        wanted = {t for c, t in self.topics.tags.items() if cameras is None or c in cameras}
+        counts: Counter[str] = Counter()
+        seen: Counter[str] = Counter()
+        with open_reader(self.path) as reader:
+            conns = [c for c in reader.connections if c.topic in wanted]
+            if not conns:
+                return {}
+            store, ros2 = reader.typestore, bool(reader.is2)
+            deser: Callable[[bytes, str], Any] = store.deserialize_cdr if ros2 else store.deserialize_ros1
+            for conn, _, raw in reader.messages(connections=conns):
+                if seen[conn.topic] >= max_messages:
+                    if all(seen[t] >= max_messages for t in {c.topic for c in conns}):
+                        break
+                    continue
+                seen[conn.topic] += 1
+                for det in tags_from_msg(deser(raw, conn.msgtype), 0.0, conn.topic):
+                    counts[det.family] += 1
+        return dict(counts)
 
     # -- streaming -----------------------------------------------------------------------------
     def _routes(self, cameras: Sequence[str] | None, imu: bool, images: bool, tags: bool,

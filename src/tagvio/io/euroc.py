@@ -302,6 +302,17 @@ class EurocDataset:
         tt = self._tags.get(camera)
         return tt.messages() if tt is not None else None
 
+    def tag_family_names(self, cameras: Sequence[str] | None = None) -> dict[str, int]:
+        """How many recorded detections name each family (as normalized by
+        :func:`~tagvio.io.tagnames.normalize_family`: ``mit`` or an empty name stay as they are),
+        over the ``tag_detections.csv`` of ``cameras`` (None: all)."""
+        counts: dict[str, int] = {}
+        for cam, tt in sorted(self._tags.items()):
+            if cameras is None or cam in cameras:
+                for fam in tt.families:
+                    counts[fam] = counts.get(fam, 0) + 1
+        return counts
+
     def ground_truth(self) -> GroundTruth | None:
         """Ground truth T_w_b (and v, biases where the folder has them, else NaN) or None."""
         return self._gt

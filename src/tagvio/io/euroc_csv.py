@@ -28,6 +28,7 @@ from tagvio.io.csvio import (
 )
 from tagvio.io.records import GroundTruth, ImuData, TagDetection, TagDetectionsMessage
 from tagvio.io.tagmap import TAG_FAMILIES
+from tagvio.io.tagnames import DETECTOR_NAMES, normalize_family
 
 __all__ = [
     "CAMERA_HEADER",
@@ -159,11 +160,12 @@ def read_tag_detections_csv(path: str | os.PathLike[str], camera: str, on_disord
     t = parse_int_column(table, 0, "timestamp [ns]")
     ids = parse_int_column(table, 2, "tag_id")
     corners = parse_float_block(table, 3, _CORNER_NAMES).reshape(-1, 4, 2)
-    families = [r[1] for r in table.rows]
-    for fam, line, tid in zip(families, table.lines, ids):
-        if fam not in TAG_FAMILIES:
-            raise DatasetError(f"{table.path}: line {int(line)}: unknown tag family {fam!r}; use one of "
-                               f"{', '.join(TAG_FAMILIES)}")
+    families = [normalize_family(r[1]) for r in table.rows]
+    for fam, line, tid, r in zip(families, table.lines, ids, table.rows):
+        if fam not in TAG_FAMILIES and fam not in DETECTOR_NAMES:
+            raise DatasetError(f"{table.path}: line {int(line)}: unknown tag family {r[1]!r}; use one of "
+                               f"{', '.join(TAG_FAMILIES)} (or a detector's name: empty, mit, umich, "
+                               "which the run resolves by its tag map or frontend.families)")
         if tid < 0:
             raise DatasetError(f"{table.path}: line {int(line)}: tag_id {int(tid)} must be >= 0")
     keep, report = enforce_order(t, table.lines, on_disorder, str(table.path), allow_equal=True)

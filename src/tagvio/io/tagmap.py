@@ -34,11 +34,17 @@ from tagvio.io.yamlio import (
     write_text_atomic,
 )
 
-__all__ = ["TAG_FAMILIES", "TagMap", "TagSpec", "read_tag_map", "tag_corners", "write_tag_map"]
+__all__ = ["TAG_FAMILIES", "TAG_FAMILY_CODES", "TagMap", "TagSpec", "read_tag_map", "tag_corners",
+           "write_tag_map"]
 
 #: Tag families as the AprilTag 3 library spells them.
 TAG_FAMILIES = ("tag36h11", "tag25h9", "tag16h5", "tagCircle21h7", "tagCircle49h12", "tagStandard41h12",
                 "tagStandard52h13", "tagCustom48h12")
+#: Number of codes (valid ids 0 .. n - 1) of each family, as the AprilTag 3 library's
+#: ``apriltag_family_t.ncodes`` (tests/io/test_tagmap.py reads them from the library).
+TAG_FAMILY_CODES: dict[str, int] = {"tag36h11": 587, "tag25h9": 35, "tag16h5": 30, "tagCircle21h7": 38,
+                                    "tagCircle49h12": 65535, "tagStandard41h12": 2115,
+                                    "tagStandard52h13": 48714, "tagCustom48h12": 42211}
 _TAG_KEYS = ("family", "id", "size", "position", "quat_xyzw")
 _PRIOR_KEYS = ("position_sigma_m", "rotation_sigma_rad")
 #: Largest allowed deviation of a quaternion's norm from 1 (values are normalized within it).
@@ -132,6 +138,9 @@ def _tag_from_entry(e: Any, i: int, path: Path) -> TagSpec:
     tag_id = field_int(e["id"], path, f"tags[{i}].id")
     if tag_id < 0:
         raise CalibrationError(f"{where}: id must be >= 0, got {tag_id}")
+    if tag_id >= TAG_FAMILY_CODES[family]:
+        raise CalibrationError(f"{where}: id {tag_id} does not exist in {family}, whose ids are 0 to "
+                               f"{TAG_FAMILY_CODES[family] - 1}")
     size = field_float(e["size"], path, f"tags[{i}].size", positive=True)
     pos = np.array(field_float_list(e["position"], path, f"tags[{i}].position", (3,)))
     q = np.array(field_float_list(e["quat_xyzw"], path, f"tags[{i}].quat_xyzw", (4,)))

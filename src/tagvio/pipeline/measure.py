@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from tagvio.errors import TagvioError
 from tagvio.estimator.types import FrameMeasurements
 from tagvio.io.records import ImageMessage, ImuSample, TagDetectionsMessage
+from tagvio.pipeline.families import FamilyRule
 from tagvio.pipeline.frames import FrameAssembler, PendingFrame
 from tagvio.pipeline.setup import RunSetup
 
@@ -47,7 +48,7 @@ class FrameFrontend:
     """
 
     def __init__(self, setup: RunSetup) -> None:
-        self.counts: dict[str, int] = {"images_unreadable": 0}
+        self.counts: dict[str, int] = {"images_unreadable": 0, "tag_ids_out_of_range": 0}
         # the cameras whose tags are detected in their images (the others' are recorded)
         self.detect_cameras = frozenset(c for c, v in setup.detections.items() if v == "images")
         self._families = setup.families
@@ -55,6 +56,10 @@ class FrameFrontend:
         self._full_frame_interval = setup.config.frontend.tag_full_frame_interval
         self._detector_obj: Any = None
         self.errors: list[str] = []
+        #: the family rule for recorded detections (pipeline.families), with its counts
+        self.family_rule = FamilyRule(setup.tag_map, setup.config.frontend.families, setup.config.origin,
+                                      setup.recorded_families)
+        self._where = {c: f"{setup.path}: recorded tag detections of {c}" for c in setup.cameras}
 
     @property
     def _detector(self) -> Any:
@@ -79,8 +84,19 @@ class FrameFrontend:
         """Hook for frontends that predict with the IMU (visual odometry); nothing here."""
 
     def detector_counts(self) -> dict[str, int]:
+        """The tag detector's counts (frames, kept, rejections), and the family rule's
+        (``detections:<family>``, ``map_detections``; :mod:`tagvio.pipeline.families`)."""
         det = self._detector
-        return dict(det.counts) if det is not None else {}
+        out = dict(det.counts) if det is not None else {}
+        out.update({k: v for k, v in self.family_rule.counts.items() if k != "tag_ids_out_of_range"})
+        return out
+
+    def resolve_families(self, tags: dict[str, TagDetectionsMessage]) -> None:
+        """Recorded detections (in place, by camera) with their families resolved by the run's
+        family rule; detections of ids a family does not have are dropped and counted."""
+        for cam, msg in tags.items():
+            tags[cam] = self.family_rule.apply(msg, self._where.get(cam, cam))
+        self.counts["tag_ids_out_of_range"] = self.family_rule.counts["tag_ids_out_of_range"]
 
     def process_cpu_s(self) -> float | None:
         """CPU time (s) of a process of the frontend's own since the run started; None here (the
@@ -90,9 +106,11 @@ class FrameFrontend:
     def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
         t0 = time.perf_counter()
         tags, images = decode_frame(frame, self.counts, self.errors)
+        self.resolve_families(tags)
         for cam, image in images.items():
             if cam in self.detect_cameras:
                 tags[cam] = self._detector.detect(image, frame.t_ns, cam)
+        self.family_rule.count(tags.values())
         return FrameMeasurements(t_ns=frame.t_ns, tags=tags), (time.perf_counter() - t0) * 1e3
 
 

@@ -8,7 +8,7 @@ at fault and what to do, raised before the output folder is touched.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -26,6 +26,7 @@ from tagvio.io.euroc import IMU_TAIL_S, EurocDataset
 from tagvio.io.source import Source, open_source, source_kind
 from tagvio.io.tagmap import TagMap, read_tag_map
 from tagvio.pipeline.config import RunConfig
+from tagvio.pipeline.families import FamilyRule, check_families_key
 
 __all__ = ["DEFAULT_FAMILIES", "RunSetup", "prepare_run"]
 
@@ -58,6 +59,8 @@ class RunSetup:
     config: RunConfig
     notes: tuple[str, ...] = ()
     image_clock: tuple[str, ...] = ()
+    #: recorded detections per family name as written (scanned before the run; pipeline.families)
+    recorded_families: Mapping[str, int] = field(default_factory=dict)
 
 
 def _euroc_imu(path: Path) -> ImuCalibration | None:
@@ -255,6 +258,7 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
             raise ConfigError(f"{config.origin}: estimator.estimate_extrinsics names camera {cam!r}, which "
                               f"this run does not use (cameras: {', '.join(cameras)})")
     if config.frontend.families is not None:
+        check_families_key(config.frontend.families, config.origin)
         families = config.frontend.families
     elif tag_map is not None and len(tag_map):
         families = tag_map.families
@@ -267,10 +271,27 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
     if tail:
         notes.append(f"{p}: {tail} IMU samples later than {IMU_TAIL_S:g} s after the last camera record "
                      "are not read (nothing would use them)")
+    recorded_families = _recorded_families(source, detections, tag_map, config)
     use_imu = rig.imu is not None and est_cfg.use_imu
     if not use_imu and est_cfg.use_imu:
         est_cfg = replace(est_cfg, use_imu=False)
     return RunSetup(path=p, source=source, rig=rig, tag_map=tag_map, tag_map_origin=tag_map_origin,
                     cameras=cameras, detections=detections, families=tuple(families), estimator=est_cfg,
                     use_imu=use_imu, config=config, notes=tuple(notes),
-                    image_clock=_image_clock(source, detections))
+                    image_clock=_image_clock(source, detections), recorded_families=recorded_families)
+
+
+def _recorded_families(source: Source, detections: Mapping[str, str], tag_map: TagMap | None,
+                       config: RunConfig) -> dict[str, int]:
+    """The family names the recorded detections give (a bag: its first messages per topic), each
+    resolved once by the family rule here, so that a name without an answer stops the run before
+    anything is written."""
+    cams = [c for c, how in detections.items() if how == "file"]
+    fn = getattr(source, "tag_family_names", None)
+    if not cams or not callable(fn):
+        return {}
+    names: dict[str, int] = dict(fn(cams))
+    rule = FamilyRule(tag_map, config.frontend.families, config.origin, names)
+    for name in sorted(names):
+        rule.resolve(name, f"{source.path}: recorded tag detections of {', '.join(sorted(cams))}")
+    return names

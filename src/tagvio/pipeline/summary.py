@@ -59,6 +59,7 @@ import numpy as np
 from tagvio import __version__
 from tagvio.errors import TagvioError
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult
+from tagvio.pipeline.families import unseen_map_note
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend
 from tagvio.pipeline.outputs import RunOutputs, static_to_json
@@ -291,6 +292,8 @@ class SummaryBuilder:
                 nees_online = compute_nees(self.online_cov, gt, cfg.evaluation.align, max_diff)
         notes = list(s.notes) + [str(w) for w in getattr(s.source, "warnings", None) or []]
         notes += list(self.notes) + [f"unreadable image: {e}" for e in frontend.errors]
+        if (unseen := unseen_map_note(s.tag_map, det_counts, s.recorded_families)) is not None:
+            notes.append(unseen)
         if self.frames and not self.frames_with_state and not cfg.full_batch:
             notes.append(f"the estimator produced no state in {self.frames} frames; its last status: "
                          f"{self.last_status}")

@@ -334,6 +334,7 @@ class VoFrameFrontend(VoFrontend):
     def measure(self, frame: PendingFrame) -> tuple[FrameMeasurements, float]:
         t0 = time.perf_counter()
         tags, images = decode_frame(frame, self.counts, self.errors)
+        self.resolve_families(tags)
         # ``vo`` uses tags only to start: once the estimator runs they are not searched for
         # (AprilTag's whole-image search was most of the frontend's time on tag-free data)
         search = not (self._vo_only and self.visual.estimator_initialized)
