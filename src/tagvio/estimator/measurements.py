@@ -42,6 +42,9 @@ class BuiltFactor:
     tag_data: TagCornerFactorData | None = None
     values: gtsam.Values | None = None
     keys: frozenset[int] | None = None
+    #: a late sighting: the factor is on an earlier state (at ``late_t_ns``), made when its tag was
+    #: added; it joins the window where that state still is, else only the full batch's history
+    late_t_ns: int | None = None
 
 
 class MeasurementModel(Protocol):
@@ -68,7 +71,10 @@ class PendingTags:
     camera pose) to its candidates. The tag is created once the camera centres of its sightings,
     seen from the tag, span ``min_parallax_deg`` (or after ``max_sightings``): the candidate with
     the smallest reprojection RMS over all its sightings, if below ``max_rms_px``. Until then its
-    detections are skipped (counted as ``tag_sightings_pending_init``).
+    detections are skipped (counted as ``tag_sightings_pending_init``), but kept: once the tag is
+    created, :meth:`take_sightings` returns the earlier sightings' payloads, so that their corners
+    constrain the states they were seen from (a start-up that sees only a small known tag and
+    larger unknown ones is otherwise fitted to the known tag alone).
     """
 
     def __init__(self, max_rms_px: float, min_parallax_deg: float = 5.0, max_sightings: int = 30) -> None:
@@ -77,9 +83,16 @@ class PendingTags:
         self.max_sightings = max_sightings
         self._obs: dict[tuple[str, int], list[tuple[Any, FloatArray, FloatArray]]] = {}
         self._cand: dict[tuple[str, int], list[FloatArray]] = {}
+        self._payload: dict[tuple[str, int], list[Any]] = {}
+        self._released: dict[tuple[str, int], list[Any]] = {}
+
+    def take_sightings(self, key: tuple[str, int]) -> list[Any]:
+        """The payloads of the sightings before the one that created tag ``key`` (once)."""
+        return self._released.pop(key, [])
 
     def observe(
-        self, key: tuple[str, int], camera: Any, corners: FloatArray, size: float, T_w_c: FloatArray
+        self, key: tuple[str, int], camera: Any, corners: FloatArray, size: float, T_w_c: FloatArray,
+        payload: Any = None,
     ) -> FloatArray | None:
         cands = [T_w_c @ T for T in pnp_tag_candidates(camera, corners, size)]
         cands = [
@@ -90,9 +103,11 @@ class PendingTags:
         ]
         obs = self._obs.setdefault(key, [])
         obs.append((camera, corners, T_w_c))
+        pay = self._payload.setdefault(key, [])
+        pay.append(payload)
         self._cand.setdefault(key, []).extend(cands)
         if len(obs) > self.max_sightings:  # bounded memory for tags that never initialize
-            del obs[0]
+            del obs[0], pay[0]
             self._cand[key] = self._cand[key][-2 * self.max_sightings :]
         if not self._cand[key]:
             return None
@@ -117,9 +132,11 @@ class PendingTags:
         if best is None or best_rms > self.max_rms_px:
             # inconsistent sightings: start over from the newest one
             self._obs[key] = obs[-1:]
+            self._payload[key] = pay[-1:]
             self._cand[key] = cands
             return None
-        del self._obs[key], self._cand[key]
+        self._released[key] = [x for x in pay[:-1] if x is not None]
+        del self._obs[key], self._cand[key], self._payload[key]
         return best
 
 
@@ -195,12 +212,14 @@ class TagMeasurementModel:
                     if not cfg.estimate_unknown_tags or size is None:
                         counts["skipped_unknown_tag"] += 1
                         continue
-                    T_w_t = self._pending.observe(key, cal.camera, corners, size, T_w_b @ T_b_c)
+                    late = (frame.t_ns, pose_key, cam_name, corners) if td_term is None else None
+                    T_w_t = self._pending.observe(key, cal.camera, corners, size, T_w_b @ T_b_c, late)
                     if T_w_t is None:
                         counts["tag_sightings_pending_init"] += 1
                         continue
                     slot = statics.add_tag(key, size, T_w_t)
                     counts["tags_added"] += 1
+                    out.extend(self._late_factors(key, slot, statics, counts))
                 m = len(tag_T)
                 seen[key] = m
                 tag_T.append(slot.T_w_t)
@@ -225,4 +244,24 @@ class TagMeasurementModel:
             counts["corners"] += data.n_corners
             counts["tag_observations"] += len(tag_T)
             out.append(BuiltFactor(make_tag_corner_factor(data, cfg.pixel_sigma_px, cfg.huber_k), data))
+        return out
+
+    def _late_factors(self, key: tuple[str, int], slot: Any, statics: StaticRegistry,
+                      counts: Counter[str]) -> list[BuiltFactor]:
+        """Corner factors of the sightings of tag ``key`` before it was created, each on the state
+        it was seen from (see :class:`PendingTags`; the estimator keeps those whose state exists)."""
+        out: list[BuiltFactor] = []
+        for t_ns, pose_key, cam_name, corners in self._pending.take_sightings(key):
+            cal = statics.camera(cam_name)
+            if cal is None:
+                continue
+            ext_key, T_b_c = statics.extrinsic(cam_name)
+            data = TagCornerFactorData(
+                camera=cal.camera, uv=np.asarray(corners, dtype=np.float64), P_t=tag_corners(slot.size),
+                tag_slot=np.zeros(4, dtype=np.int64), tag_T_w_t=(slot.T_w_t,), tag_keys=(slot.key,),
+                T_b_c=T_b_c, extrinsic_key=ext_key, pose_key=pose_key, time_offset=None,
+            )
+            factor = make_tag_corner_factor(data, self.config.pixel_sigma_px, self.config.huber_k)
+            out.append(BuiltFactor(factor, data, late_t_ns=int(t_ns)))
+            counts["tag_sightings_late"] += 1
         return out

@@ -495,12 +495,30 @@ class MovingHorizonEstimator:
             if built:  # static variables the model created (a new tag) enter before its factors
                 self._insert_pending()
             for bf in built:
+                if bf.late_t_ns is not None:
+                    self._add_late(bf, model.name)
+                    continue
                 if bf.values is not None:
                     self.window.insert(bf.values)
                 self._add(bf.factor, model.name, bf.tag_data, bf.keys)
-            n += len(built)
+                n += 1
         self._insert_pending()
         return n
+
+    def _add_late(self, bf: Any, kind: str) -> None:
+        """A late sighting's factor (:class:`~tagvio.estimator.measurements.PendingTags`): into the
+        window where its state still is there, else only into the full batch's history (where the
+        state is kept); dropped (counted) where neither holds the state of that time."""
+        key = bf.tag_data.pose_key
+        i = state_index(key)
+        t = bf.late_t_ns
+        if any(s == (i, t) for s in self._slots) and self.window.values.exists(key):
+            self._add(bf.factor, kind, bf.tag_data, bf.keys)
+        elif self.keep_history and any(s == (i, t) for s in self.history_slots):
+            rec = FactorRecord(bf.factor, frozenset(bf.factor.keys()), kind, bf.tag_data)
+            self.history_factors.append(rec)
+        else:
+            self.counts["tag_sightings_late_dropped"] += 1
 
     def _try_initialize(self, frame: FrameMeasurements, counts: Counter[str]) -> tuple[State | None, str]:
         from tagvio.estimator.initializer import try_initialize

@@ -25,7 +25,7 @@ from tagvio.estimator.types import FrameMeasurements
 if TYPE_CHECKING:
     from tagvio.estimator.mhe import MovingHorizonEstimator
 
-__all__ = ["add_state", "extrapolate"]
+__all__ = ["add_state", "extrapolate", "no_imu_prediction"]
 
 FloatArray = NDArray[np.float64]
 
@@ -73,14 +73,7 @@ def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Cou
         n = est._build_measurements(frame, i, T_pred, counts)
         est.imu.drop_before(est._slots[0][1])
     else:
-        T_pred = extrapolate(est, frame.t_ns)
-        # PnP only when the constant-velocity prediction does not explain the tags of known pose
-        if known_tags_rms_px(frame, est.statics, T_pred) > 3.0 * est.config.init_max_reproj_px:
-            fix, _ = pose_from_known_tags(
-                frame, est.statics, est.config.min_tag_side_px, est.config.init_max_reproj_px
-            )
-            if fix is not None:
-                T_pred = fix.T_a_b
+        T_pred = no_imu_prediction(est, frame)
         new.insert(X(i), gtsam.Pose3(T_pred))
         est.window.insert(new)
         n = est._build_measurements(frame, i, T_pred, counts)
@@ -106,6 +99,26 @@ def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Cou
     if n == 0:
         counts["frames_without_tags"] += 1
     return True
+
+def no_imu_prediction(est: MovingHorizonEstimator, frame: FrameMeasurements) -> FloatArray:
+    """The new state's pose without an IMU: the constant-velocity extrapolation, or the PnP pose
+    from the frame's tags of known pose where that explains them better.
+
+    The prediction is the linearization point of the new state and the camera pose through which
+    unknown tags seen in the frame are placed (:class:`~tagvio.estimator.measurements.PendingTags`):
+    a constant-velocity guess that is a few pixels off (a hand-held camera's first seconds) puts
+    each sighting's candidate tag pose off by as much, the sightings then disagree and the tag is
+    never added, so the frames keep only the known tags' constraint."""
+    T_pred = extrapolate(est, frame.t_ns)
+    rms_pred = known_tags_rms_px(frame, est.statics, T_pred)
+    if not np.isfinite(rms_pred) or rms_pred <= 0.5 * est.config.pixel_sigma_px:
+        return T_pred
+    fix, _ = pose_from_known_tags(frame, est.statics, est.config.min_tag_side_px,
+                                  est.config.init_max_reproj_px)
+    if fix is not None and known_tags_rms_px(frame, est.statics, fix.T_a_b) < rms_pred:
+        return np.asarray(fix.T_a_b)
+    return T_pred
+
 
 def extrapolate(est: MovingHorizonEstimator, t_ns: int) -> FloatArray:
     """Constant-velocity extrapolation of the last two poses (no IMU)."""

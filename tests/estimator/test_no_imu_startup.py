@@ -1,0 +1,75 @@
+"""Without an IMU the first seconds fit the detections as well as the rest (issue 17, item 5), on
+TagSLAM's shared single-camera cases (real MIT and UMich detections; skipped where absent).
+
+The check is the fit: per-frame corner reprojection RMS of the full batch's poses and tags
+(:func:`tagvio.evaluation.reprojection.frame_reprojection`), the first 3 s pooled against the run's
+median frame, and the whole run against TagSLAM's own solution on the same detections.
+
+Test 16 (one known 0.16 m tag 3 m away, four unknown ones beside it in every frame) failed before:
+the constant-velocity prediction placed each sighting of an unknown tag through a pose a few pixels
+off, so the sightings disagreed and three of the four tags were never added; and the sightings before
+a tag's creation were dropped, so the first seconds were fitted to the small known tag alone
+(first 3 s 0.45 px against a median frame of 0.30 px, 0.43 px against 0.08 px once the tags were
+added).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from tagvio.evaluation.reprojection import FrameReprojection, frame_reprojection
+from tagvio.geometry.lie import se3_from_pos_quat_xyzw
+from tagvio.io.records import TagDetectionsMessage
+from tagvio.io.tagmap import read_tag_map
+from tagvio.io.trajectory import read_trajectory
+
+START_S = 3.0
+
+
+def _fit(case: Path, out: Path, files: object) -> FrameReprojection:
+    from _tagslam_cases import camera_of
+    from tagvio.io.bag import BagTopics
+    from tagvio.io.bag_reader import BagSource
+
+    cal, topic = camera_of(case)
+    src = BagSource(case / "tag_detections.bag", topics=BagTopics(tags={"cam0": topic}))
+    msgs = [TagDetectionsMessage(r.t_ns, r.camera, tuple(type(d)("tag36h11", d.tag_id, d.corners)
+                                                         for d in r.detections))
+            for r in src.stream(images=False, imu=False) if isinstance(r, TagDetectionsMessage)]
+    tr = read_trajectory(out / "trajectory.tum")
+    T_w_b = {int(t): se3_from_pos_quat_xyzw(p, q) for t, p, q in zip(tr.t_ns, tr.p, tr.q_xyzw)}
+    tags = {s.key: (s.T_m_t, s.size) for f in (files.tags, out / "tags_estimated.yaml")  # type: ignore[attr-defined]
+            for s in read_tag_map(f).tags}
+    return frame_reprojection(T_w_b, {"cam0": cal}, tags, msgs, max_dt_ns=1_000)
+
+
+@pytest.mark.parametrize(("n", "tagslam_rms_px"), [(16, 0.097), (23, 0.923)])
+def test_first_seconds_fit_as_well_as_the_rest(tagslam_case: Callable[[int], Path], tmp_path: Path,
+                                               n: int, tagslam_rms_px: float) -> None:
+    from _tagslam_cases import write_case
+    from tagvio.pipeline.config import load_run_config
+    from tagvio.pipeline.runner import run
+
+    case = tagslam_case(n)
+    files = write_case(case, tmp_path / "files")
+    d: dict[str, object] = {"full_batch": True,
+                            "source": {"calibration": str(files.camchain), "tag_map": str(files.tags),
+                                       "topics": {"tags": {"cam0": files.topic}}}}
+    if files.tag_size_m is not None:
+        d["estimator"] = {"tag_size_m": files.tag_size_m}
+    (tmp_path / "run.yaml").write_text(yaml.safe_dump(d))
+    s = run(case / "tag_detections.bag", tmp_path / "out", load_run_config(tmp_path / "run.yaml")).summary
+    assert s["status"] == "complete" and s["states"] == s["frames"]
+    r = _fit(case, tmp_path / "out", files)
+    assert not r.skipped  # every tag seen is in the map or estimated
+    first = (r.t_ns - r.t_ns[0]) * 1e-9 < START_S
+    pooled = float(np.sqrt(np.sum(r.rms_px[first] ** 2 * r.n_corners[first]) / np.sum(r.n_corners[first])))
+    assert pooled <= 1.5 * r.median_px, (pooled, r.median_px)
+    # a maximum likelihood fit on the same detections: no worse than TagSLAM's solution (its /tf;
+    # test 23's UMich corners are read half a pixel shifted, which TagSLAM does not do)
+    assert r.overall_rms_px <= 1.05 * tagslam_rms_px
