@@ -79,10 +79,22 @@ def test_decode_compressed() -> None:
         ("36h11", "tag36h11"),
         ("t25h9", "tag25h9"),
         ("tfStandard41h12", "tagStandard41h12"),
+        ("", ""),  # detector names are kept: the run resolves them (pipeline.families)
+        ("mit", "mit"),
+        (" MIT ", "mit"),
+        ("umich", "umich"),
     ],
 )
 def test_normalize_family(name: str, expected: str) -> None:
     assert normalize_family(name) == expected
+
+
+def test_detector_offsets_follow_the_detector_sources() -> None:
+    from tagvio.io.tagnames import detector_offset
+
+    assert detector_offset("mit") == 0.0  # Kaess's detector: OpenCV's pixel centres
+    for name in ("", "umich", "tag36h11", "tag25h9"):  # the AprilTag 2/3 library: +0.5 px
+        assert detector_offset(name) == -0.5
 
 
 def test_odometry_twist_is_rotated_into_the_world() -> None:

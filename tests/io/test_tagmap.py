@@ -137,3 +137,40 @@ def test_bad_tag_priors_name_the_field(tmp_path: Path, extra: str, message: str)
 def test_tag_spec_needs_both_sigmas() -> None:
     with pytest.raises(CalibrationError, match="give both position_sigma_m and rotation_sigma_rad"):
         TagSpec("tag36h11", 0, 0.1, np.eye(4), (0.1, 0.1, 0.1), None)
+
+
+def test_ids_beyond_a_familys_codes_are_rejected(tmp_path: Path) -> None:
+    p = tmp_path / "tags.yaml"
+    row = "tags:\n  - {{family: {f}, id: {i}, size: 0.1, position: [0, 0, 0], quat_xyzw: [0, 0, 0, 1]}}\n"
+    p.write_text(row.format(f="tag36h11", i=586))
+    assert read_tag_map(p).tags[0].tag_id == 586
+    p.write_text(row.format(f="tag36h11", i=99999))
+    with pytest.raises(CalibrationError) as exc:
+        read_tag_map(p)
+    assert str(exc.value) == f"{p}: tags[0]: id 99999 does not exist in tag36h11, whose ids are 0 to 586"
+    p.write_text(row.format(f="tag16h5", i=30))
+    with pytest.raises(CalibrationError, match=r"id 30 does not exist in tag16h5, whose ids are 0 to 29"):
+        read_tag_map(p)
+
+
+def test_family_code_counts_are_the_apriltag_librarys() -> None:
+    """TAG_FAMILY_CODES equals ``apriltag_family_t.ncodes`` of the AprilTag 3 library (pyapriltags)."""
+    import ctypes
+
+    from tagvio.io.tagmap import TAG_FAMILIES, TAG_FAMILY_CODES
+
+    pyapriltags = pytest.importorskip("pyapriltags")
+    lib = pyapriltags.Detector(families="tag36h11").libc
+
+    class Family(ctypes.Structure):  # the head of apriltag_family_t
+        _fields_ = [("ncodes", ctypes.c_uint32), ("codes", ctypes.c_void_p)]
+
+    assert set(TAG_FAMILY_CODES) == set(TAG_FAMILIES)
+    for family, n in TAG_FAMILY_CODES.items():
+        create = getattr(lib, f"{family}_create")
+        create.restype = ctypes.POINTER(Family)
+        fam = create()
+        try:
+            assert fam.contents.ncodes == n, family
+        finally:
+            getattr(lib, f"{family}_destroy")(fam)

@@ -136,3 +136,39 @@ def test_a_tagslam_run_whose_map_is_never_seen_says_so(tagslam_case: Callable[[i
     note = next(n for n in s["notes"] if n.startswith("no tag of the tag map"))
     assert note.startswith("no tag of the tag map was ever seen: the detections were of 'tag36h11': ")
     assert "(the recording names them '' (empty): " in note and "the tag map has tag36h11 ids 99." in note
+
+
+def test_tag_detections_csv_follows_the_same_rule(cam_april_tags: Path, tmp_path: Path) -> None:
+    """A dataset folder whose tag_detections.csv names the detector ('mit', empty) runs as the
+    original (the tag map's one family), and a config of another family is an error."""
+    import shutil
+
+    from tagvio.pipeline.config import RunConfig
+    from tagvio.pipeline.runner import run
+    from tagvio.pipeline.setup import prepare_run
+
+    data = tmp_path / "data"
+    shutil.copytree(cam_april_tags, data)
+    for cam, name in (("cam0", "mit"), ("cam1", "")):
+        f = data / "mav0" / cam / "tag_detections.csv"
+        lines = f.read_text().splitlines()
+        f.write_text("\n".join([lines[0]] + [ln.replace(",tag36h11,", f",{name},") for ln in lines[1:]]) + "\n")
+    assert prepare_run(data, RunConfig()).recorded_families.keys() == {"", "mit"}
+    s = run(data, tmp_path / "out").summary
+    assert s["states"] >= 25 and 0.0 < s["reprojection_rms_px"] < 1.5
+    with pytest.raises(ConfigError, match=r"the tag map's family is tag36h11 but frontend.families "
+                                          r"\(<config>\) is \[tag25h9\]"):
+        prepare_run(data, RunConfig.from_dict({"frontend": {"families": ["tag25h9"]}}))
+
+
+def test_source_tag_pixel_offset_replaces_the_detectors(tagslam_case: Callable[[int], Path],
+                                                        tmp_path: Path) -> None:
+    from tagvio.pipeline.config import load_run_config
+    from tagvio.pipeline.setup import prepare_run
+
+    bag, run_yaml = _case_config(tagslam_case, 16, tmp_path)
+    assert prepare_run(bag, load_run_config(run_yaml)).source.tag_pixel_offset is None
+    d = yaml.safe_load(run_yaml.read_text())
+    d["source"]["tag_pixel_offset"] = -0.5
+    run_yaml.write_text(yaml.safe_dump(d))
+    assert prepare_run(bag, load_run_config(run_yaml)).source.tag_pixel_offset == -0.5

@@ -77,7 +77,9 @@ class SourceConfig:
     ``calibration`` (Kalibr camchain) and ``imu_calibration`` (Kalibr imu.yaml) replace the
     calibration a dataset folder carries (its ``sensor.yaml`` files); a bag needs them.
     ``sync_tolerance_ms``: images of different cameras closer than this in time form one frame
-    (a stereo pair); the frame takes the earliest stamp.
+    (a stereo pair); the frame takes the earliest stamp. ``tag_pixel_offset`` (px): added to the
+    corners of a bag's AprilTag messages; None: by the detector the message names (0 for ``mit``,
+    -0.5 for the AprilTag 3 library's convention; docs/frontend.md).
     """
 
     tag_map: Path | None = None
@@ -85,6 +87,7 @@ class SourceConfig:
     imu_calibration: Path | None = None
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     sync_tolerance_ms: float = 1.0
+    tag_pixel_offset: float | None = None
 
 
 @dataclass(frozen=True)
@@ -216,6 +219,7 @@ class RunConfig:
                 "topics": {"imu": t.imu, "images": dict(t.images), "tags": dict(t.tags),
                            "ground_truth": t.ground_truth},
                 "sync_tolerance_ms": self.source.sync_tolerance_ms,
+                "tag_pixel_offset": self.source.tag_pixel_offset,
             },
             "frontend": {
                 "detections": self.frontend.detections,
@@ -387,8 +391,8 @@ def _parse_topics(value: Any, source: str) -> TopicsConfig:
 
 def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfig:
     d = _mapping(value, source, "source")
-    _check_keys(d, ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms"),
-                source, "source.")
+    _check_keys(d, ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms",
+                    "tag_pixel_offset"), source, "source.")
     dflt = SourceConfig()
     return SourceConfig(
         tag_map=_path(d.get("tag_map"), source, "source.tag_map", base_dir),
@@ -397,6 +401,8 @@ def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfi
         topics=_parse_topics(d.get("topics"), source),
         sync_tolerance_ms=_number(d.get("sync_tolerance_ms", dflt.sync_tolerance_ms), source,
                                   "source.sync_tolerance_ms", 0.0, 1000.0),
+        tag_pixel_offset=(None if d.get("tag_pixel_offset") is None else
+                          _number(d["tag_pixel_offset"], source, "source.tag_pixel_offset", -2.0, 2.0)),
     )
 
 

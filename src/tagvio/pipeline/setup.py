@@ -84,6 +84,12 @@ def _open(path: Path, config: RunConfig, rig: SensorRig | None, notes: list[str]
 
         options["topics"] = BagTopics(imu=t.imu, images=dict(t.images) or None, tags=dict(t.tags) or None,
                                       ground_truth=t.ground_truth)
+    if config.source.tag_pixel_offset is not None:
+        if source_kind(path) == "euroc":
+            notes.append(f"source.tag_pixel_offset ({config.origin}) ignored: {path} is a dataset folder, "
+                         "whose tag_detections.csv corners are in the OpenCV convention")
+        else:
+            options["tag_pixel_offset"] = config.source.tag_pixel_offset
     try:
         return open_source(path, **options)
     except CalibrationError as exc:
