@@ -152,7 +152,8 @@ def test_tag_detections_csv_follows_the_same_rule(cam_april_tags: Path, tmp_path
     for cam, name in (("cam0", "mit"), ("cam1", "")):
         f = data / "mav0" / cam / "tag_detections.csv"
         lines = f.read_text().splitlines()
-        f.write_text("\n".join([lines[0]] + [ln.replace(",tag36h11,", f",{name},") for ln in lines[1:]]) + "\n")
+        rows = [ln.replace(",tag36h11,", f",{name},") for ln in lines[1:]]
+        f.write_text("\n".join([lines[0], *rows]) + "\n")
     assert prepare_run(data, RunConfig()).recorded_families.keys() == {"", "mit"}
     s = run(data, tmp_path / "out").summary
     assert s["states"] >= 25 and 0.0 < s["reprojection_rms_px"] < 1.5
