@@ -10,7 +10,7 @@ the constant-velocity prediction placed each sighting of an unknown tag through 
 off, so the sightings disagreed and three of the four tags were never added; and the sightings before
 a tag's creation were dropped, so the first seconds were fitted to the small known tag alone
 (first 3 s 0.45 px against a median frame of 0.30 px, 0.43 px against 0.08 px once the tags were
-added).
+added; the moving horizon estimator's first second 0.43 px until its window kept those states).
 """
 
 from __future__ import annotations
@@ -48,16 +48,20 @@ def _fit(case: Path, out: Path, files: object) -> FrameReprojection:
     return frame_reprojection(T_w_b, {"cam0": cal}, tags, msgs, max_dt_ns=1_000)
 
 
-@pytest.mark.parametrize(("n", "tagslam_rms_px"), [(16, 0.097), (23, 0.923)])
+@pytest.mark.parametrize(("n", "tagslam_rms_px", "full_batch", "vs_tagslam"),
+                         [(16, 0.097, True, 1.05), (23, 0.923, True, 1.05), (16, 0.097, False, 1.5)])
 def test_first_seconds_fit_as_well_as_the_rest(tagslam_case: Callable[[int], Path], tmp_path: Path,
-                                               n: int, tagslam_rms_px: float) -> None:
+                                               n: int, tagslam_rms_px: float, full_batch: bool,
+                                               vs_tagslam: float) -> None:
+    """The full batch, and the moving horizon estimator's smoothed states (whose window keeps the
+    states that saw a tag not created yet: settling.py)."""
     from _tagslam_cases import write_case
     from tagvio.pipeline.config import load_run_config
     from tagvio.pipeline.runner import run
 
     case = tagslam_case(n)
     files = write_case(case, tmp_path / "files")
-    d: dict[str, object] = {"full_batch": True,
+    d: dict[str, object] = {"full_batch": full_batch,
                             "source": {"calibration": str(files.camchain), "tag_map": str(files.tags),
                                        "topics": {"tags": {"cam0": files.topic}}}}
     if files.tag_size_m is not None:
@@ -72,4 +76,4 @@ def test_first_seconds_fit_as_well_as_the_rest(tagslam_case: Callable[[int], Pat
     assert pooled <= 1.5 * r.median_px, (pooled, r.median_px)
     # a maximum likelihood fit on the same detections: no worse than TagSLAM's solution (its /tf;
     # test 23's UMich corners are read half a pixel shifted, which TagSLAM does not do)
-    assert r.overall_rms_px <= 1.05 * tagslam_rms_px
+    assert r.overall_rms_px <= vs_tagslam * tagslam_rms_px

@@ -86,6 +86,10 @@ class PendingTags:
         self._payload: dict[tuple[str, int], list[Any]] = {}
         self._released: dict[tuple[str, int], list[Any]] = {}
 
+    def sighted_from(self) -> set[Any]:
+        """The pose keys (``payload[1]``) of the sightings of tags still pending."""
+        return {x[1] for pay in self._payload.values() for x in pay if x is not None}
+
     def take_sightings(self, key: tuple[str, int]) -> list[Any]:
         """The payloads of the sightings before the one that created tag ``key`` (once)."""
         return self._released.pop(key, [])
@@ -165,6 +169,10 @@ class TagMeasurementModel:
 
     def reset(self) -> None:
         self._pending = PendingTags(self.config.init_max_reproj_px)
+
+    def pending_pose_keys(self) -> set[int]:
+        """Pose keys of states that saw a tag not created yet (their sightings wait for it)."""
+        return {int(k) for k in self._pending.sighted_from()}
 
     def build(
         self,

@@ -212,7 +212,14 @@ class MovingHorizonEstimator:
             self._reset()
             return self._result(None, marginalized, timing, f"reinitialized: {why}", counts, t_start)
         t2 = time.perf_counter()
-        settling = self._settle.holder(self._slots, self.window, set(self.statics.extrinsic_keys.values()))
+        pending: set[int] = set()
+        if not self.use_imu:
+            for model in self.models:
+                keys = getattr(model, "pending_pose_keys", None)
+                if callable(keys):
+                    pending |= keys()
+        settling = self._settle.holder(self._slots, self.window, set(self.statics.extrinsic_keys.values()),
+                                       pending)
         for slot in self._kf.leaving_non_keyframes(self._slots, settling):
             self._slots.remove(slot)
             self._marginalize_slot(slot, defer=True)

@@ -8,7 +8,12 @@ good values. Two cases hold it back, up to the window's hard bound (``mhe.MAX_WI
   not undo: the first 1.5 s at 2-3 mm against 0.3-0.6 mm for the full batch, docs/estimator.md);
 - a state tied by a factor to a static variable younger than its settling time
   (``extrinsic_settle_s`` for extrinsics, ``static_settle_s`` for tags estimated online), so the
-  prior is not linearized at the parameter's first guess.
+  prior is not linearized at the parameter's first guess;
+- without an IMU, a state that saw a tag not created yet (``pending``): once the tag is created
+  its earlier sightings become factors on the states they were seen from
+  (:class:`~tagvio.estimator.measurements.PendingTags`), which must still be in the window. Without
+  this a start-up that sees a small known tag beside larger unknown ones keeps, for its first
+  second, poses fitted to the known tag alone (TagSLAM's test 16: 0.43 px against 0.08 px later).
 """
 
 from __future__ import annotations
@@ -36,13 +41,17 @@ class Settling:
         self.birth_ns[key] = t_ns
 
     def holder(
-        self, slots: Sequence[tuple[int, int]], window: Window, extrinsic_keys: Collection[int]
+        self, slots: Sequence[tuple[int, int]], window: Window, extrinsic_keys: Collection[int],
+        pending: Collection[int] = (),
     ) -> Callable[[int], bool]:
         """``holds(i)``: whether state ``i`` must stay in the window now (``slots``: the window's
         (index, t_ns), oldest first, read at each call as are the window's factors, which the
-        marginalizations between calls change)."""
+        marginalizations between calls change; ``pending``: pose keys of states whose sightings
+        wait for their tag, held without an IMU)."""
 
         def holds(i: int) -> bool:
+            if not self.use_imu and X(i) in pending:
+                return True
             if self.use_imu and slots:
                 if self.t_first_ns is None:
                     self.t_first_ns = slots[0][1]
