@@ -77,3 +77,34 @@ def test_first_seconds_fit_as_well_as_the_rest(tagslam_case: Callable[[int], Pat
     # a maximum likelihood fit on the same detections: no worse than TagSLAM's solution (its /tf;
     # test 23's UMich corners are read half a pixel shifted, which TagSLAM does not do)
     assert r.overall_rms_px <= vs_tagslam * tagslam_rms_px
+
+
+def test_a_camera_that_leaves_the_map_is_tracked_by_the_tags_it_mapped(
+        tagslam_case: Callable[[int], Path], tmp_path: Path) -> None:
+    """TagSLAM's test 13 (a hand-held 2048x2048 camera at 2.3 Hz through an aviary of tag boards,
+    one board of known pose): after 90 s the camera sees only tags it estimated itself. Their
+    current estimates must give the new state's pose (before, only the map's tags did: from there on
+    every frame was skipped, 'no usable measurement', and the run diverged when it came back)."""
+    from _tagslam_cases import write_case
+    from tagvio.estimator.mhe import MovingHorizonEstimator
+    from tagvio.pipeline.config import RunConfig
+    from tagvio.pipeline.frames import FrameAssembler
+    from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream
+    from tagvio.pipeline.setup import prepare_run
+
+    case = tagslam_case(13)
+    files = write_case(case, tmp_path / "files")
+    cfg = RunConfig.from_dict({"source": {"calibration": str(files.camchain), "tag_map": str(files.tags),
+                                          "topics": {"tags": {"cam0": files.topic}}},
+                               "estimator": {"tag_size_m": files.tag_size_m}})
+    setup = prepare_run(case / "tag_detections.bag", cfg)
+    est = MovingHorizonEstimator(setup.rig, setup.tag_map, setup.estimator)
+    assembler = FrameAssembler(setup.cameras, ["cam0"], wait_for_imu=False)
+    frames = (i for i in measurement_stream(setup, assembler, FrameFrontend(setup))
+              if isinstance(i, MeasuredFrame))
+    try:
+        statuses = [est.add_frame(next(frames).measurements).status for _ in range(215)]
+    finally:
+        frames.close()
+    assert statuses.count("ok") >= 213, sorted(set(statuses))
+    assert est.counts["tags_added"] >= 30 and est.counts["divergences"] == 0

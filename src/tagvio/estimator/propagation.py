@@ -11,7 +11,7 @@ random-walk motion model; a frame without measurements then gets no state.
 from __future__ import annotations
 
 from collections import Counter
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import gtsam
 import numpy as np
@@ -20,7 +20,9 @@ from numpy.typing import NDArray
 from tagvio.estimator.imu import make_imu_factor, predict
 from tagvio.estimator.init import known_tags_rms_px, pose_from_known_tags
 from tagvio.estimator.keys import GRAVITY, B, V, X
-from tagvio.estimator.types import FrameMeasurements
+from tagvio.estimator.statics import StaticRegistry, TagSlot
+from tagvio.estimator.types import FrameMeasurements, TagKey
+from tagvio.io.calibration import CameraCalibration
 
 if TYPE_CHECKING:
     from tagvio.estimator.mhe import MovingHorizonEstimator
@@ -100,9 +102,29 @@ def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Cou
         counts["frames_without_tags"] += 1
     return True
 
+class _TagsAtEstimates:
+    """The registry's tags with the estimated ones at their current values (read-only view for the
+    PnP of :func:`no_imu_prediction`: every tag with a pose in the window counts, not only the
+    map's, so that a camera that has left the map's tags is still found by the tags it mapped)."""
+
+    def __init__(self, statics: StaticRegistry, values: gtsam.Values) -> None:
+        self._statics = statics
+        self._values = values
+
+    def camera(self, name: str) -> CameraCalibration | None:
+        return self._statics.camera(name)
+
+    def tag(self, key: TagKey) -> TagSlot | None:
+        slot = self._statics.tag(key)
+        if slot is None or slot.T_w_t is not None or slot.key is None or not self._values.exists(slot.key):
+            return slot
+        return TagSlot(slot.size, np.asarray(self._values.atPose3(slot.key).matrix()), slot.key)
+
+
 def no_imu_prediction(est: MovingHorizonEstimator, frame: FrameMeasurements) -> FloatArray:
     """The new state's pose without an IMU: the constant-velocity extrapolation, or the PnP pose
-    from the frame's tags of known pose where that explains them better.
+    from the frame's tags with a pose (the map's, and those estimated, at their current values)
+    where that explains them better.
 
     The prediction is the linearization point of the new state and the camera pose through which
     unknown tags seen in the frame are placed (:class:`~tagvio.estimator.measurements.PendingTags`):
@@ -110,12 +132,12 @@ def no_imu_prediction(est: MovingHorizonEstimator, frame: FrameMeasurements) -> 
     each sighting's candidate tag pose off by as much, the sightings then disagree and the tag is
     never added, so the frames keep only the known tags' constraint."""
     T_pred = extrapolate(est, frame.t_ns)
-    rms_pred = known_tags_rms_px(frame, est.statics, T_pred)
+    tags: Any = _TagsAtEstimates(est.statics, est.window.values)
+    rms_pred = known_tags_rms_px(frame, tags, T_pred)
     if not np.isfinite(rms_pred) or rms_pred <= 0.5 * est.config.pixel_sigma_px:
         return T_pred
-    fix, _ = pose_from_known_tags(frame, est.statics, est.config.min_tag_side_px,
-                                  est.config.init_max_reproj_px)
-    if fix is not None and known_tags_rms_px(frame, est.statics, fix.T_a_b) < rms_pred:
+    fix, _ = pose_from_known_tags(frame, tags, est.config.min_tag_side_px, est.config.init_max_reproj_px)
+    if fix is not None and known_tags_rms_px(frame, tags, fix.T_a_b) < rms_pred:
         return np.asarray(fix.T_a_b)
     return T_pred
 
