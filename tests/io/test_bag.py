@@ -133,6 +133,26 @@ def test_tag_corners_apriltag_convention(tmp_path: Path, fmt: str) -> None:
     d = back[0].detections[0]
     assert (d.family, d.tag_id) == ("tag25h9", 7)
     assert np.max(np.abs(d.corners - corners)) < 1e-12
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_tag_corners_of_the_mit_detector_are_not_shifted(tmp_path: Path, fmt: str) -> None:
+    """A detection named 'mit' (Kaess's detector, OpenCV's pixel centres) is written and read
+    without the half-pixel shift of the AprilTag 3 families; the family name stays 'mit'."""
+    corners = np.random.default_rng(4).uniform(0.0, 700.0, (4, 2))
+    path = bag_path(tmp_path, fmt)
+    with BagWriter(path, fmt) as w:
+        w.add_tag_detections(TagDetectionsMessage(T0, "cam0", (TagDetection("mit", 7, corners),
+                                                               TagDetection("tag36h11", 8, corners))))
+    raw = BagSource(path, tag_pixel_offset=0.0).tag_detections("cam0")
+    assert raw is not None
+    np.testing.assert_allclose(raw[0].detections[0].corners, corners, rtol=0, atol=0)
+    np.testing.assert_allclose(raw[0].detections[1].corners, corners + 0.5, rtol=0, atol=1e-12)
+    back = BagSource(path).tag_detections("cam0")
+    assert back is not None
+    assert [d.family for d in back[0].detections] == ["mit", "tag36h11"]
+    for d in back[0].detections:
+        assert np.max(np.abs(d.corners - corners)) < 1e-12
     exact = np.array([[10.25, 20.5], [30.0, 20.75], [30.125, 40.0], [10.0, 40.5]])  # dyadic: exact
     path2 = tmp_path / ("b2.bag" if fmt == "rosbag1" else "b2")
     with BagWriter(path2, fmt) as w:

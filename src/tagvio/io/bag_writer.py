@@ -8,10 +8,12 @@ Messages (record time = ``header.stamp`` = ``t_ns``):
   (``.../compressed`` for PNG).
 * Tag detections: ROS 1 TagSLAM ``apriltag_msgs/ApriltagArrayStamped`` in ROS 1 bags, ROS 2
   ``apriltag_msgs/AprilTagDetectionArray`` in ROS 2 bags (topic ``/<camera>/tags``), with corners in
-  the AprilTag 3 pixel convention as ROS detectors publish them: ``-tag_pixel_offset`` (+0.5 px) is
-  added, which :class:`BagSource` takes off again (the round trip is exact up to one rounding of the
-  addition, < 1e-13 px; pass ``tag_pixel_offset=0.0`` to both for bit-exact corners). The centre is
-  the mean of the corners; hamming, goodness, margin and homography are written as 0.
+  the convention of the detector their family names, as ROS detectors publish them:
+  ``-tag_pixel_offset`` is added (default: per detector, +0.5 px for AprilTag 3 families, 0 for
+  ``mit``; :func:`~tagvio.io.tagnames.detector_offset`), which :class:`BagSource` takes off again
+  (the round trip is exact up to one rounding of the addition, < 1e-13 px; pass
+  ``tag_pixel_offset=0.0`` to both for bit-exact corners). The centre is the mean of the corners;
+  hamming, goodness, margin and homography are written as 0.
 * Ground truth: ``nav_msgs/Odometry`` on ``/ground_truth`` (frame ``world``, child ``body``,
   twist in the child frame as REP 105 has it; biases are not stored), or ``PoseStamped`` /
   ``TransformStamped`` with ``ground_truth_type``.
@@ -49,6 +51,7 @@ from tagvio.io.bag_topics import BagTopics
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import GroundTruth, GroundTruthState, ImuData, TagDetectionsMessage
 from tagvio.io.tagmap import TagMap
+from tagvio.io.tagnames import detector_offset, normalize_family
 
 __all__ = ["BagFormat", "BagWriter"]
 
@@ -67,7 +70,8 @@ class BagWriter:
             ``/<cam>/tags``, ``/ground_truth``.
         image_format: ``"raw"`` (sensor_msgs/Image) or ``"png"`` (CompressedImage, lossless).
         ground_truth_type: ``"odometry"``, ``"pose"`` or ``"transform"``.
-        tag_pixel_offset: the reader's offset; corners are written with ``-tag_pixel_offset`` added.
+        tag_pixel_offset: the reader's offset; corners are written with ``-tag_pixel_offset`` added
+            (None: per detector, as the reader's default).
     """
 
     def __init__(
@@ -78,7 +82,7 @@ class BagWriter:
         *,
         image_format: Literal["raw", "png"] = "raw",
         ground_truth_type: Literal["odometry", "pose", "transform"] = "odometry",
-        tag_pixel_offset: float = -0.5,
+        tag_pixel_offset: float | None = None,
         frame_id: str = "world",
     ) -> None:
         from rosbags.rosbag1 import Writer as Writer1
@@ -104,7 +108,7 @@ class BagWriter:
         self.ros2 = fmt != "rosbag1"
         self.image_format = image_format
         self.gt_type = _GT_TYPES[ground_truth_type]
-        self.offset = -float(tag_pixel_offset)
+        self.offset = None if tag_pixel_offset is None else -float(tag_pixel_offset)
         self.frame_id = frame_id
         t = topics or BagTopics()
         self._imu_topic = t.imu if t.imu is not None else "/imu0"
@@ -307,7 +311,8 @@ class BagWriter:
         T = self.store.types
         dets = []
         for d in msg.detections:
-            c = np.asarray(d.corners, dtype=np.float64).reshape(4, 2) + self.offset
+            add = -detector_offset(normalize_family(d.family)) if self.offset is None else self.offset
+            c = np.asarray(d.corners, dtype=np.float64).reshape(4, 2) + add
             centre = c.mean(axis=0)
             if self.ros2:
                 P = T["apriltag_msgs/msg/Point"]
