@@ -108,3 +108,56 @@ def test_a_camera_that_leaves_the_map_is_tracked_by_the_tags_it_mapped(
         frames.close()
     assert statuses.count("ok") >= 213, sorted(set(statuses))
     assert est.counts["tags_added"] >= 30 and est.counts["divergences"] == 0
+
+
+def _synthetic_start() -> tuple[object, object, list[object], dict[int, np.ndarray], np.ndarray, np.ndarray]:
+    """A camera 3 m in front of a small known tag and a large unknown one, moving sideways with a
+    slow turn (no IMU), exact corners plus 0.1 px noise: (rig, tag map, frames, poses, T_w_known,
+    T_w_unknown)."""
+    from tagvio.estimator.types import FrameMeasurements
+    from tagvio.geometry.camera import PinholeCamera
+    from tagvio.geometry.lie import se3_exp
+    from tagvio.io.calibration import CameraCalibration, SensorRig
+    from tagvio.io.records import TagDetection
+    from tagvio.io.tagmap import TagMap, TagSpec, tag_corners
+
+    cam = CameraCalibration("cam0", PinholeCamera(1280, 1024, 1500.0, 1500.0, 640.0, 512.0), np.eye(4))
+    T_known, T_unknown = np.eye(4), np.eye(4)
+    T_unknown[:3, 3] = [0.6, 0.0, 0.0]
+    rng = np.random.default_rng(7)
+    frames, poses = [], {}
+    for k in range(80):
+        t = 1_000_000_000 + k * 100_000_000
+        T_w_c = se3_exp(np.array([np.pi, 0.0, 0.0, 0.0, 0.0, 0.0]))  # looking along -z at the tags
+        T_w_c[:3, 3] = [-0.4 + 0.01 * k, 0.05 * np.sin(0.2 * k), 3.0]
+        T_w_c = T_w_c @ se3_exp(np.array([0.0, 0.004 * k, 0.0, 0.0, 0.0, 0.0]))
+        poses[t] = T_w_c
+        dets = []
+        for tid, T, size in ((0, T_known, 0.16), (1, T_unknown, 0.3)):
+            p_w = tag_corners(size) @ T[:3, :3].T + T[:3, 3]
+            T_c_w = np.linalg.inv(T_w_c)
+            uv, _ = cam.camera.project(p_w @ T_c_w[:3, :3].T + T_c_w[:3, 3])
+            dets.append(TagDetection("tag36h11", tid, uv + rng.normal(0.0, 0.1, uv.shape)))
+        frames.append(FrameMeasurements(t, {"cam0": TagDetectionsMessage(t, "cam0", tuple(dets))}))
+    rig = SensorRig(imu=None, cameras=(cam,))
+    return rig, TagMap((TagSpec("tag36h11", 0, 0.16, T_known),)), frames, poses, T_known, T_unknown
+
+
+def test_sightings_before_a_tags_creation_constrain_their_states() -> None:
+    """Synthetic (no shared data): the unknown tag is created only after its sightings span 5 deg;
+    its earlier sightings then become factors on their states (MHE window and full batch), so the
+    first states are as accurate as the later ones, not fitted to the small known tag alone."""
+    from tagvio.estimator.batch import run_full_batch
+    from tagvio.estimator.config import EstimatorConfig
+
+    rig, tag_map, frames, poses, _, T_unknown = _synthetic_start()
+    cfg = EstimatorConfig(tag_size_m=0.3, use_imu=False)
+    res = run_full_batch(rig, tag_map, None, frames, cfg)  # type: ignore[arg-type]
+    assert res.counts["tags_added"] == 1 and res.counts["tag_sightings_pending_init"] > 5
+    assert res.counts["tag_sightings_late"] == res.counts["tag_sightings_pending_init"]
+    assert res.counts.get("tag_sightings_late_dropped", 0) == 0
+    err = np.array([np.linalg.norm(s.T_w_b[:3, 3] - poses[s.t_ns][:3, 3]) for s in res.states])
+    early = err[: res.counts["tag_sightings_pending_init"]]
+    assert early.max() < 2.5 * np.median(err), (early.max(), np.median(err))  # before: 3.9x
+    T_est = res.static.tags[("tag36h11", 1)]
+    assert np.linalg.norm(T_est[:3, 3] - T_unknown[:3, 3]) < 0.01
