@@ -81,3 +81,66 @@ def test_report_missing_reference_file(tmp_path: Path, capsys: pytest.CaptureFix
     assert main(["report", str(d), "--dpi", "40"]) == 1
     err = capsys.readouterr().err
     assert "gt.tum does not exist; pass --reference" in err
+
+
+def test_report_reference_with_repeated_stamps(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A ground truth whose stamps repeat: kept as evo keeps them (with the count), or as --on-disorder
+    says; the advice names options tagvio report has."""
+    d = _run(tmp_path, "run1", 0.02)
+    lines = (tmp_path / "gt.tum").read_text().splitlines(keepends=True)
+    gt = tmp_path / "gt_rep.tum"
+    gt.write_text("".join(lines[:11] + [lines[10]] * 3 + lines[11:]))  # line 11 (10th pose) three more times
+    assert (
+        main(["report", str(d), "--reference", str(gt), "--dpi", "30", "--out", str(tmp_path / "r.html")])
+        == 0
+    )
+    captured = capsys.readouterr()
+    assert captured.err == (
+        f"warning: {gt}: 3 pose(s) repeat an earlier timestamp; kept in file order, as evo "
+        "keeps them (--on-disorder sort or drop to remove them, error to refuse the file)\n"
+    )
+    assert captured.out.startswith("run1: ATE RMSE 0.0")
+    assert main(["report", str(d), "--reference", str(gt), "--on-disorder", "error"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"tagvio report: error: {gt}: line 12: timestamp ") and "--on-disorder: keep" in err
+    odd = tmp_path / "odd.txt"
+    odd.write_text("1 2 3\n")
+    assert main(["report", str(d), "--reference", str(odd)]) == 1
+    assert capsys.readouterr().err.endswith("; name it with --reference-format tum|euroc|kitti\n")
+
+
+def test_an_output_folder_is_refused_before_any_work(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    existing = tmp_path / "reports"
+    existing.mkdir()
+    # the run folder does not even exist: the --out check comes first
+    assert main(["report", str(tmp_path / "no-such-run"), "--out", str(existing)]) == 1
+    assert capsys.readouterr().err == (f"tagvio report: error: --out {existing}: is a folder; name the "
+                                       f"report file, e.g. --out {existing / 'report.html'}\n")
+    (tmp_path / "file").write_text("x")
+    assert main(["report", str(tmp_path / "no-such-run"), "--out", str(tmp_path / "file" / "r.html")]) == 1
+    assert capsys.readouterr().err == (f"tagvio report: error: --out {tmp_path / 'file' / 'r.html'}: "
+                                       f"{tmp_path / 'file'} is a file, not a folder; choose another --out\n")
+
+
+def test_a_run_without_states_gives_a_note_not_a_raw_warning(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    d = _run(tmp_path, "run1", 0.02)
+    (d / "states.csv").write_text("#timestamp [ns],p_RS_R_x [m]\n")  # a run that wrote no state
+    assert main(["report", str(d), "--dpi", "40"]) == 0
+    err = capsys.readouterr().err
+    states = d / "states.csv"
+    assert err == f'tagvio report: note: UserWarning: loadtxt: input contained no data: "{states}"\n'
+
+
+def test_the_report_says_why_a_run_did_not_complete(tmp_path: Path) -> None:
+    d = _run(tmp_path, "run1", 0.02)
+    s = json.loads((d / "summary.json").read_text())
+    s.update(status="not_converged", reason="full batch not converged: batch_max_iterations reached",
+             batch={"iterations": 1, "converged": False, "stop_reason": "max_iterations"})
+    (d / "summary.json").write_text(json.dumps(s))
+    assert main(["report", str(d), "--dpi", "40"]) == 0
+    html = (d / "report.html").read_text()
+    assert "<td>status</td><td>not_converged</td>" in html.replace("\n", "")
+    assert "full batch not converged: batch_max_iterations reached" in html
+    assert "1 iterations, not converged (max_iterations)" in html

@@ -75,11 +75,15 @@ def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Cou
         n = est._build_measurements(frame, i, T_pred, counts)
         est.imu.drop_before(est._slots[0][1])
     else:
-        T_pred = no_imu_prediction(est, frame)
+        T_pred = extrapolate(est, frame.t_ns)
+        T_odo = est.odometry.predict(T_prev, i_prev, frame)  # the odometry's relative pose, if any
+        if T_odo is not None:
+            T_pred = T_odo
+        T_pred = no_imu_prediction(est, frame, T_pred)
         new.insert(X(i), gtsam.Pose3(T_pred))
         est.window.insert(new)
         n = est._build_measurements(frame, i, T_pred, counts)
-        if n == 0:
+        if n == 0 and est.odometry.relative(i_prev, frame) is None:  # odometry alone keeps a state
             est.window.values.erase(X(i))
             counts["skipped_frames_without_measurements"] += 1
             return False
@@ -91,6 +95,11 @@ def add_state(est: MovingHorizonEstimator, frame: FrameMeasurements, counts: Cou
             ),
             "motion",
         )
+    odo = est.odometry.factor(i_prev, i, frame)  # tagvio.estimator.odometry
+    if odo is not None:
+        est._add(odo, "odometry")
+        counts["odometry_factors"] += 1
+    est.odometry.mark(i, frame)
     est._next_index += 1
     est._kf.mark(i, frame.t_ns, est._slots)
     est._slots.append((i, frame.t_ns))
@@ -114,6 +123,9 @@ class _TagsAtEstimates:
     def camera(self, name: str) -> CameraCalibration | None:
         return self._statics.camera(name)
 
+    def __getattr__(self, name: str) -> Any:  # everything else as the registry has it
+        return getattr(self._statics, name)
+
     def tag(self, key: TagKey) -> TagSlot | None:
         slot = self._statics.tag(key)
         if slot is None or slot.T_w_t is not None or slot.key is None or not self._values.exists(slot.key):
@@ -121,17 +133,17 @@ class _TagsAtEstimates:
         return TagSlot(slot.size, np.asarray(self._values.atPose3(slot.key).matrix()), slot.key)
 
 
-def no_imu_prediction(est: MovingHorizonEstimator, frame: FrameMeasurements) -> FloatArray:
-    """The new state's pose without an IMU: the constant-velocity extrapolation, or the PnP pose
-    from the frame's tags with a pose (the map's, and those estimated, at their current values)
-    where that explains them better.
+def no_imu_prediction(est: MovingHorizonEstimator, frame: FrameMeasurements,
+                      T_pred: FloatArray) -> FloatArray:
+    """The new state's pose without an IMU: ``T_pred`` (the constant-velocity extrapolation, or the
+    odometry's relative pose where a body has one), or the PnP pose from the frame's tags with a
+    pose (the map's, and those estimated, at their current values) where that explains them better.
 
     The prediction is the linearization point of the new state and the camera pose through which
     unknown tags seen in the frame are placed (:class:`~tagvio.estimator.measurements.PendingTags`):
     a constant-velocity guess that is a few pixels off (a hand-held camera's first seconds) puts
     each sighting's candidate tag pose off by as much, the sightings then disagree and the tag is
     never added, so the frames keep only the known tags' constraint."""
-    T_pred = extrapolate(est, frame.t_ns)
     tags: Any = _TagsAtEstimates(est.statics, est.window.values)
     rms_pred = known_tags_rms_px(frame, tags, T_pred)
     if not np.isfinite(rms_pred) or rms_pred <= 0.5 * est.config.pixel_sigma_px:

@@ -36,11 +36,15 @@ class FrameMeasurements:
     synchronized rig share the time stamp; a camera with no detections may be left out).
     ``points`` maps a camera name to the visual frontend's result for its image (map point
     observations; used by :class:`~tagvio.estimator.landmarks.MapPointModel`).
+    ``odometry``: the body pose ``T_o_b`` (4, 4) in the odometry frame at ``t_ns`` (interpolated
+    from an odometry topic), or None; consecutive states' poses give relative-pose factors
+    (:mod:`tagvio.estimator.odometry`).
     """
 
     t_ns: int
     tags: Mapping[str, TagDetectionsMessage] = field(default_factory=dict)
     points: Mapping[str, FrontendResult] = field(default_factory=dict)
+    odometry: FloatArray | None = None
 
     @property
     def n_tag_detections(self) -> int:
@@ -74,6 +78,10 @@ class StaticParameters:
       world is a tag map frame that is not gravity-aligned; ``[0, 0, -g]`` otherwise; zeros
       for a run without an IMU).
     - ``estimated_tags``: keys of the tags estimated online (not from the tag map).
+    - ``prior_tags``: keys of the tag map's tags with a prior (estimated where seen; the others of
+      the map are fixed).
+    - ``extrinsics_uninitialized``: cameras of ``extrinsics_unknown`` whose pose the run never
+      found (their ``T_b_c`` here is the input's, not an estimate; their detections went unused).
     - ``time_offset_s``: per camera name, the estimated camera-IMU time offset ``t_d`` (s) beyond
       the camera's calibrated ``timeshift_ns`` (Kalibr's convention, ``t_imu = t_cam + t_d``; the
       camera's total shift is ``timeshift_ns * 1e-9 + t_d``); empty when not estimated.
@@ -85,6 +93,8 @@ class StaticParameters:
     gravity_w: FloatArray
     estimated_tags: tuple[TagKey, ...] = ()
     time_offset_s: dict[str, float] = field(default_factory=dict)
+    prior_tags: tuple[TagKey, ...] = ()
+    extrinsics_uninitialized: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

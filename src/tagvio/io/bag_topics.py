@@ -15,17 +15,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from tagvio.errors import BagError
 from tagvio.io.bag_msgs import (
     GROUND_TRUTH_TYPES,
     IMAGE_TYPES,
     IMU_TYPE,
+    ODOMETRY,
     TAG_TYPES,
     TF_MESSAGE,
+    TF_TYPES,
     make_typestore,
 )
+from tagvio.io.yamlio import load_yaml
 
 __all__ = ["BagTopics", "TopicInfo", "bag_kind", "list_topics", "open_reader", "resolve_topics",
            "tf_frame_pairs"]
@@ -50,31 +51,35 @@ class BagTopics:
     ``image_raw`` and ``image_rect``, are ambiguous), the tag topics matched to those cameras by the
     longest shared namespace (or in sorted order), and the only ground-truth topic
     (PoseStamped/TransformStamped/Odometry). Where that is ambiguous a :class:`BagError` lists the
-    candidates.
+    candidates. ``odometry``: a ``nav_msgs/Odometry`` topic of the body's odometry (``T_o_b``, the
+    estimator's relative-pose measurements); never selected automatically (``""``, the default:
+    none), and left out of the automatic ground-truth choice.
     """
 
     imu: str | None = None
     images: Mapping[str, str] | None = None
     tags: Mapping[str, str] | None = None
     ground_truth: str | None = None
+    odometry: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {"imu": self.imu, "images": None if self.images is None else dict(self.images),
-                "tags": None if self.tags is None else dict(self.tags), "ground_truth": self.ground_truth}
+                "tags": None if self.tags is None else dict(self.tags), "ground_truth": self.ground_truth,
+                "odometry": self.odometry}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "topics") -> BagTopics:
-        unknown = set(d) - {"imu", "images", "tags", "ground_truth"}
+        unknown = set(d) - {"imu", "images", "tags", "ground_truth", "odometry"}
         if unknown:
             raise BagError(f"{source}: unknown keys {sorted(unknown)}; allowed: imu, images, tags, "
-                           "ground_truth")
+                           "ground_truth, odometry")
         images, tags = d.get("images"), d.get("tags")
         for key, m in (("images", images), ("tags", tags)):
             if m is not None and not isinstance(m, Mapping):
                 raise BagError(f"{source}: {key} must map camera names to topics, got {m!r}")
         return cls(d.get("imu"), None if images is None else {str(k): str(v) for k, v in images.items()},
                    None if tags is None else {str(k): str(v) for k, v in tags.items()},
-                   d.get("ground_truth"))
+                   d.get("ground_truth"), str(d.get("odometry") or ""))
 
 
 def bag_kind(path: Path) -> str | None:
@@ -102,12 +107,19 @@ def open_reader(path: str | Path) -> Iterator[Any]:
                        "metadata.yaml, or a .db3/.mcap file")
     # What rosbags, sqlite3 and struct raise on truncated or corrupt files (bags carry no checksums:
     # damage inside a message's payload goes unnoticed).
-    errors = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.DatabaseError,
-              struct.error, ValueError, AssertionError, EOFError, OSError)
+    # A corrupt length field makes a reader allocate a buffer of that length: MemoryError. rosbags
+    # reads ROS 2 sqlite3 storage through apsw.
+    errors: tuple[type[BaseException], ...] = (
+        AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.DatabaseError,
+        struct.error, ValueError, AssertionError, EOFError, OSError, MemoryError, OverflowError,
+        *_apsw_errors())
+    # Opening runs rosbags' code only: a corrupt message definition fails there in any way.
+    open_errors: tuple[type[BaseException], ...] = (*errors, KeyError, IndexError, TypeError, AttributeError,
+                                                    RecursionError)
     try:
         reader = AnyReader([p], default_typestore=make_typestore(1 if kind == "rosbag1" else 2))
         reader.open()
-    except errors as exc:
+    except open_errors as exc:
         raise BagError(
             f"{p}: cannot open the bag ({type(exc).__name__}: {exc}); it may be truncated or corrupt: "
             "re-copy it, or for ROS 1 run `rosbag reindex` / for ROS 2 `ros2 bag reindex`"
@@ -121,6 +133,14 @@ def open_reader(path: str | Path) -> Iterator[Any]:
         ) from exc
     finally:
         reader.close()
+
+
+def _apsw_errors() -> tuple[type[Exception], ...]:
+    try:
+        import apsw
+    except ImportError:  # pragma: no cover - rosbags' sqlite3 storage needs it
+        return ()
+    return (apsw.Error,)
 
 
 def topic_infos(reader: Any) -> list[TopicInfo]:
@@ -139,7 +159,10 @@ def tf_frame_pairs(path: str | Path, topic: str = "/tf", limit: int = 2000) -> l
     """The ``parent -> child`` frame pairs in the first ``limit`` messages of a TFMessage topic."""
     pairs: set[str] = set()
     with open_reader(path) as reader:
-        conns = [c for c in reader.connections if c.topic == topic and c.msgtype == TF_MESSAGE]
+        conns = [c for c in reader.connections
+                 if c.topic == topic and c.msgtype in TF_TYPES]
+        if not conns:  # rosbags reads every topic when given no connection
+            return []
         for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
             if k >= limit:
                 break
@@ -169,7 +192,8 @@ def _auto_single(infos: list[TopicInfo], types: tuple[str, ...], what: str, opti
     if len(cands) > 1:
         raise BagError(
             f"{path}: {len(cands)} {what} topics, choose one: {_listing(cands)} "
-            f"(BagTopics({option}=...) or the CLI option --{option.replace('_', '-')}-topic)"
+            f"(tagvio run/inspect --topics {option}=TOPIC, config key source.topics.{option}; "
+            f"BagTopics({option}=...))"
         )
     return cands[0].name
 
@@ -184,7 +208,8 @@ def _auto_images(infos: list[TopicInfo], path: Path) -> dict[str, str]:
     if same:  # /camera/image_raw and /camera/image_rect: one camera, two streams
         raise BagError(
             f"{path}: image topics {same[0]} look like one camera (same namespace); choose the topic of "
-            "each camera with BagTopics(images={'cam0': ...}) or --image-topic cam0=TOPIC"
+            "each camera with --topics cam0=TOPIC (tagvio run/inspect; config key source.topics.images; "
+            "BagTopics(images={'cam0': ...}))"
         )
     return {f"cam{i}": n for i, n in enumerate(chosen)}
 
@@ -211,7 +236,8 @@ def _auto_tags(infos: list[TopicInfo], images: Mapping[str, str], path: Path) ->
         return dict(zip(sorted(images), tags))
     raise BagError(
         f"{path}: cannot tell which camera each tag topic belongs to: tags {tags}, images "
-        f"{dict(images)}; give BagTopics(tags={{'cam0': ...}}) or --tags-topic cam0=TOPIC"
+        f"{dict(images)}; give --topics cam0.tags=TOPIC (tagvio run/inspect; config key source.topics.tags; "
+        "BagTopics(tags={'cam0': ...}))"
     )
 
 
@@ -219,9 +245,12 @@ def _check(infos: list[TopicInfo], topic: str, types: tuple[str, ...], what: str
     by_name = {t.name: t for t in infos}
     if topic not in by_name:
         raise BagError(f"{path}: topic {topic!r} ({what}) is not in the bag; it holds: {_listing(infos)}")
-    if by_name[topic].msgtype == TF_MESSAGE and TF_MESSAGE not in types:
-        raise BagError(f"{path}: topic {topic!r} is a tf2_msgs/TFMessage: choose the frame pair of the "
-                       "ground truth with tf_frames=(parent, child) (CLI: --tf-frames PARENT CHILD)")
+    if by_name[topic].msgtype in TF_TYPES and TF_MESSAGE not in types:
+        raise BagError(f"{path}: topic {topic!r} is a tf2_msgs/TFMessage, not a ground-truth topic; "
+                       "evaluate a run against one of its frame pairs with tagvio evaluate "
+                       "RUN/trajectory.tum BAG --ref-topic /tf:PARENT.CHILD (tagvio inspect --tf-frames "
+                       "PARENT CHILD shows it as ground truth; tagvio run: source.tf_frames: [PARENT, "
+                       "CHILD] in the run configuration)")
     if by_name[topic].msgtype not in types:
         raise BagError(
             f"{path}: topic {topic!r} has type {by_name[topic].msgtype}, expected {what} "
@@ -233,10 +262,7 @@ def read_topics_file(path: Path) -> BagTopics | None:
     """A ``topics.yaml`` (BagTopics as YAML) if it exists, else None."""
     if not path.is_file():
         return None
-    try:
-        d = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise BagError(f"{path}: invalid YAML ({exc}); fix or delete the file") from exc
+    d = load_yaml(path, error=BagError)
     if not isinstance(d, Mapping):
         raise BagError(f"{path}: expected a mapping with imu, images, tags, ground_truth")
     return BagTopics.from_dict(d, source=str(path))
@@ -251,14 +277,16 @@ def resolve_topics(infos: list[TopicInfo], requested: BagTopics | None, path: Pa
     imu = req.imu if req.imu is not None else _auto_single(infos, (IMU_TYPE,), "IMU", "imu", path)
     images = dict(req.images) if req.images is not None else _auto_images(infos, path)
     tags = dict(req.tags) if req.tags is not None else _auto_tags(infos, images, path)
-    gt_types = (TF_MESSAGE,) if tf else GROUND_TRUTH_TYPES
+    gt_types = TF_TYPES if tf else GROUND_TRUTH_TYPES
+    odom = req.odometry
     gt: str | None
     if req.ground_truth is not None:
         gt = req.ground_truth
     elif tf:
         gt = "/tf"
     else:
-        gt = _auto_single(infos, GROUND_TRUTH_TYPES, "ground-truth", "ground_truth", path)
+        gt = _auto_single([i for i in infos if i.name != odom], GROUND_TRUTH_TYPES, "ground-truth",
+                          "ground_truth", path)
     if imu:
         _check(infos, imu, (IMU_TYPE,), "IMU", path)
     for cam, topic in images.items():
@@ -267,4 +295,6 @@ def resolve_topics(infos: list[TopicInfo], requested: BagTopics | None, path: Pa
         _check(infos, topic, TAG_TYPES, f"tag detections of {cam}", path)
     if gt:
         _check(infos, gt, gt_types, "ground truth", path)
-    return BagTopics(imu or "", images, tags, gt or "")
+    if odom:
+        _check(infos, odom, (ODOMETRY,), "odometry (source.topics.odometry)", path)
+    return BagTopics(imu or "", images, tags, gt or "", odom)

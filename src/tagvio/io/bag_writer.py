@@ -237,7 +237,7 @@ class BagWriter:
     def add_imu(self, t_ns: int, gyro: ArrayLike, accel: ArrayLike) -> None:
         """One IMU sample: angular velocity (rad/s) and specific force (m/s^2) in the IMU frame."""
         if not self._imu_topic:
-            raise BagError(f"{self.path}: no IMU topic (BagTopics(imu='')); cannot write IMU samples")
+            raise BagError(f"{self.path}: the bag was opened without an IMU topic; cannot write IMU samples")
         g = np.asarray(gyro, dtype=np.float64).reshape(3)
         a = np.asarray(accel, dtype=np.float64).reshape(3)
         if not (np.isfinite(g).all() and np.isfinite(a).all()):
@@ -262,8 +262,8 @@ class BagWriter:
     def _image_topic(self, camera: str) -> str:
         if camera not in self._image_topics:
             if self._images_given:
-                raise BagError(f"{self.path}: no image topic for camera {camera!r}; BagTopics(images=...) "
-                               f"has {sorted(self._image_topics)}")
+                raise BagError(f"{self.path}: no image topic for camera {camera!r}; the bag's image topics "
+                               f"are for {sorted(self._image_topics)}")
             suffix = "/compressed" if self.image_format == "png" else ""
             self._image_topics[camera] = f"/{camera}/image_raw{suffix}"
         return self._image_topics[camera]
@@ -298,7 +298,7 @@ class BagWriter:
         cam = msg.camera
         if cam not in self._tag_topics:
             if self._tags_given:
-                raise BagError(f"{self.path}: no tag topic for camera {cam!r}; BagTopics(tags=...) has "
+                raise BagError(f"{self.path}: no tag topic for camera {cam!r}; the bag's tag topics are for "
                                f"{sorted(self._tag_topics)}")
             self._tag_topics[cam] = f"/{cam}/tags"
         topic = self._tag_topics[cam]
@@ -336,7 +336,8 @@ class BagWriter:
         """One ground-truth state T_w_b (as Odometry also the velocity, NaN passing through; biases are
         not stored). p and q must be finite."""
         if not self._gt_topic:
-            raise BagError(f"{self.path}: no ground-truth topic (BagTopics(ground_truth=''))")
+            raise BagError(f"{self.path}: the bag was opened without a ground-truth topic; cannot write "
+                           "ground truth")
         from tagvio.geometry.lie import quat_xyzw_to_matrix
 
         pos = np.asarray(s.p_w_b, dtype=np.float64).reshape(3)

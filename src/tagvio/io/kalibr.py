@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.errors import CalibrationError
+from tagvio.errors import CalibrationError, ImuCalibrationError
 from tagvio.geometry.lie import se3_inv
 from tagvio.io.calibration import CameraCalibration, ImuCalibration, make_camera
 from tagvio.io.yamlio import (
@@ -38,8 +38,16 @@ CHAIN_TOLERANCE = 1e-4
 _KALIBR_DISTORTION = {"radtan": "radtan", "equidistant": "equidistant", "none": "none"}
 
 
+#: Largest clock offset (s) accepted: 4e9 s (127 years) covers a camera stamped in time since boot
+#: and an IMU in Unix time; beyond it shifted stamps would not fit int64 nanoseconds.
+MAX_TIMESHIFT_S = 4e9
+
+
 def _seconds_to_ns(value: Any, path: Path, name: str) -> int:
     x = field_float(value, path, name)
+    if abs(x) > MAX_TIMESHIFT_S:
+        raise CalibrationError(f"{path}: {name} = {x:g} s is beyond +-{MAX_TIMESHIFT_S:g} s (no two clocks "
+                               "differ by more); it is Kalibr's camera-to-IMU time offset in seconds")
     try:
         return int((Decimal(repr(x)) * 1_000_000_000).to_integral_value())
     except InvalidOperation:  # pragma: no cover - finite floats always convert
@@ -96,8 +104,8 @@ def read_kalibr_camchain(path: str | os.PathLike[str], *, check_chain: bool = Tr
                 if err > CHAIN_TOLERANCE:
                     raise CalibrationError(
                         f"{p}: {key}.T_cn_cnm1 disagrees with the T_cam_imu of {key} and the camera before "
-                        f"it (max entry difference {err:.3g} > {CHAIN_TOLERANCE:g}); fix the file or pass "
-                        "check_chain=False to use T_cam_imu"
+                        f"it (max entry difference {err:.3g} > {CHAIN_TOLERANCE:g}); fix the file, or delete "
+                        f"{key}.T_cn_cnm1 to use the T_cam_imu of each camera alone"
                     )
         elif i == 0:
             if any(isinstance(d[k], dict) and d[k].get("T_cam_imu") is not None for k in d):
@@ -156,7 +164,17 @@ _IMU_KEYS = ("accelerometer_noise_density", "accelerometer_random_walk", "gyrosc
 
 def read_kalibr_imu(path: str | os.PathLike[str], name: str = "imu0") -> ImuCalibration:
     """An IMU from a Kalibr ``imu.yaml``: either Kalibr's input form (keys at the top level) or its
-    output form (under ``imu0:``). ``T_i_b`` (T_s_b, default identity) is inverted into ``T_b_s``."""
+    output form (under ``imu0:``). ``T_i_b`` (T_s_b, default identity) is inverted into ``T_b_s``.
+    Errors are :class:`~tagvio.errors.ImuCalibrationError` (the IMU's, not a camera's)."""
+    try:
+        return _read_kalibr_imu(path, name)
+    except ImuCalibrationError:
+        raise
+    except CalibrationError as exc:
+        raise ImuCalibrationError(str(exc)) from None
+
+
+def _read_kalibr_imu(path: str | os.PathLike[str], name: str) -> ImuCalibration:
     p = Path(path)
     d = load_yaml_mapping(p)
     ctx = ""

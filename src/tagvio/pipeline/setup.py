@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
-from tagvio.errors import CalibrationError, ConfigError, DatasetError, TagvioError
+from tagvio.errors import CalibrationError, ConfigError, DatasetError, ImuCalibrationError, TagvioError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.io.calibration import (
     CameraCalibration,
@@ -23,10 +23,13 @@ from tagvio.io.calibration import (
     read_kalibr_imu,
 )
 from tagvio.io.euroc import IMU_TAIL_S, EurocDataset
+from tagvio.io.imu_checks import ImuLimits
 from tagvio.io.source import Source, open_source, source_kind
 from tagvio.io.tagmap import TagMap, read_tag_map
+from tagvio.io.trajectory import Trajectory
 from tagvio.pipeline.config import RunConfig
 from tagvio.pipeline.families import FamilyRule, check_families_key
+from tagvio.pipeline.source_checks import check_first_images, check_topic_keys, check_topics_match_calibration
 
 __all__ = ["DEFAULT_FAMILIES", "RunSetup", "prepare_run"]
 
@@ -44,6 +47,7 @@ class RunSetup:
     says whether IMU samples drive the estimator (the rig has an IMU and the estimator uses it);
     ``image_clock``: cameras with recorded detections whose image list (cheap to read: a dataset
     folder's data.csv) gives the frame times, so that frames without any tag are not lost.
+    ``odometry``: the poses ``T_o_b`` of ``source.topics.odometry`` (bags only), or None.
     """
 
     path: Path
@@ -59,6 +63,7 @@ class RunSetup:
     config: RunConfig
     notes: tuple[str, ...] = ()
     image_clock: tuple[str, ...] = ()
+    odometry: Trajectory | None = None
     #: recorded detections per family name as written (scanned before the run; pipeline.families)
     recorded_families: Mapping[str, int] = field(default_factory=dict)
 
@@ -72,18 +77,48 @@ def _euroc_imu(path: Path) -> ImuCalibration | None:
     return None
 
 
-def _open(path: Path, config: RunConfig, rig: SensorRig | None, notes: list[str]) -> Source:
-    options: dict[str, Any] = {}
+def _sidecar_imu(path: Path) -> ImuCalibration | None:
+    """The IMU calibration of a bag's side-car folder (``<bag>.calibration/imu.yaml``), if any."""
+    f = path.with_name(path.name + ".calibration") / "imu.yaml"
+    return read_kalibr_imu(f) if f.is_file() else None
+
+
+def _open(path: Path, config: RunConfig, rig: SensorRig | None, imu: ImuCalibration | None,
+          notes: list[str]) -> Source:
+    sc = config.source
+    options: dict[str, Any] = {
+        "on_disorder": sc.on_disorder,
+        "imu_limits": ImuLimits(sc.max_gyro_rad_s, sc.max_accel_m_s2, sc.on_invalid_imu),
+    }
     if rig is not None:
         options["rig"] = rig
-    t = config.source.topics
-    if not t.empty and source_kind(path) == "euroc":
+    t = sc.topics
+    euroc = source_kind(path) == "euroc"
+    if t.odometry and euroc:
+        raise ConfigError(f"{config.origin}: source.topics.odometry ({t.odometry}) reads a bag topic, but "
+                          f"{path} is a dataset folder; run on the bag, or drop source.topics.odometry")
+    if euroc and rig is None and imu is not None:
+        options["imu_calibration"] = imu  # (imu0/sensor.yaml is not read)
+    if not t.empty and euroc:
         notes.append(f"source.topics ({config.origin}) ignored: {path} is a dataset folder, not a bag")
     elif not t.empty:
         from tagvio.io.bag import BagTopics
 
         options["topics"] = BagTopics(imu=t.imu, images=dict(t.images) or None, tags=dict(t.tags) or None,
-                                      ground_truth=t.ground_truth)
+                                      ground_truth=t.ground_truth, odometry=t.odometry or "")
+    elif not euroc and sc.calibration is not None and not (
+            path.with_name(path.name + ".calibration") / "topics.yaml").is_file():
+        # the given camchain's rostopics choose the topics (as the side-car's would)
+        from tagvio.io.bag_sidecar import kalibr_topics
+        from tagvio.io.bag_topics import list_topics
+
+        imu_file = sc.imu_calibration or sc.calibration.with_name("imu.yaml")
+        chosen = kalibr_topics((sc.calibration, imu_file), list_topics(path))
+        if chosen is not None:
+            options["topics"] = chosen
+    if not euroc:
+        options.update(time_source=sc.time_source, reorder_window_s=sc.reorder_window_s,
+                       tf_frames=sc.tf_frames)
     if config.source.tag_pixel_offset is not None:
         if source_kind(path) == "euroc":
             notes.append(f"source.tag_pixel_offset ({config.origin}) ignored: {path} is a dataset folder, "
@@ -92,11 +127,28 @@ def _open(path: Path, config: RunConfig, rig: SensorRig | None, notes: list[str]
             options["tag_pixel_offset"] = config.source.tag_pixel_offset
     try:
         return open_source(path, **options)
+    except ImuCalibrationError as exc:
+        if imu is not None:
+            raise
+        raise ImuCalibrationError(f"{exc} (tagvio run: --imu-calibration imu.yaml replaces the dataset's "
+                                  "IMU calibration)") from exc
     except CalibrationError as exc:
         if rig is not None:
             raise
         raise CalibrationError(f"{exc} (tagvio run: --calibration camchain.yaml replaces the dataset's "
-                               "calibration)") from exc
+                               "camera calibration)") from exc
+
+
+def _odometry(source: Source, config: RunConfig) -> Trajectory | None:
+    """The odometry poses of ``source.topics.odometry`` (a bag's), or None."""
+    if not config.source.topics.odometry:
+        return None
+    read = getattr(source, "odometry", None)
+    traj = read() if callable(read) else None
+    if traj is None:
+        raise ConfigError(f"{config.origin}: source.topics.odometry ({config.source.topics.odometry}): "
+                          f"{source.path} gives no odometry; name a nav_msgs/Odometry topic of the bag")
+    return traj  # type: ignore[no-any-return]
 
 
 def _read(what: str, reader: Callable[[Path], T], path: Path) -> T:
@@ -176,24 +228,39 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
                            "ROS bag (.bag, .mcap, or a ROS 2 bag folder)")
     cam_override, imu_override = _calibration_override(config)
     rig_in: SensorRig | None = None
-    if cam_override is not None and source_kind(p) == "euroc":
-        # The given camchain replaces the sensor.yaml files (which then need not exist). A bag
-        # reads its side-car calibration, if any, and the overrides replace it below.
-        imu_in = imu_override if imu_override is not None else _euroc_imu(p)
+    if cam_override is not None:
+        # The given camchain replaces the sensor.yaml files or the bag's side-car camchain.yaml
+        # (which then need not exist); the IMU's stays the recording's unless given too.
+        try:
+            imu_in = imu_override if imu_override is not None else (
+                _euroc_imu(p) if source_kind(p) == "euroc" else _sidecar_imu(p))
+        except ImuCalibrationError as exc:
+            raise ImuCalibrationError(f"{exc} (tagvio run: --imu-calibration imu.yaml replaces the "
+                                      "dataset's IMU calibration)") from exc
         rig_in = SensorRig(imu=imu_in, cameras=tuple(cam_override))
     notes: list[str] = []
-    source = _open(p, config, rig_in, notes)
+    euroc = source_kind(p) == "euroc"
+    source = _open(p, config, rig_in, imu_override, notes)
     base = source.rig
     base_imu = base.imu if base is not None else None
     base_cams = base.cameras if base is not None else ()
     rig = SensorRig(imu=imu_override if imu_override is not None else base_imu,
                     cameras=tuple(cam_override) if cam_override is not None else base_cams)
+    if not euroc and rig.cameras and cam_override is None and imu_override is not None:
+        source = _open(p, config, rig, None, notes)  # the bag decodes and checks with the run's rig
     if not rig.cameras:
         where = ("sensor.yaml files in the dataset's mav0/camN folders" if source_kind(p) == "euroc"
                  else f"camchain.yaml (and imu.yaml) in the bag's side-car folder {p}.calibration/")
         raise CalibrationError(f"{p}: no camera calibration found; give --calibration camchain.yaml "
                                f"(Kalibr), or put {where}")
     calibrated = tuple(c.name for c in rig.cameras)
+    if not euroc:
+        check_topic_keys(config.source.topics, calibrated)
+        bag_images = getattr(getattr(source, "topics", None), "images", None) or {}
+        camchain = config.source.calibration or p.with_name(p.name + ".calibration") / "camchain.yaml"
+        t = config.source.topics
+        chosen_by = t.origin if not t.empty else f"{p}: the topics chosen (topics.yaml or automatically)"
+        check_topics_match_calibration(p, bag_images, camchain, chosen_by)
     if config.cameras is not None:
         for name in config.cameras:
             if name not in calibrated:
@@ -220,8 +287,15 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
         elif cam in with_images:
             detections[cam] = "images"
         else:
-            raise DatasetError(f"{p}: camera {cam!r} has neither images nor tag detections; leave it out "
-                               f"with --cameras {','.join(c for c in cameras if c != cam) or 'cam0'}")
+            others = [c for c in cameras if c != cam]
+            if others:
+                fix = f"leave it out with --cameras {','.join(others)}"
+            elif euroc:
+                fix = f"add its images (mav0/{cam}/data.csv and data/) or its tag_detections.csv"
+            else:
+                fix = (f"give its image or tag topic: --topics {cam}=IMAGE_TOPIC or {cam}.tags=TAG_TOPIC "
+                       "(source.topics in the run configuration); `tagvio inspect` lists the bag's topics")
+            raise DatasetError(f"{p}: camera {cam!r} has neither images nor tag detections; {fix}")
     if config.mode != "tags":
         blind = [c for c in cameras if c not in with_images]
         if blind:
@@ -232,6 +306,10 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
                     f"{','.join(seeing)}" if seeing else "use --mode tags")
             raise DatasetError(f"{p}: mode {config.mode!r} tracks features in every camera's images, but "
                                f"{which} only recorded tag detections, no images; {what}")
+
+    decoded = tuple(c for c in cameras  # the cameras whose images the run decodes
+                    if c in with_images and (detections[c] == "images" or config.mode != "tags"))
+    check_first_images(p, source, rig, decoded, config.source.calibration, euroc)
 
     tag_map: TagMap | None = None
     tag_map_origin: str | None = None
@@ -259,10 +337,15 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
                           "square's edge in metres, in a --config file) to estimate the tags online"
                           + (", or run --mode vo (visual-inertial odometry, started without tags)"
                              if rig.imu is not None else ""))
-    for cam in est_cfg.estimate_extrinsics:
-        if cam not in cameras:
-            raise ConfigError(f"{config.origin}: estimator.estimate_extrinsics names camera {cam!r}, which "
-                              f"this run does not use (cameras: {', '.join(cameras)})")
+    for opt in ("estimate_extrinsics", "extrinsics_unknown"):
+        for cam in getattr(est_cfg, opt):
+            if cam not in cameras:
+                raise ConfigError(f"{config.origin}: estimator.{opt} names camera {cam!r}, which "
+                                  f"this run does not use (cameras: {', '.join(cameras)})")
+    if est_cfg.extrinsics_unknown and set(est_cfg.extrinsics_unknown) >= set(cameras):
+        raise ConfigError(f"{config.origin}: estimator.extrinsics_unknown lists every camera of the run "
+                          f"({', '.join(cameras)}): at least one needs a known pose on the body to find "
+                          "the others' from; remove one from the list or add a camera with --cameras")
     if config.frontend.families is not None:
         check_families_key(config.frontend.families, config.origin)
         families = config.frontend.families
@@ -284,7 +367,8 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
     return RunSetup(path=p, source=source, rig=rig, tag_map=tag_map, tag_map_origin=tag_map_origin,
                     cameras=cameras, detections=detections, families=tuple(families), estimator=est_cfg,
                     use_imu=use_imu, config=config, notes=tuple(notes),
-                    image_clock=_image_clock(source, detections), recorded_families=recorded_families)
+                    image_clock=_image_clock(source, detections), odometry=_odometry(source, config),
+                    recorded_families=recorded_families)
 
 
 def _recorded_families(source: Source, detections: Mapping[str, str], tag_map: TagMap | None,

@@ -2,12 +2,18 @@
 
 Keys (all present in every summary; ``null`` where not applicable):
 
-- ``status``: ``running`` (written during the run), ``complete``, ``interrupted`` or ``failed``
-  (``error`` then holds the message).
+- ``status``: ``running`` (written during the run), ``complete``, ``interrupted`` (SIGINT,
+  SIGTERM: the outputs hold everything up to the last state), ``failed`` (an error stopped the
+  run: ``error`` holds it; or the run estimated no state: ``error`` is ``null``) or
+  ``not_converged`` (a full batch that did not converge; its states are written).
+- ``reason``: why the status is not ``complete`` (one line: the error, the signal, why no state
+  was estimated, why the batch did not converge; :mod:`tagvio.pipeline.outcome`); ``null`` for
+  ``complete`` and ``running``.
 - ``tagvio_version``, ``input``, ``output``, ``ground_truth`` (the input's ground-truth file, for
   ``tagvio report``), ``config_file``, ``config`` (the full configuration
   echo, re-readable with ``tagvio run --config``), ``mode``, ``full_batch``, ``cameras``,
-  ``tag_detections`` (per camera: ``file`` or ``images``), ``tag_families``, ``tag_map``, ``imu``.
+  ``tag_detections`` (per camera: ``file`` or ``images``), ``tag_families``, ``tag_map``, ``imu``,
+  ``imu_samples`` (IMU samples given to the estimator).
 - ``frames`` (frames given to the estimator), ``frames_with_state``, ``states`` (states written
   to ``trajectory.tum``), ``online_states``, ``frame_status`` (frames per estimator status,
   e.g. ``ok``, ``initializing``, ``skipped``).
@@ -28,7 +34,8 @@ Keys (all present in every summary; ``null`` where not applicable):
   own stages) median, 95th percentile, mean and max; ``batch_ms`` for a full batch.
 - ``static_parameters``: T_b_c per camera, tag poses T_w_t, T_w_m, gravity_w (see
   :func:`~tagvio.pipeline.outputs.static_to_json`).
-- ``skips``: counts by reason: the pipeline's (unreadable images, ignored records), the
+- ``skips``: counts by reason: the reader's (``imu_samples_invalid``, ``ground_truth_rows_invalid``),
+  the pipeline's (unreadable images, ignored records), the
   estimator's skips (keys starting with one of :data:`SKIP_PREFIXES`) and the tag detector's
   rejections by reason.
 - ``estimator_counts``: all of the estimator's counters (corners, tag observations, states, skips).
@@ -36,7 +43,9 @@ Keys (all present in every summary; ``null`` where not applicable):
   detections, ``full_frames`` (images searched in full; the others around the previous tags) and
   ``roi_edge_dropped``; ``null`` otherwise.
 - ``reprojection_rms_px``: RMS tag corner reprojection error (px) of the final estimates.
-- ``batch``: for a full batch, LM iterations, initial and final cost, the MHE time it started from.
+- ``batch``: for a full batch, LM ``iterations``, ``initial_error`` and ``final_error`` (cost),
+  ``converged`` and ``stop_reason`` (:data:`~tagvio.estimator.batch.STOP_REASONS`; not converged:
+  status ``not_converged``), the MHE time it started from.
 - ``ate`` / ``ate_online``: ATE of ``trajectory.tum`` / ``trajectory_online.tum`` against the
   input's ground truth (association by evo's rule within ``evaluation.max_diff_ms``, alignment
   ``evaluation.align``), translation (m) and rotation (deg) statistics; ``{"error": ...}`` when it
@@ -62,6 +71,7 @@ from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, S
 from tagvio.pipeline.families import unseen_map_note
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend
+from tagvio.pipeline.outcome import final_status
 from tagvio.pipeline.outputs import RunOutputs, static_to_json
 from tagvio.pipeline.setup import RunSetup
 
@@ -166,6 +176,7 @@ class SummaryBuilder:
         self.setup = setup
         self.out_dir = out_dir
         self.frames = 0
+        self.imu_samples = 0  # IMU samples given to the estimator
         self.frames_with_state = 0
         self.frame_status: dict[str, int] = {}
         self.frontend_ms: list[float] = []
@@ -242,10 +253,17 @@ class SummaryBuilder:
         out.write_summary(self.build(out, assembler, frontend, clock, "running", None, with_ate=False))
 
     def finalize(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend, clock: RunClock,
-                 status: str, error: str | None = None) -> dict[str, Any]:
-        """Write the final static parameter files and summary; return the summary."""
+                 status: str, error: str | None = None, reason: str | None = None) -> dict[str, Any]:
+        """Write the final static parameter files and summary; return the summary. ``complete``
+        (the input read to the end) becomes ``failed`` when no state was estimated, or
+        ``not_converged`` for a full batch that did not converge, with the ``reason``
+        (:func:`~tagvio.pipeline.outcome.final_status`)."""
         self._write_static(out)
         summary = self.build(out, assembler, frontend, clock, status, error, with_ate=True)
+        if status == "complete":
+            status, reason = final_status(summary, self.last_status)
+        summary["status"] = status
+        summary["reason"] = reason if reason is not None else error
         out.write_summary(summary)
         return summary
 
@@ -261,7 +279,8 @@ class SummaryBuilder:
         if t0 is not None and t1 is not None and tf is not None:
             run_s = (min(tf, t1) - t0) * 1e-9
         skips: dict[str, int] = {}
-        for src in (assembler.counts, frontend.counts, out.skipped):
+        source_skips = getattr(s.source, "skips", None) or {}  # dropped by the reader (invalid IMU, ...)
+        for src in (assembler.counts, frontend.counts, out.skipped, source_skips):
             for k, v in src.items():
                 skips[k] = skips.get(k, 0) + int(v)
         for k, v in self.estimator_counts.items():
@@ -294,11 +313,18 @@ class SummaryBuilder:
         notes += list(self.notes) + [f"unreadable image: {e}" for e in frontend.errors]
         if (unseen := unseen_map_note(s.tag_map, det_counts, s.recorded_families)) is not None:
             notes.append(unseen)
+        pending = self.static.extrinsics_uninitialized if self.static is not None else ()
+        if pending:
+            notes.append(f"estimator.extrinsics_unknown: the pose of {', '.join(pending)} was never "
+                         "found (no frame in which a camera of known pose and it saw tags of known or "
+                         "estimated pose that agreed): its detections went unused and calibration.yaml "
+                         "holds its input T_b_c, not an estimate")
         if self.frames and not self.frames_with_state and not cfg.full_batch:
             notes.append(f"the estimator produced no state in {self.frames} frames; its last status: "
                          f"{self.last_status}")
         return {
             "status": status,
+            "reason": error,
             "error": error,
             "tagvio_version": __version__,
             "input": str(s.path.resolve()),
@@ -312,6 +338,7 @@ class SummaryBuilder:
             "tag_map": s.tag_map_origin,
             "ground_truth": _ground_truth_file(s),
             "imu": s.use_imu,
+            "imu_samples": self.imu_samples,
             "frames": self.frames,
             "frames_with_state": self.frames_with_state,
             "states": out.n_states,
@@ -327,7 +354,8 @@ class SummaryBuilder:
             "timing_ms": timing,
             "batch_ms": self.batch_ms,
             "batch": self.batch_info,
-            "static_parameters": (static_to_json(self.static, s.estimator.estimate_extrinsics)
+            "static_parameters": (static_to_json(self.static, tuple(set(s.estimator.estimate_extrinsics)
+                                                                | set(s.estimator.extrinsics_unknown)))
                                   if self.static is not None else None),
             "skips": skips,
             "estimator_counts": dict(self.estimator_counts),
