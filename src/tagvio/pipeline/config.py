@@ -89,6 +89,9 @@ class SourceConfig:
     and counted (``drop``). Bags: ``time_source`` (``header`` stamps or the bag's ``receive``
     times), ``reorder_window_s`` (how far a message's stamp may lag its place in the bag),
     ``tf_frames`` (``[parent, child]``: ground truth from that transform of ``/tf``).
+    ``tag_pixel_offset`` (px): added to the corners of a bag's AprilTag messages; None: by the
+    detector the message names (0 for ``mit``, -0.5 for the AprilTag 3 library's convention;
+    docs/frontend.md).
     """
 
     tag_map: Path | None = None
@@ -103,6 +106,7 @@ class SourceConfig:
     time_source: str = "header"
     reorder_window_s: float = 0.5
     tf_frames: tuple[str, str] | None = None
+    tag_pixel_offset: float | None = None
 
 
 @dataclass(frozen=True)
@@ -241,6 +245,7 @@ class RunConfig:
                 "time_source": self.source.time_source,
                 "reorder_window_s": self.source.reorder_window_s,
                 "tf_frames": list(self.source.tf_frames) if self.source.tf_frames is not None else None,
+                "tag_pixel_offset": self.source.tag_pixel_offset,
             },
             "frontend": {
                 "detections": self.frontend.detections,
@@ -424,7 +429,7 @@ def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfi
     d = _mapping(value, source, "source")
     _check_keys(d, ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms", "on_disorder",
                     "max_gyro_rad_s", "max_accel_m_s2", "on_invalid_imu", "time_source", "reorder_window_s",
-                    "tf_frames"), source, "source.")
+                    "tf_frames", "tag_pixel_offset"), source, "source.")
     dflt = SourceConfig()
     tf = d.get("tf_frames")
     tf_frames: tuple[str, str] | None = None
@@ -453,6 +458,8 @@ def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfi
         reorder_window_s=_number(d.get("reorder_window_s", dflt.reorder_window_s), source,
                                  "source.reorder_window_s", 0.0, 60.0),
         tf_frames=tf_frames,
+        tag_pixel_offset=(None if d.get("tag_pixel_offset") is None else
+                          _number(d["tag_pixel_offset"], source, "source.tag_pixel_offset", -2.0, 2.0)),
     )
 
 

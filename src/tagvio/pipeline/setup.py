@@ -8,7 +8,7 @@ at fault and what to do, raised before the output folder is touched.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -28,6 +28,7 @@ from tagvio.io.source import Source, open_source, source_kind
 from tagvio.io.tagmap import TagMap, read_tag_map
 from tagvio.io.trajectory import Trajectory
 from tagvio.pipeline.config import RunConfig
+from tagvio.pipeline.families import FamilyRule, check_families_key
 from tagvio.pipeline.source_checks import check_first_images, check_topic_keys, check_topics_match_calibration
 
 __all__ = ["DEFAULT_FAMILIES", "RunSetup", "prepare_run"]
@@ -63,6 +64,8 @@ class RunSetup:
     notes: tuple[str, ...] = ()
     image_clock: tuple[str, ...] = ()
     odometry: Trajectory | None = None
+    #: recorded detections per family name as written (scanned before the run; pipeline.families)
+    recorded_families: Mapping[str, int] = field(default_factory=dict)
 
 
 def _euroc_imu(path: Path) -> ImuCalibration | None:
@@ -116,6 +119,12 @@ def _open(path: Path, config: RunConfig, rig: SensorRig | None, imu: ImuCalibrat
     if not euroc:
         options.update(time_source=sc.time_source, reorder_window_s=sc.reorder_window_s,
                        tf_frames=sc.tf_frames)
+    if config.source.tag_pixel_offset is not None:
+        if source_kind(path) == "euroc":
+            notes.append(f"source.tag_pixel_offset ({config.origin}) ignored: {path} is a dataset folder, "
+                         "whose tag_detections.csv corners are in the OpenCV convention")
+        else:
+            options["tag_pixel_offset"] = config.source.tag_pixel_offset
     try:
         return open_source(path, **options)
     except ImuCalibrationError as exc:
@@ -338,6 +347,7 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
                           f"({', '.join(cameras)}): at least one needs a known pose on the body to find "
                           "the others' from; remove one from the list or add a camera with --cameras")
     if config.frontend.families is not None:
+        check_families_key(config.frontend.families, config.origin)
         families = config.frontend.families
     elif tag_map is not None and len(tag_map):
         families = tag_map.families
@@ -350,10 +360,28 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
     if tail:
         notes.append(f"{p}: {tail} IMU samples later than {IMU_TAIL_S:g} s after the last camera record "
                      "are not read (nothing would use them)")
+    recorded_families = _recorded_families(source, detections, tag_map, config)
     use_imu = rig.imu is not None and est_cfg.use_imu
     if not use_imu and est_cfg.use_imu:
         est_cfg = replace(est_cfg, use_imu=False)
     return RunSetup(path=p, source=source, rig=rig, tag_map=tag_map, tag_map_origin=tag_map_origin,
                     cameras=cameras, detections=detections, families=tuple(families), estimator=est_cfg,
                     use_imu=use_imu, config=config, notes=tuple(notes),
-                    image_clock=_image_clock(source, detections), odometry=_odometry(source, config))
+                    image_clock=_image_clock(source, detections), odometry=_odometry(source, config),
+                    recorded_families=recorded_families)
+
+
+def _recorded_families(source: Source, detections: Mapping[str, str], tag_map: TagMap | None,
+                       config: RunConfig) -> dict[str, int]:
+    """The family names the recorded detections give (a bag: its first messages per topic), each
+    resolved once by the family rule here, so that a name without an answer stops the run before
+    anything is written."""
+    cams = [c for c, how in detections.items() if how == "file"]
+    fn = getattr(source, "tag_family_names", None)
+    if not cams or not callable(fn):
+        return {}
+    names: dict[str, int] = dict(fn(cams))
+    rule = FamilyRule(tag_map, config.frontend.families, config.origin, names)
+    for name in sorted(names):
+        rule.resolve(name, f"{source.path}: recorded tag detections of {', '.join(sorted(cams))}")
+    return names

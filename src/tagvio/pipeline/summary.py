@@ -68,6 +68,7 @@ import numpy as np
 from tagvio import __version__
 from tagvio.errors import TagvioError
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult
+from tagvio.pipeline.families import unseen_map_note
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend
 from tagvio.pipeline.outcome import final_status
@@ -310,6 +311,8 @@ class SummaryBuilder:
                 nees_online = compute_nees(self.online_cov, gt, cfg.evaluation.align, max_diff)
         notes = list(s.notes) + [str(w) for w in getattr(s.source, "warnings", None) or []]
         notes += list(self.notes) + [f"unreadable image: {e}" for e in frontend.errors]
+        if (unseen := unseen_map_note(s.tag_map, det_counts, s.recorded_families)) is not None:
+            notes.append(unseen)
         pending = self.static.extrinsics_uninitialized if self.static is not None else ()
         if pending:
             notes.append(f"estimator.extrinsics_unknown: the pose of {', '.join(pending)} was never "
