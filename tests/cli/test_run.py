@@ -11,8 +11,8 @@ import pytest
 
 from tagvio.cli.main import main
 from tagvio.geometry.lie import se3_exp, se3_inv, so3_log
-from tagvio.io.calibration import read_kalibr_camchain, write_kalibr_camchain
 from tagvio.io.euroc import EurocDataset
+from tagvio.io.kalibr import read_kalibr_camchain, write_kalibr_camchain
 from tagvio.io.tagmap import read_tag_map
 from tagvio.io.trajectory import read_trajectory
 

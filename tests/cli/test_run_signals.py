@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tagvio.io.calibration import read_kalibr_camchain
+from tagvio.io.kalibr import read_kalibr_camchain
 from tagvio.io.tagmap import read_tag_map
 from tagvio.io.trajectory import read_trajectory
 from tagvio.mapping.ply import read_ply

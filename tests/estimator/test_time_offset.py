@@ -18,7 +18,8 @@ from tagvio.estimator.tag_factor import TimeOffsetTerm, exposure_pose, make_tag_
 from tagvio.estimator.types import StaticParameters
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.lie import se3_exp
-from tagvio.io.calibration import CameraCalibration, SensorRig, read_kalibr_camchain
+from tagvio.io.calibration import CameraCalibration, SensorRig
+from tagvio.io.kalibr import read_kalibr_camchain
 from tagvio.pipeline.outputs import RunOutputs, static_to_json
 from tagvio.sim.recording import Recording, generate
 from tagvio.sim.scenario import load_scenario

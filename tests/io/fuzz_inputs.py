@@ -271,14 +271,14 @@ def _read_imu_yaml(path: Path) -> None:
 
 
 def _read_camchain(path: Path) -> None:
-    from tagvio.io.calibration import read_kalibr_camchain
+    from tagvio.io.kalibr import read_kalibr_camchain
 
     for c in read_kalibr_camchain(path):
         _finite(c.T_b_c)
 
 
 def _read_kalibr_imu(path: Path) -> None:
-    from tagvio.io.calibration import read_kalibr_imu
+    from tagvio.io.kalibr import read_kalibr_imu
 
     _finite(read_kalibr_imu(path).T_b_s)
 
@@ -365,13 +365,13 @@ def _write_imu_yaml(p: Path) -> None:
 
 
 def _write_camchain(p: Path) -> None:
-    from tagvio.io.calibration import write_kalibr_camchain
+    from tagvio.io.kalibr import write_kalibr_camchain
 
     write_kalibr_camchain(p, _rig().cameras)
 
 
 def _write_kalibr_imu(p: Path) -> None:
-    from tagvio.io.calibration import write_kalibr_imu
+    from tagvio.io.kalibr import write_kalibr_imu
 
     write_kalibr_imu(p, _rig().imu)
 

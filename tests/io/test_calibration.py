@@ -16,13 +16,10 @@ from tagvio.io.calibration import (
     ImuCalibration,
     read_euroc_camera,
     read_euroc_imu,
-    read_kalibr_camchain,
-    read_kalibr_imu,
     write_euroc_camera,
     write_euroc_imu,
-    write_kalibr_camchain,
-    write_kalibr_imu,
 )
+from tagvio.io.kalibr import read_kalibr_camchain, read_kalibr_imu, write_kalibr_camchain, write_kalibr_imu
 from tagvio.io.yamlio import check_rigid, load_yaml
 
 EUROC_CAM = """%YAML:1.0

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from tagvio.errors import CalibrationError, ConfigError
-from tagvio.io.calibration import read_euroc_imu, read_kalibr_camchain
+from tagvio.io.calibration import read_euroc_imu
+from tagvio.io.kalibr import read_kalibr_camchain
 from tagvio.io.tagmap import read_tag_map
 from tagvio.io.yamlio import load_yaml
 

@@ -12,7 +12,8 @@ import pytest
 from tagvio.estimator.types import State, StaticParameters
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.lie import se3_exp, se3_inv
-from tagvio.io.calibration import CameraCalibration, ImuCalibration, SensorRig, read_kalibr_camchain
+from tagvio.io.calibration import CameraCalibration, ImuCalibration, SensorRig
+from tagvio.io.kalibr import read_kalibr_camchain
 from tagvio.io.tagmap import TagMap, TagSpec, read_tag_map
 from tagvio.io.trajectory import read_trajectory
 from tagvio.pipeline.outputs import STATES_HEADER, RunOutputs, estimated_tag_map, static_to_json

@@ -12,7 +12,7 @@ import pytest
 
 from tagvio.errors import CalibrationError, ConfigError, DatasetError
 from tagvio.estimator.types import State
-from tagvio.io.calibration import read_kalibr_camchain
+from tagvio.io.kalibr import read_kalibr_camchain
 from tagvio.io.tagmap import read_tag_map
 from tagvio.io.trajectory import read_trajectory
 from tagvio.pipeline.config import RunConfig
@@ -261,7 +261,7 @@ def test_an_earlier_runs_files_do_not_survive(dataset: Path, tmp_path: Path) -> 
 
 
 def test_a_camchain_replaces_missing_sensor_yaml(tmp_path: Path) -> None:
-    from tagvio.io.calibration import write_kalibr_camchain
+    from tagvio.io.kalibr import write_kalibr_camchain
 
     data = synthetic.write_dataset(tmp_path / "ds", duration_s=0.2)
     (data / "mav0" / "cam1" / "sensor.yaml").unlink()

@@ -13,8 +13,9 @@ from tagvio.errors import CalibrationError, ConfigError, DatasetError, ImuCalibr
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.io.bag import BagSource, BagWriter
 from tagvio.io.bag_msgs import make_typestore
-from tagvio.io.calibration import CameraCalibration, ImuCalibration, SensorRig, write_kalibr_camchain
+from tagvio.io.calibration import CameraCalibration, ImuCalibration, SensorRig
 from tagvio.io.euroc_writer import EurocWriter
+from tagvio.io.kalibr import write_kalibr_camchain
 from tagvio.io.tagmap import TagMap, TagSpec
 from tagvio.pipeline.config import RunConfig, parse_topics
 from tagvio.pipeline.setup import prepare_run
@@ -185,7 +186,7 @@ def test_an_imu_calibration_error_suggests_imu_calibration_and_that_option_works
     assert str(err.value) == (f"{yaml_path}: missing field gyroscope_noise_density; add it (see "
                               "docs/formats.md) (tagvio run: --imu-calibration imu.yaml replaces the "
                               "dataset's IMU calibration)")
-    from tagvio.io.calibration import write_kalibr_imu
+    from tagvio.io.kalibr import write_kalibr_imu
 
     imu_yaml = tmp_path / "imu.yaml"
     write_kalibr_imu(imu_yaml, ImuCalibration(1e-3, 1e-4, 1e-2, 1e-3))

@@ -19,16 +19,13 @@ from tagvio.io.calibration import (
     SensorRig,
     read_euroc_camera,
     read_euroc_imu,
-    read_kalibr_camchain,
-    read_kalibr_imu,
     write_euroc_camera,
     write_euroc_imu,
-    write_kalibr_camchain,
-    write_kalibr_imu,
 )
 from tagvio.io.csvio import OrderReport
 from tagvio.io.euroc import EurocDataset, EurocWriter
 from tagvio.io.imu_checks import ImuLimits
+from tagvio.io.kalibr import read_kalibr_camchain, read_kalibr_imu, write_kalibr_camchain, write_kalibr_imu
 from tagvio.io.records import (
     GroundTruth,
     GroundTruthState,

@@ -36,11 +36,11 @@ def rig_files(rig: str | Path | None, side: Path) -> tuple[Path, Path] | None:
 def load_rig(files: tuple[Path, Path] | None) -> SensorRig | None:
     if files is None:
         return None
-    from tagvio.io import calibration as cal
+    from tagvio.io.kalibr import read_kalibr_camchain, read_kalibr_imu
 
     camchain, imu_path = files
-    return SensorRig(cal.read_kalibr_imu(imu_path) if imu_path.is_file() else None,
-                     tuple(cal.read_kalibr_camchain(camchain)))
+    return SensorRig(read_kalibr_imu(imu_path) if imu_path.is_file() else None,
+                     tuple(read_kalibr_camchain(camchain)))
 
 
 def kalibr_topics(files: tuple[Path, Path] | None, infos: list[TopicInfo]) -> BagTopics | None:

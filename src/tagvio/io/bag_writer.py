@@ -219,7 +219,7 @@ class BagWriter:
     def write_rig(self, rig: SensorRig) -> None:
         """Calibration into ``<bag>.calibration/``: Kalibr ``camchain.yaml`` (with each camera's image
         topic as ``rostopic``) and, with an IMU, ``imu.yaml``."""
-        from tagvio.io.calibration import write_kalibr_camchain, write_kalibr_imu
+        from tagvio.io.kalibr import write_kalibr_camchain, write_kalibr_imu
 
         side = self._side()
         if rig.cameras:

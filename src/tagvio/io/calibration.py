@@ -3,8 +3,8 @@
 Frames: ``T_b_c`` maps camera-frame points into the body (IMU) frame. EuRoC's ``sensor.yaml`` stores
 ``T_BS`` = T_b_s directly; Kalibr's ``camchain.yaml`` stores ``T_cam_imu`` = T_c_b (the inverse) and
 ``imu.yaml`` stores ``T_i_b`` = T_s_b. Kalibr's ``timeshift_cam_imu`` (seconds, t_imu = t_cam +
-shift) becomes the integer ``timeshift_ns``. The Kalibr functions live in :mod:`tagvio.io.kalibr` and
-are re-exported here. See docs/formats.md.
+shift) becomes the integer ``timeshift_ns``. The Kalibr readers and writers are in
+:mod:`tagvio.io.kalibr` (which imports these records). See docs/formats.md.
 """
 
 from __future__ import annotations
@@ -41,12 +41,8 @@ __all__ = [
     "make_camera",
     "read_euroc_camera",
     "read_euroc_imu",
-    "read_kalibr_camchain",
-    "read_kalibr_imu",
     "write_euroc_camera",
     "write_euroc_imu",
-    "write_kalibr_camchain",
-    "write_kalibr_imu",
 ]
 
 
@@ -269,13 +265,4 @@ def write_euroc_imu(path: str | os.PathLike[str], imu: ImuCalibration) -> None:
         f"gravity_magnitude: {f(imu.gravity_magnitude)} # [ m / s^2 ] (tagvio extension)\n"
     )
     write_text_atomic(path, text)
-
-
-# Kalibr formats (re-exported; the module imports the records above).
-from tagvio.io.kalibr import (  # noqa: E402
-    read_kalibr_camchain,
-    read_kalibr_imu,
-    write_kalibr_camchain,
-    write_kalibr_imu,
-)
 

@@ -38,7 +38,8 @@ from numpy.typing import NDArray
 from tagvio.errors import DatasetError
 from tagvio.estimator.types import State, StaticParameters, TagKey
 from tagvio.geometry.lie import matrix_to_quat_wxyz, se3_inv
-from tagvio.io.calibration import SensorRig, write_kalibr_camchain
+from tagvio.io.calibration import SensorRig
+from tagvio.io.kalibr import write_kalibr_camchain
 from tagvio.io.tagmap import TagMap, TagSpec, write_tag_map
 from tagvio.io.trajectory import TrajectoryWriter
 from tagvio.io.yamlio import write_text_atomic

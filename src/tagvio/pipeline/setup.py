@@ -14,16 +14,10 @@ from typing import Any, TypeVar
 
 from tagvio.errors import CalibrationError, ConfigError, DatasetError, ImuCalibrationError, TagvioError
 from tagvio.estimator.config import EstimatorConfig
-from tagvio.io.calibration import (
-    CameraCalibration,
-    ImuCalibration,
-    SensorRig,
-    read_euroc_imu,
-    read_kalibr_camchain,
-    read_kalibr_imu,
-)
+from tagvio.io.calibration import CameraCalibration, ImuCalibration, SensorRig, read_euroc_imu
 from tagvio.io.euroc import IMU_TAIL_S, EurocDataset
 from tagvio.io.imu_checks import ImuLimits
+from tagvio.io.kalibr import read_kalibr_camchain, read_kalibr_imu
 from tagvio.io.source import Source, open_source, source_kind
 from tagvio.io.tagmap import TagMap, read_tag_map
 from tagvio.io.trajectory import Trajectory
