@@ -17,6 +17,7 @@ __all__ = [
     "ImuCalibrationError",
     "InitializationError",
     "ScenarioError",
+    "TagMapError",
     "TagvioError",
     "TrajectoryError",
 ]
@@ -44,6 +45,10 @@ class CalibrationError(TagvioError):
 
 class ImuCalibrationError(CalibrationError):
     """An IMU calibration file (EuRoC imu0/sensor.yaml, Kalibr imu.yaml) is missing or invalid."""
+
+
+class TagMapError(CalibrationError):
+    """A tag map file (``tags.yaml``) is missing or invalid."""
 
 
 class TrajectoryError(TagvioError):

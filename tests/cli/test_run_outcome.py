@@ -25,6 +25,15 @@ def sim2(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def _unseen_tag_map(data: Path) -> None:
+    """The dataset's tag map with ids none of which the recording sees: its tag36h11 tags moved by
+    300 ids (valid ids of that family), the others (tag25h9: 35 ids) left out."""
+    lines = (data / "tags.yaml").read_text().splitlines(keepends=True)
+    keep = [re.sub(r"id: (\d+)", lambda m: f"id: {int(m.group(1)) + 300}", ln) for ln in lines
+            if "family:" not in ln or "family: tag36h11" in ln]
+    (data / "tags.yaml").write_text("".join(keep))
+
+
 def _copy(src: Path, dst: Path) -> Path:
     shutil.copytree(src, dst)
     return dst
@@ -111,8 +120,7 @@ def test_a_tag_map_without_tags(sim2: Path, tmp_path: Path, capsys: pytest.Captu
 def test_a_tag_map_none_of_whose_tags_is_seen(sim2: Path, tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     data = _copy(sim2, tmp_path / "ds")
-    text = (data / "tags.yaml").read_text()
-    (data / "tags.yaml").write_text(re.sub(r"id: (\d+)", lambda m: f"id: {int(m.group(1)) + 300}", text))
+    _unseen_tag_map(data)
     s = _run_no_state(data, tmp_path / "out", capsys)
     assert re.fullmatch(r"no state estimated: in 41 frames; the estimator's last status: initializing: "
                         r"none of the \d+ tags seen .* is in the tag map .*", s["reason"])
@@ -135,8 +143,7 @@ def test_unreadable_images(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 def test_a_full_batch_that_never_initializes(sim2: Path, tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     data = _copy(sim2, tmp_path / "ds")
-    text = (data / "tags.yaml").read_text()  # a tag map none of whose tags is seen
-    (data / "tags.yaml").write_text(re.sub(r"id: (\d+)", lambda m: f"id: {int(m.group(1)) + 300}", text))
+    _unseen_tag_map(data)
     s = _run_no_state(data, tmp_path / "out", capsys, "--full-batch")
     assert s["reason"] == ("no state estimated: in 41 frames; the estimator's last status: the estimator "
                            "the full batch starts from never initialized (counts: "
@@ -161,3 +168,14 @@ def test_a_full_batch_stopped_before_convergence_says_so(sim2: Path, tmp_path: P
     assert f"tagvio run: not_converged: {s['reason']} (exit code 4)" in captured.err
     assert (f"full batch: 1 iterations, cost {b['initial_error']:.6g} -> {b['final_error']:.6g}, "
             "not converged (batch_max_iterations reached before convergence)") in captured.out
+
+
+def test_a_bad_dataset_tag_map_names_the_option_that_replaces_it(sim2: Path, tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    data = _copy(sim2, tmp_path / "ds")
+    text = (data / "tags.yaml").read_text()
+    (data / "tags.yaml").write_text(text.replace("size: 0.2,", "size: -0.2,", 1))
+    assert main(["run", str(data), "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    assert err == (f"tagvio run: error: {data / 'tags.yaml'}: field tags[0].size must be > 0, got -0.2 "
+                   "(tagvio run: --tag-map tags.yaml replaces the dataset's tag map)\n")

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.errors import CalibrationError
+from tagvio.errors import CalibrationError, TagMapError
 from tagvio.geometry.lie import se3_from_pos_quat_xyzw, se3_to_pos_quat_xyzw
 from tagvio.io.yamlio import (
     check_rigid,
@@ -76,7 +76,7 @@ class TagSpec:
 
     def __post_init__(self) -> None:
         if (self.position_sigma_m is None) != (self.rotation_sigma_rad is None):
-            raise CalibrationError(f"tag {self.family} id {self.tag_id}: give both position_sigma_m and "
+            raise TagMapError(f"tag {self.family} id {self.tag_id}: give both position_sigma_m and "
                                    "rotation_sigma_rad (a prior) or neither (a fixed tag)")
 
     @property
@@ -120,26 +120,26 @@ class TagMap:
 def _tag_from_entry(e: Any, i: int, path: Path) -> TagSpec:
     where = f"{path}: tags[{i}]"
     if not isinstance(e, dict):
-        raise CalibrationError(f"{where} must be a mapping {{family, id, size, position, quat_xyzw}}, "
+        raise TagMapError(f"{where} must be a mapping {{family, id, size, position, quat_xyzw}}, "
                                f"got {e!r}")
     missing = [k for k in _TAG_KEYS if e.get(k) is None]
     if missing:
-        raise CalibrationError(f"{where}: missing {', '.join(missing)}; "
+        raise TagMapError(f"{where}: missing {', '.join(missing)}; "
                                f"each tag needs {', '.join(_TAG_KEYS)}")
     unknown = [k for k in e if k not in _TAG_KEYS + _PRIOR_KEYS]
     if unknown:
         allowed = ", ".join(_TAG_KEYS + _PRIOR_KEYS)
-        raise CalibrationError(f"{where}: unknown keys {unknown}; allowed: {allowed}")
+        raise TagMapError(f"{where}: unknown keys {unknown}; allowed: {allowed}")
     family = e["family"]
     if family not in TAG_FAMILIES:
         hint = f" (did you mean 'tag{family}'?)" if f"tag{family}" in TAG_FAMILIES else ""
-        raise CalibrationError(f"{where}: unknown family {family!r}{hint}; "
+        raise TagMapError(f"{where}: unknown family {family!r}{hint}; "
                                f"use one of {', '.join(TAG_FAMILIES)}")
     tag_id = field_int(e["id"], path, f"tags[{i}].id")
     if tag_id < 0:
-        raise CalibrationError(f"{where}: id must be >= 0, got {tag_id}")
+        raise TagMapError(f"{where}: id must be >= 0, got {tag_id}")
     if tag_id >= TAG_FAMILY_CODES[family]:
-        raise CalibrationError(f"{where}: id {tag_id} does not exist in {family}, whose ids are 0 to "
+        raise TagMapError(f"{where}: id {tag_id} does not exist in {family}, whose ids are 0 to "
                                f"{TAG_FAMILY_CODES[family] - 1}")
     size = field_float(e["size"], path, f"tags[{i}].size", positive=True)
     pos = np.array(field_float_list(e["position"], path, f"tags[{i}].position", (3,)))
@@ -147,14 +147,14 @@ def _tag_from_entry(e: Any, i: int, path: Path) -> TagSpec:
     with np.errstate(over="ignore"):  # a huge entry: norm inf, an error below (no warning printed)
         norm = float(np.linalg.norm(q))
     if not abs(norm - 1.0) <= QUAT_TOLERANCE:
-        raise CalibrationError(f"{where} (family {family}, id {tag_id}): quat_xyzw {q.tolist()} has norm "
+        raise TagMapError(f"{where} (family {family}, id {tag_id}): quat_xyzw {q.tolist()} has norm "
                                f"{norm:.6g}; it must be a unit quaternion [qx, qy, qz, qw]")
     T = se3_from_pos_quat_xyzw(pos, q, tol=QUAT_TOLERANCE)
     check_rigid(T, path, f"tags[{i}] pose")
     given = [k for k in _PRIOR_KEYS if e.get(k) is not None]
     if len(given) == 1:
         other = _PRIOR_KEYS[1 - _PRIOR_KEYS.index(given[0])]
-        raise CalibrationError(f"{where} (family {family}, id {tag_id}): {given[0]} without {other}; "
+        raise TagMapError(f"{where} (family {family}, id {tag_id}): {given[0]} without {other}; "
                                "give both (the pose is a prior and is estimated) or neither (fixed)")
     sigmas = [_sigma3(e[k], path, f"tags[{i}].{k}") for k in _PRIOR_KEYS] if given else [None, None]
     return TagSpec(str(family), tag_id, size, T, sigmas[0], sigmas[1])
@@ -165,7 +165,7 @@ def _sigma3(v: Any, path: Path, key: str) -> tuple[float, float, float]:
     vals = [field_float(v, path, key, positive=True)] * 3 if not isinstance(v, list) else \
         field_float_list(v, path, key, (3,))
     if any(not (x > 0.0) for x in vals):
-        raise CalibrationError(f"{path}: {key} must be > 0 (a standard deviation), got {v!r}")
+        raise TagMapError(f"{path}: {key} must be > 0 (a standard deviation), got {v!r}")
     return (float(vals[0]), float(vals[1]), float(vals[2]))
 
 
@@ -180,21 +180,30 @@ def read_tag_map(path: str | os.PathLike[str]) -> TagMap:
 
     Quaternions must have unit norm within :data:`QUAT_TOLERANCE` (they are normalized); a
     (family, id) may appear only once; unknown keys are rejected (typos would otherwise pass).
+    Every error is a :class:`~tagvio.errors.TagMapError` (the YAML and field checks' too).
     """
-    p = Path(path)
+    try:
+        return _read_tag_map(Path(path))
+    except TagMapError:
+        raise
+    except CalibrationError as exc:  # from the shared YAML and field readers
+        raise TagMapError(str(exc)) from exc
+
+
+def _read_tag_map(p: Path) -> TagMap:
     d = load_yaml_mapping(p)
     unknown = [k for k in d if k != "tags"]
     if unknown:
-        raise CalibrationError(f"{p}: unknown top-level keys {unknown}; a tag map holds only 'tags:'")
+        raise TagMapError(f"{p}: unknown top-level keys {unknown}; a tag map holds only 'tags:'")
     entries = d.get("tags")
     if not isinstance(entries, list):
-        raise CalibrationError(f"{p}: 'tags' must be a list of tags, got {entries!r}")
+        raise TagMapError(f"{p}: 'tags' must be a list of tags, got {entries!r}")
     tags: list[TagSpec] = []
     seen: dict[tuple[str, int], int] = {}
     for i, e in enumerate(entries):
         t = _tag_from_entry(e, i, p)
         if t.key in seen:
-            raise CalibrationError(f"{p}: tags[{i}] ({t.family} id {t.tag_id}) duplicates "
+            raise TagMapError(f"{p}: tags[{i}] ({t.family} id {t.tag_id}) duplicates "
                                    f"tags[{seen[t.key]}]; each tag may appear once")
         seen[t.key] = i
         tags.append(t)
@@ -210,7 +219,7 @@ def write_tag_map(path: str | os.PathLike[str], tag_map: TagMap, comment: str | 
     seen: set[tuple[str, int]] = set()
     for t in tag_map.tags:
         if t.key in seen:
-            raise CalibrationError(f"{path}: tag {t.family} id {t.tag_id} appears twice in the map")
+            raise TagMapError(f"{path}: tag {t.family} id {t.tag_id} appears twice in the map")
         seen.add(t.key)
         T = np.asarray(t.T_m_t, dtype=np.float64)
         check_rigid(T, path, f"tag {t.family} id {t.tag_id} T_m_t")

@@ -12,7 +12,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
-from tagvio.errors import CalibrationError, ConfigError, DatasetError, ImuCalibrationError, TagvioError
+from tagvio.errors import (
+    CalibrationError,
+    ConfigError,
+    DatasetError,
+    ImuCalibrationError,
+    TagMapError,
+    TagvioError,
+)
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.io.calibration import CameraCalibration, ImuCalibration, SensorRig, read_euroc_imu
 from tagvio.io.euroc import IMU_TAIL_S, EurocDataset
@@ -126,6 +133,8 @@ def _open(path: Path, config: RunConfig, rig: SensorRig | None, imu: ImuCalibrat
             raise
         raise ImuCalibrationError(f"{exc} (tagvio run: --imu-calibration imu.yaml replaces the dataset's "
                                   "IMU calibration)") from exc
+    except TagMapError as exc:  # the dataset's own tags.yaml
+        raise TagMapError(f"{exc} (tagvio run: --tag-map tags.yaml replaces the dataset's tag map)") from exc
     except CalibrationError as exc:
         if rig is not None:
             raise
