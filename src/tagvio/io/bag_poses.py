@@ -31,7 +31,7 @@ from tagvio.errors import BagError
 from tagvio.geometry.lie import se3_to_pos_quat_xyzw
 from tagvio.io.bag_msgs import ODOMETRY, POSE_STAMPED, TF_TYPES, TRANSFORM_STAMPED, stamp_ns
 from tagvio.io.bag_tf import chain_trajectory, read_tf_edges
-from tagvio.io.bag_topics import TopicInfo, bag_kind, open_reader, topic_infos
+from tagvio.io.bag_topics import TopicInfo, bag_kind, frame_pairs_in, open_reader, topic_infos
 from tagvio.io.csvio import QUAT_TOLERANCE
 from tagvio.io.trajectory import TimeOrder, Trajectory, apply_time_order
 
@@ -93,16 +93,8 @@ def parse_pose_topic(text: str, option: str = "--topic") -> PoseTopic:
 
 
 def _tf_pairs(reader: Any, topic: str, limit: int = 2000) -> list[str]:
-    pairs: set[str] = set()
-    conns = [c for c in reader.connections if c.topic == topic]
-    if not conns:
-        return []
-    for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
-        if k >= limit:
-            break
-        for tr in reader.deserialize(raw, conn.msgtype).transforms:
-            pairs.add(f"{topic}:{tr.header.frame_id.lstrip('/')}.{tr.child_frame_id.lstrip('/')}")
-    return sorted(pairs)
+    """The frame pairs of a tf topic as ``--est-topic``/``--ref-topic`` spell them (``TOPIC:PARENT.CHILD``)."""
+    return [f"{topic}:{parent}.{child}" for parent, child in frame_pairs_in(reader, topic, limit)]
 
 
 def pose_topic_choices(path: str | Path) -> list[str]:

@@ -28,8 +28,16 @@ from tagvio.io.bag_msgs import (
 )
 from tagvio.io.yamlio import load_yaml
 
-__all__ = ["BagTopics", "TopicInfo", "bag_kind", "list_topics", "open_reader", "resolve_topics",
-           "tf_frame_pairs"]
+__all__ = [
+    "BagTopics",
+    "TopicInfo",
+    "bag_kind",
+    "frame_pairs_in",
+    "list_topics",
+    "open_reader",
+    "resolve_topics",
+    "tf_frame_pairs",
+]
 
 
 @dataclass(frozen=True)
@@ -157,17 +165,22 @@ def list_topics(path: str | Path) -> list[TopicInfo]:
 
 def tf_frame_pairs(path: str | Path, topic: str = "/tf", limit: int = 2000) -> list[str]:
     """The ``parent -> child`` frame pairs in the first ``limit`` messages of a TFMessage topic."""
-    pairs: set[str] = set()
     with open_reader(path) as reader:
-        conns = [c for c in reader.connections
-                 if c.topic == topic and c.msgtype in TF_TYPES]
-        if not conns:  # rosbags reads every topic when given no connection
-            return []
-        for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
-            if k >= limit:
-                break
-            for tr in reader.deserialize(raw, conn.msgtype).transforms:
-                pairs.add(f"{tr.header.frame_id.strip('/')} -> {tr.child_frame_id.strip('/')}")
+        return [f"{parent} -> {child}" for parent, child in frame_pairs_in(reader, topic, limit)]
+
+
+def frame_pairs_in(reader: Any, topic: str, limit: int = 2000) -> list[tuple[str, str]]:
+    """The (parent, child) frame pairs (leading and trailing ``/`` stripped), sorted, in the first
+    ``limit`` messages of the TFMessage ``topic`` of an open reader; none if it has no such topic."""
+    pairs: set[tuple[str, str]] = set()
+    conns = [c for c in reader.connections if c.topic == topic and c.msgtype in TF_TYPES]
+    if not conns:  # rosbags reads every topic when given no connection
+        return []
+    for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
+        if k >= limit:
+            break
+        for tr in reader.deserialize(raw, conn.msgtype).transforms:
+            pairs.add((tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/")))
     return sorted(pairs)
 
 
