@@ -93,7 +93,7 @@ def parse_pose_topic(text: str, option: str = "--topic") -> PoseTopic:
 
 
 def _tf_pairs(reader: Any, topic: str, limit: int = 2000) -> list[str]:
-    """The frame pairs of a tf topic as ``--est-topic``/``--ref-topic`` spell them (``TOPIC:PARENT.CHILD``)."""
+    """The frame pairs of a tf topic as `--est-topic`/`--ref-topic` spell them (TOPIC:PARENT.CHILD)."""
     return [f"{topic}:{parent}.{child}" for parent, child in frame_pairs_in(reader, topic, limit)]
 
 
