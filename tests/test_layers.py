@@ -14,6 +14,7 @@ RANK = {
     "io": 1,
     "sim": 2,
     "evaluation": 2,
+    "interop": 2,
     "mapping": 3,
     "frontend": 4,
     "estimator": 5,

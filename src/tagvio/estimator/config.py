@@ -51,6 +51,8 @@ class EstimatorConfig:
         (initialized from PnP at first sight); else their detections are skipped and counted.
         ``tag_size_m``: edge length of tags not in the tag map (default: the map's size when all
         its tags share one; without either, unknown tags are skipped and counted).
+        ``tag_sizes_m``: ``{tag id: edge length}`` of tags not in the map whose size differs from
+        ``tag_size_m`` (any family; TagSLAM's per-tag sizes of tags without a pose).
         ``tag_map_gravity_aligned``: True: the map's z is up (gravity ``-z``, fixed); False or
         None: the gravity direction in the map frame is estimated (2 DoF).
         ``static_settle_s`` / ``extrinsic_settle_s``: a state observing a tag estimated online
@@ -124,6 +126,7 @@ class EstimatorConfig:
     extrinsic_prior_sigma_pos_m: float = 0.05
     estimate_unknown_tags: bool = True
     tag_size_m: float | None = None
+    tag_sizes_m: Mapping[int, float] = dataclasses.field(default_factory=dict)
     static_settle_s: float = 1.0
     init_settle_s: float = 2.5
     divergence_reproj_px: float = 20.0
@@ -240,6 +243,18 @@ class EstimatorConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"estimator.tag_size_m must be a positive length (m) or null, got {v!r}")
             object.__setattr__(self, "tag_size_m", float(v))
+        sizes = self.tag_sizes_m
+        if not isinstance(sizes, Mapping):
+            raise ConfigError(f"estimator.tag_sizes_m must map tag ids to sizes (m), e.g. {{7: 0.1}}, "
+                              f"got {sizes!r}")
+        clean: dict[int, float] = {}
+        for k, v in sizes.items():
+            if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+                raise ConfigError(f"estimator.tag_sizes_m: key {k!r} must be a tag id (an integer >= 0)")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"estimator.tag_sizes_m: tag {k} must have a positive size (m), got {v!r}")
+            clean[int(k)] = float(v)
+        object.__setattr__(self, "tag_sizes_m", clean)
         for name in ("vo_min_views", "vo_max_landmarks"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < (2 if name == "vo_min_views" else 1):
@@ -298,5 +313,5 @@ class EstimatorConfig:
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            out[f.name] = list(v) if isinstance(v, tuple) else v
+            out[f.name] = list(v) if isinstance(v, tuple) else (dict(v) if isinstance(v, Mapping) else v)
         return out

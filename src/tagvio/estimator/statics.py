@@ -147,8 +147,11 @@ class StaticRegistry:
         return None
 
     def tag_size(self, tag: TagKey) -> float | None:
+        """The size of a known tag, else ``tag_sizes_m``'s size of its id, else the default size."""
         slot = self.tag(tag)
-        return slot.size if slot is not None else self.default_tag_size
+        if slot is not None:
+            return slot.size
+        return self.config.tag_sizes_m.get(tag[1], self.default_tag_size)
 
     def add_tag(self, tag: TagKey, size: float, T_w_t: FloatArray) -> TagSlot:
         """Create the variable of a tag estimated online, initialized at ``T_w_t``."""

@@ -30,6 +30,8 @@ import yaml
 
 from tagvio.errors import ConfigError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.pipeline.source_rules import RULE_KEYS, parse_source_rules, source_rules_dict
+from tagvio.pipeline.tag_filter import IgnoreRule, RemapRule, TagFilter
 
 __all__ = [
     "DETECTION_SOURCES",
@@ -78,6 +80,11 @@ class SourceConfig:
     calibration a dataset folder carries (its ``sensor.yaml`` files); a bag needs them.
     ``sync_tolerance_ms``: images of different cameras closer than this in time form one frame
     (a stereo pair); the frame takes the earliest stamp.
+    Rules on tag detections (:mod:`tagvio.pipeline.tag_filter`): ``detection_family`` (the family
+    of every detection), ``ignore_tags`` (ids dropped, always or per camera and time window),
+    ``tag_id_remap`` (an id that stands for another tag during given times), ``tag_ids`` (only
+    these ids are used). ``odometry_frame``: (x, y, z, qx, qy, qz, qw) of T_body_odom, the
+    pose of the odometry's frame in the body frame (TagSLAM's ``T_body_odom``; None: identity).
     """
 
     tag_map: Path | None = None
@@ -85,6 +92,16 @@ class SourceConfig:
     imu_calibration: Path | None = None
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     sync_tolerance_ms: float = 1.0
+    detection_family: str | None = None
+    ignore_tags: tuple[IgnoreRule, ...] = ()
+    tag_id_remap: tuple[RemapRule, ...] = ()
+    tag_ids: tuple[int, ...] | None = None
+    odometry_frame: tuple[float, ...] | None = None
+
+    def tag_filter(self) -> TagFilter:
+        """The detection rules of this source (a new filter with its own counts)."""
+        return TagFilter(family=self.detection_family, ignore=self.ignore_tags, remap=self.tag_id_remap,
+                         keep_ids=self.tag_ids)
 
 
 @dataclass(frozen=True)
@@ -216,6 +233,7 @@ class RunConfig:
                 "topics": {"imu": t.imu, "images": dict(t.images), "tags": dict(t.tags),
                            "ground_truth": t.ground_truth},
                 "sync_tolerance_ms": self.source.sync_tolerance_ms,
+                **source_rules_dict(self.source),
             },
             "frontend": {
                 "detections": self.frontend.detections,
@@ -385,10 +403,12 @@ def _parse_topics(value: Any, source: str) -> TopicsConfig:
     )
 
 
+_SOURCE_KEYS = ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms", *RULE_KEYS)
+
+
 def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfig:
     d = _mapping(value, source, "source")
-    _check_keys(d, ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms"),
-                source, "source.")
+    _check_keys(d, _SOURCE_KEYS, source, "source.")
     dflt = SourceConfig()
     return SourceConfig(
         tag_map=_path(d.get("tag_map"), source, "source.tag_map", base_dir),
@@ -397,6 +417,7 @@ def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfi
         topics=_parse_topics(d.get("topics"), source),
         sync_tolerance_ms=_number(d.get("sync_tolerance_ms", dflt.sync_tolerance_ms), source,
                                   "source.sync_tolerance_ms", 0.0, 1000.0),
+        **parse_source_rules(d, source),
     )
 
 

@@ -46,6 +46,7 @@ from tagvio.pipeline.outputs import RunOutputs
 from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
 from tagvio.pipeline.summary import RunClock, SummaryBuilder
+from tagvio.pipeline.tag_filter import TagFilter, filtered
 from tagvio.pipeline.vo import VoFrontend, feedback_from, for_mode, vo_estimator
 from tagvio.pipeline.vo_sides import ProcessTagsFrontend, make_tags_frontend, make_vo_frontend
 from tagvio.threads import limit_blas_threads
@@ -169,6 +170,7 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
     frontend: FrameFrontend = (make_vo_frontend(setup, matching_child) if vo
                                else make_tags_frontend(setup, matching_child))
     span = _expected_span(setup) if progress is not None else (None, None)
+    tag_filter = cfg.source.tag_filter()
     summary = SummaryBuilder(setup, Path(out_dir))
     est: Estimator | None = None
     if not cfg.full_batch:  # created before any file is written: a refusal leaves no output
@@ -182,9 +184,9 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
         try:
             if est is None:
                 _run_batch(setup, assembler, frontend, out, summary, batch_solver or _default_batch,
-                           progress, span)
+                           progress, span, tag_filter)
             else:
-                _run_online(setup, assembler, frontend, est, out, summary, progress, span, clock)
+                _run_online(setup, assembler, frontend, est, out, summary, progress, span, clock, tag_filter)
                 summary.finish_window(est.finish(), out)
                 _collect(summary, est)
                 _collect_vo(summary, frontend, out)
@@ -201,23 +203,27 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
                 except Exception as finish_exc:  # the files written so far stay valid
                     summary.notes.append(f"could not finish the estimator after the "
                                          f"{'interruption' if interrupted else 'failure'}: {finish_exc}")
+            summary.notes.extend(tag_filter.notes())
             summary.finalize(out, assembler, frontend, clock,
                              status="interrupted" if interrupted else "failed",
                              error=None if interrupted else f"{type(exc).__name__}: {exc}")
             raise
+        summary.notes.extend(tag_filter.notes())
         final = summary.finalize(out, assembler, frontend, clock, status="complete")
     return RunResult(Path(out_dir), final)
 
 
-def _items(setup: RunSetup, assembler: FrameAssembler,
-           frontend: FrameFrontend) -> Iterator[ImuSample | MeasuredFrame]:
-    """The measurement stream, in a thread of its own where there are images to detect tags in."""
+def _items(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend,
+           tag_filter: TagFilter) -> Iterator[ImuSample | MeasuredFrame]:
+    """The measurement stream, in a thread of its own where there are images to detect tags in,
+    with the source's rules on tag detections applied (``source.ignore_tags`` and the like)."""
     if isinstance(frontend, (VoFrontend, ProcessTagsFrontend)):  # matching thread or process, in sequence
-        return frontend.items(setup, assembler)
-    items = measurement_stream(setup, assembler, frontend)
-    if setup.config.frontend.threaded and "images" in setup.detections.values():
-        return threaded(items)
-    return items
+        items = frontend.items(setup, assembler)
+    else:
+        items = measurement_stream(setup, assembler, frontend)
+        if setup.config.frontend.threaded and "images" in setup.detections.values():
+            items = threaded(items)
+    return filtered(items, tag_filter) if tag_filter.active else items
 
 
 def _pose_covariance(est: Any) -> Any:
@@ -266,11 +272,11 @@ def _expected_span(setup: RunSetup) -> tuple[int | None, int | None]:
 
 def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend, est: Estimator,
                 out: RunOutputs, summary: SummaryBuilder, progress: Callable[[ProgressInfo], None] | None,
-                span: tuple[int | None, int | None], clock: RunClock) -> None:
+                span: tuple[int | None, int | None], clock: RunClock, tag_filter: TagFilter) -> None:
     every = setup.config.output.static_every_frames
     want_cov = setup.config.output.covariance and hasattr(est, "covariance_newest")
 
-    for item in _items(setup, assembler, frontend):
+    for item in _items(setup, assembler, frontend, tag_filter):
         if isinstance(item, ImuSample):
             if setup.use_imu:
                 est.add_imu(item)
@@ -300,13 +306,13 @@ def _run_online(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFront
 
 def _run_batch(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend, out: RunOutputs,
                summary: SummaryBuilder, solver: BatchSolver, progress: Callable[[ProgressInfo], None] | None,
-               span: tuple[int | None, int | None]) -> None:
+               span: tuple[int | None, int | None], tag_filter: TagFilter) -> None:
     frames: list[FrameMeasurements] = []
     t_imu: list[int] = []
     gyro: list[Any] = []
     accel: list[Any] = []
 
-    for item in _items(setup, assembler, frontend):
+    for item in _items(setup, assembler, frontend, tag_filter):
         if isinstance(item, ImuSample):
             t_imu.append(int(item.t_ns))
             gyro.append(item.gyro)

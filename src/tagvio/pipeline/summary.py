@@ -223,6 +223,8 @@ class SummaryBuilder:
         if self.static is None:
             return
         sizes = {t.key: t.size for t in self.setup.tag_map.tags} if self.setup.tag_map is not None else {}
+        per_id = self.setup.estimator.tag_sizes_m  # estimated tags with a size of their own
+        sizes.update({k: per_id[k[1]] for k in self.static.tags if k not in sizes and k[1] in per_id})
         common = {t.size for t in self.setup.tag_map.tags} if self.setup.tag_map is not None else set()
         default = self.setup.estimator.tag_size_m
         if default is None and len(common) == 1:

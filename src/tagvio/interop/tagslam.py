@@ -1,0 +1,585 @@
+"""TagSLAM's configuration as tagvio's files: ``camchain.yaml`` (Kalibr), ``tags.yaml`` and ``run.yaml``.
+
+:func:`import_tagslam` maps what :func:`~tagvio.interop.tagslam_files.read_tagslam` read (and, given
+the bag, its topics and stamps) to tagvio's calibration, tag map and run configuration;
+:func:`write_import` writes the three files. ``docs/tagslam.md`` is the user's table of what maps
+to what. In short:
+
+- The rig body (the ``rig_body`` of the cameras, moving) is tagvio's body frame b; its trajectory
+  is comparable to TagSLAM's ``/tagslam/odom/body_<rig>``. TagSLAM's fixed frame ``map`` is
+  tagvio's world (tag map) frame.
+- Tags of static bodies with a pose go into ``tags.yaml`` at T_map_tag = T_map_body T_body_tag,
+  with the body's and the tag's noise propagated to the first order into a per-tag prior
+  (``position_sigma_m`` per map axis, ``rotation_sigma_rad`` per tag axis); tags of static bodies
+  whose pose is unknown (and tags seen but listed nowhere, with a default body) are estimated by
+  tagvio with their sizes (``estimator.tag_size_m``, ``estimator.tag_sizes_m``).
+- Camera poses (T_rig_cam) become ``T_cam_imu = inv(T_rig_cam)``; a camera without one gets an
+  identity placeholder and is listed in ``estimator.extrinsics_unknown``.
+- Tags on moving bodies, ``ignore_tags``, ``squash`` and ``tag_id_remap`` become the source-level
+  filters ``source.ignore_tags``, ``source.tag_ids`` and ``source.tag_id_remap``.
+
+What has no counterpart is listed by name in :attr:`TagslamImport.unsupported`, never dropped
+silently. Configurations with nothing tagvio can run (every camera static, say) raise
+:class:`~tagvio.errors.ConfigError` saying why.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from tagvio.errors import ConfigError
+from tagvio.geometry.lie import se3_adjoint, se3_inv, se3_to_pos_quat_xyzw
+from tagvio.interop.tagslam_bag import BagInfo, median_period_ns, require_topic, sync_sets
+from tagvio.interop.tagslam_files import TagslamBody, TagslamCamera, TagslamFiles, TagslamPose
+from tagvio.io.calibration import CameraCalibration
+from tagvio.io.kalibr import write_kalibr_camchain
+from tagvio.io.tagmap import TagMap, TagSpec, write_tag_map
+from tagvio.io.yamlio import write_text_atomic
+
+__all__ = ["TagslamImport", "import_tagslam", "write_import"]
+
+FloatArray = NDArray[np.float64]
+
+#: Camera pose sigmas at or below these (rad, m) are taken as exact: TagSLAM's usual ``R`` of
+#: 1e6 on the diagonal means 1e-6.
+FIXED_EXTRINSIC_SIGMA = 1e-3
+#: TagSLAM solver settings that steer its own optimizer (iSAM2, subgraphs); tagvio's estimator
+#: has its own and they have no meaning there.
+SOLVER_SETTINGS = (
+    "optimizer_mode",
+    "minimum_viewing_angle",
+    "max_num_incremental_opt",
+    "max_subgraph_error",
+    "subgraph_abs_prior_position_noise",
+    "subgraph_abs_prior_rotation_noise",
+    "sync_queue_size",
+)
+
+
+@dataclass(frozen=True)
+class TagslamImport:
+    """The result of an import: what to write, and what the user must know."""
+
+    rig_body: str
+    cameras: tuple[CameraCalibration, ...]
+    tag_topics: Mapping[str, str]
+    image_topics: Mapping[str, str]
+    tag_map: TagMap
+    run: Mapping[str, Any]
+    extrinsics_unknown: tuple[str, ...]
+    mapped: tuple[str, ...]
+    unsupported: tuple[str, ...]
+    ignored: tuple[str, ...]
+
+    @property
+    def reference_topic(self) -> str:
+        """TagSLAM's odometry of the rig body in its output bag: the trajectory to compare with."""
+        return f"/tagslam/odom/body_{self.rig_body}"
+
+
+def _sigmas(cov: FloatArray) -> FloatArray:
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
+def _tag_prior(
+    body: TagslamBody, T_b_t: TagslamPose
+) -> tuple[FloatArray, tuple[float, float, float] | None, tuple[float, float, float] | None]:
+    """T_map_tag and its prior sigmas (position per map axis, rotation per tag axis) or (None, None)
+    when both the body's and the tag's noise are zero (a fixed tag)."""
+    assert body.pose is not None
+    T_m_b = body.pose.T
+    T_m_t = T_m_b @ T_b_t.T
+    cov = np.zeros((6, 6))
+    if body.pose.cov is not None:  # T_m_b Exp(xb) T_b_t = T_m_t Exp(Ad(T_t_b) xb)
+        Ad = se3_adjoint(se3_inv(T_b_t.T))
+        cov += Ad @ body.pose.cov @ Ad.T
+    if T_b_t.cov is not None:
+        cov += T_b_t.cov
+    if not np.any(cov > 1e-24):
+        return T_m_t, None, None
+    rot = _sigmas(cov[:3, :3])
+    R = T_m_t[:3, :3]
+    pos = _sigmas(R @ cov[3:, 3:] @ R.T)  # a right perturbation moves the position by R v
+    rot, pos = np.maximum(rot, 1e-9), np.maximum(pos, 1e-9)
+    return T_m_t, (float(pos[0]), float(pos[1]), float(pos[2])), (float(rot[0]), float(rot[1]), float(rot[2]))
+
+
+def _rig_body(files: TagslamFiles, unsupported: list[str]) -> tuple[TagslamBody, list[TagslamCamera]]:
+    by_body: dict[str, list[TagslamCamera]] = {}
+    for c in files.cameras:
+        by_body.setdefault(c.rig_body, []).append(c)
+    moving = [n for n in by_body if not files.body(n).is_static]  # type: ignore[union-attr]
+    if not moving:
+        others = [b.name for b in files.bodies if not b.is_static]
+        watched = f" watching the moving bodies {', '.join(others)}" if others else ""
+        raise ConfigError(
+            f"{files.folder / 'cameras.yaml'}: every camera is on a static body "
+            f"({', '.join(sorted(by_body))}){watched}; tagvio estimates the motion of a moving camera rig "
+            "and does not support static cameras watching a moving tagged object: nothing to import"
+        )
+    moving.sort(key=lambda n: -len(by_body[n]))
+    rig = files.body(moving[0])
+    assert rig is not None
+    for name, cams in by_body.items():
+        if name != rig.name:
+            unsupported.append(
+                f"cameras {', '.join(c.name for c in cams)} on body {name!r}: tagvio runs one "
+                f"camera rig (the moving body {rig.name!r}); these cameras are left out"
+            )
+    return rig, by_body[rig.name]
+
+
+def _extrinsics(
+    cams: list[TagslamCamera], files: TagslamFiles, run_est: dict[str, Any], mapped: list[str]
+) -> tuple[list[FloatArray], list[str]]:
+    poses_file = files.folder / "camera_poses.yaml"
+    if not any(c.pose is not None for c in cams):
+        raise ConfigError(
+            f"{poses_file}: no camera of the rig body {cams[0].rig_body!r} has a pose; the rig's "
+            "frame is that of its cameras (TagSLAM refuses this too): give at least one camera's "
+            "pose (identity for the camera that defines the rig frame)"
+        )
+    T_b_c: list[FloatArray] = []
+    unknown: list[str] = []
+    estimated: list[str] = []
+    prior_rot, prior_pos = 0.0, 0.0
+    for c in cams:
+        if c.pose is None:
+            unknown.append(c.name)
+            T_b_c.append(np.eye(4))
+            continue
+        T_b_c.append(c.pose.T)
+        if c.pose.cov is not None:
+            s = _sigmas(c.pose.cov)
+            if s[:3].max() > FIXED_EXTRINSIC_SIGMA or s[3:].max() > FIXED_EXTRINSIC_SIGMA:
+                estimated.append(c.name)
+                prior_rot, prior_pos = max(prior_rot, float(s[:3].max())), max(prior_pos, float(s[3:].max()))
+    if unknown:
+        run_est["extrinsics_unknown"] = unknown
+        mapped.append(
+            f"cameras without a pose in camera_poses.yaml ({', '.join(unknown)}): extrinsics "
+            "estimated from scratch (estimator.extrinsics_unknown; identity placeholder in camchain.yaml)"
+        )
+    if estimated:
+        run_est["estimate_extrinsics"] = estimated
+        run_est["extrinsic_prior_sigma_rot_rad"] = prior_rot
+        run_est["extrinsic_prior_sigma_pos_m"] = prior_pos
+        mapped.append(
+            f"camera poses with noise ({', '.join(estimated)}): estimated with a prior of "
+            f"{prior_rot:.3g} rad / {prior_pos:.3g} m (the largest sigma of camera_poses.yaml's R)"
+        )
+    return T_b_c, unknown
+
+
+def _topic(name: str, bag: BagInfo | None, what: str, mapped: list[str]) -> str:
+    if bag is not None:
+        found = require_topic(bag, name, what)
+        if found != name:
+            mapped.append(f"{what} topic {name!r} is {found!r} in the bag")
+        return found
+    if not name.startswith("/"):
+        mapped.append(
+            f"{what} topic {name!r} is relative: written as '/{name}' (ROS resolves it in the root "
+            "namespace); give --bag to match it with the bag's topics"
+        )
+        return "/" + name
+    return name
+
+
+def _sync(
+    files: TagslamFiles, topics: Mapping[str, str], bag: BagInfo | None, mapped: list[str]
+) -> tuple[float, float, int | None]:
+    """``(sync_tolerance_ms, evaluation max_diff_ms, frame period ns or None)``."""
+    approx = bool(files.parameters.get("use_approximate_sync", False))
+    stamps = {c: bag.stamps[t] for c, t in topics.items() if bag is not None and t in bag.stamps}
+    period = max((median_period_ns(s) for s in stamps.values()), default=0) or None
+    if len(topics) < 2:
+        return 1.0, 10.0, period
+    if not approx:
+        if stamps and len(stamps) == len(topics):
+            sets = sync_sets(stamps, approximate=False)
+            left = ", ".join(f"{c} {n}" for c, n in sets.unmatched.items() if n)
+            mapped.append(
+                f"exact sync (TagSLAM's default): {len(sets.sets)} frames with every camera at one "
+                f"stamp (source.sync_tolerance_ms 0)"
+                + (
+                    f"; messages without a partner ({left}) are frames of their own in tagvio, "
+                    "TagSLAM drops them"
+                    if left
+                    else ""
+                )
+            )
+        else:
+            mapped.append("exact sync (TagSLAM's default): source.sync_tolerance_ms 0")
+        return 0.0, 10.0, period
+    if stamps and len(stamps) == len(topics) and period:
+        sets = sync_sets(stamps, approximate=True)
+        tol_ns = min(max(2 * sets.max_spread_ns, 1_000_000), int(0.45 * period))
+        tol = round(tol_ns / 1e6, 3)
+        mapped.append(
+            f"use_approximate_sync: {len(sets.sets)} frames of every camera, spread up to "
+            f"{sets.max_spread_ns / 1e6:.1f} ms: source.sync_tolerance_ms {tol} (frame period "
+            f"{period / 1e6:.1f} ms); a tagvio frame takes its earliest stamp, TagSLAM's the stamp "
+            f"of {next(iter(topics))}: evaluation.max_diff_ms {math.ceil(sets.max_spread_ns / 1e6) + 1}"
+        )
+        return tol, float(max(10, math.ceil(sets.max_spread_ns / 1e6) + 1)), period
+    mapped.append(
+        "use_approximate_sync without the bag: source.sync_tolerance_ms 50 assumed (give --bag to "
+        "measure the cameras' spread)"
+    )
+    return 50.0, 50.0, period
+
+
+def _tags(
+    files: TagslamFiles,
+    rig: TagslamBody,
+    mapped: list[str],
+    unsupported: list[str],
+    src: dict[str, Any],
+    est: dict[str, Any],
+) -> TagMap:
+    specs: list[TagSpec] = []
+    unknown_sizes: dict[int, float] = {}
+    moving_ids: list[int] = []
+    static_ids: list[int] = []
+    seen: dict[int, str] = {}
+    for body in files.bodies:
+        for t in body.tags:
+            if t.tag_id in seen:
+                unsupported.append(
+                    f"tag {t.tag_id} of body {body.name!r}: already on body {seen[t.tag_id]!r} "
+                    "(TagSLAM keeps the first too); left out"
+                )
+                continue
+            seen[t.tag_id] = body.name
+            if not body.is_static:
+                moving_ids.append(t.tag_id)
+                continue
+            static_ids.append(t.tag_id)
+            if body.pose is not None and t.pose is not None:
+                T_m_t, pos, rot = _tag_prior(body, t.pose)
+                specs.append(TagSpec(t.family, t.tag_id, t.size, T_m_t, pos, rot))
+            else:
+                unknown_sizes[t.tag_id] = t.size
+        if body.is_static and body.pose is None and body.tags:
+            how = (
+                "its tags are estimated one by one (the board's layout is not imposed)"
+                if body.type != "simple"
+                else "its tags are estimated"
+            )
+            mapped.append(f"static body {body.name!r} without a pose: {how}")
+        if body.ignore_tags and body.name != files.default_body:
+            unsupported.append(
+                f"bodies.{body.name}.ignore_tags: TagSLAM applies the ignore_tags of the default "
+                "body only (to tags listed nowhere); no effect here either"
+            )
+    others = [b.name for b in files.bodies if not b.is_static and b.name != rig.name]
+    if others:
+        unsupported.append(
+            f"moving bodies {', '.join(others)}: tagvio estimates one moving body (the rig "
+            f"{rig.name!r}); their tags are ignored (source.ignore_tags)"
+        )
+    if any(t.tag_id in moving_ids for t in rig.tags):
+        mapped.append(f"tags on the rig body {rig.name!r} are ignored (source.ignore_tags)")
+    default = files.body(files.default_body) if files.default_body else None
+    if default is not None and default.is_static:
+        est["estimate_unknown_tags"] = True
+        est["tag_size_m"] = default.default_tag_size
+        ignore = sorted(set(moving_ids) | (set(default.ignore_tags) - set(seen)))
+        if ignore:
+            src["ignore_tags"] = ignore
+        mapped.append(
+            f"tags listed nowhere join the default body {default.name!r}: estimated, size "
+            f"{default.default_tag_size:g} m (estimator.tag_size_m)"
+        )
+    else:
+        if default is not None:
+            unsupported.append(
+                f"default_body {default.name!r} is moving: tags listed nowhere would join it; "
+                "they are ignored (source.tag_ids lists the static tags)"
+            )
+        else:
+            mapped.append("no default_body: tags listed nowhere are ignored, as in TagSLAM (source.tag_ids)")
+        src["tag_ids"] = sorted(static_ids)
+        if unknown_sizes:
+            est["estimate_unknown_tags"] = True
+            est["tag_size_m"] = Counter(unknown_sizes.values()).most_common(1)[0][0]
+        else:
+            est["estimate_unknown_tags"] = False
+    common = est.get("tag_size_m")
+    sizes = {i: s for i, s in sorted(unknown_sizes.items()) if s != common}
+    if sizes:
+        est["tag_sizes_m"] = sizes
+        mapped.append(f"{len(sizes)} tags estimated with their own size (estimator.tag_sizes_m)")
+    families = {s.family for s in specs} | {t.family for b in files.bodies for t in b.tags}
+    if len(families) == 1:
+        src["detection_family"] = families.pop()
+    elif families:
+        unsupported.append(
+            f"tags of several families ({', '.join(sorted(families))}): TagSLAM matches "
+            "detections by id; tagvio takes the family the messages name"
+        )
+    n_prior = sum(1 for s in specs if s.has_prior)
+    mapped.append(
+        f"{len(specs)} tags of static bodies with a pose in tags.yaml ({n_prior} as priors of "
+        "their TagSLAM noise), T_map_tag = T_map_body T_body_tag"
+    )
+    return TagMap(tuple(specs))
+
+
+def _filters(
+    files: TagslamFiles, names: Mapping[str, str], tol_ms: float, src: dict[str, Any], mapped: list[str]
+) -> None:
+    margin = round(tol_ms * 1e6)
+    entries: list[Any] = list(src.get("ignore_tags", []))
+    for sq in files.squashes:
+        e: dict[str, Any] = {"ids": list(sq.tags)}
+        if sq.camera:
+            e["camera"] = names.get(sq.camera, sq.camera)
+        if sq.t_ns is not None:
+            e["start_ns"], e["end_ns"] = sq.t_ns - margin, sq.t_ns + margin
+        entries.append(e)
+    if files.squashes:
+        mapped.append(f"squash: {len(files.squashes)} entries in source.ignore_tags")
+    if entries:
+        src["ignore_tags"] = entries
+    remaps = []
+    for r in files.remaps:
+        e = {"id": r.tag_id, "to": r.remap_id, "start_ns": r.start_ns, "end_ns": r.end_ns}
+        if r.camera:
+            e["camera"] = names.get(r.camera, r.camera)
+        remaps.append(e)
+    if remaps:
+        src["tag_id_remap"] = remaps
+        mapped.append(f"tag_id_remap: {len(remaps)} entries in source.tag_id_remap")
+
+
+def _odometry(
+    files: TagslamFiles,
+    rig: TagslamBody,
+    bag: BagInfo | None,
+    period_ns: int | None,
+    use: bool,
+    src: dict[str, Any],
+    est: dict[str, Any],
+    mapped: list[str],
+    unsupported: list[str],
+) -> None:
+    for b in files.bodies:
+        if b.odom_topic and b.name != rig.name:
+            unsupported.append(f"bodies.{b.name}.odom_topic: odometry of a body other than the rig")
+    dt = (period_ns or 100_000_000) / 1e9
+    dt_note = "" if period_ns else " (frame period unknown without --bag: 0.1 s assumed)"
+    if rig.odom_topic:
+        if not use:
+            mapped.append(f"bodies.{rig.name}.odom_topic {rig.odom_topic!r} left out (--no-odometry)")
+        else:
+            topic = _topic(rig.odom_topic, bag, "odometry", mapped)
+            src.setdefault("topics", {})["odometry"] = topic
+            p, q = se3_to_pos_quat_xyzw(rig.T_body_odom)
+            src["odometry_frame"] = {
+                "position": [float(v) for v in p],
+                "quat_xyzw": [float(v) for v in q],
+            }
+            if rig.odom_translation_noise > 0 and rig.odom_rotation_noise > 0:
+                est["odometry_sigma_pos_m"] = rig.odom_translation_noise
+                est["odometry_sigma_rot_rad"] = rig.odom_rotation_noise
+                how = "odom_translation_noise / odom_rotation_noise"
+            else:
+                est["odometry_sigma_pos_m"] = rig.odom_acceleration * dt * dt
+                est["odometry_sigma_rot_rad"] = rig.odom_angular_acceleration * dt * dt
+                how = (
+                    f"the floor of TagSLAM's adaptive noise, odom_acceleration {rig.odom_acceleration:g} and "
+                    f"odom_angular_acceleration {rig.odom_angular_acceleration:g} times dt^2 at dt "
+                    f"{dt:.3g} s{dt_note} (TagSLAM raises it where the odometry deviates from constant "
+                    "velocity; tagvio keeps it fixed)"
+                )
+            mapped.append(
+                f"odometry {topic} (T_body_odom in source.odometry_frame) between consecutive "
+                f"states, sigmas from {how}"
+            )
+    if rig.fake_odom_translation_noise > 0 and rig.fake_odom_rotation_noise > 0:
+        est["motion_sigma_pos"] = rig.fake_odom_translation_noise / math.sqrt(dt)
+        est["motion_sigma_rot"] = rig.fake_odom_rotation_noise / math.sqrt(dt)
+        mapped.append(
+            f"fake odometry of {rig.name!r}: tagvio's random-walk motion model, sigma per frame "
+            f"{rig.fake_odom_translation_noise:g} m / {rig.fake_odom_rotation_noise:g} rad at dt "
+            f"{dt:.3g} s{dt_note}"
+        )
+
+
+def _parameters(
+    files: TagslamFiles,
+    rig: TagslamBody,
+    cams: list[TagslamCamera],
+    est: dict[str, Any],
+    mapped: list[str],
+    unsupported: list[str],
+    ignored: list[str],
+) -> None:
+    par = files.parameters
+    if "pixel_noise" in par:
+        est["pixel_sigma_px"] = float(par["pixel_noise"])
+        mapped.append(f"pixel_noise {par['pixel_noise']:g}: estimator.pixel_sigma_px")
+    area = par.get("minimum_tag_area")
+    if area:
+        est["min_tag_side_px"] = math.sqrt(float(area))
+        mapped.append(
+            f"minimum_tag_area {area:g} px^2: estimator.min_tag_side_px {math.sqrt(float(area)):.3g} "
+            "(the side of a square of that area; tagvio tests the shortest side)"
+        )
+    for k in SOLVER_SETTINGS:
+        if k in par:
+            ignored.append(f"tagslam_parameters.{k} (TagSLAM's optimizer; tagvio's estimator has its own)")
+    for k in sorted(
+        set(par) - set(SOLVER_SETTINGS) - {"pixel_noise", "minimum_tag_area", "use_approximate_sync"}
+    ):
+        unsupported.append(f"tagslam_parameters.{k}")
+    if files.amnesia:
+        unsupported.append(
+            "amnesia: true (TagSLAM forgets the graph at every frame); tagvio estimates as usual"
+        )
+    if files.max_hamming_distance is not None:
+        unsupported.append("max_hamming_distance: tagvio's detection records carry no Hamming distance")
+    for b in files.bodies:
+        if b.max_hamming_distance is not None:
+            unsupported.append(
+                f"bodies.{b.name}.max_hamming_distance: tagvio's detection records carry no Hamming distance"
+            )
+        unsupported.extend(b.unused_keys)
+    for c in cams:
+        if c.wiggle is not None and max(c.wiggle) > 0:
+            unsupported.append(
+                f"{c.name}.wiggle_rotation/wiggle_translation: tagvio's extrinsics are rigid, "
+                "they do not wiggle per frame"
+            )
+        unsupported.extend(k for k in c.unused_keys)
+    unsupported.extend(f"tagslam.yaml: {k}" for k in files.other_keys)
+
+
+def import_tagslam(
+    files: TagslamFiles, bag: BagInfo | None = None, *, odometry: bool = True
+) -> TagslamImport:
+    """Map a TagSLAM configuration (and, given, its bag's topics and stamps) to tagvio's files."""
+    mapped: list[str] = []
+    unsupported: list[str] = []
+    ignored: list[str] = []
+    rig, cams = _rig_body(files, unsupported)
+    mapped.append(
+        f"rig body {rig.name!r} (the cameras' rig_body) is tagvio's body frame: its trajectory is "
+        f"comparable to /tagslam/odom/body_{rig.name}"
+    )
+    est: dict[str, Any] = {}
+    src: dict[str, Any] = {}
+    T_b_c, unknown = _extrinsics(cams, files, est, mapped)
+    names = {
+        c.name: (c.name if c.name.startswith("cam") and c.name[3:].isdigit() else f"cam{i}")
+        for i, c in enumerate(cams)
+    }
+    for old, new in names.items():
+        if old != new:
+            mapped.append(f"camera {old!r} is {new!r} (Kalibr's camchain names cameras cam0, cam1, ...)")
+    topics = {names[c.name]: _topic(c.tagtopic, bag, f"tag topic of {c.name}", mapped) for c in cams}
+    tol, max_diff, period = _sync(files, topics, bag, mapped)
+    rate = 1e9 / period if period else 20.0
+    calib = tuple(CameraCalibration(names[c.name], c.camera, T, rate) for c, T in zip(cams, T_b_c))
+    tag_map = _tags(files, rig, mapped, unsupported, src, est)
+    _filters(files, names, tol, src, mapped)
+    _odometry(files, rig, bag, period, odometry, src, est, mapped, unsupported)
+    _parameters(files, rig, cams, est, mapped, unsupported, ignored)
+    src_out: dict[str, Any] = {
+        "calibration": "camchain.yaml",
+        "tag_map": "tags.yaml",
+        "topics": {"tags": dict(topics), **src.pop("topics", {})},
+        "sync_tolerance_ms": tol,
+        **src,
+    }
+    run: dict[str, Any] = {
+        "mode": "tags",
+        "cameras": [names[c.name] for c in cams],
+        "source": src_out,
+        "frontend": {"detections": "file"},
+        "estimator": est,
+        "evaluation": {"max_diff_ms": max_diff},
+    }
+    images = {names[c.name]: c.rostopic or topics[names[c.name]] for c in cams}
+    return TagslamImport(
+        rig.name,
+        calib,
+        topics,
+        images,
+        tag_map,
+        run,
+        tuple(names[u] for u in unknown),
+        tuple(mapped),
+        tuple(unsupported),
+        tuple(ignored),
+    )
+
+
+def _comment(lines: list[str] | tuple[str, ...], prefix: str = "# ") -> str:
+    return "".join(f"{prefix}{line}\n" for line in lines)
+
+
+def write_import(result: TagslamImport, out: str | Path, config_dir: str | Path) -> list[Path]:
+    """Write ``camchain.yaml``, ``tags.yaml`` and ``run.yaml`` into ``out``; returns their paths."""
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    origin = f"Imported from TagSLAM's configuration in {Path(config_dir)} by `tagvio import tagslam`."
+    camchain = out_dir / "camchain.yaml"
+    write_kalibr_camchain(camchain, result.cameras, topics=result.image_topics)
+    head = [
+        origin,
+        f"T_cam_imu is T_cam_<rig body {result.rig_body}> (no IMU: the rig body is the body frame).",
+    ]
+    if result.extrinsics_unknown:
+        head.append(
+            f"{', '.join(result.extrinsics_unknown)}: no pose in camera_poses.yaml; T_cam_imu is an identity "
+            "placeholder, the extrinsics are estimated from scratch (run.yaml: estimator.extrinsics_unknown)."
+        )
+    write_text_atomic(camchain, _comment(head) + camchain.read_text())
+    tags = out_dir / "tags.yaml"
+    write_tag_map(
+        tags,
+        result.tag_map,
+        comment=f"{origin}\nT_m_t in TagSLAM's map frame; priors: TagSLAM's "
+        "position_noise / rotation_noise of the bodies and tags, propagated.",
+    )
+    run = out_dir / "run.yaml"
+    text = yaml.safe_dump(_plain(result.run), sort_keys=False, default_flow_style=None, width=100)
+    notes = [
+        origin,
+        f"tagvio run BAG --config {run.name} --out RUN; compare RUN/trajectory.tum with "
+        f"{result.reference_topic} of TagSLAM's output bag.",
+        "",
+        "What maps to what:",
+    ]
+    notes += [f"  - {m}" for m in result.mapped]
+    body = _comment(notes)
+    if result.unsupported:
+        body += "#\n# not supported:\n" + _comment([f"  - {u}" for u in result.unsupported])
+    if result.ignored:
+        body += "#\n# ignored (no counterpart in tagvio):\n" + _comment([f"  - {u}" for u in result.ignored])
+    write_text_atomic(run, body + text)
+    return [camchain, tags, run]
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, float):
+        return float(v)
+    return v
