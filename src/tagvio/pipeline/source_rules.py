@@ -42,7 +42,7 @@ def _map(value: Any, source: str, key: str, known: tuple[str, ...]) -> Mapping[s
     unknown = [k for k in value if k not in known]
     if unknown:
         raise ConfigError(
-            f"{source}: unknown key {key}.{unknown[0]!r} (known keys under {key}: {', '.join(known)})"
+            f"{source}: unknown key '{key}.{unknown[0]}' (known keys under {key}: {', '.join(known)})"
         )
     return value
 

@@ -1,0 +1,223 @@
+"""TagSLAM's files read by their rules (checked against TagSLAM's sources): poses, noise, boards,
+sizes, times; errors name the file and the key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tagvio.errors import ConfigError
+from tagvio.geometry.lie import so3_exp
+from tagvio.interop.tagslam_files import read_tagslam
+
+CAMERAS = """\
+cam0:
+  camera_model: pinhole
+  intrinsics: [500.0, 500.0, 320.0, 240.0]
+  distortion_model: radtan
+  distortion_coeffs: [0.1, -0.2, 0.001, 0.002, 0.05]
+  resolution: [640, 480]
+  tagtopic: cam0/tags
+  rig_body: rig
+"""
+
+POSES = """\
+cam0:
+  pose:
+    position: {x: 0.1, y: 0.0, z: 0.0}
+    rotation: {x: -1.571, y: 0.0, z: 0.0}
+    R: [1000, 0, 0, 0, 0, 0,  0, 1000, 0, 0, 0, 0,  0, 0, 1000, 0, 0, 0,
+        0, 0, 0, 100, 0, 0,  0, 0, 0, 0, 100, 0,  0, 0, 0, 0, 0, 100]
+"""
+
+
+def _case(tmp_path: Path, bodies: str, extra: str = "", cameras: str = CAMERAS, poses: str = POSES) -> Path:
+    (tmp_path / "tagslam.yaml").write_text(
+        "tagslam_parameters: {pixel_noise: 1.0}\n"
+        "body_defaults: {position_noise: 0.05, rotation_noise: 0.01}\n"
+        + extra
+        + "bodies:\n"
+        + bodies
+    )
+    (tmp_path / "cameras.yaml").write_text(cameras)
+    (tmp_path / "camera_poses.yaml").write_text(poses)
+    return tmp_path
+
+
+RIG = " - rig:\n     is_static: false\n     type: simple\n"
+
+
+def test_simple_body_pose_rotation_vector_noise_and_sizes(tmp_path: Path) -> None:
+    bodies = (
+        """\
+ - lab:
+     is_static: true
+     default_tag_size: 0.16
+     type: simple
+     pose:
+       position: {x: 0, y: 0, z: 1.0}
+       rotation: {x: 0, y: 0, z: 0}
+       position_noise: {x: 0.0001, y: 0.0002, z: 0.0003}
+       rotation_noise: {x: 1.0e-05, y: 2.0e-05, z: 3.0e-05}
+     tags:
+       - id: 2
+         pose:
+           position: {x: 0.5, y: 0, z: 1.0}
+           rotation: {x: 1.571, y: 0, z: 0}
+       - id: 3
+         size: 0.1
+"""
+        + RIG
+    )
+    f = read_tagslam(_case(tmp_path, bodies))
+    lab = f.body("lab")
+    assert lab is not None and lab.is_static and lab.pose is not None
+    np.testing.assert_allclose(lab.pose.T[:3, 3], [0, 0, 1.0])
+    # covariance in GTSAM's order [rotation, position], variances of the given sigmas
+    np.testing.assert_allclose(np.diag(lab.pose.cov), [1e-10, 4e-10, 9e-10, 1e-8, 4e-8, 9e-8])
+    t2, t3 = lab.tags
+    assert (t2.tag_id, t2.size, t2.family) == (2, 0.16, "tag36h11")  # default_tag_size
+    assert t2.pose is not None
+    np.testing.assert_allclose(t2.pose.T[:3, :3], so3_exp(np.array([1.571, 0, 0])), atol=1e-12)
+    # a tag pose without noise takes body_defaults (position 0.05 m, rotation 0.01 rad)
+    np.testing.assert_allclose(np.diag(t2.pose.cov), [1e-4] * 3 + [2.5e-3] * 3)
+    assert (t3.tag_id, t3.size, t3.pose) == (3, 0.1, None)
+    cam = f.cameras[0]
+    assert cam.camera.distortion == "radtan" and len(cam.camera.dist_coeffs) == 5
+    assert cam.pose is not None
+    np.testing.assert_allclose(cam.pose.T[:3, 3], [0.1, 0, 0])
+    # R is the square root of the information: sigma 1e-3 rad, 1e-2 m
+    np.testing.assert_allclose(np.sqrt(np.diag(cam.pose.cov)), [1e-3] * 3 + [1e-2] * 3)
+    assert cam.tagtopic == "cam0/tags"
+
+
+def test_board_layout_ids_centres_and_pose(tmp_path: Path) -> None:
+    bodies = (
+        """\
+ - board:
+     is_static: true
+     type: board
+     board:
+       tag_start_id: 10
+       tag_size: 0.049
+       tag_spacing: 0.5
+       tag_rows: 3
+       tag_columns: 3
+       tag_position_noise: 0.001
+       tag_rotation_noise: 0.002
+       pose:
+         position: {x: 0.0735, y: 0.0735, z: 0}
+         rotation: {x: 0, y: 0, z: 0}
+"""
+        + RIG
+    )
+    tags = read_tagslam(_case(tmp_path, bodies)).body("board").tags  # type: ignore[union-attr]
+    assert [t.tag_id for t in tags] == list(range(10, 19))
+    step = 0.049 * 1.5
+    centres = np.array([t.pose.T[:3, 3] for t in tags])  # type: ignore[union-attr]
+    # board.pose is T_board_body: the body's origin is at the centre tag (id 14), as TagSLAM's test_23
+    np.testing.assert_allclose(centres[4], [0, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(centres[0], [-step, -step, 0])
+    np.testing.assert_allclose(centres[5], [step, 0, 0], atol=1e-15)  # row 1, column 2
+    np.testing.assert_allclose(centres[7], [0, step, 0], atol=1e-15)  # row 2, column 1
+    assert all(np.allclose(t.pose.T[:3, :3], np.eye(3)) for t in tags)  # type: ignore[union-attr]
+    np.testing.assert_allclose(np.diag(tags[0].pose.cov), [4e-6] * 3 + [1e-6] * 3)  # type: ignore[union-attr]
+
+
+def test_staggered_board_skips_every_other_column(tmp_path: Path) -> None:
+    bodies = (
+        """\
+ - sb:
+     is_static: true
+     type: staggered_board
+     staggered_board: {tag_start_id: 0, tag_size: 0.1, tag_spacing: 0.2, tag_rows: 2, tag_columns: 4}
+"""
+        + RIG
+    )
+    tags = read_tagslam(_case(tmp_path, bodies)).body("sb").tags  # type: ignore[union-attr]
+    c = np.array([t.pose.T[:3, 3] for t in tags])  # type: ignore[union-attr]
+    assert [t.tag_id for t in tags] == [0, 1, 2, 3]
+    # row 0: columns 0, 2; row 1: columns 1, 3, at y = -row * step
+    np.testing.assert_allclose(c, [[0, 0, 0], [0.24, 0, 0], [0.12, -0.12, 0], [0.36, -0.12, 0]], atol=1e-15)
+
+
+def test_override_tag_noise_and_remap_times_keep_every_digit(tmp_path: Path) -> None:
+    bodies = (
+        """\
+ - lab:
+     is_static: true
+     default_tag_size: 0.2
+     type: simple
+     override_tag_position_noise: 0.5
+     override_tag_rotation_noise: 0.25
+     pose: {position: {x: 0, y: 0, z: 0}, rotation: {x: 0, y: 0, z: 0},
+            position_noise: {x: 1.0e-4, y: 1.0e-4, z: 1.0e-4},
+            rotation_noise: {x: 1.0e-5, y: 1.0e-5, z: 1.0e-5}}
+     tags:
+       - id: 1
+         pose: {position: {x: 1, y: 0, z: 0}, rotation: {x: 0, y: 0, z: 0},
+                position_noise: {x: 1.0e-4, y: 1.0e-4, z: 1.0e-4},
+                rotation_noise: {x: 1e-5, y: 1e-5, z: 1e-5}}
+"""
+        + RIG
+    )
+    extra = (
+        "tag_id_remap:\n  - id: 5\n    remaps:\n      - {remap_id: 105, camera: cam0, "
+        "start_time: 1559249480.202706223, end_time: 1559249490.000000001}\n"
+    )
+    f = read_tagslam(_case(tmp_path, bodies, extra))
+    np.testing.assert_allclose(np.diag(f.body("lab").tags[0].pose.cov), [0.0625] * 3 + [0.25] * 3)  # type: ignore
+    (r,) = f.remaps
+    assert (r.tag_id, r.remap_id, r.camera) == (5, 105, "cam0")
+    assert (r.start_ns, r.end_ns) == (1559249480202706223, 1559249490000000001)
+
+
+def test_errors_name_the_file_and_the_key(tmp_path: Path) -> None:
+    bad_type = " - lab:\n     is_static: true\n     type: grid\n" + RIG
+    with pytest.raises(ConfigError) as e:
+        read_tagslam(_case(tmp_path, bad_type))
+    assert str(e.value) == (
+        f"{tmp_path / 'tagslam.yaml'}: bodies.lab.type = 'grid' is not one of simple, board, staggered_board"
+    )
+    no_size = " - lab:\n     is_static: true\n     type: simple\n     tags:\n       - id: 4\n" + RIG
+    with pytest.raises(ConfigError) as e:
+        read_tagslam(_case(tmp_path, no_size))
+    assert str(e.value) == (
+        f"{tmp_path / 'tagslam.yaml'}: bodies.lab.tags[0] (id 4) has no size and "
+        "bodies.lab.default_tag_size is not set; give the tag a size"
+    )
+    board = (
+        " - b:\n     is_static: true\n     type: board\n     board: {tag_start_id: 0, tag_size: 0.1, "
+        "tag_rows: 2}\n" + RIG
+    )
+    with pytest.raises(ConfigError) as e:
+        read_tagslam(_case(tmp_path, board))
+    assert str(e.value) == (
+        f"{tmp_path / 'tagslam.yaml'}: bodies.b.board.tag_columns is missing; a board needs "
+        "tag_start_id, tag_size, tag_rows and tag_columns"
+    )
+    with pytest.raises(ConfigError) as e:
+        read_tagslam(_case(tmp_path, RIG, cameras=CAMERAS.replace("rig_body: rig", "rig_body: cart")))
+    assert str(e.value) == (
+        f"{tmp_path / 'cameras.yaml'}: cam0.rig_body 'cart' is not a body of "
+        f"{tmp_path / 'tagslam.yaml'} (rig)"
+    )
+    with pytest.raises(ConfigError) as e:
+        read_tagslam(
+            _case(
+                tmp_path,
+                RIG,
+                extra="tag_id_remap:\n  - id: 5\n    remaps:\n      - {remap_id: 6, "
+                "start_time: 12.5, end_time: 13.000000000}\n",
+            )
+        )
+    assert str(e.value) == (
+        f"{tmp_path / 'tagslam.yaml'}: tag_id_remap[0].remaps[0].start_time = '12.5' is not a "
+        "ROS time 'sec.nsec' with 9 digits of nanoseconds (e.g. 1559249480.202706223)"
+    )
+    with pytest.raises(ConfigError) as e:
+        read_tagslam(_case(tmp_path, RIG, cameras=CAMERAS.replace("radtan", "kannala")))
+    assert "cam0.distortion_model 'kannala' is not supported" in str(e.value)
+    assert str(e.value).startswith(str(tmp_path / "cameras.yaml"))

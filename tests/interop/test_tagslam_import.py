@@ -1,0 +1,204 @@
+"""The importer on TagSLAM's own test cases (shared data; skipped where absent): the files it writes
+load with tagvio's readers, and what they say agrees with TagSLAM's solution (``reference.bag``)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tagvio.errors import ConfigError
+from tagvio.estimator.config import EstimatorConfig
+from tagvio.geometry.lie import se3_from_pos_quat_xyzw
+from tagvio.interop import import_tagslam, read_bag_info, read_tagslam, write_import
+from tagvio.interop.tagslam_bag import match_topic
+from tagvio.io.bag import BagSource, BagTopics
+from tagvio.io.bag_topics import open_reader
+from tagvio.io.calibration import read_kalibr_camchain
+from tagvio.io.records import TagDetectionsMessage
+from tagvio.io.tagmap import read_tag_map
+from tagvio.pipeline.config import RunConfig, load_run_config
+from tagvio.pipeline.frames import FrameAssembler, PendingFrame
+
+ESTIMATOR_KEYS = {f.name for f in dataclasses.fields(EstimatorConfig)}
+
+
+def _import(case: Path, out: Path, **kw: object):  # type: ignore[no-untyped-def]
+    files = read_tagslam(case)
+    bag = read_bag_info(case / "tag_detections.bag")
+    result = import_tagslam(files, bag, **kw)  # type: ignore[arg-type]
+    write_import(result, out, case)
+    return result
+
+
+def _reference_tf(case: Path) -> dict[tuple[str, str], np.ndarray]:
+    out = {}
+    with open_reader(case / "reference.bag") as r:
+        for conn, _, raw in r.messages():
+            if conn.topic == "/tf":
+                for tr in r.deserialize(raw, conn.msgtype).transforms:
+                    t, q = tr.transform.translation, tr.transform.rotation
+                    out[(tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/"))] = (
+                        se3_from_pos_quat_xyzw([t.x, t.y, t.z], [q.x, q.y, q.z, q.w])
+                    )
+    return out
+
+
+def _angle_deg(A: np.ndarray, B: np.ndarray) -> float:
+    c = (np.trace(A[:3, :3].T @ B[:3, :3]) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def _frames(case: Path, topics: dict[str, str], tolerance_ms: float) -> list[PendingFrame]:
+    src = BagSource(
+        case / "tag_detections.bag", topics=BagTopics(imu="", images={}, tags=topics, ground_truth="")
+    )
+    asm = FrameAssembler(
+        sorted(topics), sorted(topics), tolerance_ns=round(tolerance_ms * 1e6), wait_for_imu=False
+    )
+    frames: list[PendingFrame] = []
+    for rec in src.stream(images=False, tags=True):
+        frames += [f for f in asm.push(rec) if isinstance(f, PendingFrame)]
+    return frames + [f for f in asm.flush() if isinstance(f, PendingFrame)]
+
+
+def test_one_known_tag_test_16_agrees_with_tagslams_solution(tagslam_case, tmp_path: Path) -> None:
+    case = tagslam_case(16)
+    result = _import(case, tmp_path)
+    tf = _reference_tf(case)
+    (cam,) = read_kalibr_camchain(tmp_path / "camchain.yaml")
+    # camera_poses.yaml's pose is T_rig_cam: TagSLAM's own tf cam_rig -> cam0
+    np.testing.assert_allclose(cam.T_b_c, tf[("cam_rig", "cam0")], atol=2e-4)
+    assert cam.camera.distortion == "radtan" and len(cam.camera.dist_coeffs) == 5  # k3 kept
+    (tag,) = read_tag_map(tmp_path / "tags.yaml").tags
+    T_ref = tf[("map", "lab")] @ tf[("lab", "tag_2")]  # the body's pose (z = 1) times the tag's
+    assert np.linalg.norm(tag.T_m_t[:3, 3] - T_ref[:3, 3]) < 1e-3 and _angle_deg(tag.T_m_t, T_ref) < 0.05
+    np.testing.assert_allclose(tag.T_m_t[:3, 3], [0, 0, 2.0], atol=1e-12)
+    assert tag.has_prior and max(tag.position_sigma_m) < 2e-4  # type: ignore[arg-type]
+    cfg = load_run_config(tmp_path / "run.yaml")
+    assert cfg.cameras == ("cam0",) and dict(cfg.source.topics.tags) == {"cam0": "/detector/tags"}
+    assert (
+        cfg.source.calibration == tmp_path / "camchain.yaml" and cfg.source.tag_map == tmp_path / "tags.yaml"
+    )
+    assert cfg.source.detection_family == "tag36h11" and cfg.frontend.detections == "file"
+    assert cfg.estimator.tag_size_m == 0.16 and cfg.estimator.estimate_unknown_tags
+    assert RunConfig.from_dict(cfg.to_dict(), base_dir=tmp_path) == cfg
+    assert result.reference_topic == "/tagslam/odom/body_cam_rig"
+    assert "ignored (no counterpart in tagvio):" in (tmp_path / "run.yaml").read_text()
+
+
+def test_board_case_test_13_tags_match_tagslams_solution(tagslam_case, tmp_path: Path) -> None:
+    case = tagslam_case(13)
+    result = _import(case, tmp_path)
+    tags = read_tag_map(tmp_path / "tags.yaml")
+    assert sorted(t.tag_id for t in tags.tags) == list(range(60, 66))  # board_60 is the one with a pose
+    tf = _reference_tf(case)
+    for t in tags.tags:
+        T_ref = tf[("map", "board_60")] @ tf[("board_60", f"tag_{t.tag_id}")]
+        assert np.linalg.norm(t.T_m_t[:3, 3] - T_ref[:3, 3]) < 1e-3, t.tag_id
+        assert _angle_deg(t.T_m_t, T_ref) < 0.01, t.tag_id
+    cfg = load_run_config(tmp_path / "run.yaml")
+    # no default body: tags listed nowhere are ignored, as TagSLAM does; there is no board 78
+    assert cfg.source.tag_ids is not None and 78 not in cfg.source.tag_ids and 77 in cfg.source.tag_ids
+    assert len(cfg.source.tag_ids) == 16 * 6 and cfg.estimator.tag_size_m == 0.12
+    assert len(cfg.source.ignore_tags) == 40  # TagSLAM's squash entries
+    assert RunConfig.from_dict(cfg.to_dict(), base_dir=tmp_path) == cfg
+    assert any("board_6' without a pose" in m for m in result.mapped)
+    text = (tmp_path / "run.yaml").read_text()
+    assert "# not supported:" in text and "tagslam.yaml: distance_measurements" in text
+
+
+def test_stereo_with_a_missing_camera_pose_test_2(tagslam_case, tmp_path: Path) -> None:
+    case = tagslam_case(2)
+    result = _import(case, tmp_path)
+    assert result.extrinsics_unknown == ("cam1",)
+    assert result.run["estimator"]["extrinsics_unknown"] == ["cam1"]
+    cams = read_kalibr_camchain(tmp_path / "camchain.yaml")
+    np.testing.assert_array_equal(cams[1].T_b_c, np.eye(4))  # placeholder, said so in the file
+    assert (
+        "cam1: no pose in camera_poses.yaml; T_cam_imu is an identity placeholder"
+        in (tmp_path / "camchain.yaml").read_text()
+    )
+    assert [c.camera.distortion for c in cams] == ["equidistant", "equidistant"]
+    # TagSLAM's exact sync: 778 stamps shared by both cameras; tagvio's tolerance 0 pairs the same
+    assert result.run["source"]["sync_tolerance_ms"] == 0.0
+    frames = _frames(case, dict(result.tag_topics), 0.0)
+    both = [f for f in frames if len(f.records) == 2]
+    assert len(both) == 778 and len(frames) == 778 + 39 + 294
+    assert all(r.t_ns == f.t_ns for f in both for r in f.records.values())
+    if "extrinsics_unknown" not in ESTIMATOR_KEYS:
+        pytest.skip("estimator.extrinsics_unknown is not in this tagvio's EstimatorConfig yet")
+    cfg = load_run_config(tmp_path / "run.yaml")
+    assert cfg.cameras == ("cam0", "cam1")
+
+
+def test_per_tag_sizes_and_approximate_sync_test_21(tagslam_case, tmp_path: Path) -> None:
+    case = tagslam_case(21)
+    result = _import(case, tmp_path)
+    est = result.run["estimator"]
+    assert est["tag_size_m"] == 0.16 and est["tag_sizes_m"] == {i: 0.1 for i in range(100, 109)}
+    assert est["pixel_sigma_px"] == 2.0 and est["extrinsics_unknown"] == ["cam1", "cam2", "cam3"]
+    src = result.run["source"]
+    assert src["topics"]["odometry"] == "/vio_node/odom"
+    p, q = src["odometry_frame"]["position"], src["odometry_frame"]["quat_xyzw"]
+    assert p == pytest.approx([0.010699568316340447, 0, 0]) and abs(q[2]) > 0.9999  # about pi around z
+    # odom_acceleration 1 m/s^2 at TagSLAM's 5 Hz frames: the floor of its adaptive noise, 1 * 0.2^2
+    assert est["odometry_sigma_pos_m"] == pytest.approx(0.04, rel=2e-3)
+    # approximate sync: the tolerance forms the 431 sets of four cameras TagSLAM forms
+    tol = src["sync_tolerance_ms"]
+    assert 20.0 < tol < 100.0
+    frames = _frames(case, dict(result.tag_topics), tol)
+    assert len(frames) == 431 and all(len(f.records) == 4 for f in frames)
+    assert result.run["evaluation"]["max_diff_ms"] > 20.0  # TagSLAM stamps a set with cam0's stamp
+    plain = import_tagslam(read_tagslam(case), read_bag_info(case / "tag_detections.bag"), odometry=False)
+    assert (
+        "odometry" not in plain.run["source"]["topics"]
+        and "odometry_sigma_pos_m" not in plain.run["estimator"]
+    )
+    if not {"extrinsics_unknown"} <= ESTIMATOR_KEYS:
+        pytest.skip("estimator.extrinsics_unknown is not in this tagvio's EstimatorConfig yet")
+    write_import(plain, tmp_path / "plain", case)
+    cfg = load_run_config(tmp_path / "plain" / "run.yaml")
+    assert cfg.estimator.tag_sizes_m == {i: 0.1 for i in range(100, 109)}
+
+
+@pytest.mark.parametrize(("n", "static", "moving"), [(15, "grasp_lab", "cube"), (23, "rig", "tag_board")])
+def test_static_cameras_watching_a_moving_object_are_refused(
+    tagslam_case, n: int, static: str, moving: str
+) -> None:
+    case = tagslam_case(n)
+    with pytest.raises(ConfigError) as e:
+        import_tagslam(read_tagslam(case))
+    assert str(e.value) == (
+        f"{case / 'cameras.yaml'}: every camera is on a static body ({static}) watching the moving bodies "
+        f"{moving}; tagvio estimates the motion of a moving camera rig and does not support static cameras "
+        "watching a moving tagged object: nothing to import"
+    )
+
+
+def test_relative_topic_names_match_the_bags(tagslam_case) -> None:
+    case = tagslam_case(15)  # cameras.yaml: tagtopic detector_1/tags, and so it is in the bag
+    names = read_bag_info(case / "tag_detections.bag", stamp_topics=[]).names
+    assert match_topic("detector_1/tags", names) == "detector_1/tags"
+    assert match_topic("/detector_1/tags", names) == "detector_1/tags"
+    assert match_topic("detector_0/tags", names) == "/detector_0/tags"
+    assert match_topic("detector_2/tags", names) is None
+
+
+def test_tags_of_the_map_survive_the_detection_rules(tagslam_case, tmp_path: Path) -> None:
+    """On test_16's real messages (family 'mit'), source.detection_family makes every detection a
+    tag36h11 one: the map's tag 2 is then found in the frames that see it."""
+    case = tagslam_case(16)
+    _import(case, tmp_path)
+    cfg = load_run_config(tmp_path / "run.yaml")
+    frames = _frames(case, dict(cfg.source.topics.tags), 1.0)
+    flt = cfg.source.tag_filter()
+    raw = frames[0].records["cam0"]
+    assert isinstance(raw, TagDetectionsMessage) and {d.family for d in raw.detections} == {"tagmit"}
+    seen = 0
+    for f in frames:
+        msg = flt.message(f.records["cam0"])  # type: ignore[arg-type]
+        seen += any((d.family, d.tag_id) == ("tag36h11", 2) for d in msg.detections)
+    assert seen > 200 and flt.counts["tags_family_set"] > 1000
