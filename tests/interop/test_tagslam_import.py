@@ -202,3 +202,13 @@ def test_tags_of_the_map_survive_the_detection_rules(tagslam_case, tmp_path: Pat
         msg = flt.message(f.records["cam0"])  # type: ignore[arg-type]
         seen += any((d.family, d.tag_id) == ("tag36h11", 2) for d in msg.detections)
     assert seen > 200 and flt.counts["tags_family_set"] > 1000
+
+
+def test_an_odometry_topic_missing_from_the_bag_is_reported(tagslam_case) -> None:
+    case = tagslam_case(21)
+    info = read_bag_info(case / "tag_detections.bag")
+    without = dataclasses.replace(info, topics=tuple(t for t in info.topics if t.name != "/vio_node/odom"))
+    result = import_tagslam(read_tagslam(case), without)
+    assert "odometry" not in result.run["source"]["topics"] and "odometry_frame" not in result.run["source"]
+    assert ("bodies.rig.odom_topic '/vio_node/odom' is not in the bag: the run uses the tags alone"
+            in result.unsupported)

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import ConfigError
 from tagvio.geometry.lie import se3_adjoint, se3_inv, se3_to_pos_quat_xyzw
-from tagvio.interop.tagslam_bag import BagInfo, median_period_ns, require_topic, sync_sets
+from tagvio.interop.tagslam_bag import BagInfo, match_topic, median_period_ns, require_topic, sync_sets
 from tagvio.interop.tagslam_files import TagslamBody, TagslamCamera, TagslamFiles, TagslamPose
 from tagvio.io.calibration import CameraCalibration
 from tagvio.io.kalibr import write_kalibr_camchain
@@ -380,8 +380,12 @@ def _odometry(
     dt = (period_ns or 100_000_000) / 1e9
     dt_note = "" if period_ns else " (frame period unknown without --bag: 0.1 s assumed)"
     if rig.odom_topic:
+        missing = bag is not None and match_topic(rig.odom_topic, bag.names) is None
         if not use:
             mapped.append(f"bodies.{rig.name}.odom_topic {rig.odom_topic!r} left out (--no-odometry)")
+        elif missing:
+            unsupported.append(f"bodies.{rig.name}.odom_topic {rig.odom_topic!r} is not in the bag: the run "
+                               "uses the tags alone")
         else:
             topic = _topic(rig.odom_topic, bag, "odometry", mapped)
             src.setdefault("topics", {})["odometry"] = topic

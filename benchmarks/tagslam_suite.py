@@ -1,0 +1,232 @@
+"""TagSLAM's shared test cases through ``tagvio import tagslam`` and ``tagvio run``, against TagSLAM.
+
+    python benchmarks/tagslam_suite.py                      # every shared case, MHE and full batch
+    python benchmarks/tagslam_suite.py --cases 16 13 --modes mhe
+
+For each case of ``../shared/data/tagslam_test/tests`` (bags decompressed once into a temporary
+folder): import the configuration (with the bag), run the moving horizon estimator and/or the full
+batch on the tag detections, and compare the trajectory with TagSLAM's odometry of the rig body
+(``/tagslam/odom/body_<rig>`` in ``reference.bag``; TagSLAM's estimate, not ground truth), SE(3)
+aligned and unaligned (the world frames are the same: TagSLAM's ``map``). A case the importer
+refuses, or whose run configuration this tagvio cannot run, is a row with the reason.
+
+Columns: states / frames with detections (frames in which a detection survives the source's
+rules), ATE median and p90 (m, SE(3)-aligned), unaligned median, tagvio's corner reprojection RMS
+(px), real-time factor. Prints a table and writes benchmarks/results/tagslam_suite.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bz2
+import json
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+DATA = ROOT.parent / "shared" / "data" / "tagslam_test" / "tests"
+OUT = ROOT / "benchmarks" / "results" / "tagslam_suite.json"
+CASES = (2, 5, 6, 7, 8, 13, 15, 16, 21, 23)
+
+
+def _case_folder(n: int, cache: Path) -> Path:
+    src = DATA / f"test_{n}"
+    out = cache / f"test_{n}"
+    if not out.is_dir():
+        out.mkdir(parents=True)
+        for f in src.iterdir():
+            if f.name.endswith(".bag.bz2"):
+                with bz2.open(f, "rb") as fin, open(out / f.name[:-4], "wb") as fout:
+                    shutil.copyfileobj(fin, fout, 1 << 20)
+            elif f.is_file():
+                shutil.copyfile(f, out / f.name)
+    return out
+
+
+def _frames_with_detections(case: Path, cfg: Any) -> int:
+    from tagvio.io.bag import BagSource, BagTopics
+    from tagvio.pipeline.frames import FrameAssembler, PendingFrame
+
+    topics = dict(cfg.source.topics.tags)
+    cams = list(cfg.cameras or sorted(topics))
+    src = BagSource(
+        case / "tag_detections.bag", topics=BagTopics(imu="", images={}, tags=topics, ground_truth="")
+    )
+    asm = FrameAssembler(
+        cams, cams, tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6), wait_for_imu=False
+    )
+    flt = cfg.source.tag_filter()
+    n = 0
+
+    def count(items: list[Any]) -> int:
+        return sum(
+            1
+            for f in items
+            if isinstance(f, PendingFrame) and any(flt.message(m).detections for m in f.records.values())
+        )
+
+    for rec in src.stream(images=False, tags=True):
+        n += count(asm.push(rec))
+    return n + count(asm.flush())
+
+
+def _reference(case: Path, rig: str) -> Any:
+    from tagvio.io.bag import BagSource, BagTopics
+    from tagvio.io.trajectory import Trajectory
+
+    gt = BagSource(
+        case / "reference.bag",
+        topics=BagTopics(imu="", images={}, tags={}, ground_truth=f"/tagslam/odom/body_{rig}"),
+    ).ground_truth()
+    return Trajectory(gt.t_ns, gt.p_w_b, gt.q_w_b_xyzw)
+
+
+def _ate(run: Path, ref: Any, max_diff_ms: float) -> dict[str, Any]:
+    from tagvio.evaluation.evaluate import EvaluationConfig, evaluate_trajectories
+    from tagvio.io.trajectory import read_trajectory
+
+    est = read_trajectory(run / "trajectory.tum")
+    out: dict[str, Any] = {}
+    for align in ("se3", "none"):
+        ev = evaluate_trajectories(
+            est, ref, EvaluationConfig(align=align, max_diff_ns=int(max_diff_ms * 1e6))
+        )
+        d = ev.to_dict()
+        a = d["ate"]["translation_m"]
+        out[align] = {
+            "matched": d["matched_poses"],
+            "median_m": a["median"],
+            "rmse_m": a["rmse"],
+            "max_m": a["max"],
+            "p90_m": _p90(ev),
+        }
+    return out
+
+
+def _p90(ev: Any) -> float | None:
+    errs = ev.ate.trans_err_m
+    return float(np.percentile(errs, 90)) if len(errs) else None
+
+
+def run_case(n: int, cache: Path, modes: list[str]) -> list[dict[str, Any]]:
+    from tagvio.errors import TagvioError
+    from tagvio.interop import import_tagslam, read_bag_info, read_tagslam, write_import
+    from tagvio.pipeline.config import load_run_config
+    from tagvio.pipeline.runner import run
+
+    case = _case_folder(n, cache)
+    imp = cache / f"import_{n}"
+    rows: list[dict[str, Any]] = []
+    try:
+        result = import_tagslam(read_tagslam(case), read_bag_info(case / "tag_detections.bag"))
+        write_import(result, imp, case)
+    except TagvioError as exc:
+        return [{"case": n, "mode": m, "error": f"import: {exc}"} for m in modes]
+    try:
+        cfg = load_run_config(imp / "run.yaml")
+    except TagvioError as exc:
+        return [{"case": n, "mode": m, "error": f"run.yaml: {exc}"} for m in modes]
+    frames_det = _frames_with_detections(case, cfg)
+    ref = _reference(case, result.rig_body)
+    for mode in modes:
+        out = cache / f"run_{n}_{mode}"
+        shutil.rmtree(out, ignore_errors=True)
+        row: dict[str, Any] = {
+            "case": n,
+            "mode": mode,
+            "cameras": len(result.cameras),
+            "frames_with_detections": frames_det,
+            "unsupported": list(result.unsupported),
+        }
+        t0 = time.perf_counter()
+        try:
+            res = run(case / "tag_detections.bag", out, cfg.with_overrides(full_batch=(mode == "batch")))
+        except TagvioError as exc:
+            row["error"] = f"run: {exc}"
+            rows.append(row)
+            continue
+        s = res.summary
+        row.update(
+            {
+                "states": s["states"],
+                "frames": s["frames"],
+                "status": s["status"],
+                "real_time_factor": s["real_time_factor"],
+                "wall_s": time.perf_counter() - t0,
+                "reprojection_rms_px": s.get("reprojection_rms_px"),
+            }
+        )
+        try:
+            row["ate"] = _ate(out, ref, float(cfg.evaluation.max_diff_ms))
+        except TagvioError as exc:
+            row["ate_error"] = str(exc)
+        rows.append(row)
+    return rows
+
+
+def _fmt(row: dict[str, Any]) -> str:
+    head = f"{row['case']:>4} {row['mode']:<5}"
+    if "error" in row:
+        return f"{head}  {row['error'][:150]}"
+    a = row.get("ate", {})
+    se3, none = a.get("se3", {}), a.get("none", {})
+
+    def mm(v: Any) -> str:
+        return f"{1e3 * v:8.1f}" if isinstance(v, float) else f"{'-':>8}"
+
+    rms = row.get("reprojection_rms_px")
+    return (
+        f"{head} {row['cameras']:>4} {row['states']:>6}/{row['frames_with_detections']:<6} "
+        f"{mm(se3.get('median_m'))} {mm(se3.get('p90_m'))} {mm(none.get('median_m'))} "
+        f"{rms if rms is None else round(rms, 3)!s:>8} {row['real_time_factor']:6.2f}"
+    )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cases", type=int, nargs="*", default=list(CASES))
+    ap.add_argument("--modes", nargs="*", default=["mhe", "batch"], choices=["mhe", "batch"])
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args()
+    if not DATA.is_dir():
+        print(f"TagSLAM's test cases not found at {DATA}")
+        return 1
+    from tagvio.threads import limit_blas_threads
+
+    limit_blas_threads()
+    rows: list[dict[str, Any]] = []
+    print(
+        "case mode  cams states/frames-with-det  ATE med  ATE p90  unalign  rms_px    RTF   (mm, SE3-aligned)"
+    )
+    with tempfile.TemporaryDirectory(prefix="tagslam_suite_") as tmp:
+        for n in args.cases:
+            for row in run_case(n, Path(tmp), args.modes):
+                print(_fmt(row), flush=True)
+                rows.append(row)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(
+        json.dumps(
+            {
+                "date": time.strftime("%Y-%m-%d %H:%M"),
+                "host": platform.node(),
+                "python": platform.python_version(),
+                "rows": rows,
+            },
+            indent=1,
+            default=str,
+        )
+    )
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
