@@ -83,6 +83,7 @@ def test_one_known_tag_test_16_agrees_with_tagslams_solution(tagslam_case, tmp_p
         cfg.source.calibration == tmp_path / "camchain.yaml" and cfg.source.tag_map == tmp_path / "tags.yaml"
     )
     assert cfg.source.detection_family == "tag36h11" and cfg.frontend.detections == "file"
+    assert cfg.frontend.families == ("tag36h11",)
     assert cfg.estimator.tag_size_m == 0.16 and cfg.estimator.estimate_unknown_tags
     assert RunConfig.from_dict(cfg.to_dict(), base_dir=tmp_path) == cfg
     assert result.reference_topic == "/tagslam/odom/body_cam_rig"

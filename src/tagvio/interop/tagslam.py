@@ -384,8 +384,10 @@ def _odometry(
         if not use:
             mapped.append(f"bodies.{rig.name}.odom_topic {rig.odom_topic!r} left out (--no-odometry)")
         elif missing:
-            unsupported.append(f"bodies.{rig.name}.odom_topic {rig.odom_topic!r} is not in the bag: the run "
-                               "uses the tags alone")
+            unsupported.append(
+                f"bodies.{rig.name}.odom_topic {rig.odom_topic!r} is not in the bag: the run "
+                "uses the tags alone"
+            )
         else:
             topic = _topic(rig.odom_topic, bag, "odometry", mapped)
             src.setdefault("topics", {})["odometry"] = topic
@@ -511,7 +513,10 @@ def import_tagslam(
         "mode": "tags",
         "cameras": [names[c.name] for c in cams],
         "source": src_out,
-        "frontend": {"detections": "file"},
+        "frontend": {
+            "detections": "file",
+            **({"families": [src["detection_family"]]} if "detection_family" in src else {}),
+        },
         "estimator": est,
         "evaluation": {"max_diff_ms": max_diff},
     }
