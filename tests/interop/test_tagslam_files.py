@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tagvio.errors import ConfigError
+from tagvio.errors import BagError, ConfigError
 from tagvio.geometry.lie import so3_exp
 from tagvio.interop.tagslam_files import read_tagslam
 
@@ -36,10 +36,7 @@ cam0:
 def _case(tmp_path: Path, bodies: str, extra: str = "", cameras: str = CAMERAS, poses: str = POSES) -> Path:
     (tmp_path / "tagslam.yaml").write_text(
         "tagslam_parameters: {pixel_noise: 1.0}\n"
-        "body_defaults: {position_noise: 0.05, rotation_noise: 0.01}\n"
-        + extra
-        + "bodies:\n"
-        + bodies
+        "body_defaults: {position_noise: 0.05, rotation_noise: 0.01}\n" + extra + "bodies:\n" + bodies
     )
     (tmp_path / "cameras.yaml").write_text(cameras)
     (tmp_path / "camera_poses.yaml").write_text(poses)
@@ -221,3 +218,62 @@ def test_errors_name_the_file_and_the_key(tmp_path: Path) -> None:
         read_tagslam(_case(tmp_path, RIG, cameras=CAMERAS.replace("radtan", "kannala")))
     assert "cam0.distortion_model 'kannala' is not supported" in str(e.value)
     assert str(e.value).startswith(str(tmp_path / "cameras.yaml"))
+
+
+def test_tag_priors_propagate_the_body_noise(tmp_path: Path) -> None:
+    """The prior of a tag of a noisy body: the first-order covariance of T_map_body Exp(xb)
+    T_body_tag Exp(xt), checked against samples of the same perturbations."""
+    from tagvio.geometry.lie import se3_exp, se3_log
+    from tagvio.interop.tagslam import import_tagslam
+
+    bodies = (
+        """\
+ - lab:
+     is_static: true
+     default_tag_size: 0.2
+     type: simple
+     pose: {position: {x: 1, y: 2, z: 0}, rotation: {x: 0, y: 0, z: 0.5},
+            position_noise: {x: 0.01, y: 0.02, z: 0.005}, rotation_noise: {x: 0.02, y: 0.01, z: 0.03}}
+     tags:
+       - id: 1
+         pose: {position: {x: 2, y: 0.5, z: 1}, rotation: {x: 1.2, y: 0, z: 0},
+                position_noise: {x: 0.001, y: 0.001, z: 0.001},
+                rotation_noise: {x: 0.002, y: 0.002, z: 0.002}}
+"""
+        + RIG
+    )
+    files = read_tagslam(_case(tmp_path, bodies))
+    (spec,) = import_tagslam(files).tag_map.tags
+    lab = files.body("lab")
+    assert lab is not None and lab.pose is not None and lab.tags[0].pose is not None
+    rng = np.random.default_rng(0)
+    sb, st = np.sqrt(np.diag(lab.pose.cov)), np.sqrt(np.diag(lab.tags[0].pose.cov))
+    n = 20000
+    xb, xt = rng.normal(size=(n, 6)) * sb, rng.normal(size=(n, 6)) * st
+    T = lab.pose.T @ se3_exp(xb) @ lab.tags[0].pose.T @ se3_exp(xt)
+    d = se3_log(np.linalg.inv(spec.T_m_t) @ T)  # right perturbations of the tag, [omega, v]
+    rot = d[:, :3].std(axis=0)
+    pos = T[:, :3, 3].std(axis=0)  # per map axis
+    np.testing.assert_allclose(spec.rotation_sigma_rad, rot, rtol=0.03)
+    np.testing.assert_allclose(spec.position_sigma_m, pos, rtol=0.03)
+    # the lever arm dominates: 2 m from a body turning by 0.03 rad about z moves the tag by ~6 cm
+    assert max(spec.position_sigma_m) > 0.05  # type: ignore[arg-type]
+
+
+def test_relative_tag_topics_with_and_without_the_bag(tmp_path: Path) -> None:
+    from tagvio.interop.tagslam import import_tagslam
+    from tagvio.interop.tagslam_bag import BagInfo
+    from tagvio.io.bag_topics import TopicInfo
+
+    files = read_tagslam(_case(tmp_path, RIG))
+    plain = import_tagslam(files)
+    assert plain.tag_topics == {"cam0": "/cam0/tags"}
+    assert any("cam0's tag topic 'cam0/tags' is relative: written as '/cam0/tags'" in m for m in plain.mapped)
+    bag = BagInfo(tmp_path / "x.bag", (TopicInfo("cam0/tags", "apriltag_msgs/msg/ApriltagArrayStamped", 3),))
+    assert import_tagslam(files, bag).tag_topics == {"cam0": "cam0/tags"}
+    with pytest.raises(BagError) as e:
+        import_tagslam(files, BagInfo(tmp_path / "x.bag", (TopicInfo("/other", "std_msgs/msg/String", 1),)))
+    assert str(e.value) == (
+        f"{tmp_path / 'x.bag'}: tag topic of cam0 topic 'cam0/tags' is not in the bag (with or "
+        "without a leading slash); it holds: /other"
+    )

@@ -494,7 +494,7 @@ def import_tagslam(
     for old, new in names.items():
         if old != new:
             mapped.append(f"camera {old!r} is {new!r} (Kalibr's camchain names cameras cam0, cam1, ...)")
-    topics = {names[c.name]: _topic(c.tagtopic, bag, f"tag topic of {c.name}", mapped) for c in cams}
+    topics = {names[c.name]: _topic(c.tagtopic, bag, f"{c.name}'s tag", mapped) for c in cams}
     tol, max_diff, period = _sync(files, topics, bag, mapped)
     rate = 1e9 / period if period else 20.0
     calib = tuple(CameraCalibration(names[c.name], c.camera, T, rate) for c, T in zip(cams, T_b_c))
