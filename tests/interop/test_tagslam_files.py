@@ -274,6 +274,6 @@ def test_relative_tag_topics_with_and_without_the_bag(tmp_path: Path) -> None:
     with pytest.raises(BagError) as e:
         import_tagslam(files, BagInfo(tmp_path / "x.bag", (TopicInfo("/other", "std_msgs/msg/String", 1),)))
     assert str(e.value) == (
-        f"{tmp_path / 'x.bag'}: tag topic of cam0 topic 'cam0/tags' is not in the bag (with or "
+        f"{tmp_path / 'x.bag'}: cam0's tag topic 'cam0/tags' is not in the bag (with or "
         "without a leading slash); it holds: /other"
     )
