@@ -2,8 +2,9 @@
 
 - :mod:`tagvio.interop.tagslam`: ``tagvio import tagslam CONFIG_DIR --out DIR``: TagSLAM's
   ``tagslam.yaml``, ``cameras.yaml`` and ``camera_poses.yaml`` (read by
-  :mod:`tagvio.interop.tagslam_files`, the bag's topics and stamps by
-  :mod:`tagvio.interop.tagslam_bag`) as ``camchain.yaml``, ``tags.yaml`` and ``run.yaml``.
+  :mod:`tagvio.interop.tagslam_files` with ``tagslam_yaml`` and ``tagslam_bodies``, the bag's
+  topics and stamps by :mod:`tagvio.interop.tagslam_bag`) as ``camchain.yaml``, ``tags.yaml``
+  (``tagslam_map``: priors, sizes, detection rules) and ``run.yaml``.
 """
 
 from tagvio.interop.tagslam import TagslamImport, import_tagslam, write_import
