@@ -67,3 +67,41 @@ def test_import_refuses_what_it_cannot_run(
         f"tagvio import: error: {tmp_path / 'nowhere'}: not a folder; give the folder holding tagslam.yaml, "
         "cameras.yaml and camera_poses.yaml"
     )
+
+
+def test_per_tag_sizes_reach_the_estimated_tags_test_21(tagslam_case, tmp_path: Path) -> None:
+    """test_21's tags 100-108 are 0.10 m, the default 0.16 m: imported as estimator.tag_sizes_m, the
+    tags tagvio estimates from cam0 (the camera with a known pose) land within 1 cm of TagSLAM's
+    solution (with 0.16 m for all, tag 104 lands 0.5 m off: measured once)."""
+    import yaml
+
+    from tagvio.geometry.lie import se3_from_pos_quat_xyzw
+    from tagvio.io.bag_topics import open_reader
+    from tagvio.io.tagmap import read_tag_map
+
+    case = tagslam_case(21)
+    imp, run = tmp_path / "imp", tmp_path / "run"
+    bag = case / "tag_detections.bag"
+    assert main(["import", "tagslam", str(case), "--out", str(imp), "--bag", str(bag), "--no-odometry"]) == 0
+    d = yaml.safe_load((imp / "run.yaml").read_text())
+    assert d["estimator"]["tag_sizes_m"] == {i: 0.1 for i in range(100, 109)}
+    # one camera (cam0, whose pose is known): the other cameras' extrinsics are another test's subject
+    d["cameras"] = ["cam0"]
+    d["estimator"].pop("extrinsics_unknown")
+    d["source"]["topics"]["tags"] = {"cam0": d["source"]["topics"]["tags"]["cam0"]}
+    (imp / "cam0.yaml").write_text(yaml.safe_dump(d))
+    assert main(["run", str(bag), "--config", str(imp / "cam0.yaml"), "--out", str(run)]) == 0
+    ref: dict[tuple[str, str], np.ndarray] = {}
+    with open_reader(case / "reference.bag") as r:
+        for conn, _, raw in r.messages():
+            if conn.topic == "/tf":
+                for tr in r.deserialize(raw, conn.msgtype).transforms:
+                    t, q = tr.transform.translation, tr.transform.rotation
+                    ref[(tr.header.frame_id, tr.child_frame_id)] = se3_from_pos_quat_xyzw(
+                        [t.x, t.y, t.z], [q.x, q.y, q.z, q.w]
+                    )
+    small = [t for t in read_tag_map(run / "tags_estimated.yaml").tags if 100 <= t.tag_id <= 108]
+    assert len(small) >= 3 and all(t.size == 0.1 for t in small)
+    for t in small:
+        T_ref = ref[("map", "house")] @ ref[("house", f"tag_{t.tag_id}")]
+        assert np.linalg.norm(t.T_m_t[:3, 3] - T_ref[:3, 3]) < 0.01, t.tag_id
