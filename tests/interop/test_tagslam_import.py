@@ -79,6 +79,7 @@ def test_one_known_tag_test_16_agrees_with_tagslams_solution(tagslam_case, tmp_p
     assert tag.has_prior and max(tag.position_sigma_m) < 2e-4  # type: ignore[arg-type]
     cfg = load_run_config(tmp_path / "run.yaml")
     assert cfg.cameras == ("cam0",) and dict(cfg.source.topics.tags) == {"cam0": "/detector/tags"}
+    assert cfg.source.topics.ground_truth == ""  # none: TagSLAM's reference is another bag
     assert (
         cfg.source.calibration == tmp_path / "camchain.yaml" and cfg.source.tag_map == tmp_path / "tags.yaml"
     )

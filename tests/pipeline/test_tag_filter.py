@@ -73,6 +73,9 @@ def test_run_config_keys_parse_and_round_trip() -> None:
     assert s.odometry_frame == (0.01, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
     assert RunConfig.from_dict(cfg.to_dict()) == cfg
     assert s.tag_filter().active
+    none = RunConfig.from_dict({"source": {"topics": {"ground_truth": ""}}})
+    assert none.source.topics.ground_truth == "" and RunConfig.from_dict(none.to_dict()) == none
+    assert RunConfig.from_dict({}).source.topics.ground_truth is None  # chosen automatically
 
 
 @pytest.mark.parametrize(

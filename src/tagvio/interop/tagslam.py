@@ -358,7 +358,7 @@ def import_tagslam(
     src_out: dict[str, Any] = {
         "calibration": "camchain.yaml",
         "tag_map": "tags.yaml",
-        "topics": {"tags": dict(topics), **src.pop("topics", {})},
+        "topics": {"tags": dict(topics), "ground_truth": "", **src.pop("topics", {})},
         "sync_tolerance_ms": tol,
         **src,
     }

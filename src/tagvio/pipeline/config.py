@@ -60,7 +60,8 @@ ALIGNMENTS: tuple[str, ...] = ("se3", "sim3", "posyaw", "none")
 
 @dataclass(frozen=True)
 class TopicsConfig:
-    """Bag topics. ``images``/``tags`` map camera names to topics; empty means auto-detect."""
+    """Bag topics. ``images``/``tags`` map camera names to topics; empty means auto-detect.
+    ``ground_truth``: None chooses automatically, ``""`` means none."""
 
     imu: str | None = None
     images: Mapping[str, str] = field(default_factory=dict)
@@ -398,9 +399,15 @@ def _parse_topics(value: Any, source: str) -> TopicsConfig:
         imu=_str(d["imu"], source, "source.topics.imu") if d.get("imu") is not None else None,
         images=_topic_map(d.get("images"), source, "source.topics.images"),
         tags=_topic_map(d.get("tags"), source, "source.topics.tags"),
-        ground_truth=(_str(d["ground_truth"], source, "source.topics.ground_truth")
-                      if d.get("ground_truth") is not None else None),
+        ground_truth=_ground_truth_topic(d.get("ground_truth"), source),
     )
+
+
+def _ground_truth_topic(value: Any, source: str) -> str | None:
+    """None: chosen automatically; ``""``: none (a bag whose Odometry topic is not ground truth)."""
+    if value is None or value == "":
+        return value
+    return _str(value, source, "source.topics.ground_truth")
 
 
 _SOURCE_KEYS = ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms", *RULE_KEYS)
