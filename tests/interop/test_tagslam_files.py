@@ -277,3 +277,56 @@ def test_relative_tag_topics_with_and_without_the_bag(tmp_path: Path) -> None:
         f"{tmp_path / 'x.bag'}: cam0's tag topic 'cam0/tags' is not in the bag (with or "
         "without a leading slash); it holds: /other"
     )
+
+
+def test_what_the_importer_maps_and_what_it_reports(tmp_path: Path) -> None:
+    from tagvio.interop.tagslam import import_tagslam
+
+    bodies = """\
+ - lab:
+     is_static: true
+     default_tag_size: 0.2
+     type: simple
+     ignore_tags: [7, 8, 9]
+     max_hamming_distance: 1
+     pose: {position: {x: 0, y: 0, z: 0}, rotation: {x: 0, y: 0, z: 0},
+            position_noise: {x: 1.0e-4, y: 1.0e-4, z: 1.0e-4},
+            rotation_noise: {x: 1.0e-5, y: 1.0e-5, z: 1.0e-5}}
+     tags:
+       - id: 9
+         size: 0.1
+ - cart:
+     is_static: false
+     type: simple
+     default_tag_size: 0.1
+     tags:
+       - id: 20
+ - rig:
+     is_static: false
+     type: simple
+     fake_odom_translation_noise: 0.1
+     fake_odom_rotation_noise: 0.05
+"""
+    extra = "default_body: lab\namnesia: true\nsquash:\n  - {camera: cam0, tags: [3]}\n"
+    cams = CAMERAS + "  wiggle_rotation: 0.01\n  wiggle_translation: 0.01\n"
+    r = import_tagslam(read_tagslam(_case(tmp_path, bodies, extra, cameras=cams)))
+    src, est = r.run["source"], r.run["estimator"]
+    # the default body's ignore_tags (9 is listed on a body: not affected), the moving cart's tags,
+    # and TagSLAM's camera squash
+    assert src["ignore_tags"] == [7, 8, 20, {"ids": [3], "camera": "cam0"}]
+    assert est["tag_size_m"] == 0.2 and est["tag_sizes_m"] == {9: 0.1}
+    # camera_poses.yaml's R: 1e-3 rad, 1e-2 m: estimated with that prior
+    assert est["estimate_extrinsics"] == ["cam0"]
+    assert est["extrinsic_prior_sigma_rot_rad"] == pytest.approx(1e-3)
+    assert est["extrinsic_prior_sigma_pos_m"] == pytest.approx(1e-2)
+    # fake odometry: the random walk, per-frame sigma over sqrt(dt) (0.1 s assumed without the bag)
+    assert est["motion_sigma_pos"] == pytest.approx(0.1 / np.sqrt(0.1))
+    assert src["topics"]["ground_truth"] == "" and src["detection_family"] == "tag36h11"
+    assert set(r.unsupported) >= {
+        "moving bodies cart: tagvio estimates one moving body (the rig 'rig'); their tags are ignored "
+        "(source.ignore_tags)",
+        "amnesia: true (TagSLAM forgets the graph at every frame); tagvio estimates as usual",
+        "bodies.lab.max_hamming_distance: tagvio's detection records carry no Hamming distance",
+        "cam0.wiggle_rotation/wiggle_translation: tagvio's extrinsics are rigid, they do not wiggle per "
+        "frame",
+    }
