@@ -330,3 +330,25 @@ def test_what_the_importer_maps_and_what_it_reports(tmp_path: Path) -> None:
         "cam0.wiggle_rotation/wiggle_translation: tagvio's extrinsics are rigid, they do not wiggle per "
         "frame",
     }
+
+
+def test_camera_names_become_kalibrs(tmp_path: Path) -> None:
+    from tagvio.interop.tagslam import import_tagslam, write_import
+    from tagvio.io.calibration import read_kalibr_camchain
+
+    two = CAMERAS.replace("cam0:", "right:") + CAMERAS.replace("cam0:", "left:").replace(
+        "cam0/tags", "cam1/tags"
+    )
+    poses = POSES.replace("cam0:", "left:")
+    files = read_tagslam(_case(tmp_path, RIG, cameras=two, poses=poses))
+    r = import_tagslam(files)
+    assert r.run["cameras"] == ["cam0", "cam1"] and r.extrinsics_unknown == ("cam0",)
+    assert "camera 'right' is 'cam0' (Kalibr's camchain names cameras cam0, cam1, ...)" in r.mapped
+    write_import(r, tmp_path / "out", tmp_path)
+    cams = read_kalibr_camchain(tmp_path / "out" / "camchain.yaml")
+    assert [c.name for c in cams] == ["cam0", "cam1"]
+    np.testing.assert_allclose(cams[1].T_b_c[:3, 3], [0.1, 0, 0])  # left's pose, now cam1
+    # cameras listed cam1 first are written in Kalibr's order
+    swapped = CAMERAS.replace("cam0:", "cam1:") + CAMERAS.replace("cam0/tags", "x/tags")
+    r2 = import_tagslam(read_tagslam(_case(tmp_path, RIG, cameras=swapped)))
+    assert [c.name for c in r2.cameras] == ["cam0", "cam1"] and r2.run["cameras"] == ["cam0", "cam1"]

@@ -26,6 +26,7 @@ silently. Configurations with nothing tagvio can run (every camera static, say) 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -340,17 +341,20 @@ def import_tagslam(
     est: dict[str, Any] = {}
     src: dict[str, Any] = {}
     T_b_c, unknown = _extrinsics(cams, files, est, mapped)
-    names = {
-        c.name: (c.name if c.name.startswith("cam") and c.name[3:].isdigit() else f"cam{i}")
-        for i, c in enumerate(cams)
-    }
+    kalibr = all(re.fullmatch(r"cam\d+", c.name) for c in cams)
+    names = {c.name: (c.name if kalibr else f"cam{i}") for i, c in enumerate(cams)}
     for old, new in names.items():
         if old != new:
             mapped.append(f"camera {old!r} is {new!r} (Kalibr's camchain names cameras cam0, cam1, ...)")
     topics = {names[c.name]: _topic(c.tagtopic, bag, f"{c.name}'s tag", mapped) for c in cams}
     tol, max_diff, period = _sync(files, topics, bag, mapped)
     rate = 1e9 / period if period else 20.0
-    calib = tuple(CameraCalibration(names[c.name], c.camera, T, rate) for c, T in zip(cams, T_b_c))
+    calib = tuple(
+        sorted(
+            (CameraCalibration(names[c.name], c.camera, T, rate) for c, T in zip(cams, T_b_c)),
+            key=lambda k: int(k.name[3:]),
+        )
+    )  # Kalibr's order: cam0, cam1, ...
     tag_map = tag_map_and_rules(files, rig, mapped, unsupported, src, est)
     time_rules(files, names, tol, src, mapped)
     _odometry(files, rig, bag, period, odometry, src, est, mapped, unsupported)
@@ -364,7 +368,7 @@ def import_tagslam(
     }
     run: dict[str, Any] = {
         "mode": "tags",
-        "cameras": [names[c.name] for c in cams],
+        "cameras": [c.name for c in calib],
         "source": src_out,
         "frontend": {
             "detections": "file",
