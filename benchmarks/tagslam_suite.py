@@ -10,6 +10,10 @@ batch on the tag detections, and compare the trajectory with TagSLAM's odometry 
 aligned and unaligned (the world frames are the same: TagSLAM's ``map``). A case the importer
 refuses, or whose run configuration this tagvio cannot run, is a row with the reason.
 
+``--known-cameras-only`` runs each case on the cameras whose pose ``camera_poses.yaml`` gives and
+without odometry (``run_known_cameras.yaml`` beside the import): for a tagvio without
+``estimator.extrinsics_unknown`` and the odometry keys, whose run configurations it cannot read.
+
 Columns: states / frames with detections (frames in which a detection survives the source's
 rules), ATE median and p90 (m, SE(3)-aligned), unaligned median, tagvio's corner reprojection RMS
 (px), real-time factor. Prints a table and writes benchmarks/results/tagslam_suite.json.
@@ -116,7 +120,26 @@ def _p90(ev: Any) -> float | None:
     return float(np.percentile(errs, 90)) if len(errs) else None
 
 
-def run_case(n: int, cache: Path, modes: list[str]) -> list[dict[str, Any]]:
+def _known_cameras_only(run_yaml: Path, result: Any) -> Path:
+    """A copy of ``run.yaml`` on the cameras whose pose TagSLAM's files give, without odometry:
+    what this tagvio runs where ``estimator.extrinsics_unknown`` / the odometry keys are missing."""
+    import yaml
+
+    d = yaml.safe_load(run_yaml.read_text())
+    known = [c.name for c in result.cameras if c.name not in result.extrinsics_unknown]
+    d["cameras"] = known
+    d["estimator"].pop("extrinsics_unknown", None)
+    for k in ("odometry_sigma_pos_m", "odometry_sigma_rot_rad"):
+        d["estimator"].pop(k, None)
+    d["source"].pop("odometry_frame", None)
+    d["source"]["topics"].pop("odometry", None)
+    d["source"]["topics"]["tags"] = {c: t for c, t in d["source"]["topics"]["tags"].items() if c in known}
+    out = run_yaml.with_name("run_known_cameras.yaml")
+    out.write_text(yaml.safe_dump(d, sort_keys=False))
+    return out
+
+
+def run_case(n: int, cache: Path, modes: list[str], known_only: bool = False) -> list[dict[str, Any]]:
     from tagvio.errors import TagvioError
     from tagvio.interop import import_tagslam, read_bag_info, read_tagslam, write_import
     from tagvio.pipeline.config import load_run_config
@@ -130,8 +153,11 @@ def run_case(n: int, cache: Path, modes: list[str]) -> list[dict[str, Any]]:
         write_import(result, imp, case)
     except TagvioError as exc:
         return [{"case": n, "mode": m, "error": f"import: {exc}"} for m in modes]
+    run_yaml = imp / "run.yaml"
+    if known_only and (result.extrinsics_unknown or "odometry" in result.run["source"]["topics"]):
+        run_yaml = _known_cameras_only(run_yaml, result)
     try:
-        cfg = load_run_config(imp / "run.yaml")
+        cfg = load_run_config(run_yaml)
     except TagvioError as exc:
         return [{"case": n, "mode": m, "error": f"run.yaml: {exc}"} for m in modes]
     frames_det = _frames_with_detections(case, cfg)
@@ -142,7 +168,8 @@ def run_case(n: int, cache: Path, modes: list[str]) -> list[dict[str, Any]]:
         row: dict[str, Any] = {
             "case": n,
             "mode": mode,
-            "cameras": len(result.cameras),
+            "cameras": len(cfg.cameras or result.cameras),
+            "config": run_yaml.name,
             "frames_with_detections": frames_det,
             "unsupported": list(result.unsupported),
         }
@@ -195,6 +222,12 @@ def main() -> int:
     ap.add_argument("--cases", type=int, nargs="*", default=list(CASES))
     ap.add_argument("--modes", nargs="*", default=["mhe", "batch"], choices=["mhe", "batch"])
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument(
+        "--known-cameras-only",
+        action="store_true",
+        help="run on the cameras with a pose in camera_poses.yaml, without odometry (for a tagvio "
+        "without estimator.extrinsics_unknown and the odometry keys)",
+    )
     args = ap.parse_args()
     if not DATA.is_dir():
         print(f"TagSLAM's test cases not found at {DATA}")
@@ -208,7 +241,7 @@ def main() -> int:
     )
     with tempfile.TemporaryDirectory(prefix="tagslam_suite_") as tmp:
         for n in args.cases:
-            for row in run_case(n, Path(tmp), args.modes):
+            for row in run_case(n, Path(tmp), args.modes, args.known_cameras_only):
                 print(_fmt(row), flush=True)
                 rows.append(row)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -218,6 +251,7 @@ def main() -> int:
                 "date": time.strftime("%Y-%m-%d %H:%M"),
                 "host": platform.node(),
                 "python": platform.python_version(),
+                "known_cameras_only": args.known_cameras_only,
                 "rows": rows,
             },
             indent=1,
