@@ -26,6 +26,10 @@ def test_import_then_run_test_16(tagslam_case, tmp_path: Path, capsys: pytest.Ca
         in printed
     )
     assert "compare the trajectory with /tagslam/odom/body_cam_rig" in printed
+    assert (
+        "then: tagvio evaluate RUN/trajectory.tum TAGSLAM_OUTPUT.bag --ref-topic /tagslam/odom/body_cam_rig"
+        in printed
+    )
     assert "tagslam_parameters.optimizer_mode (TagSLAM's optimizer" in printed
     # a second import into the same folder needs --force
     assert main(["import", "tagslam", str(case), "--out", str(imp)]) == 1

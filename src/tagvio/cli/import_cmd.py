@@ -87,4 +87,5 @@ def run_tagslam(args: argparse.Namespace) -> int:
     if not args.bag:
         print("hint: give --bag BAG to match the topics with the bag's and to measure the cameras' sync")
     print(f"next: tagvio run BAG --config {out / 'run.yaml'} --out RUN")
+    print(f"then: tagvio evaluate RUN/trajectory.tum TAGSLAM_OUTPUT.bag --ref-topic {result.reference_topic}")
     return 0
