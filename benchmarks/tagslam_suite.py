@@ -15,8 +15,11 @@ without odometry (``run_known_cameras.yaml`` beside the import): for a tagvio wi
 ``estimator.extrinsics_unknown`` and the odometry keys, whose run configurations it cannot read.
 
 Columns: states / frames with detections (frames in which a detection survives the source's
-rules), ATE median and p90 (m, SE(3)-aligned), unaligned median, tagvio's corner reprojection RMS
-(px), real-time factor. Prints a table and writes benchmarks/results/tagslam_suite.json.
+rules), ATE median and p90 (mm, SE(3)-aligned), unaligned median, the corner reprojection RMS (px)
+of tagvio's run and of TagSLAM's solution (its rig odometry, /tf of cameras and tags) on the same
+detections (frames both estimated, tags both have; tagvio against its -0.5 px corners, TagSLAM
+against the messages' corners, which it fitted), real-time factor. Prints a table and writes
+benchmarks/results/tagslam_suite.json.
 """
 
 from __future__ import annotations
@@ -80,6 +83,116 @@ def _frames_with_detections(case: Path, cfg: Any) -> int:
     for rec in src.stream(images=False, tags=True):
         n += count(asm.push(rec))
     return n + count(asm.flush())
+
+
+def _frames(case: Path, cfg: Any) -> list[tuple[int, dict[str, Any]]]:
+    """The run's frames (time, camera -> detections after the source's rules), as tagvio forms them."""
+    from tagvio.io.bag import BagSource, BagTopics
+    from tagvio.pipeline.frames import FrameAssembler, PendingFrame
+
+    topics = dict(cfg.source.topics.tags)
+    cams = list(cfg.cameras or sorted(topics))
+    topics = {c: t for c, t in topics.items() if c in cams}
+    src = BagSource(
+        case / "tag_detections.bag", topics=BagTopics(imu="", images={}, tags=topics, ground_truth="")
+    )
+    asm = FrameAssembler(
+        cams, cams, tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6), wait_for_imu=False
+    )
+    flt = cfg.source.tag_filter()
+    out: list[tuple[int, dict[str, Any]]] = []
+
+    def take(items: list[Any]) -> None:
+        for f in items:
+            if isinstance(f, PendingFrame):
+                msgs = {c: flt.message(m) for c, m in f.records.items()}
+                if any(m.detections for m in msgs.values()):
+                    out.append((f.t_ns, msgs))
+
+    for rec in src.stream(images=False, tags=True):
+        take(asm.push(rec))
+    take(asm.flush())
+    return out
+
+
+def _reference_tf(case: Path) -> dict[tuple[str, str], np.ndarray]:
+    from tagvio.geometry.lie import se3_from_pos_quat_xyzw
+    from tagvio.io.bag_topics import open_reader
+
+    out: dict[tuple[str, str], np.ndarray] = {}
+    with open_reader(case / "reference.bag") as r:
+        for conn, _, raw in r.messages():
+            if conn.topic == "/tf":
+                for tr in r.deserialize(raw, conn.msgtype).transforms:
+                    t, q = tr.transform.translation, tr.transform.rotation
+                    key = (tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/"))
+                    out[key] = se3_from_pos_quat_xyzw([t.x, t.y, t.z], [q.x, q.y, q.z, q.w])
+    return out
+
+
+def _poses_at(traj: Any, t_ns: int, max_diff_ns: int) -> np.ndarray | None:
+    from tagvio.geometry.lie import se3_from_pos_quat_xyzw
+
+    i = int(np.searchsorted(traj.t_ns, t_ns))
+    best = None
+    for j in (i - 1, i):
+        if 0 <= j < len(traj.t_ns) and abs(int(traj.t_ns[j]) - t_ns) <= max_diff_ns:
+            if best is None or abs(int(traj.t_ns[j]) - t_ns) < abs(int(traj.t_ns[best]) - t_ns):
+                best = j
+    return None if best is None else se3_from_pos_quat_xyzw(traj.p[best], traj.q_xyzw[best])
+
+
+def reprojection(case: Path, cfg: Any, result: Any, run_dir: Path, ref: Any) -> dict[str, Any]:
+    """Corner reprojection RMS (px) of tagvio's run and of TagSLAM's solution (its odometry of the
+    rig, its /tf of cameras and tags) on the same detections: the frames both estimated and the
+    tags both have. tagvio's corners are in the OpenCV pixel convention (the reader's -0.5 px);
+    TagSLAM fitted the message's corners as they are, so its projections are compared with those."""
+    from tagvio.geometry.lie import se3_inv
+    from tagvio.io.calibration import read_kalibr_camchain
+    from tagvio.io.tagmap import read_tag_map, tag_corners
+    from tagvio.io.trajectory import read_trajectory
+
+    cams = {c.name: c for c in read_kalibr_camchain(run_dir / "calibration.yaml")}
+    tags = {t.tag_id: t for t in read_tag_map(run_dir / "tags_estimated.yaml").tags}
+    est = read_trajectory(run_dir / "trajectory.tum")
+    tf = _reference_tf(case)
+    rig = result.rig_body
+    ts_tags: dict[int, np.ndarray] = {}
+    for (parent, child), T in tf.items():
+        if child.startswith("tag_") and ("map", parent) in tf:
+            ts_tags[int(child[4:])] = tf[("map", parent)] @ T
+    max_diff = int(cfg.evaluation.max_diff_ms * 1e6)
+    sq = {"tagvio": 0.0, "tagslam": 0.0}
+    n = 0
+    for t_ns, msgs in _frames(case, cfg):
+        T_v, T_s = _poses_at(est, t_ns, 1_000_000), _poses_at(ref, t_ns, max_diff)
+        if T_v is None or T_s is None:
+            continue
+        for cam, msg in msgs.items():
+            if cam not in cams or (rig, cam) not in tf:
+                continue
+            model = cams[cam].camera
+            T_c_w = {"tagvio": se3_inv(T_v @ cams[cam].T_b_c), "tagslam": se3_inv(T_s @ tf[(rig, cam)])}
+            for det in msg.detections:
+                spec = tags.get(det.tag_id)
+                if spec is None or det.tag_id not in ts_tags:
+                    continue
+                c_t = tag_corners(spec.size)
+                for who, T_w_t, obs in (
+                    ("tagvio", spec.T_m_t, det.corners),
+                    ("tagslam", ts_tags[det.tag_id], det.corners + 0.5),
+                ):
+                    p = (T_c_w[who] @ T_w_t)[:3, :3] @ c_t.T + (T_c_w[who] @ T_w_t)[:3, 3:4]
+                    uv, _ = model.project(p.T)
+                    sq[who] += float(np.sum((uv - obs) ** 2))
+                n += 4
+    if n == 0:
+        return {"corners": 0}
+    return {
+        "corners": n,
+        "tagvio_px": float(np.sqrt(sq["tagvio"] / n)),
+        "tagslam_px": float(np.sqrt(sq["tagslam"] / n)),
+    }
 
 
 def _reference(case: Path, rig: str) -> Any:
@@ -195,6 +308,10 @@ def run_case(n: int, cache: Path, modes: list[str], known_only: bool = False) ->
             row["ate"] = _ate(out, ref, float(cfg.evaluation.max_diff_ms))
         except TagvioError as exc:
             row["ate_error"] = str(exc)
+        try:
+            row["reprojection"] = reprojection(case, cfg, result, out, ref)
+        except (TagvioError, KeyError, ValueError) as exc:
+            row["reprojection_error"] = f"{type(exc).__name__}: {exc}"
         rows.append(row)
     return rows
 
@@ -209,11 +326,15 @@ def _fmt(row: dict[str, Any]) -> str:
     def mm(v: Any) -> str:
         return f"{1e3 * v:8.1f}" if isinstance(v, float) else f"{'-':>8}"
 
-    rms = row.get("reprojection_rms_px")
+    rep = row.get("reprojection", {})
+
+    def px(v: Any) -> str:
+        return f"{v:7.3f}" if isinstance(v, float) else f"{'-':>7}"
+
     return (
         f"{head} {row['cameras']:>4} {row['states']:>6}/{row['frames_with_detections']:<6} "
         f"{mm(se3.get('median_m'))} {mm(se3.get('p90_m'))} {mm(none.get('median_m'))} "
-        f"{rms if rms is None else round(rms, 3)!s:>8} {row['real_time_factor']:6.2f}"
+        f"{px(rep.get('tagvio_px'))} {px(rep.get('tagslam_px'))} {row['real_time_factor']:6.2f}"
     )
 
 
@@ -236,9 +357,8 @@ def main() -> int:
 
     limit_blas_threads()
     rows: list[dict[str, Any]] = []
-    print(
-        "case mode  cams states/frames-with-det  ATE med  ATE p90  unalign  rms_px    RTF   (mm, SE3-aligned)"
-    )
+    print("case mode  cams states/frames-w-det  ATE med  ATE p90  unalign  rms px: tagvio TagSLAM    RTF")
+    print("                                   (mm against TagSLAM's odometry; unalign: no alignment)")
     with tempfile.TemporaryDirectory(prefix="tagslam_suite_") as tmp:
         for n in args.cases:
             for row in run_case(n, Path(tmp), args.modes, args.known_cameras_only):
