@@ -162,8 +162,8 @@ def reprojection(case: Path, cfg: Any, result: Any, run_dir: Path, ref: Any) -> 
         if child.startswith("tag_") and ("map", parent) in tf:
             ts_tags[int(child[4:])] = tf[("map", parent)] @ T
     max_diff = int(cfg.evaluation.max_diff_ms * 1e6)
-    sq = {"tagvio": 0.0, "tagslam": 0.0}
-    n = 0
+    errs: dict[str, list[float]] = {"tagvio": [], "tagslam": []}
+    behind = 0
     for t_ns, msgs in _frames(case, cfg):
         T_v, T_s = _poses_at(est, t_ns, 1_000_000), _poses_at(ref, t_ns, max_diff)
         if T_v is None or T_s is None:
@@ -178,21 +178,27 @@ def reprojection(case: Path, cfg: Any, result: Any, run_dir: Path, ref: Any) -> 
                 if spec is None or det.tag_id not in ts_tags:
                     continue
                 c_t = tag_corners(spec.size)
+                e: dict[str, np.ndarray] = {}
                 for who, T_w_t, obs in (
                     ("tagvio", spec.T_m_t, det.corners),
                     ("tagslam", ts_tags[det.tag_id], det.corners + 0.5),
                 ):
-                    p = (T_c_w[who] @ T_w_t)[:3, :3] @ c_t.T + (T_c_w[who] @ T_w_t)[:3, 3:4]
-                    uv, _ = model.project(p.T)
-                    sq[who] += float(np.sum((uv - obs) ** 2))
-                n += 4
-    if n == 0:
-        return {"corners": 0}
-    return {
-        "corners": n,
-        "tagvio_px": float(np.sqrt(sq["tagvio"] / n)),
-        "tagslam_px": float(np.sqrt(sq["tagslam"] / n)),
-    }
+                    T = T_c_w[who] @ T_w_t
+                    uv, valid = model.project((T[:3, :3] @ c_t.T + T[:3, 3:4]).T)
+                    e[who] = np.where(valid, np.linalg.norm(uv - obs, axis=1), np.nan)
+                if not (np.all(np.isfinite(e["tagvio"])) and np.all(np.isfinite(e["tagslam"]))):
+                    behind += 1  # a corner behind a camera (or outside the model's range) in one solution
+                    continue
+                for who in errs:
+                    errs[who].extend(e[who].tolist())
+    if not errs["tagvio"]:
+        return {"corners": 0, "detections_not_projected": behind}
+    out: dict[str, Any] = {"corners": len(errs["tagvio"]), "detections_not_projected": behind}
+    for who, v in errs.items():
+        a = np.asarray(v)
+        out[f"{who}_px"] = float(np.sqrt(np.mean(a**2)))
+        out[f"{who}_median_px"] = float(np.median(a))
+    return out
 
 
 def _reference(case: Path, rig: str) -> Any:
