@@ -17,8 +17,8 @@ without odometry (``run_known_cameras.yaml`` beside the import): for a tagvio wi
 Columns: states / frames with detections (frames in which a detection survives the source's
 rules), ATE median and p90 (mm, SE(3)-aligned), unaligned median, the corner reprojection RMS (px)
 of tagvio's run and of TagSLAM's solution (its rig odometry, /tf of cameras and tags) on the same
-detections (frames both estimated, tags both have; tagvio against its -0.5 px corners, TagSLAM
-against the messages' corners, which it fitted), real-time factor. Prints a table and writes
+detections (frames both estimated, tags both have; tagvio against the corners as its reader shifts
+them, TagSLAM against the messages' corners, which it fitted), real-time factor. Prints a table and writes
 benchmarks/results/tagslam_suite.json.
 """
 
@@ -88,13 +88,17 @@ def _frames_with_detections(case: Path, cfg: Any) -> int:
 def _frames(case: Path, cfg: Any) -> list[tuple[int, dict[str, Any]]]:
     """The run's frames (time, camera -> detections after the source's rules), as tagvio forms them."""
     from tagvio.io.bag import BagSource, BagTopics
+    from tagvio.io.bag_msgs import detector_offset
     from tagvio.pipeline.frames import FrameAssembler, PendingFrame
 
     topics = dict(cfg.source.topics.tags)
     cams = list(cfg.cameras or sorted(topics))
     topics = {c: t for c, t in topics.items() if c in cams}
+    # the messages' corners as they are (TagSLAM fitted those); tagvio's are shifted as its reader does
     src = BagSource(
-        case / "tag_detections.bag", topics=BagTopics(imu="", images={}, tags=topics, ground_truth="")
+        case / "tag_detections.bag",
+        topics=BagTopics(imu="", images={}, tags=topics, ground_truth=""),
+        tag_pixel_offset=0.0,
     )
     asm = FrameAssembler(
         cams, cams, tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6), wait_for_imu=False
@@ -102,11 +106,16 @@ def _frames(case: Path, cfg: Any) -> list[tuple[int, dict[str, Any]]]:
     flt = cfg.source.tag_filter()
     out: list[tuple[int, dict[str, Any]]] = []
 
+    def offset(m: Any) -> float:
+        if cfg.source.tag_pixel_offset is not None:
+            return float(cfg.source.tag_pixel_offset)
+        return float(detector_offset(m.detections[0].family)) if m.detections else 0.0
+
     def take(items: list[Any]) -> None:
         for f in items:
             if isinstance(f, PendingFrame):
-                msgs = {c: flt.message(m) for c, m in f.records.items()}
-                if any(m.detections for m in msgs.values()):
+                msgs = {c: (flt.message(m), offset(m)) for c, m in f.records.items()}
+                if any(m.detections for m, _ in msgs.values()):
                     out.append((f.t_ns, msgs))
 
     for rec in src.stream(images=False, tags=True):
@@ -145,10 +154,11 @@ def _poses_at(traj: Any, t_ns: int, max_diff_ns: int) -> np.ndarray | None:
 def reprojection(case: Path, cfg: Any, result: Any, run_dir: Path, ref: Any) -> dict[str, Any]:
     """Corner reprojection RMS (px) of tagvio's run and of TagSLAM's solution (its odometry of the
     rig, its /tf of cameras and tags) on the same detections: the frames both estimated and the
-    tags both have. tagvio's corners are in the OpenCV pixel convention (the reader's -0.5 px);
-    TagSLAM fitted the message's corners as they are, so its projections are compared with those."""
+    tags both have. tagvio's projections are compared with the corners as its reader shifts them
+    (``source.tag_pixel_offset``, by default the detector's), TagSLAM's with the messages' corners
+    as they are (which it fitted)."""
     from tagvio.geometry.lie import se3_inv
-    from tagvio.io.calibration import read_kalibr_camchain
+    from tagvio.io.kalibr import read_kalibr_camchain
     from tagvio.io.tagmap import read_tag_map, tag_corners
     from tagvio.io.trajectory import read_trajectory
 
@@ -168,7 +178,7 @@ def reprojection(case: Path, cfg: Any, result: Any, run_dir: Path, ref: Any) -> 
         T_v, T_s = _poses_at(est, t_ns, 1_000_000), _poses_at(ref, t_ns, max_diff)
         if T_v is None or T_s is None:
             continue
-        for cam, msg in msgs.items():
+        for cam, (msg, shift) in msgs.items():
             if cam not in cams or (rig, cam) not in tf:
                 continue
             model = cams[cam].camera
@@ -180,8 +190,8 @@ def reprojection(case: Path, cfg: Any, result: Any, run_dir: Path, ref: Any) -> 
                 c_t = tag_corners(spec.size)
                 e: dict[str, np.ndarray] = {}
                 for who, T_w_t, obs in (
-                    ("tagvio", spec.T_m_t, det.corners),
-                    ("tagslam", ts_tags[det.tag_id], det.corners + 0.5),
+                    ("tagvio", spec.T_m_t, det.corners + shift),
+                    ("tagslam", ts_tags[det.tag_id], det.corners),
                 ):
                     T = T_c_w[who] @ T_w_t
                     uv, valid = model.project((T[:3, :3] @ c_t.T + T[:3, 3:4]).T)

@@ -14,8 +14,10 @@ __all__ = [
     "EstimatorError",
     "EvaluationError",
     "GeometryError",
+    "ImuCalibrationError",
     "InitializationError",
     "ScenarioError",
+    "TagMapError",
     "TagvioError",
     "TrajectoryError",
 ]
@@ -39,6 +41,14 @@ class BagError(DatasetError):
 
 class CalibrationError(TagvioError):
     """A calibration file (sensor.yaml, camchain.yaml, imu.yaml, tags.yaml) is missing or invalid."""
+
+
+class ImuCalibrationError(CalibrationError):
+    """An IMU calibration file (EuRoC imu0/sensor.yaml, Kalibr imu.yaml) is missing or invalid."""
+
+
+class TagMapError(CalibrationError):
+    """A tag map file (``tags.yaml``) is missing or invalid."""
 
 
 class TrajectoryError(TagvioError):

@@ -107,3 +107,40 @@ def test_report_reference_with_repeated_stamps(tmp_path: Path, capsys: pytest.Ca
     odd.write_text("1 2 3\n")
     assert main(["report", str(d), "--reference", str(odd)]) == 1
     assert capsys.readouterr().err.endswith("; name it with --reference-format tum|euroc|kitti\n")
+
+
+def test_an_output_folder_is_refused_before_any_work(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    existing = tmp_path / "reports"
+    existing.mkdir()
+    # the run folder does not even exist: the --out check comes first
+    assert main(["report", str(tmp_path / "no-such-run"), "--out", str(existing)]) == 1
+    assert capsys.readouterr().err == (f"tagvio report: error: --out {existing}: is a folder; name the "
+                                       f"report file, e.g. --out {existing / 'report.html'}\n")
+    (tmp_path / "file").write_text("x")
+    assert main(["report", str(tmp_path / "no-such-run"), "--out", str(tmp_path / "file" / "r.html")]) == 1
+    assert capsys.readouterr().err == (f"tagvio report: error: --out {tmp_path / 'file' / 'r.html'}: "
+                                       f"{tmp_path / 'file'} is a file, not a folder; choose another --out\n")
+
+
+def test_a_run_without_states_gives_a_note_not_a_raw_warning(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    d = _run(tmp_path, "run1", 0.02)
+    (d / "states.csv").write_text("#timestamp [ns],p_RS_R_x [m]\n")  # a run that wrote no state
+    assert main(["report", str(d), "--dpi", "40"]) == 0
+    err = capsys.readouterr().err
+    states = d / "states.csv"
+    assert err == f'tagvio report: note: UserWarning: loadtxt: input contained no data: "{states}"\n'
+
+
+def test_the_report_says_why_a_run_did_not_complete(tmp_path: Path) -> None:
+    d = _run(tmp_path, "run1", 0.02)
+    s = json.loads((d / "summary.json").read_text())
+    s.update(status="not_converged", reason="full batch not converged: batch_max_iterations reached",
+             batch={"iterations": 1, "converged": False, "stop_reason": "max_iterations"})
+    (d / "summary.json").write_text(json.dumps(s))
+    assert main(["report", str(d), "--dpi", "40"]) == 0
+    html = (d / "report.html").read_text()
+    assert "<td>status</td><td>not_converged</td>" in html.replace("\n", "")
+    assert "full batch not converged: batch_max_iterations reached" in html
+    assert "1 iterations, not converged (max_iterations)" in html

@@ -334,7 +334,7 @@ def test_what_the_importer_maps_and_what_it_reports(tmp_path: Path) -> None:
 
 def test_camera_names_become_kalibrs(tmp_path: Path) -> None:
     from tagvio.interop.tagslam import import_tagslam, write_import
-    from tagvio.io.calibration import read_kalibr_camchain
+    from tagvio.io.kalibr import read_kalibr_camchain
 
     two = CAMERAS.replace("cam0:", "right:") + CAMERAS.replace("cam0:", "left:").replace(
         "cam0/tags", "cam1/tags"

@@ -16,7 +16,7 @@ from tagvio.interop import import_tagslam, read_bag_info, read_tagslam, write_im
 from tagvio.interop.tagslam_bag import match_topic
 from tagvio.io.bag import BagSource, BagTopics
 from tagvio.io.bag_topics import open_reader
-from tagvio.io.calibration import read_kalibr_camchain
+from tagvio.io.kalibr import read_kalibr_camchain
 from tagvio.io.records import TagDetectionsMessage
 from tagvio.io.tagmap import read_tag_map
 from tagvio.pipeline.config import RunConfig, load_run_config
@@ -198,7 +198,7 @@ def test_tags_of_the_map_survive_the_detection_rules(tagslam_case, tmp_path: Pat
     frames = _frames(case, dict(cfg.source.topics.tags), 1.0)
     flt = cfg.source.tag_filter()
     raw = frames[0].records["cam0"]
-    assert isinstance(raw, TagDetectionsMessage) and {d.family for d in raw.detections} == {"tagmit"}
+    assert isinstance(raw, TagDetectionsMessage) and {d.family for d in raw.detections} == {"mit"}
     seen = 0
     for f in frames:
         msg = flt.message(f.records["cam0"])  # type: ignore[arg-type]

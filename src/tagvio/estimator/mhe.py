@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.extrinsic_init import ExtrinsicInitModel
 from tagvio.estimator.imu import (
     ImuBuffer,
     imu_behind,
@@ -51,6 +52,7 @@ from tagvio.estimator.keys import (
     state_index,
 )
 from tagvio.estimator.measurements import MeasurementModel, TagMeasurementModel
+from tagvio.estimator.odometry import OdometryLinks
 from tagvio.estimator.propagation import add_state
 from tagvio.estimator.settling import Settling
 from tagvio.estimator.statics import StaticRegistry
@@ -107,6 +109,8 @@ class MovingHorizonEstimator:
         self.models: list[MeasurementModel] = [
             TagMeasurementModel(self.config, self._body_rate if self.config.estimate_time_offset else None)
         ]
+        if self.config.extrinsics_unknown:  # cameras without a known pose: T_b_c from the data
+            self.models.append(ExtrinsicInitModel(self.config))
         self.imu = ImuBuffer()
         self.counts: Counter[str] = Counter()
         self.reprojection = ReprojectionStats()
@@ -156,7 +160,7 @@ class MovingHorizonEstimator:
             if gap is not None:
                 marginalized = self._flush()
                 self.counts["reinitializations"] += 1
-                self.statics.reset_for_reinitialization()
+                self.statics.reset_for_reinitialization(self.window.graph(), self.window.values)
                 self._reset()
                 status = f"reinitialized: {gap}"
         if not self._initialized:
@@ -170,6 +174,7 @@ class MovingHorizonEstimator:
                 )
                 return self._result(None, marginalized, timing, st, counts, t_start)
             timing["optimize"] = self._last_opt_ms
+            self.odometry.mark(self._slots[-1][0], frame)
             return self._result(
                 state, marginalized, timing, status if status != "ok" else "ok: initialized", counts, t_start
             )
@@ -212,7 +217,14 @@ class MovingHorizonEstimator:
             self._reset()
             return self._result(None, marginalized, timing, f"reinitialized: {why}", counts, t_start)
         t2 = time.perf_counter()
-        settling = self._settle.holder(self._slots, self.window, set(self.statics.extrinsic_keys.values()))
+        pending: set[int] = set()
+        if not self.use_imu:
+            for model in self.models:
+                keys = getattr(model, "pending_pose_keys", None)
+                if callable(keys):
+                    pending |= keys()
+        settling = self._settle.holder(self._slots, self.window, set(self.statics.extrinsic_keys.values()),
+                                       pending)
         for slot in self._kf.leaving_non_keyframes(self._slots, settling):
             self._slots.remove(slot)
             self._marginalize_slot(slot, defer=True)
@@ -252,7 +264,9 @@ class MovingHorizonEstimator:
             T_w_m=np.eye(4) if self.world_is_map else None,
             gravity_w=self.gravity_w() if self.use_imu else np.zeros(3),
             estimated_tags=tuple(self._estimated_tags()),
+            prior_tags=self.statics.prior_tag_keys,
             time_offset_s=self.statics.time_offsets_s(),
+            extrinsics_uninitialized=self.statics.extrinsics_pending,
         )
 
     def gravity_w(self) -> FloatArray:
@@ -293,6 +307,7 @@ class MovingHorizonEstimator:
         self._slots: deque[tuple[int, int]] = deque()  # (index, t_ns)
         self._kf = KeyframePolicy(self.config.keyframe_interval_s, self.config.non_keyframe_lag)
         self._settle = Settling(self.config, self.use_imu)  # which states must stay for now
+        self.odometry = OdometryLinks(self.config)  # relative-pose factors from FrameMeasurements.odometry
         self._initialized = False
         self._last_t: int | None = None
         self._bias = gtsam.imuBias.ConstantBias()
@@ -484,6 +499,8 @@ class MovingHorizonEstimator:
                 self.history_values.insert(fresh)
         for f in facs:
             self._add(f, "prior")
+        for f in self.statics.take_repeated_priors():  # in the history once: the window only
+            self.window.add(f, "prior")
 
     def _build_measurements(
         self, frame: FrameMeasurements, i: int, T_guess: FloatArray, counts: Counter[str]
@@ -495,12 +512,30 @@ class MovingHorizonEstimator:
             if built:  # static variables the model created (a new tag) enter before its factors
                 self._insert_pending()
             for bf in built:
+                if bf.late_t_ns is not None:
+                    self._add_late(bf, model.name)
+                    continue
                 if bf.values is not None:
                     self.window.insert(bf.values)
                 self._add(bf.factor, model.name, bf.tag_data, bf.keys)
-            n += len(built)
+                n += 1
         self._insert_pending()
         return n
+
+    def _add_late(self, bf: Any, kind: str) -> None:
+        """A late sighting's factor (:class:`~tagvio.estimator.measurements.PendingTags`): into the
+        window where its state still is there, else only into the full batch's history (where the
+        state is kept); dropped (counted) where neither holds the state of that time."""
+        key = bf.tag_data.pose_key
+        i = state_index(key)
+        t = bf.late_t_ns
+        if any(s == (i, t) for s in self._slots) and self.window.values.exists(key):
+            self._add(bf.factor, kind, bf.tag_data, bf.keys)
+        elif self.keep_history and any(s == (i, t) for s in self.history_slots):
+            rec = FactorRecord(bf.factor, frozenset(bf.factor.keys()), kind, bf.tag_data)
+            self.history_factors.append(rec)
+        else:
+            self.counts["tag_sightings_late_dropped"] += 1
 
     def _try_initialize(self, frame: FrameMeasurements, counts: Counter[str]) -> tuple[State | None, str]:
         from tagvio.estimator.initializer import try_initialize

@@ -15,18 +15,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from tagvio.errors import BagError
 from tagvio.io.bag_msgs import (
     GROUND_TRUTH_TYPES,
     IMAGE_TYPES,
     IMU_TYPE,
+    ODOMETRY,
     TAG_TYPES,
     TF_MESSAGE,
     TF_TYPES,
     make_typestore,
 )
+from tagvio.io.yamlio import load_yaml
 
 __all__ = ["BagTopics", "TopicInfo", "bag_kind", "list_topics", "open_reader", "resolve_topics",
            "tf_frame_pairs"]
@@ -51,31 +51,35 @@ class BagTopics:
     ``image_raw`` and ``image_rect``, are ambiguous), the tag topics matched to those cameras by the
     longest shared namespace (or in sorted order), and the only ground-truth topic
     (PoseStamped/TransformStamped/Odometry). Where that is ambiguous a :class:`BagError` lists the
-    candidates.
+    candidates. ``odometry``: a ``nav_msgs/Odometry`` topic of the body's odometry (``T_o_b``, the
+    estimator's relative-pose measurements); never selected automatically (``""``, the default:
+    none), and left out of the automatic ground-truth choice.
     """
 
     imu: str | None = None
     images: Mapping[str, str] | None = None
     tags: Mapping[str, str] | None = None
     ground_truth: str | None = None
+    odometry: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {"imu": self.imu, "images": None if self.images is None else dict(self.images),
-                "tags": None if self.tags is None else dict(self.tags), "ground_truth": self.ground_truth}
+                "tags": None if self.tags is None else dict(self.tags), "ground_truth": self.ground_truth,
+                "odometry": self.odometry}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = "topics") -> BagTopics:
-        unknown = set(d) - {"imu", "images", "tags", "ground_truth"}
+        unknown = set(d) - {"imu", "images", "tags", "ground_truth", "odometry"}
         if unknown:
             raise BagError(f"{source}: unknown keys {sorted(unknown)}; allowed: imu, images, tags, "
-                           "ground_truth")
+                           "ground_truth, odometry")
         images, tags = d.get("images"), d.get("tags")
         for key, m in (("images", images), ("tags", tags)):
             if m is not None and not isinstance(m, Mapping):
                 raise BagError(f"{source}: {key} must map camera names to topics, got {m!r}")
         return cls(d.get("imu"), None if images is None else {str(k): str(v) for k, v in images.items()},
                    None if tags is None else {str(k): str(v) for k, v in tags.items()},
-                   d.get("ground_truth"))
+                   d.get("ground_truth"), str(d.get("odometry") or ""))
 
 
 def bag_kind(path: Path) -> str | None:
@@ -103,12 +107,19 @@ def open_reader(path: str | Path) -> Iterator[Any]:
                        "metadata.yaml, or a .db3/.mcap file")
     # What rosbags, sqlite3 and struct raise on truncated or corrupt files (bags carry no checksums:
     # damage inside a message's payload goes unnoticed).
-    errors = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.DatabaseError,
-              struct.error, ValueError, AssertionError, EOFError, OSError)
+    # A corrupt length field makes a reader allocate a buffer of that length: MemoryError. rosbags
+    # reads ROS 2 sqlite3 storage through apsw.
+    errors: tuple[type[BaseException], ...] = (
+        AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.DatabaseError,
+        struct.error, ValueError, AssertionError, EOFError, OSError, MemoryError, OverflowError,
+        *_apsw_errors())
+    # Opening runs rosbags' code only: a corrupt message definition fails there in any way.
+    open_errors: tuple[type[BaseException], ...] = (*errors, KeyError, IndexError, TypeError, AttributeError,
+                                                    RecursionError)
     try:
         reader = AnyReader([p], default_typestore=make_typestore(1 if kind == "rosbag1" else 2))
         reader.open()
-    except errors as exc:
+    except open_errors as exc:
         raise BagError(
             f"{p}: cannot open the bag ({type(exc).__name__}: {exc}); it may be truncated or corrupt: "
             "re-copy it, or for ROS 1 run `rosbag reindex` / for ROS 2 `ros2 bag reindex`"
@@ -122,6 +133,14 @@ def open_reader(path: str | Path) -> Iterator[Any]:
         ) from exc
     finally:
         reader.close()
+
+
+def _apsw_errors() -> tuple[type[Exception], ...]:
+    try:
+        import apsw
+    except ImportError:  # pragma: no cover - rosbags' sqlite3 storage needs it
+        return ()
+    return (apsw.Error,)
 
 
 def topic_infos(reader: Any) -> list[TopicInfo]:
@@ -230,7 +249,8 @@ def _check(infos: list[TopicInfo], topic: str, types: tuple[str, ...], what: str
         raise BagError(f"{path}: topic {topic!r} is a tf2_msgs/TFMessage, not a ground-truth topic; "
                        "evaluate a run against one of its frame pairs with tagvio evaluate "
                        "RUN/trajectory.tum BAG --ref-topic /tf:PARENT.CHILD (tagvio inspect --tf-frames "
-                       "PARENT CHILD shows it as ground truth; BagSource(tf_frames=...))")
+                       "PARENT CHILD shows it as ground truth; tagvio run: source.tf_frames: [PARENT, "
+                       "CHILD] in the run configuration)")
     if by_name[topic].msgtype not in types:
         raise BagError(
             f"{path}: topic {topic!r} has type {by_name[topic].msgtype}, expected {what} "
@@ -242,10 +262,7 @@ def read_topics_file(path: Path) -> BagTopics | None:
     """A ``topics.yaml`` (BagTopics as YAML) if it exists, else None."""
     if not path.is_file():
         return None
-    try:
-        d = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise BagError(f"{path}: invalid YAML ({exc}); fix or delete the file") from exc
+    d = load_yaml(path, error=BagError)
     if not isinstance(d, Mapping):
         raise BagError(f"{path}: expected a mapping with imu, images, tags, ground_truth")
     return BagTopics.from_dict(d, source=str(path))
@@ -261,13 +278,15 @@ def resolve_topics(infos: list[TopicInfo], requested: BagTopics | None, path: Pa
     images = dict(req.images) if req.images is not None else _auto_images(infos, path)
     tags = dict(req.tags) if req.tags is not None else _auto_tags(infos, images, path)
     gt_types = TF_TYPES if tf else GROUND_TRUTH_TYPES
+    odom = req.odometry
     gt: str | None
     if req.ground_truth is not None:
         gt = req.ground_truth
     elif tf:
         gt = "/tf"
     else:
-        gt = _auto_single(infos, GROUND_TRUTH_TYPES, "ground-truth", "ground_truth", path)
+        gt = _auto_single([i for i in infos if i.name != odom], GROUND_TRUTH_TYPES, "ground-truth",
+                          "ground_truth", path)
     if imu:
         _check(infos, imu, (IMU_TYPE,), "IMU", path)
     for cam, topic in images.items():
@@ -276,4 +295,6 @@ def resolve_topics(infos: list[TopicInfo], requested: BagTopics | None, path: Pa
         _check(infos, topic, TAG_TYPES, f"tag detections of {cam}", path)
     if gt:
         _check(infos, gt, gt_types, "ground truth", path)
-    return BagTopics(imu or "", images, tags, gt or "")
+    if odom:
+        _check(infos, odom, (ODOMETRY,), "odometry (source.topics.odometry)", path)
+    return BagTopics(imu or "", images, tags, gt or "", odom)

@@ -8,10 +8,12 @@ Messages (record time = ``header.stamp`` = ``t_ns``):
   (``.../compressed`` for PNG).
 * Tag detections: ROS 1 TagSLAM ``apriltag_msgs/ApriltagArrayStamped`` in ROS 1 bags, ROS 2
   ``apriltag_msgs/AprilTagDetectionArray`` in ROS 2 bags (topic ``/<camera>/tags``), with corners in
-  the AprilTag 3 pixel convention as ROS detectors publish them: ``-tag_pixel_offset`` (+0.5 px) is
-  added, which :class:`BagSource` takes off again (the round trip is exact up to one rounding of the
-  addition, < 1e-13 px; pass ``tag_pixel_offset=0.0`` to both for bit-exact corners). The centre is
-  the mean of the corners; hamming, goodness, margin and homography are written as 0.
+  the convention of the detector their family names, as ROS detectors publish them:
+  ``-tag_pixel_offset`` is added (default: per detector, +0.5 px for AprilTag 3 families, 0 for
+  ``mit``; :func:`~tagvio.io.tagnames.detector_offset`), which :class:`BagSource` takes off again
+  (the round trip is exact up to one rounding of the addition, < 1e-13 px; pass
+  ``tag_pixel_offset=0.0`` to both for bit-exact corners). The centre is the mean of the corners;
+  hamming, goodness, margin and homography are written as 0.
 * Ground truth: ``nav_msgs/Odometry`` on ``/ground_truth`` (frame ``world``, child ``body``,
   twist in the child frame as REP 105 has it; biases are not stored), or ``PoseStamped`` /
   ``TransformStamped`` with ``ground_truth_type``.
@@ -49,6 +51,7 @@ from tagvio.io.bag_topics import BagTopics
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import GroundTruth, GroundTruthState, ImuData, TagDetectionsMessage
 from tagvio.io.tagmap import TagMap
+from tagvio.io.tagnames import detector_offset, normalize_family
 
 __all__ = ["BagFormat", "BagWriter"]
 
@@ -67,7 +70,8 @@ class BagWriter:
             ``/<cam>/tags``, ``/ground_truth``.
         image_format: ``"raw"`` (sensor_msgs/Image) or ``"png"`` (CompressedImage, lossless).
         ground_truth_type: ``"odometry"``, ``"pose"`` or ``"transform"``.
-        tag_pixel_offset: the reader's offset; corners are written with ``-tag_pixel_offset`` added.
+        tag_pixel_offset: the reader's offset; corners are written with ``-tag_pixel_offset`` added
+            (None: per detector, as the reader's default).
     """
 
     def __init__(
@@ -78,7 +82,7 @@ class BagWriter:
         *,
         image_format: Literal["raw", "png"] = "raw",
         ground_truth_type: Literal["odometry", "pose", "transform"] = "odometry",
-        tag_pixel_offset: float = -0.5,
+        tag_pixel_offset: float | None = None,
         frame_id: str = "world",
     ) -> None:
         from rosbags.rosbag1 import Writer as Writer1
@@ -104,7 +108,7 @@ class BagWriter:
         self.ros2 = fmt != "rosbag1"
         self.image_format = image_format
         self.gt_type = _GT_TYPES[ground_truth_type]
-        self.offset = -float(tag_pixel_offset)
+        self.offset = None if tag_pixel_offset is None else -float(tag_pixel_offset)
         self.frame_id = frame_id
         t = topics or BagTopics()
         self._imu_topic = t.imu if t.imu is not None else "/imu0"
@@ -215,7 +219,7 @@ class BagWriter:
     def write_rig(self, rig: SensorRig) -> None:
         """Calibration into ``<bag>.calibration/``: Kalibr ``camchain.yaml`` (with each camera's image
         topic as ``rostopic``) and, with an IMU, ``imu.yaml``."""
-        from tagvio.io.calibration import write_kalibr_camchain, write_kalibr_imu
+        from tagvio.io.kalibr import write_kalibr_camchain, write_kalibr_imu
 
         side = self._side()
         if rig.cameras:
@@ -233,7 +237,7 @@ class BagWriter:
     def add_imu(self, t_ns: int, gyro: ArrayLike, accel: ArrayLike) -> None:
         """One IMU sample: angular velocity (rad/s) and specific force (m/s^2) in the IMU frame."""
         if not self._imu_topic:
-            raise BagError(f"{self.path}: no IMU topic (BagTopics(imu='')); cannot write IMU samples")
+            raise BagError(f"{self.path}: the bag was opened without an IMU topic; cannot write IMU samples")
         g = np.asarray(gyro, dtype=np.float64).reshape(3)
         a = np.asarray(accel, dtype=np.float64).reshape(3)
         if not (np.isfinite(g).all() and np.isfinite(a).all()):
@@ -258,8 +262,8 @@ class BagWriter:
     def _image_topic(self, camera: str) -> str:
         if camera not in self._image_topics:
             if self._images_given:
-                raise BagError(f"{self.path}: no image topic for camera {camera!r}; BagTopics(images=...) "
-                               f"has {sorted(self._image_topics)}")
+                raise BagError(f"{self.path}: no image topic for camera {camera!r}; the bag's image topics "
+                               f"are for {sorted(self._image_topics)}")
             suffix = "/compressed" if self.image_format == "png" else ""
             self._image_topics[camera] = f"/{camera}/image_raw{suffix}"
         return self._image_topics[camera]
@@ -294,7 +298,7 @@ class BagWriter:
         cam = msg.camera
         if cam not in self._tag_topics:
             if self._tags_given:
-                raise BagError(f"{self.path}: no tag topic for camera {cam!r}; BagTopics(tags=...) has "
+                raise BagError(f"{self.path}: no tag topic for camera {cam!r}; the bag's tag topics are for "
                                f"{sorted(self._tag_topics)}")
             self._tag_topics[cam] = f"/{cam}/tags"
         topic = self._tag_topics[cam]
@@ -307,7 +311,8 @@ class BagWriter:
         T = self.store.types
         dets = []
         for d in msg.detections:
-            c = np.asarray(d.corners, dtype=np.float64).reshape(4, 2) + self.offset
+            add = -detector_offset(normalize_family(d.family)) if self.offset is None else self.offset
+            c = np.asarray(d.corners, dtype=np.float64).reshape(4, 2) + add
             centre = c.mean(axis=0)
             if self.ros2:
                 P = T["apriltag_msgs/msg/Point"]
@@ -331,7 +336,8 @@ class BagWriter:
         """One ground-truth state T_w_b (as Odometry also the velocity, NaN passing through; biases are
         not stored). p and q must be finite."""
         if not self._gt_topic:
-            raise BagError(f"{self.path}: no ground-truth topic (BagTopics(ground_truth=''))")
+            raise BagError(f"{self.path}: the bag was opened without a ground-truth topic; cannot write "
+                           "ground truth")
         from tagvio.geometry.lie import quat_xyzw_to_matrix
 
         pos = np.asarray(s.p_w_b, dtype=np.float64).reshape(3)

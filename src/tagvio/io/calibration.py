@@ -3,8 +3,8 @@
 Frames: ``T_b_c`` maps camera-frame points into the body (IMU) frame. EuRoC's ``sensor.yaml`` stores
 ``T_BS`` = T_b_s directly; Kalibr's ``camchain.yaml`` stores ``T_cam_imu`` = T_c_b (the inverse) and
 ``imu.yaml`` stores ``T_i_b`` = T_s_b. Kalibr's ``timeshift_cam_imu`` (seconds, t_imu = t_cam +
-shift) becomes the integer ``timeshift_ns``. The Kalibr functions live in :mod:`tagvio.io.kalibr` and
-are re-exported here. See docs/formats.md.
+shift) becomes the integer ``timeshift_ns``. The Kalibr readers and writers are in
+:mod:`tagvio.io.kalibr` (which imports these records). See docs/formats.md.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.errors import CalibrationError, GeometryError
+from tagvio.errors import CalibrationError, GeometryError, ImuCalibrationError
 from tagvio.geometry.camera import Distortion, PinholeCamera
 from tagvio.io.yamlio import (
     EUROC_YAML_HEADER,
@@ -41,12 +41,8 @@ __all__ = [
     "make_camera",
     "read_euroc_camera",
     "read_euroc_imu",
-    "read_kalibr_camchain",
-    "read_kalibr_imu",
     "write_euroc_camera",
     "write_euroc_imu",
-    "write_kalibr_camchain",
-    "write_kalibr_imu",
 ]
 
 
@@ -188,6 +184,9 @@ def read_euroc_camera(path: str | os.PathLike[str], name: str | None = None) -> 
     T_b_c = field_matrix4(require(d, "T_BS", p), p, "T_BS")
     rate = field_float(d["rate_hz"], p, "rate_hz", positive=True) if d.get("rate_hz") is not None else 20.0
     shift = field_int(d.get("timeshift_ns", 0), p, "timeshift_ns")
+    if abs(shift) > 4_000_000_000_000_000_000:  # (the limit of Kalibr's timeshift_cam_imu, in ns)
+        raise CalibrationError(f"{p}: field timeshift_ns = {shift} is beyond +-4e18 ns (127 years); it is "
+                               "the camera-to-IMU clock offset in nanoseconds")
     return CameraCalibration(name or _camera_name_from(p), cam, T_b_c, rate, shift)
 
 
@@ -221,7 +220,17 @@ def write_euroc_camera(path: str | os.PathLike[str], cam: CameraCalibration) -> 
 
 
 def read_euroc_imu(path: str | os.PathLike[str]) -> ImuCalibration:
-    """An IMU from an EuRoC ``imu0/sensor.yaml``: noise densities, random walks, rate_hz, T_BS."""
+    """An IMU from an EuRoC ``imu0/sensor.yaml``: noise densities, random walks, rate_hz, T_BS.
+    Errors are :class:`~tagvio.errors.ImuCalibrationError` (the IMU's, not a camera's)."""
+    try:
+        return _read_euroc_imu(path)
+    except ImuCalibrationError:
+        raise
+    except CalibrationError as exc:
+        raise ImuCalibrationError(str(exc)) from None
+
+
+def _read_euroc_imu(path: str | os.PathLike[str]) -> ImuCalibration:
     p = Path(path)
     d = load_yaml_mapping(p)
     _check_sensor_type(d, p, "imu")
@@ -256,13 +265,4 @@ def write_euroc_imu(path: str | os.PathLike[str], imu: ImuCalibration) -> None:
         f"gravity_magnitude: {f(imu.gravity_magnitude)} # [ m / s^2 ] (tagvio extension)\n"
     )
     write_text_atomic(path, text)
-
-
-# Kalibr formats (re-exported; the module imports the records above).
-from tagvio.io.kalibr import (  # noqa: E402
-    read_kalibr_camchain,
-    read_kalibr_imu,
-    write_kalibr_camchain,
-    write_kalibr_imu,
-)
 

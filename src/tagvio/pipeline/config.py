@@ -26,10 +26,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from tagvio.errors import ConfigError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.io.yamlio import load_yaml
 from tagvio.pipeline.source_rules import RULE_KEYS, parse_source_rules, source_rules_dict
 from tagvio.pipeline.tag_filter import IgnoreRule, RemapRule, TagFilter
 
@@ -61,16 +60,21 @@ ALIGNMENTS: tuple[str, ...] = ("se3", "sim3", "posyaw", "none")
 @dataclass(frozen=True)
 class TopicsConfig:
     """Bag topics. ``images``/``tags`` map camera names to topics; empty means auto-detect.
-    ``ground_truth``: None chooses automatically, ``""`` means none."""
+    ``ground_truth``: None chooses automatically, ``""`` means none.
+    ``odometry``: a nav_msgs/Odometry topic of the body (relative-pose measurements between the
+    estimator's states); None: none (never chosen automatically)."""
 
     imu: str | None = None
     images: Mapping[str, str] = field(default_factory=dict)
     tags: Mapping[str, str] = field(default_factory=dict)
     ground_truth: str | None = None
+    odometry: str | None = None
+    origin: str = field(default="source.topics", compare=False)  # "--topics" or "FILE: source.topics"
 
     @property
     def empty(self) -> bool:
-        return self.imu is None and not self.images and not self.tags and self.ground_truth is None
+        return (self.imu is None and not self.images and not self.tags and self.ground_truth is None
+                and self.odometry is None)
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,16 @@ class SourceConfig:
     calibration a dataset folder carries (its ``sensor.yaml`` files); a bag needs them.
     ``sync_tolerance_ms``: images of different cameras closer than this in time form one frame
     (a stereo pair); the frame takes the earliest stamp.
+    ``on_disorder``: samples out of time order (or repeated stamps) in a file or topic are an error
+    (``error``), sorted (``sort``: the first of equal stamps kept) or dropped (``drop``).
+    ``max_gyro_rad_s``, ``max_accel_m_s2``: IMU samples beyond these (per axis), or not finite, are
+    physically impossible: an error naming the line or message (``on_invalid_imu: error``) or dropped
+    and counted (``drop``). Bags: ``time_source`` (``header`` stamps or the bag's ``receive``
+    times), ``reorder_window_s`` (how far a message's stamp may lag its place in the bag),
+    ``tf_frames`` (``[parent, child]``: ground truth from that transform of ``/tf``).
+    ``tag_pixel_offset`` (px): added to the corners of a bag's AprilTag messages; None: by the
+    detector the message names (0 for ``mit``, -0.5 for the AprilTag 3 library's convention;
+    docs/frontend.md).
     Rules on tag detections (:mod:`tagvio.pipeline.tag_filter`): ``detection_family`` (the family
     of every detection), ``ignore_tags`` (ids dropped, always or per camera and time window),
     ``tag_id_remap`` (an id that stands for another tag during given times), ``tag_ids`` (only
@@ -93,6 +107,14 @@ class SourceConfig:
     imu_calibration: Path | None = None
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     sync_tolerance_ms: float = 1.0
+    on_disorder: str = "error"
+    max_gyro_rad_s: float = 100.0
+    max_accel_m_s2: float = 1000.0
+    on_invalid_imu: str = "error"
+    time_source: str = "header"
+    reorder_window_s: float = 0.5
+    tf_frames: tuple[str, str] | None = None
+    tag_pixel_offset: float | None = None
     detection_family: str | None = None
     ignore_tags: tuple[IgnoreRule, ...] = ()
     tag_id_remap: tuple[RemapRule, ...] = ()
@@ -232,8 +254,16 @@ class RunConfig:
                 "calibration": _path_str(self.source.calibration),
                 "imu_calibration": _path_str(self.source.imu_calibration),
                 "topics": {"imu": t.imu, "images": dict(t.images), "tags": dict(t.tags),
-                           "ground_truth": t.ground_truth},
+                           "ground_truth": t.ground_truth, "odometry": t.odometry},
                 "sync_tolerance_ms": self.source.sync_tolerance_ms,
+                "on_disorder": self.source.on_disorder,
+                "max_gyro_rad_s": self.source.max_gyro_rad_s,
+                "max_accel_m_s2": self.source.max_accel_m_s2,
+                "on_invalid_imu": self.source.on_invalid_imu,
+                "time_source": self.source.time_source,
+                "reorder_window_s": self.source.reorder_window_s,
+                "tf_frames": list(self.source.tf_frames) if self.source.tf_frames is not None else None,
+                "tag_pixel_offset": self.source.tag_pixel_offset,
                 **source_rules_dict(self.source),
             },
             "frontend": {
@@ -266,22 +296,18 @@ def load_run_config(path: str | Path) -> RunConfig:
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{p}: run configuration file not found")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{p}:{where} not valid YAML: {exc}") from exc
+    data = load_yaml(p, error=ConfigError)  # names file and line; rejects repeated keys
     if data is not None and not isinstance(data, Mapping):
         raise ConfigError(f"{p}: a run configuration is a mapping of keys, got {type(data).__name__}")
     return RunConfig.from_dict(data, source=str(p), base_dir=p.parent)
 
 
 def parse_topics(items: Sequence[str], source: str = "--topics") -> TopicsConfig:
-    """Parse ``KEY=TOPIC`` items: ``imu=/imu0``, ``ground_truth=/gt``, ``cam0=/cam0/image_raw``
-    (an image topic), ``cam0.tags=/cam0/tags`` (a tag detection topic)."""
+    """Parse ``KEY=TOPIC`` items: ``imu=/imu0``, ``ground_truth=/gt``, ``odometry=/odom``,
+    ``cam0=/cam0/image_raw`` (an image topic), ``cam0.tags=/cam0/tags`` (a tag detection topic)."""
     imu: str | None = None
     gt: str | None = None
+    odom: str | None = None
     images: dict[str, str] = {}
     tags: dict[str, str] = {}
     for item in items:
@@ -294,13 +320,15 @@ def parse_topics(items: Sequence[str], source: str = "--topics") -> TopicsConfig
             imu = topic
         elif key == "ground_truth":
             gt = topic
+        elif key == "odometry":
+            odom = topic
         elif key.endswith(".tags"):
             tags[key.removesuffix(".tags")] = topic
         elif key.endswith(".images"):
             images[key.removesuffix(".images")] = topic
         else:
             images[key] = topic
-    return TopicsConfig(imu=imu, images=images, tags=tags, ground_truth=gt)
+    return TopicsConfig(imu=imu, images=images, tags=tags, ground_truth=gt, odometry=odom, origin=source)
 
 
 # --- validation helpers -------------------------------------------------------------------------
@@ -332,9 +360,18 @@ def _bool(value: Any, source: str, key: str) -> bool:
     return value
 
 
+def _finite(value: Any) -> bool:
+    """A finite number, also for an integer too large for a float (YAML reads 1000...0 as an int)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def _number(value: Any, source: str, key: str, lo: float, hi: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(f"{source}: {key!r} must be a number, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not _finite(value):
+        shown = value if not isinstance(value, int) else f"{str(value)[:20]}... ({len(str(value))} digits)"
+        raise ConfigError(f"{source}: {key!r} must be a finite number, got {shown}")
     if not lo <= value <= hi:
         raise ConfigError(f"{source}: {key!r} = {value} is out of range [{lo}, {hi}]")
     return float(value)
@@ -394,12 +431,15 @@ def _topic_map(value: Any, source: str, key: str) -> dict[str, str]:
 
 def _parse_topics(value: Any, source: str) -> TopicsConfig:
     d = _mapping(value, source, "source.topics")
-    _check_keys(d, ("imu", "images", "tags", "ground_truth"), source, "source.topics.")
+    _check_keys(d, ("imu", "images", "tags", "ground_truth", "odometry"), source, "source.topics.")
     return TopicsConfig(
         imu=_str(d["imu"], source, "source.topics.imu") if d.get("imu") is not None else None,
         images=_topic_map(d.get("images"), source, "source.topics.images"),
         tags=_topic_map(d.get("tags"), source, "source.topics.tags"),
         ground_truth=_ground_truth_topic(d.get("ground_truth"), source),
+        odometry=(_str(d["odometry"], source, "source.topics.odometry")
+                  if d.get("odometry") is not None else None),
+        origin=f"{source}: source.topics",
     )
 
 
@@ -410,13 +450,22 @@ def _ground_truth_topic(value: Any, source: str) -> str | None:
     return _str(value, source, "source.topics.ground_truth")
 
 
-_SOURCE_KEYS = ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms", *RULE_KEYS)
+_SOURCE_KEYS = ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms", "on_disorder",
+                "max_gyro_rad_s", "max_accel_m_s2", "on_invalid_imu", "time_source", "reorder_window_s",
+                "tf_frames", "tag_pixel_offset", *RULE_KEYS)
 
 
 def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfig:
     d = _mapping(value, source, "source")
     _check_keys(d, _SOURCE_KEYS, source, "source.")
     dflt = SourceConfig()
+    tf = d.get("tf_frames")
+    tf_frames: tuple[str, str] | None = None
+    if tf is not None:
+        if not isinstance(tf, list | tuple) or len(tf) != 2:
+            raise ConfigError(f"{source}: 'source.tf_frames' must be [parent, child] (two frame names of "
+                              f"/tf, e.g. [world, vicon/body]), got {tf!r}")
+        tf_frames = (_str(tf[0], source, "source.tf_frames[0]"), _str(tf[1], source, "source.tf_frames[1]"))
     return SourceConfig(
         tag_map=_path(d.get("tag_map"), source, "source.tag_map", base_dir),
         calibration=_path(d.get("calibration"), source, "source.calibration", base_dir),
@@ -424,6 +473,21 @@ def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfi
         topics=_parse_topics(d.get("topics"), source),
         sync_tolerance_ms=_number(d.get("sync_tolerance_ms", dflt.sync_tolerance_ms), source,
                                   "source.sync_tolerance_ms", 0.0, 1000.0),
+        on_disorder=_choice(d.get("on_disorder", dflt.on_disorder), ("error", "sort", "drop"), source,
+                            "source.on_disorder"),
+        max_gyro_rad_s=_number(d.get("max_gyro_rad_s", dflt.max_gyro_rad_s), source, "source.max_gyro_rad_s",
+                               1e-3, 1e6),
+        max_accel_m_s2=_number(d.get("max_accel_m_s2", dflt.max_accel_m_s2), source, "source.max_accel_m_s2",
+                               1e-3, 1e7),
+        on_invalid_imu=_choice(d.get("on_invalid_imu", dflt.on_invalid_imu), ("error", "drop"), source,
+                               "source.on_invalid_imu"),
+        time_source=_choice(d.get("time_source", dflt.time_source), ("header", "receive"), source,
+                            "source.time_source"),
+        reorder_window_s=_number(d.get("reorder_window_s", dflt.reorder_window_s), source,
+                                 "source.reorder_window_s", 0.0, 60.0),
+        tf_frames=tf_frames,
+        tag_pixel_offset=(None if d.get("tag_pixel_offset") is None else
+                          _number(d["tag_pixel_offset"], source, "source.tag_pixel_offset", -2.0, 2.0)),
         **parse_source_rules(d, source),
     )
 

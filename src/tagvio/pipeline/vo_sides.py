@@ -33,6 +33,7 @@ from tagvio.mapping.map import Map, MapSnapshot
 from tagvio.pipeline.child import StartedChild
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.map_mirror import MapMirror
+from tagvio.pipeline.matching_child import MatchingFinal, Side
 from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream
 from tagvio.pipeline.setup import RunSetup
 from tagvio.pipeline.vo import (
@@ -44,7 +45,7 @@ from tagvio.pipeline.vo import (
     match_items,
     vo_summary,
 )
-from tagvio.pipeline.vo_process import MatchingFinal, MatchingProcess, Side
+from tagvio.pipeline.vo_process import MatchingProcess
 
 __all__ = [
     "ArrayFrames",
@@ -57,6 +58,8 @@ __all__ = [
 ]
 
 ItemSource = Callable[[], Iterable[ImuSample | CameraFrame]]
+
+_KEEP_RETIRED = 1_000_000  # DriveSpec(keep_points=True): the removed points kept for statistics
 
 
 @dataclass(frozen=True)
@@ -100,7 +103,9 @@ class DriveSpec:
     frontend: FrontendConfig | None = None
     detector: Callable[[], Any] | None = None
     integration_sigma: float = 1e-4
-    keep_points: bool = False  # send every live and retired map point at the end (statistics)
+    # send every live and removed map point at the end (statistics: the child then keeps every
+    # removed point's snapshot, ~10-20 KB each, for the whole run)
+    keep_points: bool = False
     tag_map: TagMap | None = None
 
     def build(self) -> Side:
@@ -110,7 +115,7 @@ class DriveSpec:
 class _DriveSide:
     def __init__(self, spec: DriveSpec) -> None:
         self.spec = spec
-        self.map = Map()
+        self.map = Map(max_retired=_KEEP_RETIRED if spec.keep_points else 0)
         self.measurer: VisualMeasurer | None = (
             None if spec.mode == "tags"
             else VisualMeasurer(spec.rig, spec.cameras, self.map, spec.frontend, spec.integration_sigma))
@@ -255,9 +260,15 @@ class ProcessVoFrontend(VoFrontend):
             self._stream.proc.post_feedback(fb)
 
     def map_summary(self) -> tuple[MapSnapshot, dict[str, Any]]:
-        if self._stream.proc is None:
+        """The final map; when the run stopped before the stream's end, the child's map as it
+        is then (:meth:`~tagvio.pipeline.vo_process.MatchingProcess.finish_early`)."""
+        proc = self._stream.proc
+        if proc is None:
             raise TagvioError("ProcessVoFrontend.map_summary before the run")
-        final = self._stream.proc.finish()
+        final = proc.finish() if proc.ended else proc.finish_early()
+        if final is None:
+            raise TagvioError("map.ply not written: the matching process did not send its map (it had "
+                              "stopped, or did not answer within 5 s)")
         return final.snapshot, final.summary
 
     def close(self) -> None:
