@@ -151,7 +151,22 @@ def _odometry(source: Source, config: RunConfig) -> Trajectory | None:
     if traj is None:
         raise ConfigError(f"{config.origin}: source.topics.odometry ({config.source.topics.odometry}): "
                           f"{source.path} gives no odometry; name a nav_msgs/Odometry topic of the bag")
-    return traj  # type: ignore[no-any-return]
+    frame = config.source.odometry_frame
+    if frame is None:
+        return traj  # type: ignore[no-any-return]
+    return body_poses_of_odometry(traj, frame)
+
+
+def body_poses_of_odometry(traj: Trajectory, frame: tuple[float, ...]) -> Trajectory:
+    """The body's poses from those of the odometry's frame: ``T_o_b = T_o_odom inv(T_body_odom)``
+    with ``frame`` = (x, y, z, qx, qy, qz, qw) of T_body_odom (``source.odometry_frame``), so that
+    a relative motion is TagSLAM's ``T_body_odom dT_odom T_body_odom^-1``."""
+    from tagvio.geometry.lie import se3_from_pos_quat_xyzw, se3_inv, se3_to_pos_quat_xyzw
+
+    T_odom_body = se3_inv(se3_from_pos_quat_xyzw(frame[:3], frame[3:]))
+    T = se3_from_pos_quat_xyzw(traj.p, traj.q_xyzw) @ T_odom_body
+    p, q = se3_to_pos_quat_xyzw(T)
+    return Trajectory(traj.t_ns, p, q)
 
 
 def _read(what: str, reader: Callable[[Path], T], path: Path) -> T:
