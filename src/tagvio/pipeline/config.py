@@ -29,6 +29,8 @@ from typing import Any
 from tagvio.errors import ConfigError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.io.yamlio import load_yaml
+from tagvio.pipeline.source_rules import RULE_KEYS, parse_source_rules, source_rules_dict
+from tagvio.pipeline.tag_filter import IgnoreRule, RemapRule, TagFilter
 
 __all__ = [
     "DETECTION_SOURCES",
@@ -58,6 +60,7 @@ ALIGNMENTS: tuple[str, ...] = ("se3", "sim3", "posyaw", "none")
 @dataclass(frozen=True)
 class TopicsConfig:
     """Bag topics. ``images``/``tags`` map camera names to topics; empty means auto-detect.
+    ``ground_truth``: None chooses automatically, ``""`` means none.
     ``odometry``: a nav_msgs/Odometry topic of the body (relative-pose measurements between the
     estimator's states); None: none (never chosen automatically)."""
 
@@ -92,6 +95,11 @@ class SourceConfig:
     ``tag_pixel_offset`` (px): added to the corners of a bag's AprilTag messages; None: by the
     detector the message names (0 for ``mit``, -0.5 for the AprilTag 3 library's convention;
     docs/frontend.md).
+    Rules on tag detections (:mod:`tagvio.pipeline.tag_filter`): ``detection_family`` (the family
+    of every detection), ``ignore_tags`` (ids dropped, always or per camera and time window),
+    ``tag_id_remap`` (an id that stands for another tag during given times), ``tag_ids`` (only
+    these ids are used). ``odometry_frame``: (x, y, z, qx, qy, qz, qw) of T_body_odom, the
+    pose of the odometry's frame in the body frame (TagSLAM's ``T_body_odom``; None: identity).
     """
 
     tag_map: Path | None = None
@@ -107,6 +115,16 @@ class SourceConfig:
     reorder_window_s: float = 0.5
     tf_frames: tuple[str, str] | None = None
     tag_pixel_offset: float | None = None
+    detection_family: str | None = None
+    ignore_tags: tuple[IgnoreRule, ...] = ()
+    tag_id_remap: tuple[RemapRule, ...] = ()
+    tag_ids: tuple[int, ...] | None = None
+    odometry_frame: tuple[float, ...] | None = None
+
+    def tag_filter(self) -> TagFilter:
+        """The detection rules of this source (a new filter with its own counts)."""
+        return TagFilter(family=self.detection_family, ignore=self.ignore_tags, remap=self.tag_id_remap,
+                         keep_ids=self.tag_ids)
 
 
 @dataclass(frozen=True)
@@ -246,6 +264,7 @@ class RunConfig:
                 "reorder_window_s": self.source.reorder_window_s,
                 "tf_frames": list(self.source.tf_frames) if self.source.tf_frames is not None else None,
                 "tag_pixel_offset": self.source.tag_pixel_offset,
+                **source_rules_dict(self.source),
             },
             "frontend": {
                 "detections": self.frontend.detections,
@@ -417,19 +436,28 @@ def _parse_topics(value: Any, source: str) -> TopicsConfig:
         imu=_str(d["imu"], source, "source.topics.imu") if d.get("imu") is not None else None,
         images=_topic_map(d.get("images"), source, "source.topics.images"),
         tags=_topic_map(d.get("tags"), source, "source.topics.tags"),
-        ground_truth=(_str(d["ground_truth"], source, "source.topics.ground_truth")
-                      if d.get("ground_truth") is not None else None),
+        ground_truth=_ground_truth_topic(d.get("ground_truth"), source),
         odometry=(_str(d["odometry"], source, "source.topics.odometry")
                   if d.get("odometry") is not None else None),
         origin=f"{source}: source.topics",
     )
 
 
+def _ground_truth_topic(value: Any, source: str) -> str | None:
+    """None: chosen automatically; ``""``: none (a bag whose Odometry topic is not ground truth)."""
+    if value is None or value == "":
+        return value
+    return _str(value, source, "source.topics.ground_truth")
+
+
+_SOURCE_KEYS = ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms", "on_disorder",
+                "max_gyro_rad_s", "max_accel_m_s2", "on_invalid_imu", "time_source", "reorder_window_s",
+                "tf_frames", "tag_pixel_offset", *RULE_KEYS)
+
+
 def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfig:
     d = _mapping(value, source, "source")
-    _check_keys(d, ("tag_map", "calibration", "imu_calibration", "topics", "sync_tolerance_ms", "on_disorder",
-                    "max_gyro_rad_s", "max_accel_m_s2", "on_invalid_imu", "time_source", "reorder_window_s",
-                    "tf_frames", "tag_pixel_offset"), source, "source.")
+    _check_keys(d, _SOURCE_KEYS, source, "source.")
     dflt = SourceConfig()
     tf = d.get("tf_frames")
     tf_frames: tuple[str, str] | None = None
@@ -460,6 +488,7 @@ def _parse_source(value: Any, source: str, base_dir: Path | None) -> SourceConfi
         tf_frames=tf_frames,
         tag_pixel_offset=(None if d.get("tag_pixel_offset") is None else
                           _number(d["tag_pixel_offset"], source, "source.tag_pixel_offset", -2.0, 2.0)),
+        **parse_source_rules(d, source),
     )
 
 

@@ -57,6 +57,7 @@ from tagvio.pipeline.progress import ProgressInfo
 from tagvio.pipeline.setup import RunSetup, prepare_run
 from tagvio.pipeline.stop import StopRequest
 from tagvio.pipeline.summary import RunClock, SummaryBuilder
+from tagvio.pipeline.tag_filter import TagFilter, filtered
 from tagvio.pipeline.vo import VoFrontend, feedback_from, for_mode, vo_estimator
 from tagvio.pipeline.vo_sides import (
     ProcessTagsFrontend,
@@ -189,6 +190,7 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
     frontend: FrameFrontend = (make_vo_frontend(setup, matching_child) if vo
                                else make_tags_frontend(setup, matching_child))
     span = _expected_span(setup) if progress is not None else (None, None)
+    tag_filter = cfg.source.tag_filter()
     summary = SummaryBuilder(setup, Path(out_dir))
     est: Estimator | None = None
     if not cfg.full_batch:  # created before any file is written: a refusal leaves no output
@@ -208,7 +210,7 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
         items: Iterator[ImuSample | MeasuredFrame] | None = None
         try:
             summary.write_progress(out, assembler, frontend, clock)  # status "running" from the start
-            items = _items(setup, assembler, frontend, summary.notes)
+            items = _items(setup, assembler, frontend, summary.notes, tag_filter)
             if est is None:
                 stopped = _run_batch(setup, items, frontend, out, summary, batch_solver or _default_batch,
                                      progress, span, stop)
@@ -232,6 +234,7 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
             error = None if interrupted else _error_text(exc)
             status = "interrupted" if interrupted else "failed"
             reason = _stop_reason(stop) if interrupted else error
+            summary.notes.extend(tag_filter.notes())
             try:
                 summary.finalize(out, assembler, frontend, clock, status=status, error=error, reason=reason)
             except OutputWriteError:  # e.g. the disk is full: a short summary in place, if it can
@@ -240,6 +243,7 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
                 raise OutputWriteError(f"{exc}; summary.json could not be updated either (it still "
                                        "says running)") from exc
             raise
+        summary.notes.extend(tag_filter.notes())
         try:
             final = summary.finalize(out, assembler, frontend, clock,
                                      status="interrupted" if stopped else "complete",
@@ -308,15 +312,19 @@ def _finish(setup: RunSetup, items: Iterator[Any] | None, frontend: FrameFronten
 
 
 def _items(setup: RunSetup, assembler: FrameAssembler, frontend: FrameFrontend,
-           notes: list[str]) -> Iterator[ImuSample | MeasuredFrame]:
+           notes: list[str], tag_filter: TagFilter) -> Iterator[ImuSample | MeasuredFrame]:
     """The measurement stream, in a thread of its own where there are images to detect tags in;
-    the frames with their odometry poses (``source.topics.odometry``; a note on those without)."""
+    the frames with their odometry poses (``source.topics.odometry``; a note on those without) and
+    the source's rules on tag detections applied (``source.ignore_tags`` and the like)."""
     odometry = OdometryTrack(setup.odometry) if setup.odometry is not None else None
     if isinstance(frontend, (VoFrontend, ProcessTagsFrontend)):  # matching thread or process, in sequence
-        return with_odometry(frontend.items(setup, assembler), odometry, notes)
-    items = measurement_stream(setup, assembler, frontend)
-    if setup.config.frontend.threaded and "images" in setup.detections.values():
-        return with_odometry(threaded(items), odometry, notes)
+        items = frontend.items(setup, assembler)
+    else:
+        items = measurement_stream(setup, assembler, frontend)
+        if setup.config.frontend.threaded and "images" in setup.detections.values():
+            items = threaded(items)
+    if tag_filter.active:
+        items = filtered(items, tag_filter)
     return with_odometry(items, odometry, notes)
 
 
