@@ -321,7 +321,7 @@ def test_what_the_importer_maps_and_what_it_reports(tmp_path: Path) -> None:
     assert est["extrinsic_prior_sigma_pos_m"] == pytest.approx(1e-2)
     # fake odometry: the random walk, per-frame sigma over sqrt(dt) (0.1 s assumed without the bag)
     assert est["motion_sigma_pos"] == pytest.approx(0.1 / np.sqrt(0.1))
-    assert src["topics"]["ground_truth"] == "" and src["detection_family"] == "tag36h11"
+    assert src["topics"]["ground_truth"] == "" and r.run["frontend"]["families"] == ["tag36h11"]
     assert set(r.unsupported) >= {
         "moving bodies cart: tagvio estimates one moving body (the rig 'rig'); their tags are ignored "
         "(source.ignore_tags)",

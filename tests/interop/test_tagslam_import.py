@@ -20,6 +20,7 @@ from tagvio.io.kalibr import read_kalibr_camchain
 from tagvio.io.records import TagDetectionsMessage
 from tagvio.io.tagmap import read_tag_map
 from tagvio.pipeline.config import RunConfig, load_run_config
+from tagvio.pipeline.families import FamilyRule
 from tagvio.pipeline.frames import FrameAssembler, PendingFrame
 
 ESTIMATOR_KEYS = {f.name for f in dataclasses.fields(EstimatorConfig)}
@@ -83,7 +84,7 @@ def test_one_known_tag_test_16_agrees_with_tagslams_solution(tagslam_case, tmp_p
     assert (
         cfg.source.calibration == tmp_path / "camchain.yaml" and cfg.source.tag_map == tmp_path / "tags.yaml"
     )
-    assert cfg.source.detection_family == "tag36h11" and cfg.frontend.detections == "file"
+    assert cfg.frontend.detections == "file"
     assert cfg.frontend.families == ("tag36h11",)
     assert cfg.estimator.tag_size_m == 0.16 and cfg.estimator.estimate_unknown_tags
     assert RunConfig.from_dict(cfg.to_dict(), base_dir=tmp_path) == cfg
@@ -190,20 +191,22 @@ def test_relative_topic_names_match_the_bags(tagslam_case) -> None:
 
 
 def test_tags_of_the_map_survive_the_detection_rules(tagslam_case, tmp_path: Path) -> None:
-    """On test_16's real messages (family 'mit'), source.detection_family makes every detection a
-    tag36h11 one: the map's tag 2 is then found in the frames that see it."""
+    """On test_16's real messages (family 'mit'), the family rule with the imported tag map and
+    frontend.families makes every detection a tag36h11 one, and the source's rules keep them: the
+    map's tag 2 is then found in the frames that see it."""
     case = tagslam_case(16)
     _import(case, tmp_path)
     cfg = load_run_config(tmp_path / "run.yaml")
     frames = _frames(case, dict(cfg.source.topics.tags), 1.0)
     flt = cfg.source.tag_filter()
+    rule = FamilyRule(read_tag_map(cfg.source.tag_map), cfg.frontend.families)
     raw = frames[0].records["cam0"]
     assert isinstance(raw, TagDetectionsMessage) and {d.family for d in raw.detections} == {"mit"}
     seen = 0
     for f in frames:
-        msg = flt.message(f.records["cam0"])  # type: ignore[arg-type]
+        msg = flt.message(rule.apply(f.records["cam0"], "cam0"))  # type: ignore[arg-type]
         seen += any((d.family, d.tag_id) == ("tag36h11", 2) for d in msg.detections)
-    assert seen > 200 and flt.counts["tags_family_set"] > 1000
+    assert seen > 200 and rule.counts["tag_ids_out_of_range"] == 0
 
 
 def test_an_odometry_topic_missing_from_the_bag_is_reported(tagslam_case) -> None:

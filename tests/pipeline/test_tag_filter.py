@@ -14,7 +14,7 @@ from tagvio.pipeline.tag_filter import IgnoreRule, RemapRule, TagFilter
 C = np.zeros((4, 2))
 
 
-def _msg(cam: str, t: int, *ids: int, family: str = "tagmit") -> TagDetectionsMessage:
+def _msg(cam: str, t: int, *ids: int, family: str = "tag36h11") -> TagDetectionsMessage:
     return TagDetectionsMessage(t, cam, tuple(TagDetection(family, i, C) for i in ids))
 
 
@@ -24,7 +24,6 @@ def _ids(m: TagDetectionsMessage) -> list[tuple[str, int]]:
 
 def test_rules_in_tagslams_order() -> None:
     f = TagFilter(
-        family="tag36h11",
         ignore=[
             IgnoreRule(frozenset({3})),
             IgnoreRule(frozenset({4}), camera="cam1", start_ns=10, end_ns=20),
@@ -44,7 +43,7 @@ def test_rules_in_tagslams_order() -> None:
     assert _ids(f.message(_msg("cam1", 150, 4, 5))) == [("tag36h11", 4), ("tag36h11", 105)]
     assert _ids(f.message(_msg("cam1", 200, 5))) == [("tag36h11", 105)]  # the window includes its end
     assert _ids(f.message(_msg("cam1", 201, 5))) == [("tag36h11", 5)]
-    assert f.counts == {"tags_ignored": 2, "tags_remapped": 3, "tags_not_listed": 2, "tags_family_set": 9}
+    assert f.counts == {"tags_ignored": 2, "tags_remapped": 3, "tags_not_listed": 2}
     fm = f.frame(FrameMeasurements(15, {"cam0": _msg("cam0", 15, 3, 1), "cam1": _msg("cam1", 15, 4)}))
     assert _ids(fm.tags["cam0"]) == [("tag36h11", 1)] and _ids(fm.tags["cam1"]) == []
     assert f.notes()[0] == "4 tag detections dropped by source.ignore_tags"
@@ -59,7 +58,6 @@ def test_no_rules_leave_frames_untouched() -> None:
 def test_run_config_keys_parse_and_round_trip() -> None:
     d = {
         "source": {
-            "detection_family": "tag36h11",
             "ignore_tags": [3, {"ids": [4, 5], "camera": "cam1", "start_ns": 10, "end_ns": 20}],
             "tag_id_remap": [{"id": 5, "to": 105, "start_ns": 100, "end_ns": 200}],
             "tag_ids": [1, 3],
@@ -99,11 +97,6 @@ def test_run_config_keys_parse_and_round_trip() -> None:
             "'source.tag_id_remap[0]': start_ns 9 is after end_ns 2",
         ),
         ({"tag_ids": [1, -2]}, "'source.tag_ids[1]' must be an integer >= 0, got -2"),
-        (
-            {"detection_family": "mit"},
-            "'source.detection_family' = 'mit' is not one of: tag36h11, tag25h9, tag16h5, "
-            "tagCircle21h7, tagCircle49h12, tagStandard41h12, tagStandard52h13, tagCustom48h12",
-        ),
         (
             {"odometry_frame": {"position": [0, 0, 0], "quat_xyzw": [0, 0, 0, 2]}},
             "'source.odometry_frame.quat_xyzw' has norm 2; it must be a unit quaternion",

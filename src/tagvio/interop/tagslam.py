@@ -355,7 +355,8 @@ def import_tagslam(
             key=lambda k: int(k.name[3:]),
         )
     )  # Kalibr's order: cam0, cam1, ...
-    tag_map = tag_map_and_rules(files, rig, mapped, unsupported, src, est)
+    frontend: dict[str, Any] = {"detections": "file"}
+    tag_map = tag_map_and_rules(files, rig, mapped, unsupported, src, est, frontend)
     time_rules(files, names, tol, src, mapped)
     _odometry(files, rig, bag, period, odometry, src, est, mapped, unsupported)
     _parameters(files, rig, cams, est, mapped, unsupported, ignored)
@@ -370,10 +371,7 @@ def import_tagslam(
         "mode": "tags",
         "cameras": [c.name for c in calib],
         "source": src_out,
-        "frontend": {
-            "detections": "file",
-            **({"families": [src["detection_family"]]} if "detection_family" in src else {}),
-        },
+        "frontend": frontend,
         "estimator": est,
         "evaluation": {"max_diff_ms": max_diff},
     }

@@ -54,6 +54,7 @@ def tag_map_and_rules(
     unsupported: list[str],
     src: dict[str, Any],
     est: dict[str, Any],
+    frontend: dict[str, Any],
 ) -> TagMap:
     specs: list[TagSpec] = []
     unknown_sizes: dict[int, float] = {}
@@ -130,7 +131,7 @@ def tag_map_and_rules(
         mapped.append(f"{len(sizes)} tags estimated with their own size (estimator.tag_sizes_m)")
     families = {s.family for s in specs} | {t.family for b in files.bodies for t in b.tags}
     if len(families) == 1:
-        src["detection_family"] = families.pop()
+        frontend["families"] = [families.pop()]  # the family rule then names "" / mit detections
     elif families:
         unsupported.append(
             f"tags of several families ({', '.join(sorted(families))}): TagSLAM matches "

@@ -95,10 +95,9 @@ class SourceConfig:
     ``tag_pixel_offset`` (px): added to the corners of a bag's AprilTag messages; None: by the
     detector the message names (0 for ``mit``, -0.5 for the AprilTag 3 library's convention;
     docs/frontend.md).
-    Rules on tag detections (:mod:`tagvio.pipeline.tag_filter`): ``detection_family`` (the family
-    of every detection), ``ignore_tags`` (ids dropped, always or per camera and time window),
-    ``tag_id_remap`` (an id that stands for another tag during given times), ``tag_ids`` (only
-    these ids are used). ``odometry_frame``: (x, y, z, qx, qy, qz, qw) of T_body_odom, the
+    Rules on tag detections (:mod:`tagvio.pipeline.tag_filter`): ``ignore_tags`` (ids dropped,
+    always or per camera and time window), ``tag_id_remap`` (an id that stands for another tag
+    during given times), ``tag_ids`` (only these ids are used). ``odometry_frame``: (x, y, z, qx, qy, qz, qw) of T_body_odom, the
     pose of the odometry's frame in the body frame (TagSLAM's ``T_body_odom``; None: identity).
     """
 
@@ -115,7 +114,6 @@ class SourceConfig:
     reorder_window_s: float = 0.5
     tf_frames: tuple[str, str] | None = None
     tag_pixel_offset: float | None = None
-    detection_family: str | None = None
     ignore_tags: tuple[IgnoreRule, ...] = ()
     tag_id_remap: tuple[RemapRule, ...] = ()
     tag_ids: tuple[int, ...] | None = None
@@ -123,8 +121,7 @@ class SourceConfig:
 
     def tag_filter(self) -> TagFilter:
         """The detection rules of this source (a new filter with its own counts)."""
-        return TagFilter(family=self.detection_family, ignore=self.ignore_tags, remap=self.tag_id_remap,
-                         keep_ids=self.tag_ids)
+        return TagFilter(ignore=self.ignore_tags, remap=self.tag_id_remap, keep_ids=self.tag_ids)
 
 
 @dataclass(frozen=True)

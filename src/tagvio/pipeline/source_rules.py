@@ -2,7 +2,6 @@
 
 Keys (all optional; docs/config.md):
 
-- ``detection_family: tag36h11``: the family of every detection, whatever its message names;
 - ``ignore_tags: [3, {ids: [7, 8], camera: cam1, start_ns: ..., end_ns: ...}]``: detections dropped;
 - ``tag_id_remap: [{id: 5, to: 105, camera: cam0, start_ns: ..., end_ns: ...}]``: an id that stands
   for another tag during the given times (``camera``, ``start_ns``, ``end_ns`` optional);
@@ -24,7 +23,7 @@ from tagvio.pipeline.tag_filter import IgnoreRule, RemapRule
 
 __all__ = ["RULE_KEYS", "parse_source_rules", "source_rules_dict"]
 
-RULE_KEYS = ("detection_family", "ignore_tags", "tag_id_remap", "tag_ids", "odometry_frame")
+RULE_KEYS = ("ignore_tags", "tag_id_remap", "tag_ids", "odometry_frame")
 _NO_END = 2**63 - 1
 
 
@@ -108,16 +107,8 @@ def _pose7(value: Any, source: str, key: str) -> tuple[float, ...] | None:
 
 def parse_source_rules(d: Mapping[str, Any], source: str) -> dict[str, Any]:
     """The :class:`~tagvio.pipeline.config.SourceConfig` fields of :data:`RULE_KEYS` in ``d``."""
-    from tagvio.io.tagmap import TAG_FAMILIES
-
-    fam = d.get("detection_family")
-    if fam is not None and fam not in TAG_FAMILIES:
-        raise ConfigError(
-            f"{source}: 'source.detection_family' = {fam!r} is not one of: {', '.join(TAG_FAMILIES)}"
-        )
     ids = d.get("tag_ids")
     return {
-        "detection_family": fam,
         "ignore_tags": tuple(
             _ignore(e, source, f"source.ignore_tags[{i}]")
             for i, e in enumerate(_list(d.get("ignore_tags"), source, "source.ignore_tags"))
@@ -155,7 +146,6 @@ def source_rules_dict(src: Any) -> dict[str, Any]:
     """The :data:`RULE_KEYS` of a ``SourceConfig`` as a plain mapping that parses back to them."""
     pose = src.odometry_frame
     return {
-        "detection_family": src.detection_family,
         "ignore_tags": [_rule_dict(r) for r in src.ignore_tags],
         "tag_id_remap": [_rule_dict(r) for r in src.tag_id_remap],
         "tag_ids": list(src.tag_ids) if src.tag_ids is not None else None,

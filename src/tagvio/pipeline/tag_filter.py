@@ -2,8 +2,6 @@
 
 The run configuration's ``source`` section sets them (docs/config.md, docs/tagslam.md):
 
-- ``detection_family``: the family of every tag detection, whatever name its message gives
-  (detectors write ``""``, ``mit``, ... for tag36h11; TagSLAM itself matches tags by id alone).
 - ``tag_id_remap``: a detection of ``id`` stands for tag ``to`` while its stamp lies in
   ``[start_ns, end_ns]`` (on ``camera``, or on every camera): a tag id used twice in a recording.
 - ``ignore_tags``: detections dropped, by id (always), or per entry ``{ids, camera, start_ns,
@@ -73,20 +71,18 @@ class TagFilter:
     def __init__(
         self,
         *,
-        family: str | None = None,
         ignore: Iterable[IgnoreRule] = (),
         remap: Iterable[RemapRule] = (),
         keep_ids: Iterable[int] | None = None,
     ) -> None:
-        self.family = family
         self.ignore = tuple(ignore)
         self.remap = tuple(remap)
         self.keep_ids = frozenset(keep_ids) if keep_ids is not None else None
-        self.counts = {"tags_ignored": 0, "tags_remapped": 0, "tags_not_listed": 0, "tags_family_set": 0}
+        self.counts = {"tags_ignored": 0, "tags_remapped": 0, "tags_not_listed": 0}
 
     @property
     def active(self) -> bool:
-        return bool(self.family or self.ignore or self.remap or self.keep_ids is not None)
+        return bool(self.ignore or self.remap or self.keep_ids is not None)
 
     def message(self, msg: TagDetectionsMessage) -> TagDetectionsMessage:
         """One camera's detections with the rules applied."""
@@ -107,12 +103,8 @@ class TagFilter:
                 self.counts["tags_not_listed"] += 1
                 changed = True
                 continue
-            family = det.family
-            if self.family is not None and family != self.family:
-                self.counts["tags_family_set"] += 1
-                family = self.family
-            if tid != det.tag_id or family != det.family:
-                det = TagDetection(family, tid, det.corners)
+            if tid != det.tag_id:
+                det = TagDetection(det.family, tid, det.corners)
                 changed = True
             out.append(det)
         return replace(msg, detections=tuple(out)) if changed else msg
@@ -133,11 +125,6 @@ class TagFilter:
             out.append(f"{c['tags_not_listed']} tag detections dropped: id not in source.tag_ids")
         if c["tags_remapped"]:
             out.append(f"{c['tags_remapped']} tag detections remapped by source.tag_id_remap")
-        if c["tags_family_set"]:
-            out.append(
-                f"{c['tags_family_set']} tag detections given the family {self.family} "
-                "(source.detection_family)"
-            )
         return out
 
 
