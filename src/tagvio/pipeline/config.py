@@ -97,8 +97,9 @@ class SourceConfig:
     docs/frontend.md).
     Rules on tag detections (:mod:`tagvio.pipeline.tag_filter`): ``ignore_tags`` (ids dropped,
     always or per camera and time window), ``tag_id_remap`` (an id that stands for another tag
-    during given times), ``tag_ids`` (only these ids are used). ``odometry_frame``: (x, y, z, qx, qy, qz, qw) of T_body_odom, the
-    pose of the odometry's frame in the body frame (TagSLAM's ``T_body_odom``; None: identity).
+    during given times), ``tag_ids`` (only these ids are used). ``odometry_frame``: (x, y, z, qx,
+    qy, qz, qw) of T_body_odom, the pose of the odometry's frame in the body frame (TagSLAM's
+    ``T_body_odom``; None: identity).
     """
 
     tag_map: Path | None = None
