@@ -12,7 +12,7 @@ script clones both revisions of this repository into a temporary folder, renders
 run``), then runs each configuration for the base and the head in turn, ``--repeats`` times,
 each run in a fresh interpreter with that revision's ``src`` first on the path. The in-memory
 runs use each revision's own ``benchmarks/vo_whole_run.py`` (``run_in_memory``, tags detected at
-``quad_decimate`` 1 where it takes the argument: results before session 9 used 2); a configuration
+``quad_decimate`` 1 where it takes the argument; older revisions' default was 2); a configuration
 a revision cannot run (e.g. ``tags`` in a process before that existed) is reported with its
 error instead of a number.
 
@@ -61,7 +61,7 @@ def main():
         src = ArrayFrames(npy, t, rec.imu.t_ns, rec.imu.gyro, rec.imu.accel)
         import inspect
         # tags detected at quad_decimate 1 (tagvio run's default) in both revisions alike (the
-        # function's default was 2 before session 9)
+        # function's default was 2 in older revisions)
         kw = {"quad_decimate": 1.0} if "quad_decimate" in inspect.signature(run_in_memory).parameters else {}
         r = run_in_memory(rec, src, mode, how, **kw)
         out = {"real_time_factor": r["real_time_factor"], "ate_m": r["ate_rmse_m"],

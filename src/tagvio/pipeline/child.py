@@ -6,7 +6,7 @@ AprilTag binding, tagvio's frontend), and the run waited for it before its first
 after reading its configuration, before importing the estimator), the child imports while the
 parent imports and opens its input; the run then hands it its spec
 (:class:`~tagvio.pipeline.vo_process.MatchingProcess` with ``child=``). Measured: EuRoC V1_01
-micro ``--mode vo`` 1.39x -> 1.54x real time (docs/vo.md, Speed, session 7).
+micro ``--mode vo`` 1.39x -> 1.54x real time (docs/vo.md, Speed).
 
 This module imports nothing heavy: the child's entry point imports the matching side itself.
 """
