@@ -3,8 +3,8 @@
 
 The scenario (30 s, 20 Hz camera 752x480, 200 Hz IMU) is rendered first (not timed) into an
 ``.npy`` file that the matching side reads itself. Tags are detected in the run as ``tagvio run``
-detects them (AprilTag 3, ``quad_decimate`` 1, the map's tags predicted from the pose). In memory (``pipeline.vo``), with the
-matching side
+detects them (AprilTag 3, ``quad_decimate`` 1, the map's tags predicted from the pose). In memory
+(``pipeline.vo``), with the matching side
 
 - in a process of its own (``drive_process``, feedback lag 1: deterministic),
 - in a thread (``drive(threaded=True)``),
