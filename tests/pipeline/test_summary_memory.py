@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from tagvio.estimator.types import FrameMeasurements, StepResult
+from tagvio.estimator.types import FrameMeasurements, State, StepResult
 from tagvio.pipeline.config import RunConfig
 from tagvio.pipeline.runner import run
+from tagvio.pipeline.summary import SummaryBuilder
+from tagvio.pipeline.summary_stats import RunningStats, stats_of
 
 from . import synthetic
 from .fakes import FakeEstimator
@@ -55,8 +58,8 @@ def _run(dataset: Path, out: Path) -> dict[str, Any]:
 
 
 def _same(a: Any, b: Any, path: str = "") -> None:
-    """Equal structure; floats equal to 1e-12 relative (the poses pass through the TUM text, which
-    keeps every double exactly, and a quaternion)."""
+    """Equal, float by float (the TUM and CSV text keep every double exactly), naming the first
+    difference."""
     if isinstance(a, dict):
         assert isinstance(b, dict) and set(a) == set(b), f"{path}: keys {sorted(a)} != {sorted(b)}"
         for k in a:
@@ -66,7 +69,7 @@ def _same(a: Any, b: Any, path: str = "") -> None:
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
             _same(x, y, f"{path}[{i}]")
     elif isinstance(a, float) and isinstance(b, float):
-        assert math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-15), f"{path}: {a!r} != {b!r}"
+        assert a == b or (math.isnan(a) and math.isnan(b)), f"{path}: {a!r} != {b!r}"
     else:
         assert a == b, f"{path}: {a!r} != {b!r}"
 
@@ -93,3 +96,76 @@ def test_statistics_are_those_of_the_in_memory_implementation(dataset: Path, tmp
         for name, value in (("median", np.median(rows[:, col])), ("p95", np.percentile(rows[:, col], 95)),
                             ("mean", rows[:, col].mean()), ("max", rows[:, col].max())):
             assert abs(got[name] - value) <= 5e-4, (stage, name, got[name], value)
+
+
+def _footprint(obj: Any, seen: set[int] | None = None) -> int:
+    """Bytes held by ``obj`` and everything it refers to (containers, arrays, attributes)."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen or isinstance(obj, type):
+        return 0
+    seen.add(id(obj))
+    size = sys.getsizeof(obj)
+    if isinstance(obj, np.ndarray):
+        return size + (obj.nbytes if obj.base is not None else 0)
+    if isinstance(obj, dict):
+        return size + sum(_footprint(k, seen) + _footprint(v, seen) for k, v in obj.items())
+    if isinstance(obj, list | tuple | set | frozenset):
+        return size + sum(_footprint(v, seen) for v in obj)
+    for name in getattr(type(obj), "__slots__", ()):
+        size += _footprint(getattr(obj, name, None), seen)
+    if hasattr(obj, "__dict__"):
+        size += _footprint(vars(obj), seen)
+    return size
+
+
+def _feed(builder: SummaryBuilder, n: int) -> None:
+    """``n`` frames as the run loop gives them: a step, an online state with a covariance, the
+    smoothed states leaving the window."""
+    statuses = ("ok", "initializing", "skipped: no usable measurement")
+    for k in range(n):
+        t = 1_000_000_000_000 + 50_000_000 * k
+        s = State(t, synthetic.pose(t), np.zeros(3), np.zeros(3), np.zeros(3))
+        timing = {"build": 0.1 + 1e-3 * (k % 17), "optimize": 0.5 + 1e-3 * (k % 13), "total": 0.7 + 1e-3 * k}
+        if k % 3:
+            timing["marginalize"] = 0.01 * (k % 5)
+        builder.step(FrameMeasurements(t), StepResult(s, [s], timing, statuses[k % 3], {}), 0.2 + 1e-3 * k)
+        builder.add_online(s, np.eye(6) * 1e-4)
+        builder.add_smoothed([s])
+
+
+def test_the_in_memory_implementation_grew(tmp_path: Path) -> None:
+    """The footprint measure sees a list that grows per frame (as the builder's used to)."""
+    class Growing:
+        def __init__(self) -> None:
+            self.online: list[tuple[int, Any]] = []
+
+    sizes = []
+    for n in (1000, 4000):
+        g = Growing()
+        g.online.extend((k, np.eye(4)) for k in range(n))
+        sizes.append(_footprint(g))
+    assert sizes[1] > 3.5 * sizes[0]
+
+
+def test_the_builder_does_not_grow_with_the_number_of_frames(tmp_path: Path) -> None:
+    sizes = []
+    for n in (1000, 4000):  # counts beyond 256, the ints Python shares
+        builder = SummaryBuilder(None, tmp_path)  # type: ignore[arg-type]  # collecting needs no setup
+        _feed(builder, n)
+        sizes.append(_footprint({k: v for k, v in vars(builder).items() if k != "setup"}))
+        assert builder.frames == builder.n_online == builder.n_online_cov == builder.n_smoothed == n
+    assert sizes[1] == sizes[0]
+
+
+def test_running_statistics_are_those_of_every_value() -> None:
+    rng = np.random.default_rng(3)
+    values = rng.exponential(2.0, size=1000)
+    acc = RunningStats()
+    for v in values:
+        acc.add(float(v))
+    full, running = stats_of(values), acc.to_dict()
+    assert full is not None and running is not None
+    assert running["median"] is None and running["p95"] is None and running["n"] == full["n"] == 1000
+    assert running["max"] == full["max"]
+    assert running["mean"] == pytest.approx(full["mean"], rel=1e-12)
+    assert RunningStats().to_dict() is None and stats_of([]) is None

@@ -9,6 +9,9 @@ Written as the run goes, so that an interrupted run leaves valid files for what 
   per line.
 - ``timing.csv``: one row per frame: stage times in ms (see :data:`TIMING_COLUMNS`), the
   estimator's status; flushed per line.
+- ``covariance_online.csv`` (with ``output.covariance``): the pose covariance (6, 6) of each
+  online state that has one: ``t_ns`` and the 36 entries row by row ([rotation, translation],
+  right perturbation), flushed per line; the NEES of ``summary.json`` is computed from it.
 - ``calibration.yaml`` (Kalibr camchain with the estimated T_b_c as ``T_cam_imu``),
   ``tags_estimated.yaml`` (tag poses in the tag-map format) and ``summary.json``: rewritten
   whole through a temporary file and a rename, periodically and at the end, so each is always
@@ -44,6 +47,7 @@ from tagvio.io.trajectory import TrajectoryWriter
 from tagvio.io.yamlio import write_text_atomic
 
 __all__ = [
+    "COVARIANCE_FILE",
     "OUTPUT_FILES",
     "STALE_FILES",
     "STATES_HEADER",
@@ -59,8 +63,12 @@ __all__ = [
 OUTPUT_FILES = ("trajectory.tum", "trajectory_online.tum", "states.csv", "calibration.yaml",
                 "tags_estimated.yaml", "timing.csv", "summary.json")
 
+# Written with output.covariance only: the online states' pose covariances.
+COVARIANCE_FILE = "covariance_online.csv"
+COVARIANCE_HEADER = ("#t_ns", *(f"P_{i}{j}" for i in range(6) for j in range(6)))
+
 # Files of an earlier run in the same folder that would describe another run: removed at the start.
-STALE_FILES = (*OUTPUT_FILES, "map.ply", "report.html")
+STALE_FILES = (*OUTPUT_FILES, COVARIANCE_FILE, "map.ply", "report.html")
 
 STATES_HEADER = (
     "#timestamp [ns]", "p_RS_R_x [m]", "p_RS_R_y [m]", "p_RS_R_z [m]",
@@ -175,6 +183,7 @@ class RunOutputs:
         self.n_frames = 0
         self._last_state_t: int | None = None
         self._last_online_t: int | None = None
+        self._cov_f: IO[str] | None = None  # covariance_online.csv, opened with its first row
         self._closed = False
         self.summary_written = False  # whether the last summary.json write succeeded
         self.skipped: Counter[str] = Counter()
@@ -225,6 +234,18 @@ class RunOutputs:
         self._last_online_t = int(state.t_ns)
         self.n_online += 1
         return True
+
+    def add_online_covariance(self, t_ns: int, cov: Any) -> None:
+        """The pose covariance (6, 6) of the online state at ``t_ns`` (just written by
+        :meth:`add_online`): one flushed line of covariance_online.csv, every double exactly."""
+        path = self.out_dir / COVARIANCE_FILE
+        P = np.asarray(cov, dtype=np.float64).reshape(36)
+        with writing(path):
+            if self._cov_f is None:
+                self._cov_f = open(path, "w", newline="", encoding="utf-8")
+                self._cov_f.write(",".join(COVARIANCE_HEADER) + "\n")
+            self._cov_f.write(",".join([str(int(t_ns)), *(repr(float(v)) for v in P)]) + "\n")
+            self._cov_f.flush()
 
     def add_states(self, states: Sequence[State]) -> list[State]:
         """Final (smoothed) states, in time order: trajectory.tum and states.csv, one flushed
@@ -335,8 +356,12 @@ class RunOutputs:
             return
         self._closed = True
         first: OutputWriteError | None = None
-        for name, f in (("trajectory.tum", self._smoothed), ("trajectory_online.tum", self._online),
-                        ("states.csv", self._states_f), ("timing.csv", self._timing_f)):
+        files: list[tuple[str, Any]] = [("trajectory.tum", self._smoothed),
+                                        ("trajectory_online.tum", self._online),
+                                        ("states.csv", self._states_f), ("timing.csv", self._timing_f)]
+        if self._cov_f is not None:
+            files.append((COVARIANCE_FILE, self._cov_f))
+        for name, f in files:
             try:
                 f.close()
             except OSError as exc:  # what is still buffered cannot be written (a full disk)

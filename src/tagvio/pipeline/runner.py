@@ -393,7 +393,10 @@ def _run_online(setup: RunSetup, assembler: FrameAssembler, items: Iterator[ImuS
         summary.step(fm, result, frontend_ms)
         summary.add_smoothed(out.add_states(result.marginalized))
         if result.state is not None and out.add_online(result.state):
-            summary.add_online(result.state, _pose_covariance(est) if want_cov else None)
+            cov = _pose_covariance(est) if want_cov else None
+            if cov is not None:
+                out.add_online_covariance(result.state.t_ns, cov)
+            summary.add_online(result.state, cov)
         out.add_timing(summary.frames - 1, fm.t_ns, frontend_ms, {**result.timing_ms, **timing_fe},
                        result.status)
         if summary.frames % every == 0:

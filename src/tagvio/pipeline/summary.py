@@ -31,7 +31,9 @@ Keys (all present in every summary; ``null`` where not applicable):
   ``frontend.quad_decimate: 2`` less, and loses the small tags: on the simulator's ``default``
   3 % fewer detections, ATE +14 %, docs/vo.md); with this process, the estimator.
 - ``timing_ms``: per stage (``frontend``, ``estimator``, ``total`` per frame, and the estimator's
-  own stages) median, 95th percentile, mean and max; ``batch_ms`` for a full batch.
+  own stages) median, 95th percentile, mean, max and count, from ``timing.csv``
+  (:mod:`tagvio.pipeline.summary_stats`; in a ``running`` summary median and p95 are ``null``);
+  ``batch_ms`` for a full batch.
 - ``static_parameters``: T_b_c per camera, tag poses T_w_t, T_w_m, gravity_w (see
   :func:`~tagvio.pipeline.outputs.static_to_json`).
 - ``skips``: counts by reason: the reader's (``imu_samples_invalid``, ``ground_truth_rows_invalid``),
@@ -51,19 +53,21 @@ Keys (all present in every summary; ``null`` where not applicable):
   ``evaluation.align``), translation (m) and rotation (deg) statistics; ``{"error": ...}`` when it
   cannot be computed; ``null`` without ground truth.
 - ``nees_online``: with ``output.covariance``, the NEES of the online states (pose, rotation and
-  position parts; mean and 95 % bounds of a consistent estimator) against ground truth.
+  position parts; mean and 95 % bounds of a consistent estimator) against ground truth, from
+  ``trajectory_online.tum`` and ``covariance_online.csv``.
+
+The run keeps no per-frame history in memory: the statistics are read back from the files the run
+wrote when the run ends (:mod:`tagvio.pipeline.summary_stats`).
 - ``notes``: anything the user should know (e.g. unreadable images, the first few listed).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from tagvio import __version__
 from tagvio.errors import TagvioError
@@ -71,78 +75,22 @@ from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, S
 from tagvio.pipeline.frames import FrameAssembler
 from tagvio.pipeline.measure import FrameFrontend
 from tagvio.pipeline.outcome import final_status
-from tagvio.pipeline.outputs import RunOutputs, static_to_json
+from tagvio.pipeline.outputs import COVARIANCE_FILE, RunOutputs, static_to_json
 from tagvio.pipeline.setup import RunSetup
+from tagvio.pipeline.summary_stats import (
+    RunningStats,
+    compute_ate,
+    compute_nees,
+    file_ate,
+    file_nees,
+    file_timing,
+)
 
 __all__ = ["SKIP_PREFIXES", "SummaryBuilder", "compute_ate", "compute_nees"]
 
 # Estimator counters that are skips (the others, e.g. corners, states, count what was used).
 SKIP_PREFIXES = ("skipped", "frames_waiting", "frames_without", "reinitializ", "divergen", "optimizer_fail",
                  "init_", "rejected", "dropped")
-
-
-def _stats(values: Sequence[float]) -> dict[str, float] | None:
-    if not values:
-        return None
-    a = np.asarray(values, dtype=np.float64)
-    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "mean": float(a.mean()),
-            "max": float(a.max()), "n": int(a.size)}
-
-
-def compute_ate(t_ns: Sequence[int], T_w_b: Sequence[Any], ground_truth: Any, align: str,
-                max_diff_ns: int) -> dict[str, Any] | None:
-    """ATE of stamped poses against a :class:`~tagvio.io.records.GroundTruth` (None if absent)."""
-    if ground_truth is None or len(ground_truth) == 0:
-        return None
-    if len(t_ns) < 2:
-        return {"error": f"only {len(t_ns)} estimated pose(s); the ATE needs at least two"}
-    from tagvio.evaluation.alignment import align as align_poses
-    from tagvio.evaluation.association import associate
-    from tagvio.evaluation.metrics import ate
-    from tagvio.io.trajectory import Trajectory
-
-    try:
-        est = Trajectory.from_matrices(np.asarray(t_ns, dtype=np.int64), np.asarray(T_w_b, dtype=np.float64))
-        ref = Trajectory(np.asarray(ground_truth.t_ns, dtype=np.int64), np.asarray(ground_truth.p_w_b),
-                         np.asarray(ground_truth.q_w_b_xyzw))
-        assoc = associate(est, ref, max_diff_ns=max_diff_ns)
-        alignment = align_poses(assoc.T_est, assoc.T_ref, method=align)
-        res = ate(alignment.apply(assoc.T_est), assoc.T_ref, assoc.t_est_ns)
-    except TagvioError as exc:
-        return {"error": str(exc)}
-    return {**res.to_dict(), "align": align, "matched": len(assoc), "alignment": alignment.to_dict()}
-
-
-def compute_nees(stamped: Sequence[tuple[int, Any, Any]], ground_truth: Any, align: str,
-                 max_diff_ns: int) -> dict[str, Any] | None:
-    """NEES of stamped poses with covariances ``(t_ns, T_w_b, P (6, 6))`` against ground truth.
-
-    The poses are aligned first (``align``); a rigid alignment leaves the right-perturbation
-    covariances as they are. None without ground truth."""
-    if ground_truth is None or len(ground_truth) == 0:
-        return None
-    if len(stamped) < 2:
-        return {"error": f"only {len(stamped)} pose(s) with a covariance; the NEES needs at least two"}
-    from tagvio.evaluation.alignment import align as align_poses
-    from tagvio.evaluation.association import associate
-    from tagvio.evaluation.metrics import nees
-    from tagvio.io.trajectory import Trajectory
-
-    try:
-        t = np.asarray([s[0] for s in stamped], dtype=np.int64)
-        T = np.asarray([s[1] for s in stamped], dtype=np.float64)
-        P = np.asarray([s[2] for s in stamped], dtype=np.float64)
-        est = Trajectory.from_matrices(t, T)
-        est = Trajectory(est.t_ns, est.p, est.q_xyzw, P)
-        ref = Trajectory(np.asarray(ground_truth.t_ns, dtype=np.int64), np.asarray(ground_truth.p_w_b),
-                         np.asarray(ground_truth.q_w_b_xyzw))
-        assoc = associate(est, ref, max_diff_ns=max_diff_ns)
-        alignment = align_poses(assoc.T_est, assoc.T_ref, method=align)
-        assert assoc.cov_est is not None
-        res = nees(alignment.apply(assoc.T_est), assoc.T_ref, assoc.cov_est, assoc.t_est_ns)
-    except TagvioError as exc:
-        return {"error": str(exc)}
-    return {**res.to_dict(), "align": align}
 
 
 def _ground_truth_file(setup: RunSetup) -> str | None:
@@ -178,12 +126,14 @@ class SummaryBuilder:
         self.imu_samples = 0  # IMU samples given to the estimator
         self.frames_with_state = 0
         self.frame_status: dict[str, int] = {}
-        self.frontend_ms: list[float] = []
-        self.estimator_ms: dict[str, list[float]] = {}
-        self.total_ms: list[float] = []
-        self.online: list[tuple[int, Any]] = []
-        self.online_cov: list[tuple[int, Any, Any]] = []
-        self.smoothed: list[tuple[int, Any]] = []
+        # per stage (summary.json's timing_ms keys): O(1) running statistics; the final ones come
+        # from timing.csv. Poses are counted; they are in trajectory*.tum (summary_stats.py).
+        self.timing: dict[str, RunningStats] = {"frontend": RunningStats(), "total": RunningStats()}
+        self.n_online = 0
+        self.n_online_cov = 0
+        self.n_smoothed = 0
+        self._last_online_t: int | None = None
+        self._last_smoothed_t: int | None = None
         self.static: StaticParameters | None = None
         self.estimator_counts: dict[str, int] = {}
         self.notes: list[str] = []
@@ -202,28 +152,32 @@ class SummaryBuilder:
         self.frame_status[key] = self.frame_status.get(key, 0) + 1
         if result.state is not None:
             self.frames_with_state += 1
-        self.frontend_ms.append(frontend_ms)
+        self.timing["frontend"].add(frontend_ms)
         for stage, ms in result.timing_ms.items():
-            self.estimator_ms.setdefault(stage, []).append(float(ms))
+            key = "estimator" if stage == "total" else stage
+            self.timing.setdefault(key, RunningStats()).add(float(ms))
         est_total = float(result.timing_ms.get("total", sum(result.timing_ms.values())))
-        self.total_ms.append(frontend_ms + est_total)
+        self.timing["total"].add(frontend_ms + est_total)
 
     def frontend_only(self, fm: FrameMeasurements, frontend_ms: float) -> None:
         self.frames += 1
-        self.frontend_ms.append(frontend_ms)
-        self.total_ms.append(frontend_ms)
+        self.timing["frontend"].add(frontend_ms)
+        self.timing["total"].add(frontend_ms)
 
     def add_online(self, state: State, cov: Any = None) -> None:
-        """The newest state at a frame, with its pose covariance (6, 6) where asked for."""
-        if not self.online or state.t_ns > self.online[-1][0]:
-            self.online.append((int(state.t_ns), np.asarray(state.T_w_b)))
-            if cov is not None:
-                self.online_cov.append((int(state.t_ns), np.asarray(state.T_w_b), np.asarray(cov)))
+        """Count the newest state at a frame (written to trajectory_online.tum) and whether it has
+        a pose covariance (written to covariance_online.csv)."""
+        if self._last_online_t is None or state.t_ns > self._last_online_t:
+            self._last_online_t = int(state.t_ns)
+            self.n_online += 1
+            self.n_online_cov += cov is not None
 
     def add_smoothed(self, states: Iterable[State]) -> None:
+        """Count the smoothed states (written to trajectory.tum)."""
         for s in states:
-            if not self.smoothed or s.t_ns > self.smoothed[-1][0]:
-                self.smoothed.append((int(s.t_ns), np.asarray(s.T_w_b)))
+            if self._last_smoothed_t is None or s.t_ns > self._last_smoothed_t:
+                self._last_smoothed_t = int(s.t_ns)
+                self.n_smoothed += 1
 
     def finish_window(self, states: list[State], out: RunOutputs) -> None:
         self.add_smoothed(out.add_states(states))
@@ -266,6 +220,17 @@ class SummaryBuilder:
         out.write_summary(summary)
         return summary
 
+    def _timing(self, out: RunOutputs, final: bool) -> dict[str, Any]:
+        """``timing_ms``: from timing.csv at the end; the running statistics during the run."""
+        if final:
+            try:
+                return file_timing(out.out_dir / "timing.csv", self.timing)
+            except (OSError, ValueError, IndexError) as exc:
+                note = f"timing.csv unreadable ({exc}): timing_ms holds means and maxima only"
+                if note not in self.notes:
+                    self.notes.append(note)
+        return {k: v.to_dict() for k, v in self.timing.items()}
+
     def build(self, out: RunOutputs, assembler: FrameAssembler, frontend: FrameFrontend, clock: RunClock,
               status: str, error: str | None, with_ate: bool) -> dict[str, Any]:
         s = self.setup
@@ -291,9 +256,7 @@ class SummaryBuilder:
                 skips[f"detector_{k}"] = int(v)
         keys = ("frames", "kept", "full_frames", "coarse_frames", "roi_edge_dropped")
         tag_detector = {k: int(det_counts[k]) for k in keys if k in det_counts} or None
-        timing: dict[str, Any] = {"frontend": _stats(self.frontend_ms), "total": _stats(self.total_ms)}
-        for stage, values in self.estimator_ms.items():
-            timing["estimator" if stage == "total" else stage] = _stats(values)
+        timing = self._timing(out, with_ate)
         ate = ate_online = nees_online = None
         if with_ate:
             try:
@@ -302,12 +265,12 @@ class SummaryBuilder:
                 gt = None
                 self.notes.append(f"ground truth unreadable: {exc}")
             max_diff = round(cfg.evaluation.max_diff_ms * 1e6)
-            ate = compute_ate([t for t, _ in self.smoothed], [T for _, T in self.smoothed], gt,
-                              cfg.evaluation.align, max_diff)
-            ate_online = compute_ate([t for t, _ in self.online], [T for _, T in self.online], gt,
-                                     cfg.evaluation.align, max_diff)
+            d, align = out.out_dir, cfg.evaluation.align
+            ate = file_ate(d / "trajectory.tum", self.n_smoothed, gt, align, max_diff)
+            ate_online = file_ate(d / "trajectory_online.tum", self.n_online, gt, align, max_diff)
             if cfg.output.covariance:
-                nees_online = compute_nees(self.online_cov, gt, cfg.evaluation.align, max_diff)
+                nees_online = file_nees(d / "trajectory_online.tum", d / COVARIANCE_FILE, self.n_online_cov,
+                                        gt, align, max_diff)
         notes = list(s.notes) + [str(w) for w in getattr(s.source, "warnings", None) or []]
         notes += list(self.notes) + [f"unreadable image: {e}" for e in frontend.errors]
         pending = self.static.extrinsics_uninitialized if self.static is not None else ()
