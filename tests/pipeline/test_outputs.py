@@ -15,7 +15,14 @@ from tagvio.geometry.lie import se3_exp, se3_inv
 from tagvio.io.calibration import CameraCalibration, ImuCalibration, SensorRig, read_kalibr_camchain
 from tagvio.io.tagmap import TagMap, TagSpec, read_tag_map
 from tagvio.io.trajectory import read_trajectory
-from tagvio.pipeline.outputs import STATES_HEADER, RunOutputs, estimated_tag_map, static_to_json
+from tagvio.pipeline.outputs import (
+    COVARIANCE_FILE,
+    STATES_HEADER,
+    RunOutputs,
+    estimated_tag_map,
+    static_to_json,
+)
+from tagvio.pipeline.summary_stats import read_covariances
 
 
 def _rig() -> SensorRig:
@@ -111,6 +118,22 @@ def test_files_are_valid_while_the_run_is_still_open(tmp_path: Path) -> None:
         ]
     finally:
         out.close()
+
+
+def test_online_covariances_round_trip_exactly(tmp_path: Path) -> None:
+    rng = np.random.default_rng(4)
+    (tmp_path / COVARIANCE_FILE).write_text("an earlier run's\n")
+    with RunOutputs(tmp_path, _rig()) as out:
+        assert not (tmp_path / COVARIANCE_FILE).exists()  # stale: removed; written with a first row only
+        A = rng.normal(size=(3, 6, 6))
+        covs = A @ A.transpose(0, 2, 1) * 1e-3
+        for k, P in enumerate(covs):
+            out.add_online_covariance(100 + k, P)
+        t, P_read = read_covariances(tmp_path / COVARIANCE_FILE)  # flushed per line: readable while open
+    assert t.tolist() == [100, 101, 102]
+    assert np.array_equal(P_read, covs)
+    header = (tmp_path / COVARIANCE_FILE).read_text().splitlines()[0].split(",")
+    assert header[:3] == ["#t_ns", "P_00", "P_01"] and header[-1] == "P_55" and len(header) == 37
 
 
 def test_static_parameters_files(tmp_path: Path) -> None:

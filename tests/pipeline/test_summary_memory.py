@@ -169,3 +169,28 @@ def test_running_statistics_are_those_of_every_value() -> None:
     assert running["max"] == full["max"]
     assert running["mean"] == pytest.approx(full["mean"], rel=1e-12)
     assert RunningStats().to_dict() is None and stats_of([]) is None
+
+
+def test_running_summaries_hold_the_running_statistics(dataset: Path, tmp_path: Path) -> None:
+    """The summary.json rewritten during the run (every output.static_every_frames frames) holds
+    count, mean and max of each stage; median and p95 are null until the end."""
+    seen: list[dict[str, Any]] = []
+
+    def peek(k: int) -> None:
+        if k == 12:  # after the rewrite at frame 10
+            seen.append(json.loads((tmp_path / "out" / "summary.json").read_text(encoding="utf-8")))
+
+    cfg = RunConfig.from_dict({"output": {"static_every_frames": 5}})
+
+    def make(rig: Any, tag_map: Any, config: Any) -> FakeEstimator:
+        return _VaryingTiming(rig, tag_map, config, on_frame=peek)
+
+    final = run(dataset, tmp_path / "out", cfg, estimator_factory=make).summary
+    (running,) = seen
+    assert running["status"] == "running" and running["frames"] == 10
+    build = [0.125 * (k % 5 + 1) for k in range(1, 11)]  # _VaryingTiming's first 10 frames
+    expected = {"median": None, "p95": None, "mean": pytest.approx(np.mean(build)), "max": max(build),
+                "n": 10}
+    assert running["timing_ms"]["build"] == expected
+    assert running["timing_ms"]["marginalize"]["n"] == 7  # not in frames 3, 6, 9
+    assert final["timing_ms"]["build"]["median"] == 0.375 and final["timing_ms"]["build"]["n"] == 21
