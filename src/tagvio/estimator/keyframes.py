@@ -55,6 +55,8 @@ class KeyframePolicy:
         """Classify the new state ``(index, t_ns)``; ``slots``: the window before it enters."""
         if not self.enabled:
             return
+        if slots:  # states that left the window are never asked about again: the set stays bounded
+            self._keyframes = {i for i in self._keyframes if i >= slots[0][0]}
         if self._t_last is None:  # the first state (from the initialization) is a keyframe
             i0, t0 = slots[0] if slots else (index, t_ns)
             self._keyframes.add(i0)
