@@ -125,18 +125,9 @@ def _frames(case: Path, cfg: Any) -> list[tuple[int, dict[str, Any]]]:
 
 
 def _reference_tf(case: Path) -> dict[tuple[str, str], np.ndarray]:
-    from tagvio.geometry.lie import se3_from_pos_quat_xyzw
-    from tagvio.io.bag_topics import open_reader
+    from tagvio.io.bag_tf import last_transforms
 
-    out: dict[tuple[str, str], np.ndarray] = {}
-    with open_reader(case / "reference.bag") as r:
-        for conn, _, raw in r.messages():
-            if conn.topic == "/tf":
-                for tr in r.deserialize(raw, conn.msgtype).transforms:
-                    t, q = tr.transform.translation, tr.transform.rotation
-                    key = (tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/"))
-                    out[key] = se3_from_pos_quat_xyzw([t.x, t.y, t.z], [q.x, q.y, q.z, q.w])
-    return out
+    return last_transforms(case / "reference.bag")
 
 
 def _poses_at(traj: Any, t_ns: int, max_diff_ns: int) -> np.ndarray | None:

@@ -125,24 +125,13 @@ def write_case(case: Path, out: Path) -> CaseFiles:
     return CaseFiles(cam_path, tags_path, topic, tag_size, world_body)
 
 
-def _tf_matrix(tr: Any) -> NDArray[np.float64]:
-    t, q = tr.transform.translation, tr.transform.rotation
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = [t.x, t.y, t.z]
-    return T
-
-
 def reference_tf(case: Path) -> dict[tuple[str, str], list[tuple[int, NDArray[np.float64]]]]:
     """Every (parent, child) of TagSLAM's ``/tf`` in ``reference.bag``: [(t_ns, T_parent_child)]."""
-    from rosbags.highlevel import AnyReader
+    from tagvio.geometry.lie import se3_from_pos_quat_xyzw
+    from tagvio.io.bag_tf import read_tf_edges
+    from tagvio.io.bag_topics import open_reader
 
-    out: dict[tuple[str, str], list[tuple[int, NDArray[np.float64]]]] = {}
-    with AnyReader([case / "reference.bag"]) as reader:
-        conns = [c for c in reader.connections if c.topic == "/tf"]
-        for conn, _, raw in reader.messages(connections=conns):
-            for tr in reader.deserialize(raw, conn.msgtype).transforms:
-                key = (tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/"))
-                t_ns = int(tr.header.stamp.sec) * 1_000_000_000 + int(tr.header.stamp.nanosec)
-                out.setdefault(key, []).append((t_ns, _tf_matrix(tr)))
-    return out
+    with open_reader(case / "reference.bag") as reader:
+        edges = read_tf_edges(reader, "/tf", None)
+    return {k: [(int(ti), se3_from_pos_quat_xyzw(pi, qi)) for ti, pi, qi in zip(t, p, q)]
+            for k, (t, p, q) in edges.dynamic.items()}

@@ -34,36 +34,18 @@ def tagslam_rig(case: Path) -> SensorRig:
 
 def tf_pose(bag: Path, parent: str, child: str) -> np.ndarray:
     """The last ``parent -> child`` transform on the /tf of a ROS 1 bag."""
-    from rosbags.highlevel import AnyReader
+    from tagvio.io.bag_tf import last_transforms
 
-    from tagvio.geometry.lie import se3_from_pos_quat_xyzw
-
-    found = None
-    with AnyReader([bag]) as r:
-        for c, _, raw in r.messages(connections=[c for c in r.connections if c.topic == "/tf"]):
-            for tr in r.deserialize(raw, c.msgtype).transforms:
-                if (tr.header.frame_id, tr.child_frame_id) == (parent, child):
-                    p, q = tr.transform.translation, tr.transform.rotation
-                    found = se3_from_pos_quat_xyzw(np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))
+    found = last_transforms(bag).get((parent, child))
     assert found is not None, f"no {parent} -> {child} on /tf of {bag}"
     return found
 
 
 def tf_poses(bag: Path, parent: str, prefix: str) -> dict[str, np.ndarray]:
     """The last ``parent -> child`` transform of every child whose name starts with ``prefix``."""
-    from rosbags.highlevel import AnyReader
+    from tagvio.io.bag_tf import last_transforms
 
-    from tagvio.geometry.lie import se3_from_pos_quat_xyzw
-
-    out: dict[str, np.ndarray] = {}
-    with AnyReader([bag]) as r:
-        for c, _, raw in r.messages(connections=[c for c in r.connections if c.topic == "/tf"]):
-            for tr in r.deserialize(raw, c.msgtype).transforms:
-                if tr.header.frame_id == parent and tr.child_frame_id.startswith(prefix):
-                    p, q = tr.transform.translation, tr.transform.rotation
-                    out[tr.child_frame_id] = se3_from_pos_quat_xyzw(np.array([p.x, p.y, p.z]),
-                                                                     np.array([q.x, q.y, q.z, q.w]))
-    return out
+    return {c: T for (p, c), T in last_transforms(bag).items() if p == parent and c.startswith(prefix)}
 
 
 def tagslam_detections(case: Path, topics: Mapping[str, str],

@@ -11,11 +11,10 @@ import pytest
 
 from tagvio.errors import ConfigError
 from tagvio.estimator.config import EstimatorConfig
-from tagvio.geometry.lie import se3_from_pos_quat_xyzw
 from tagvio.interop import import_tagslam, read_bag_info, read_tagslam, write_import
 from tagvio.interop.tagslam_bag import match_topic
 from tagvio.io.bag import BagSource, BagTopics
-from tagvio.io.bag_topics import open_reader
+from tagvio.io.bag_tf import last_transforms
 from tagvio.io.kalibr import read_kalibr_camchain
 from tagvio.io.records import TagDetectionsMessage
 from tagvio.io.tagmap import read_tag_map
@@ -35,16 +34,7 @@ def _import(case: Path, out: Path, **kw: object):  # type: ignore[no-untyped-def
 
 
 def _reference_tf(case: Path) -> dict[tuple[str, str], np.ndarray]:
-    out = {}
-    with open_reader(case / "reference.bag") as r:
-        for conn, _, raw in r.messages():
-            if conn.topic == "/tf":
-                for tr in r.deserialize(raw, conn.msgtype).transforms:
-                    t, q = tr.transform.translation, tr.transform.rotation
-                    out[(tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/"))] = (
-                        se3_from_pos_quat_xyzw([t.x, t.y, t.z], [q.x, q.y, q.z, q.w])
-                    )
-    return out
+    return last_transforms(case / "reference.bag")
 
 
 def _angle_deg(A: np.ndarray, B: np.ndarray) -> float:

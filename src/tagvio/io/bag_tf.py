@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,7 +29,7 @@ from tagvio.errors import BagError
 from tagvio.geometry.lie import interpolate_poses, se3_from_pos_quat_xyzw, se3_inv
 from tagvio.io.bag_msgs import stamp_ns
 
-__all__ = ["TfEdges", "chain_trajectory", "read_tf_edges"]
+__all__ = ["TfEdges", "chain_trajectory", "last_transforms", "read_tf_edges"]
 
 Edge = tuple[str, str]
 
@@ -80,6 +81,17 @@ def read_tf_edges(reader: Any, topic: str, static_topic: str | None) -> TfEdges:
 
     static = arrays(out[static_topic]) if static_topic and static_topic != topic else {}
     return TfEdges(arrays(out[topic]), static)
+
+
+def last_transforms(path: str | Path, topic: str = "/tf") -> dict[Edge, NDArray[np.float64]]:
+    """The last transform T_parent_child (4, 4) of every (parent, child) edge on a bag's tf
+    ``topic`` (frame names without a leading ``/``), e.g. a SLAM system's final estimate of its
+    cameras and tags; empty without that topic."""
+    from tagvio.io.bag_topics import open_reader
+
+    with open_reader(path) as reader:
+        edges = read_tf_edges(reader, topic, None)
+    return {k: se3_from_pos_quat_xyzw(p[-1], q[-1]) for k, (_, p, q) in edges.dynamic.items()}
 
 
 def _path(edges: TfEdges, parent: str, child: str) -> list[tuple[Edge, bool]] | None:
