@@ -1,0 +1,49 @@
+"""The visual-inertial batch on exact data (no IMU noise, bias or walk, 0.01 px corners, true
+intrinsics, no time offset), started at the truth, stays at the truth: a discretization error of
+the IMU integration shows here as a bias of the camera-IMU extrinsics (2.7 mm / 0.13 deg on this
+3 s scene at 200 Hz before the half-step rotation of estimator/imu.py, 0.09 mm / 0.0004 deg after)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from tagvio.calibration.visual_inertial import solve_visual_inertial
+from tagvio.geometry.lie import so3_log
+from tagvio.sim import generate, load_scenario
+from tagvio.sim.imu import ImuErrorModel
+
+from ._scenes import frames_of, grid_map
+
+
+def test_exact_data_keep_the_extrinsics_at_the_truth() -> None:
+    sc = load_scenario("calib-aprilgrid")
+    exact = ImuErrorModel(
+        noise=False, bias_walk=False, initial_gyro_bias=(0.0, 0.0, 0.0), initial_accel_bias=(0.0, 0.0, 0.0)
+    )
+    sc = dataclasses.replace(
+        sc,
+        imu=dataclasses.replace(sc.imu, rate_hz=200.0, errors=exact),
+        cameras=tuple(dataclasses.replace(c, time_offset_s=0.0) for c in sc.cameras),
+        detections=dataclasses.replace(sc.detections, pixel_sigma=0.01),
+    )
+    rec = generate(sc, seed=0, duration_s=3.0)
+    sol = solve_visual_inertial(
+        rec.rig.imu,
+        {c.name: c.camera for c in sc.cameras},
+        {c.name: c.T_b_c for c in sc.cameras},
+        {c.name: c.rate_hz for c in sc.cameras},
+        grid_map(),
+        rec.imu,
+        frames_of(rec),
+        time_offset_s=0.0,
+        estimate_time_offset=False,
+        pixel_sigma_px=0.3,
+    )
+    assert sol.batch.converged
+    for c in sc.cameras:
+        est = next(x for x in sol.rig.cameras if x.name == c.name)
+        E = np.linalg.inv(c.T_b_c) @ est.T_b_c
+        assert np.linalg.norm(E[:3, 3]) < 1.2e-4, (c.name, E[:3, 3])
+        assert np.degrees(np.linalg.norm(so3_log(E[:3, :3]))) < 0.005, c.name
