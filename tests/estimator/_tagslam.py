@@ -1,4 +1,4 @@
-"""Helpers of the tests on TagSLAM's shared cases: the cameras of ``cameras.yaml``, detections
+"""Helpers of the tests on TagSLAM's shared cases: the cameras (read by the importer), detections
 with the family named as the tag map names it, and poses from TagSLAM's solution (``/tf``)."""
 
 from __future__ import annotations
@@ -14,22 +14,11 @@ from tagvio.io.records import TagDetectionsMessage
 
 
 def tagslam_rig(case: Path) -> SensorRig:
-    """The cameras of a TagSLAM case's cameras.yaml, every pose unknown (identity)."""
-    import yaml
+    """The cameras of a TagSLAM case as the importer reads them, every pose unknown (identity)."""
+    from tagvio.interop import import_tagslam, read_tagslam
 
-    from tagvio.geometry.camera import PinholeCamera
-    from tagvio.io.calibration import CameraCalibration
-
-    d = yaml.safe_load((case / "cameras.yaml").read_text())
-    cams = []
-    for name in sorted(d):
-        c = d[name]
-        fx, fy, cx, cy = c["intrinsics"]
-        w, h = c["resolution"]
-        model = {"equidistant": "equidistant", "plumb_bob": "radtan"}[c["distortion_model"]]
-        pinhole = PinholeCamera(w, h, fx, fy, cx, cy, model, tuple(c["distortion_coeffs"]))
-        cams.append(CameraCalibration(name, pinhole, np.eye(4)))
-    return SensorRig(None, tuple(cams))
+    cams = import_tagslam(read_tagslam(case)).cameras
+    return SensorRig(None, tuple(replace(c, T_b_c=np.eye(4)) for c in cams))
 
 
 def tf_pose(bag: Path, parent: str, child: str) -> np.ndarray:

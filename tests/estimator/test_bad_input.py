@@ -185,3 +185,27 @@ def test_full_batch_across_a_reinitialization_keeps_one_variable_per_static(rec:
     )
     d = np.linalg.inv(rec.rig.cameras[0].T_b_c) @ T_b_c
     assert np.linalg.norm(d[:3, 3]) < 0.03
+
+
+def test_a_reinitialization_leaves_each_static_prior_once_in_the_full_batch_history(rec: Recording) -> None:
+    """After an IMU hole the new window needs priors on the extrinsics, the time offset and the
+    gravity direction again (they restart from their estimates); the full batch's history, which
+    holds every factor of the run once, must keep only the first of each: the second is centred
+    on an estimate from the same data (counted twice) and doubles the prior's weight."""
+    import gtsam
+
+    from tagvio.estimator.keys import GRAVITY, TIME_OFFSET, E
+
+    frames = frames_from(rec.tag_detections)
+    t = rec.imu.t_ns
+    hole = (t > t[0] + 1_500_000_000) & (t < t[0] + 2_200_000_000)
+    imu = ImuData(t[~hole], rec.imu.gyro[~hole], rec.imu.accel[~hole])
+    cfg = replace(CFG, estimate_extrinsics=("cam0",), estimate_time_offset=True)
+    est = MovingHorizonEstimator(rec.rig, rec.tag_map, cfg, keep_history=True)
+    run_mhe(est, imu, frames)
+    assert est.counts["reinitializations"] == 1 and est.estimate_gravity
+    for key in (E(0), TIME_OFFSET, GRAVITY):
+        in_history = [r for r in est.history_factors if r.kind == "prior" and r.keys == {key}]
+        assert len(in_history) == 1, (gtsam.DefaultKeyFormatter(key), len(in_history))
+        # the window after the restart has its own prior (its marginal, once that state left)
+        assert any(key in r.keys and r.kind in ("prior", "marginal") for r in est.window.records)

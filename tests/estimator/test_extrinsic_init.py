@@ -69,6 +69,8 @@ def test_unknown_extrinsics_are_found_from_the_data_and_estimated(rec: Recording
         b = run_full_batch(rig, rec.tag_map, rec.imu, frames, cfg)
         dt, dr = _err(truth, b.static.T_b_c["cam1"])
         assert dt < 5e-4 and dr < 0.05
+        # the detections held back before cam1 was found join the batch (batch_views.py)
+        assert b.counts["batch_detections_added"] == b.counts["detections_held_extrinsics_unknown"] > 0
 
 
 def test_samples_agree_around_their_medoid_and_average() -> None:

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from tagvio.estimator.keyframes import KeyframePolicy
+from tagvio.estimator.keyframes import WindowKeyframes
 
 
 def test_keyframes_that_left_the_window_are_forgotten() -> None:
-    kf = KeyframePolicy(interval_s=0.2, lag=2)
+    kf = WindowKeyframes(interval_s=0.2, lag=2)
     dt = 50_000_000  # 20 Hz: every 4th state a keyframe
     slots: list[tuple[int, int]] = []
     for i in range(4000):

@@ -8,7 +8,7 @@ import gtsam
 import numpy as np
 
 from tagvio.estimator.keys import GRAVITY, X
-from tagvio.estimator.marginal import marginal_factor
+from tagvio.estimator.marginal import cost_floor, marginal_factor
 
 
 def _unit(x: float, y: float) -> gtsam.Unit3:
@@ -88,3 +88,36 @@ def test_gravity_prior_from_a_hessian_factor_has_the_same_cost() -> None:
     assert abs(h - j) < 1e-9 * max(1.0, abs(j)) and abs(j) > 1e-3
     h, j = _cost_hessian_vs_jacobian(5)  # rank 5 of 8: the eigendecomposition drops the null space
     assert abs(h - j) < 1e-9 * max(1.0, abs(j)) and abs(j) > 1e-3
+
+
+def test_cost_floor_is_the_least_cost_of_a_marginal_prior() -> None:
+    """A marginal over X(0) and X(1) with a residual no value explains (16 rows on 12 columns):
+    its cost at the minimum (found by Levenberg-Marquardt) is the floor; a rank deficient one
+    (8 rows on 12 columns) and the gravity-aware marginal have none."""
+    rng = np.random.default_rng(1)
+    lin = gtsam.Values()
+    lin.insert(X(0), gtsam.Pose3())
+    lin.insert(X(1), gtsam.Pose3(gtsam.Rot3.Rz(0.3), np.array([1.0, 0.0, 0.0])))
+    A0, A1 = rng.normal(size=(8, 6)), rng.normal(size=(8, 6))
+    jac = gtsam.JacobianFactor(X(0), A0, X(1), A1, rng.normal(size=8), gtsam.noiseModel.Unit.Create(8))
+    extra = gtsam.JacobianFactor(X(0), np.vstack([np.eye(6), A0[:2]]), X(1), np.vstack([np.eye(6), A1[:2]]),
+                                 rng.normal(size=8), gtsam.noiseModel.Unit.Create(8))
+    g = gtsam.GaussianFactorGraph()
+    g.add(jac)
+    g.add(extra)
+    f = marginal_factor(gtsam.HessianFactor(g), lin)  # 16 rows on 12 columns: not all explained
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(f)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-14)
+    params.setAbsoluteErrorTol(1e-14)
+    res = gtsam.LevenbergMarquardtOptimizer(graph, lin, params).optimize()
+    floor = cost_floor(f)
+    assert floor > 1.0
+    assert abs(graph.error(res) - floor) < 1e-9 * floor
+    assert cost_floor(marginal_factor(jac, lin)) < 1e-9  # 8 rows for 12 columns: all explained
+    g_lin = gtsam.Values(lin)
+    g_lin.insert(GRAVITY, _unit(0.002, 0.001))
+    A = gtsam.JacobianFactor(GRAVITY, rng.normal(size=(8, 2)), X(0), A0, rng.normal(size=8),
+                             gtsam.noiseModel.Unit.Create(8))
+    assert cost_floor(marginal_factor(A, g_lin)) == 0.0

@@ -211,7 +211,8 @@ def test_keyframe_policy_spans_the_window_over_more_time(rec: Recording) -> None
     assert online >= 110 and est.counts["non_keyframes_marginalized"] > 60
     t = np.array([s.t_ns for s in smoothed])
     assert np.all(np.diff(t) > 0)
-    assert len(smoothed) == online
+    # every state once: the online ones and those of the frames before the start (estimator/prestart.py)
+    assert len(smoothed) == online + est.counts["prestart_states"]
     assert max(spans) >= 1.4
     ate = _rms(position_errors(smoothed, rec.pose_at))
     print(f"keyframes every 0.2 s: {len(smoothed)} states, ATE {ate * 1e3:.2f} mm")

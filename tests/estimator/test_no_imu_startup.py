@@ -17,10 +17,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 
 from tagvio.evaluation.reprojection import FrameReprojection, frame_reprojection
 from tagvio.geometry.lie import se3_from_pos_quat_xyzw
@@ -31,19 +31,20 @@ from tagvio.io.trajectory import read_trajectory
 START_S = 3.0
 
 
-def _fit(case: Path, out: Path, files: object) -> FrameReprojection:
-    from _tagslam_cases import camera_of
+def _fit(case: Path, out: Path, result: Any, imported: Path) -> FrameReprojection:
+    """The run's corners per frame: T_w_b from states.csv (with static cameras, trajectory.tum is
+    the moving body's pose in the map), tags of the imported map and of the run."""
     from tagvio.io.bag import BagTopics
     from tagvio.io.bag_reader import BagSource
 
-    cal, topic = camera_of(case)
+    cal, topic = result.cameras[0], result.tag_topics["cam0"]
     src = BagSource(case / "tag_detections.bag", topics=BagTopics(tags={"cam0": topic}))
     msgs = [TagDetectionsMessage(r.t_ns, r.camera, tuple(type(d)("tag36h11", d.tag_id, d.corners)
                                                          for d in r.detections))
             for r in src.stream(images=False, imu=False) if isinstance(r, TagDetectionsMessage)]
-    tr = read_trajectory(out / "trajectory.tum")
+    tr = read_trajectory(out / "states.csv", fmt="euroc")
     T_w_b = {int(t): se3_from_pos_quat_xyzw(p, q) for t, p, q in zip(tr.t_ns, tr.p, tr.q_xyzw)}
-    tags = {s.key: (s.T_m_t, s.size) for f in (files.tags, out / "tags_estimated.yaml")  # type: ignore[attr-defined]
+    tags = {s.key: (s.T_m_t, s.size) for f in (imported / "tags.yaml", out / "tags_estimated.yaml")
             for s in read_tag_map(f).tags}
     return frame_reprojection(T_w_b, {"cam0": cal}, tags, msgs, max_dt_ns=1_000)
 
@@ -55,21 +56,16 @@ def test_first_seconds_fit_as_well_as_the_rest(tagslam_case: Callable[[int], Pat
                                                vs_tagslam: float) -> None:
     """The full batch, and the moving horizon estimator's smoothed states (whose window keeps the
     states that saw a tag not created yet: settling.py)."""
-    from _tagslam_cases import write_case
+    from _tagslam_cases import import_case
     from tagvio.pipeline.config import load_run_config
     from tagvio.pipeline.runner import run
 
     case = tagslam_case(n)
-    files = write_case(case, tmp_path / "files")
-    d: dict[str, object] = {"full_batch": full_batch,
-                            "source": {"calibration": str(files.camchain), "tag_map": str(files.tags),
-                                       "topics": {"tags": {"cam0": files.topic}}}}
-    if files.tag_size_m is not None:
-        d["estimator"] = {"tag_size_m": files.tag_size_m}
-    (tmp_path / "run.yaml").write_text(yaml.safe_dump(d))
-    s = run(case / "tag_detections.bag", tmp_path / "out", load_run_config(tmp_path / "run.yaml")).summary
+    result, run_yaml = import_case(case, tmp_path / "files")
+    cfg = load_run_config(run_yaml).with_overrides(full_batch=full_batch)
+    s = run(case / "tag_detections.bag", tmp_path / "out", cfg).summary
     assert s["status"] == "complete" and s["states"] == s["frames"]
-    r = _fit(case, tmp_path / "out", files)
+    r = _fit(case, tmp_path / "out", result, tmp_path / "files")
     assert not r.skipped  # every tag seen is in the map or estimated
     first = (r.t_ns - r.t_ns[0]) * 1e-9 < START_S
     pooled = float(np.sqrt(np.sum(r.rms_px[first] ** 2 * r.n_corners[first]) / np.sum(r.n_corners[first])))
@@ -85,18 +81,15 @@ def test_a_camera_that_leaves_the_map_is_tracked_by_the_tags_it_mapped(
     one board of known pose): after 90 s the camera sees only tags it estimated itself. Their
     current estimates must give the new state's pose (before, only the map's tags did: from there on
     every frame was skipped, 'no usable measurement', and the run diverged when it came back)."""
-    from _tagslam_cases import write_case
+    from _tagslam_cases import import_case
     from tagvio.estimator.mhe import MovingHorizonEstimator
-    from tagvio.pipeline.config import RunConfig
+    from tagvio.pipeline.config import load_run_config
     from tagvio.pipeline.frames import FrameAssembler
     from tagvio.pipeline.measure import FrameFrontend, MeasuredFrame, measurement_stream
     from tagvio.pipeline.setup import prepare_run
 
     case = tagslam_case(13)
-    files = write_case(case, tmp_path / "files")
-    cfg = RunConfig.from_dict({"source": {"calibration": str(files.camchain), "tag_map": str(files.tags),
-                                          "topics": {"tags": {"cam0": files.topic}}},
-                               "estimator": {"tag_size_m": files.tag_size_m}})
+    cfg = load_run_config(import_case(case, tmp_path / "files")[1])
     setup = prepare_run(case / "tag_detections.bag", cfg)
     est = MovingHorizonEstimator(setup.rig, setup.tag_map, setup.estimator)
     assembler = FrameAssembler(setup.cameras, ["cam0"], wait_for_imu=False)
@@ -107,7 +100,9 @@ def test_a_camera_that_leaves_the_map_is_tracked_by_the_tags_it_mapped(
     finally:
         frames.close()
     assert statuses.count("ok") >= 213, sorted(set(statuses))
-    assert est.counts["tags_added"] >= 30 and est.counts["divergences"] == 0
+    # boards of unknown pose (estimator.tag_boards): a first sighting brings the board's 6 tags
+    assert len(est.statics.variable_tags) >= 30 and est.counts["tags_added"] >= 5
+    assert est.counts["divergences"] == 0
 
 
 def _synthetic_start() -> tuple[object, object, list[object], dict[int, np.ndarray], np.ndarray, np.ndarray]:
@@ -144,8 +139,9 @@ def _synthetic_start() -> tuple[object, object, list[object], dict[int, np.ndarr
 
 
 def test_sightings_before_a_tags_creation_constrain_their_states() -> None:
-    """Synthetic (no shared data): the unknown tag is created only after its sightings span 5 deg;
-    its earlier sightings then become factors on their states (MHE window and full batch), so the
+    """Synthetic (no shared data): the unknown tag is created once its sightings rule out its
+    other IPPE pose (3 sightings here, before they span 5 deg of parallax); its earlier sightings
+    then become factors on their states (MHE window and full batch), so the
     first states are as accurate as the later ones, not fitted to the small known tag alone."""
     from tagvio.estimator.batch import run_full_batch
     from tagvio.estimator.config import EstimatorConfig
@@ -153,7 +149,7 @@ def test_sightings_before_a_tags_creation_constrain_their_states() -> None:
     rig, tag_map, frames, poses, _, T_unknown = _synthetic_start()
     cfg = EstimatorConfig(tag_size_m=0.3, use_imu=False)
     res = run_full_batch(rig, tag_map, None, frames, cfg)  # type: ignore[arg-type]
-    assert res.counts["tags_added"] == 1 and res.counts["tag_sightings_pending_init"] > 5
+    assert res.counts["tags_added"] == 1 and res.counts["tag_sightings_pending_init"] == 2
     assert res.counts["tag_sightings_late"] == res.counts["tag_sightings_pending_init"]
     assert res.counts.get("tag_sightings_late_dropped", 0) == 0
     err = np.array([np.linalg.norm(s.T_w_b[:3, 3] - poses[s.t_ns][:3, 3]) for s in res.states])

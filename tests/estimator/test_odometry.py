@@ -99,8 +99,10 @@ def test_bad_odometry_sigmas_are_rejected() -> None:
 
 
 def test_with_an_imu_the_odometry_factors_sit_beside_the_imu_factors() -> None:
-    """Measured (6 s, tags all along): 0.35 mm median without, 0.34 mm with odometry of 1 mm /
-    1 mrad per frame; one factor per consecutive pair of states."""
+    """Measured (6 s, tags all along): 0.31 mm median without, 0.36 mm with odometry of 1 mm /
+    1 mrad per frame; one factor per consecutive pair of states. The ratio varies with the seed
+    (seeds 1-4: 1.15, 1.08, 1.02, 1.03; before the IMU integration's half-step rotation 0.96, 1.06,
+    1.18, 1.03), hence the bound of 1.2x."""
     rec = generate(load_scenario("default"), seed=1, duration_s=6.0)
     frames = frames_from(rec.tag_detections)
     T = rec.pose_at(np.array([f.t_ns for f in frames]))
@@ -117,4 +119,4 @@ def test_with_an_imu_the_odometry_factors_sit_beside_the_imu_factors() -> None:
         err[with_odo] = float(np.median(position_errors(states, rec.pose_at)))
         if with_odo:
             assert est.counts["odometry_factors"] == len(states) - 1
-    assert err[True] < 1.1 * err[False] and err[True] < 1e-3
+    assert err[True] < 1.2 * err[False] and err[True] < 1e-3

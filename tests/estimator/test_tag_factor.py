@@ -14,6 +14,7 @@ from tagvio.geometry.lie import se3_exp
 from tagvio.io.tagmap import tag_corners
 
 CAM_RADTAN = PinholeCamera(752, 480, 458.0, 457.0, 367.0, 248.0, "radtan", (-0.28, 0.07, 2e-4, 1.8e-5))
+CAM_K3 = PinholeCamera(752, 480, 458.0, 457.0, 367.0, 248.0, "radtan", (-0.28, 0.07, 2e-4, 1.8e-5, 0.02))
 CAM_EQUI = PinholeCamera(752, 480, 460.0, 459.0, 370.0, 250.0, "equidistant", (0.01, -0.003, 0.002, -0.0005))
 
 
@@ -50,7 +51,7 @@ def _data(camera: PinholeCamera, T_w_b, T_b_c, tags, variable: tuple[bool, ...],
     )
 
 
-@pytest.mark.parametrize("camera", [CAM_RADTAN, CAM_EQUI], ids=["radtan", "equidistant"])
+@pytest.mark.parametrize("camera", [CAM_RADTAN, CAM_K3, CAM_EQUI], ids=["radtan", "radtan-k3", "equidistant"])
 @pytest.mark.parametrize("huber_k", [1e9, 1.0])
 def test_jacobians_match_numeric_derivatives_through_retract(camera: PinholeCamera, huber_k: float) -> None:
     rng = np.random.default_rng(3)

@@ -1,5 +1,6 @@
 """The fused error evaluation of the tag corner factor equals the general path (Huber on and
-off, radtan and undistorted cameras) and defers to it for corners it does not handle."""
+off, radtan with k3, equidistant and undistorted cameras) and defers to it for corners it does not
+handle."""
 
 from __future__ import annotations
 
@@ -52,7 +53,7 @@ def _general(data: TagCornerFactorData, T_w_b: np.ndarray, sigma: float, k: floa
     return (r * se[:, None]).reshape(-1)
 
 
-@pytest.mark.parametrize("camera", [RADTAN, NONE], ids=["radtan", "none"])
+@pytest.mark.parametrize("camera", [RADTAN, NONE, EQUI], ids=["radtan", "none", "equidistant"])
 @pytest.mark.parametrize("huber_k", [1e9, 2.0])
 def test_fused_error_equals_the_general_path(camera: PinholeCamera, huber_k: float) -> None:
     rng = np.random.default_rng(5)
@@ -69,7 +70,7 @@ def test_fused_error_equals_the_general_path(camera: PinholeCamera, huber_k: flo
             assert np.abs(out[6:8]).max() < np.abs(_general(data, T, 0.7, 1e9)[6:8]).max()  # outlier scaled
 
 
-def test_fused_error_defers_for_corners_behind_the_camera_and_equidistant_cameras() -> None:
+def test_fused_error_defers_for_corners_behind_the_camera_or_beyond_the_valid_range() -> None:
     rng = np.random.default_rng(1)
     data, T_w_b = _data(RADTAN, rng)
     p_w = corner_points_w(data, [T for T in data.tag_T_w_t if T is not None])
@@ -77,10 +78,23 @@ def test_fused_error_defers_for_corners_behind_the_camera_and_equidistant_camera
     assert f is not None
     flipped = T_w_b @ se3_exp(np.r_[0.0, np.pi, 0.0, 0.0, 0.0, 0.0])  # looks away: corners behind
     assert f(flipped) is None
-    assert fused_error(EQUI, data.uv, p_w, data.T_b_c, 1.0, 2.0) is None
+    assert f(T_w_b) is not None
+    # a radtan camera whose monotonic range ends inside the view: the corners beyond it defer
+    narrow = PinholeCamera(752, 480, 458.0, 457.0, 367.0, 248.0, "radtan", (-6.0, 0.0, 0.0, 0.0, 0.0))
+    assert narrow.max_radius2 < float(np.max(np.sum(_normalized(data, T_w_b) ** 2, axis=1)))
+    g = fused_error(narrow, data.uv, p_w, data.T_b_c, 1.0, 2.0)
+    assert g is not None and g(T_w_b) is None
 
 
-@pytest.mark.parametrize("camera", [RADTAN, NONE], ids=["radtan", "none"])
+def _normalized(data: TagCornerFactorData, T_w_b: np.ndarray) -> np.ndarray:
+    T_c_w = np.linalg.inv(T_w_b @ data.T_b_c)
+    p_w = corner_points_w(data, [T for T in data.tag_T_w_t if T is not None])
+    p_c = p_w @ T_c_w[:3, :3].T + T_c_w[:3, 3]
+    out: np.ndarray = p_c[:, :2] / p_c[:, 2:]
+    return out
+
+
+@pytest.mark.parametrize("camera", [RADTAN, NONE, EQUI], ids=["radtan", "none", "equidistant"])
 @pytest.mark.parametrize("huber_k", [1e9, 2.0])
 def test_fused_linearization_equals_the_general_path(camera: PinholeCamera, huber_k: float) -> None:
     rng = np.random.default_rng(8)
@@ -143,7 +157,7 @@ def test_pixel_errors_by_the_fused_projection_equal_the_general_path(camera: Pin
     p_w = corner_points_w(data, list(data.tag_T_w_t))  # type: ignore[arg-type]
     r, _, _, _, _ = tag_corner_residuals(data, T_w_b, data.T_b_c, p_w, 1.0, False)
     ref = np.sqrt(np.sum(r * r, axis=1))
-    assert (data.pixel_errors is None) == (camera is EQUI)  # no fused form: the general path
+    assert data.pixel_errors is not None  # every camera model has the fused form
     np.testing.assert_allclose(corner_errors_px(data, values), ref, rtol=0, atol=1e-9)
     np.testing.assert_allclose(corner_errors_px(data, None, T_w_b), ref, rtol=0, atol=1e-9)  # the pose alone
     assert ref.max() > 20.0  # the outlier corner is in it
@@ -156,3 +170,32 @@ def test_pixel_errors_by_the_fused_projection_equal_the_general_path(camera: Pin
                                tag_T_w_t=(None, *data.tag_T_w_t[1:])).pixel_errors is None
     with pytest.raises(ValueError, match="give the values or the pose"):
         corner_errors_px(data, None)
+
+
+@pytest.mark.parametrize("camera", [RADTAN, NONE, EQUI], ids=["radtan-k3", "none", "equidistant"])
+def test_fused_factor_jacobian_matches_numeric_derivatives_through_retract(camera: PinholeCamera) -> None:
+    """The factor of constant tags and fixed extrinsics (the fused path for both its error and its
+    linearization): its pose Jacobian against central differences of its error over gtsam's
+    Pose3 retraction."""
+    import gtsam
+
+    from tagvio.estimator.tag_factor import make_tag_corner_factor
+
+    rng = np.random.default_rng(11)
+    data, T_w_b = _data(camera, rng)  # constant tags, fixed extrinsics, no time offset
+    f = make_tag_corner_factor(data, sigma_px=0.7, huber_k=1e9)
+    pose = gtsam.Pose3(T_w_b)
+    v = gtsam.Values()
+    v.insert(0, pose)
+    A, b = f.linearize(v).jacobian()
+    np.testing.assert_allclose(-b, f.unwhitenedError(v), rtol=0, atol=1e-12)
+    N = np.zeros_like(A)
+    h = 1e-7
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = h
+        vp, vm = gtsam.Values(), gtsam.Values()
+        vp.insert(0, pose.retract(d))
+        vm.insert(0, pose.retract(-d))
+        N[:, j] = (f.unwhitenedError(vp) - f.unwhitenedError(vm)) / (2 * h)
+    np.testing.assert_allclose(A, N, rtol=0, atol=1e-5 * np.abs(A).max())

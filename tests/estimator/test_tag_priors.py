@@ -237,7 +237,11 @@ def test_prior_tags_far_off_their_given_pose_start_from_the_data(rec: Recording)
     states, _ = run_mhe(est, rec.imu, frames)
     assert est.counts["prior_tags_started_from_data"] == len(MOVED)
     assert est.counts.get("divergences", 0) == 0
-    assert len(states) == len(frames) - est.counts["frames_waiting_for_initialization"]  # the IMU's 0.25 s
+    # the frames of the IMU's first 0.25 s wait for the start (their tags gave a pose: not solved
+    # back by estimator/prestart.py, which takes the frames before the anchor is seen)
+    waited = est.counts["frames_waiting_for_initialization"]
+    assert est.counts["prestart_states"] == 0
+    assert len(states) == len(frames) - waited
     assert est.counts["frames_waiting_for_initialization"] <= 5
     st = est.static_parameters()
     for key in MOVED:

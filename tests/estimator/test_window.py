@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+import pytest
 
 from tagvio.estimator.keys import E, X
 from tagvio.estimator.window import Window
@@ -237,3 +238,50 @@ def test_optimize_with_the_window_ordering_reaches_the_optimum() -> None:
     w.optimize(20, relative_tol=1e-12)
     for k in (X(0), X(2), X(4), E(0)):
         np.testing.assert_allclose(w.values.atPose3(k).matrix(), lm.atPose3(k).matrix(), atol=1e-7)
+
+
+def _with_marginal_constant(w: Window, extra: float, optimizer: str = "gauss-newton") -> Window:
+    """A copy of ``w`` whose marginal prior (on two keys) carries ``extra`` more constant cost:
+    what a long run's marginal holds, the residuals of every measurement marginalized before."""
+    out = Window(max_iterations=w.max_iterations, optimizer=optimizer)
+    out.records, out.values = list(w.records), gtsam.Values(w.values)
+    (rec,) = [r for r in out.records if r.kind == "marginal"]
+    h = rec.factor.factor()
+    j1, j2 = (int(k) for k in h.keys())
+    info = np.asarray(h.augmentedInformation())
+    G11, G12, G22 = info[:6, :6], info[:6, 6:12], info[6:12, 6:12]
+    g1, g2, f = info[:6, 12], info[6:12, 12], float(info[12, 12])
+    lin = gtsam.Values()
+    lin.insert(j1, w.values.atPose3(j1))
+    lin.insert(j2, w.values.atPose3(j2))
+    new = gtsam.LinearContainerFactor(gtsam.HessianFactor(j1, j2, G11, G12, g1, G22, g2, f + extra), lin)
+    assert out.replace(rec.factor, new) is not None
+    return out
+
+
+@pytest.mark.parametrize("optimizer", ["gauss-newton", "levenberg-marquardt"])
+def test_the_marginal_priors_constant_does_not_loosen_the_stopping_rule(optimizer: str) -> None:
+    """The marginal prior keeps the cost of every measurement marginalized before (a constant
+    that grows with the run, about 0.5 per corner residual): the stopping tests (relative decrease,
+    model agreement) must not scale with it, or a long run stops after one step."""
+    rng = np.random.default_rng(3)
+    w = _problem(rng)
+    w.marginalize([X(0)])  # at the noisy start: the window is far from its optimum
+    vals = gtsam.Values()
+    for k in (X(1), X(2), X(3), X(4), E(0)):
+        vals.insert(k, w.values.atPose3(k).compose(gtsam.Pose3(se3_exp(rng.normal(0, 0.15, 6)))))
+    runs = []
+    base = w.constant_cost
+    assert base > 0.0  # the marginalized prior and motion factors left a residual
+    for extra in (0.0, 1e7):
+        wc = _with_marginal_constant(w, extra, optimizer)
+        assert abs(wc.constant_cost - (base + 0.5 * extra)) < 1e-6 * (base + extra)
+        wc.values = gtsam.Values(vals)
+        _, e, it = wc.optimize(10, relative_tol=1e-3, model_tol=1e-2)
+        runs.append((it, e - 0.5 * extra, {k: wc.values.atPose3(k).matrix() for k in (X(1), X(4), E(0))}))
+    (it0, e0, v0), (it1, e1, v1) = runs
+    assert it0 >= 2  # the problem needs more than one step
+    assert it1 == it0, (it0, it1)
+    assert abs(e1 - e0) < 1e-6 * max(e0, 1.0)
+    for k in v0:
+        np.testing.assert_allclose(v1[k], v0[k], atol=1e-9)

@@ -12,7 +12,8 @@ start-up and PnP. Each frame in which
 
 gives one sample ``T_b_c = T_w_b^-1 T_w_c``, with ``T_w_b`` the state's estimate after the
 frame's update (whose corners must reproject within ``init_max_reproj_px`` too). Once
-``N_SAMPLES`` samples agree (within ``AGREE_M`` / ``AGREE_RAD`` of their medoid, at least
+``N_SAMPLES`` samples agree (within ``AGREE_M`` / ``AGREE_RAD`` of their medoid, or twice the
+translation error the sample's tags allow where that is larger, :func:`translation_sigma_m`; at least
 ``N_SAMPLES`` of them), their mean (rotation: the chordal mean) initializes the camera; it is then
 estimated as a static parameter with a very weak prior (``UNKNOWN_EXTRINSIC_PRIOR_SIGMA``), like
 an extrinsic of ``estimate_extrinsics`` otherwise (settling ``extrinsic_settle_s``).
@@ -27,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.estimator.config import EstimatorConfig
-from tagvio.estimator.measurements import BuiltFactor
+from tagvio.estimator.measurements import BuiltFactor, ModelHooks
 from tagvio.estimator.pnp import check_corners, pnp_points, pnp_tag, reprojection_rms_px
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.types import FrameMeasurements
@@ -36,7 +37,7 @@ from tagvio.io.records import TagDetectionsMessage
 from tagvio.io.tagmap import tag_corners
 
 __all__ = ["AGREE_M", "AGREE_RAD", "MAX_SAMPLES", "N_SAMPLES", "ExtrinsicInitModel", "agreeing",
-           "camera_pose_from_tags", "mean_pose"]
+           "camera_pose_from_tags", "mean_pose", "translation_sigma_m"]
 
 FloatArray = NDArray[np.float64]
 
@@ -99,9 +100,30 @@ def mean_pose(Ts: list[FloatArray]) -> FloatArray:
     return out
 
 
-def agreeing(samples: list[FloatArray]) -> list[FloatArray]:
+def translation_sigma_m(camera: PinholeCamera, msg: TagDetectionsMessage, statics: StaticRegistry,
+                        T_w_c: FloatArray, sigma_px: float, min_side_px: float) -> float:
+    """How far (m) a camera position from the tags of ``msg`` may be off with ``sigma_px`` corner
+    noise: ``sigma_px * depth / side`` of its best-conditioned tag of known pose (a tag of
+    ``side`` px at ``depth`` m gives its depth to about that; TagSLAM's test_8: 0.15 m tags at 2 m,
+    35 px, put samples 4-6 cm apart)."""
+    T_c_w = np.linalg.inv(T_w_c)
+    best = np.inf
+    for det in msg.detections:
+        c = np.asarray(det.corners, dtype=np.float64)
+        T_w_t = statics.tag_pose((det.family, int(det.tag_id)))
+        if T_w_t is None or check_corners(c, min_side_px) is not None:
+            continue
+        side = float(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1).mean())
+        depth = float(np.linalg.norm(T_c_w[:3, :3] @ T_w_t[:3, 3] + T_c_w[:3, 3]))
+        best = min(best, sigma_px * depth / max(side, 1e-6))
+    return float(best) if np.isfinite(best) else 0.0
+
+
+def agreeing(samples: list[FloatArray], tol_m: list[float] | None = None) -> list[FloatArray]:
     """The samples within ``AGREE_M`` / ``AGREE_RAD`` of their medoid (the sample with the
-    smallest summed distance to the others, translation in m plus rotation in rad)."""
+    smallest summed distance to the others, translation in m plus rotation in rad); a sample's
+    translation within ``2 tol_m`` where that is larger (its own expected error,
+    :func:`translation_sigma_m`)."""
     n = len(samples)
     d = np.zeros((n, n))
     for a in range(n):
@@ -109,15 +131,16 @@ def agreeing(samples: list[FloatArray]) -> list[FloatArray]:
             D = np.linalg.inv(samples[a]) @ samples[b]
             d[a, b] = d[b, a] = float(np.linalg.norm(D[:3, 3])) + _rot_angle(D[:3, :3])
     med = samples[int(np.argmin(d.sum(axis=1)))]
+    tols = tol_m if tol_m is not None else [0.0] * n
     out = []
-    for T in samples:
+    for T, tol in zip(samples, tols):
         D = np.linalg.inv(med) @ T
-        if np.linalg.norm(D[:3, 3]) <= AGREE_M and _rot_angle(D[:3, :3]) <= AGREE_RAD:
+        if np.linalg.norm(D[:3, 3]) <= max(AGREE_M, 2.0 * tol) and _rot_angle(D[:3, :3]) <= AGREE_RAD:
             out.append(T)
     return out
 
 
-class ExtrinsicInitModel:
+class ExtrinsicInitModel(ModelHooks):
     """The measurement-model hook that initializes the cameras of ``extrinsics_unknown`` (it
     builds no factor: :meth:`build` takes the frame's PnP poses of those cameras,
     :meth:`after_update` turns them into samples of T_b_c with the updated state)."""
@@ -127,10 +150,12 @@ class ExtrinsicInitModel:
     def __init__(self, config: EstimatorConfig) -> None:
         self.config = config
         self.samples: dict[str, list[FloatArray]] = {}
-        self._frame: tuple[int, list[tuple[str, FloatArray]]] | None = None
+        self._tols: dict[str, list[float]] = {}  # each sample's translation_sigma_m
+        self._frame: tuple[int, list[tuple[str, FloatArray, float]]] | None = None
 
     def reset(self) -> None:
         self.samples = {}
+        self._tols = {}
         self._frame = None
 
     def build(
@@ -146,7 +171,7 @@ class ExtrinsicInitModel:
         if not pending or not self._anchored(frame, statics):
             return []
         cfg = self.config
-        found: list[tuple[str, FloatArray]] = []
+        found: list[tuple[str, FloatArray, float]] = []
         for cam in pending:
             cal = statics.calibration(cam)
             assert cal is not None
@@ -157,7 +182,9 @@ class ExtrinsicInitModel:
             if rms > cfg.init_max_reproj_px:
                 counts["extrinsic_init_pnp_rejected"] += 1
                 continue
-            found.append((cam, T_w_c))
+            tol = translation_sigma_m(cal.camera, frame.tags[cam], statics, T_w_c, cfg.pixel_sigma_px,
+                                      cfg.min_tag_side_px)
+            found.append((cam, T_w_c, tol))
         if found:
             self._frame = (pose_key, found)
         return []
@@ -182,15 +209,17 @@ class ExtrinsicInitModel:
             counts["extrinsic_init_state_rejected"] += 1
             return
         T_w_b = window.values.atPose3(pose_key).matrix()
-        for cam, T_w_c in found:
+        for cam, T_w_c, tol in found:
             buf = self.samples.setdefault(cam, [])
+            tols = self._tols.setdefault(cam, [])
             buf.append(np.linalg.inv(T_w_b) @ T_w_c)
+            tols.append(tol)
             counts["extrinsic_init_samples"] += 1
-            del buf[:-MAX_SAMPLES]
+            del buf[:-MAX_SAMPLES], tols[:-MAX_SAMPLES]
             if len(buf) < N_SAMPLES:
                 continue
-            good = agreeing(buf)
+            good = agreeing(buf, tols)
             if len(good) >= N_SAMPLES:
                 statics.set_unknown_extrinsic(cam, mean_pose(good))
                 counts["extrinsics_initialized"] += 1
-                del self.samples[cam]
+                del self.samples[cam], self._tols[cam]

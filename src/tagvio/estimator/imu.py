@@ -11,7 +11,13 @@ signal (linear interpolation between samples); every sub-interval between consec
 (``t0``, the sample times strictly inside, ``t1``) is integrated with the signal's mean over it. A
 sample straddling a frame time is thereby split exactly, and a frame time between two samples is
 handled by interpolation. Past the newest sample (the newest frame of a live stream arrives before
-the next IMU sample), the newest sample is held.
+the next IMU sample), the newest sample is held. Samples are taken as instantaneous values of the
+rates at their time stamps (as Kalibr, VINS and OpenVINS take them, and as the simulator writes them).
+
+gtsam's step (forward Euler) rotates the specific force by the rotation at the step's start; each
+sub-interval's accelerometer value is therefore pre-rotated by half the step's rotation
+(:meth:`ImuInterval.accel_at_mid_rotation`), which removes an error of first order in the sample
+interval (0.89 mm/s of velocity delta per 50 ms at 200 Hz on the calibration sweep, now 0.0076).
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.errors import EstimatorError
+from tagvio.geometry.lie import so3_exp
 from tagvio.io.calibration import ImuCalibration
 from tagvio.io.records import ImuData, ImuSample
 
@@ -78,10 +85,31 @@ class ImuInterval:
         self, params: gtsam.PreintegrationCombinedParams, bias: gtsam.imuBias.ConstantBias
     ) -> gtsam.PreintegratedCombinedMeasurements:
         pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
+        accel = self.accel_at_mid_rotation(bias)
         for k in range(self.dt.shape[0]):
             if self.dt[k] > 0.0:
-                pim.integrateMeasurement(self.accel[k], self.gyro[k], float(self.dt[k]))
+                pim.integrateMeasurement(accel[k], self.gyro[k], float(self.dt[k]))
         return pim
+
+    def accel_at_mid_rotation(self, bias: gtsam.imuBias.ConstantBias) -> FloatArray:
+        """The accelerometer values (K, 3) to hand gtsam so that each sub-interval's specific force
+        is rotated by the body's rotation at the sub-interval's middle.
+
+        gtsam integrates a step with the rotation at its start (forward Euler: ``dv += R_k a dt``),
+        while the mean specific force over the step belongs to its middle; the body turns by
+        ``omega dt / 2`` in between, so the velocity delta is off by ``R_k (omega x a) dt^2 / 2``
+        per step, an error of first order in the sample interval that biases the camera-IMU
+        extrinsics (docs/estimator.md, "IMU discretization"). Handing gtsam
+        ``Exp(omega dt / 2) (a - b_a) + b_a`` (bias-corrected rates of the integration bias) makes
+        ``R_k Exp(omega dt / 2) (a - b_a)`` the rotated specific force: midpoint accuracy, second
+        order in dt. The bias Jacobians gtsam keeps differ from the exact ones by that half-step
+        rotation (a few mrad), which only matters to the first-order bias correction."""
+        ba = np.asarray(bias.accelerometer(), dtype=np.float64).reshape(3)
+        bg = np.asarray(bias.gyroscope(), dtype=np.float64).reshape(3)
+        if self.dt.shape[0] == 0:
+            return self.accel.copy()
+        R_half = so3_exp(0.5 * (self.gyro - bg) * self.dt[:, None])
+        return np.asarray(np.einsum("kij,kj->ki", R_half, self.accel - ba) + ba)
 
 
 class ImuBuffer:

@@ -23,13 +23,15 @@ from tagvio.estimator.keys import is_state_key
 from tagvio.estimator.types import State
 from tagvio.estimator.window import MarginalConditional, subset
 
-__all__ = ["DeferredStates", "KeyframePolicy", "OrderedRelease"]
+__all__ = ["DeferredStates", "OrderedRelease", "WindowKeyframes"]
 
 Slot = tuple[int, int]  # (state index, t_ns)
 
 
-class KeyframePolicy:
-    """Which states of the window are keyframes, and which non-keyframes leave now.
+class WindowKeyframes:
+    """Which states of the window are keyframes, and which non-keyframes leave now (the window's
+    bookkeeping of ``keyframe_interval_s``; the visual frontend's keyframe thresholds are
+    :class:`tagvio.frontend.keyframes.KeyframePolicy`).
 
     ``interval_s`` <= 0 turns the policy off: every state is a keyframe.
     """

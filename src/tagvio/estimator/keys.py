@@ -4,7 +4,9 @@ States (one per frame in the window, index i counts frames since the start of th
 ``X(i)`` Pose3 ``T_w_b``, ``V(i)`` velocity ``v_w_b`` (3,), ``B(i)`` ``imuBias.ConstantBias``.
 Static parameters: ``E(k)`` Pose3 ``T_b_c`` of camera k (estimated extrinsics), ``T(j)`` Pose3
 ``T_w_t`` of the j-th tag estimated online, ``G`` Unit3 direction of gravity in w, ``D``
-Vector1 camera-IMU time offset ``t_d`` (s; one shared by the cameras).
+Vector1 camera-IMU time offset ``t_d`` (s; one shared by the cameras), ``K(k)`` Vector intrinsics
+of camera k (:mod:`tagvio.estimator.intrinsics`). Map points ``L(n)`` (``landmarks.py``). Each
+letter is a kind of :mod:`tagvio.estimator.params` (value type, chart, prior, marginalization).
 """
 
 from __future__ import annotations
@@ -12,6 +14,18 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from tagvio.estimator.params import (
+    BIAS,
+    EXTRINSIC,
+    GRAVITY_DIRECTION,
+    INTRINSICS,
+    PARAMS,
+    POSE,
+    TAG_POSE,
+    TIME_OFFSET_KIND,
+    VELOCITY,
+    key_index,
+)
 from tagvio.estimator.types import State
 
 __all__ = [
@@ -19,6 +33,7 @@ __all__ = [
     "TIME_OFFSET",
     "B",
     "E",
+    "K",
     "T",
     "V",
     "X",
@@ -30,47 +45,47 @@ __all__ = [
 
 
 def X(i: int) -> int:
-    return int(gtsam.symbol("x", i))
+    return POSE.key(i)
 
 
 def V(i: int) -> int:
-    return int(gtsam.symbol("v", i))
+    return VELOCITY.key(i)
 
 
 def B(i: int) -> int:
-    return int(gtsam.symbol("b", i))
+    return BIAS.key(i)
 
 
 def E(k: int) -> int:
-    return int(gtsam.symbol("e", k))
+    return EXTRINSIC.key(k)
 
 
 def T(j: int) -> int:
-    return int(gtsam.symbol("t", j))
+    return TAG_POSE.key(j)
 
 
-GRAVITY = int(gtsam.symbol("g", 0))
-TIME_OFFSET = int(gtsam.symbol("d", 0))
+def K(k: int) -> int:
+    return INTRINSICS.key(k)
 
 
-_CHR_SHIFT = 56  # gtsam.Symbol: the character in the key's top 8 bits, the index below
-_INDEX_MASK = (1 << _CHR_SHIFT) - 1
-_LANDMARK = ord("l")
-_STATE = frozenset(map(ord, "xvb"))
+GRAVITY = GRAVITY_DIRECTION.key(0)
+TIME_OFFSET = TIME_OFFSET_KIND.key(0)
 
 
 def state_index(key: int) -> int:
     """The state index i of ``X(i)``, ``V(i)`` or ``B(i)``."""
-    return int(key) & _INDEX_MASK
+    return key_index(key)
 
 
 def is_state_key(key: int) -> bool:
-    return (int(key) >> _CHR_SHIFT) in _STATE
+    """Whether ``key`` is a per-frame state variable (the registry's role ``state``)."""
+    return PARAMS.role(key) == "state"
 
 
 def elimination_ordering(keys: list[int]) -> list[int]:
     """The window's elimination order: landmarks (``l``) first, then the states newest first,
-    then the static parameters (extrinsics, tags, gravity, time offset, any other key).
+    then the static parameters (extrinsics, tags, gravity, time offset, any other key); the roles
+    come from the parameter registry (:data:`tagvio.estimator.params.PARAMS`).
 
     Each landmark is a leaf of the elimination tree (its Schur complement onto the states that
     see it), the static parameters, linked to every state, stay in the root. Measured on the
@@ -78,19 +93,7 @@ def elimination_ordering(keys: list[int]) -> list[int]:
     3.1 ms for the multifrontal Cholesky against 4.1 ms with gtsam's default (COLAMD computed at
     each call, 0.5-0.7 ms of it), 3.4 ms with the COLAMD order given; the states oldest first
     instead cost 5.0 ms (fill-in along the chain)."""
-    lms: list[int] = []
-    states: list[int] = []
-    rest: list[int] = []
-    for k in keys:
-        c = k >> _CHR_SHIFT
-        if c == _LANDMARK:
-            lms.append(k)
-        elif c in _STATE:
-            states.append(k)
-        else:
-            rest.append(k)
-    states.sort(key=lambda k: (-(k & _INDEX_MASK), k))
-    return lms + states + rest
+    return PARAMS.elimination_ordering(keys)
 
 
 def imu_state_from_values(values: gtsam.Values, i: int, t_ns: int) -> State:

@@ -4,12 +4,24 @@ in one pass.
 Every observation the model keeps (waiting for a second state, or in the problem as a projection
 factor) is one row of an :class:`ObservationTable`: pose key, camera, pixel, camera centre at the
 time (for the parallax test), and the factor once it has one. A landmark or a waiting point holds
-a :class:`Track`: its rows and their pose keys, in observation order (one observation per state).
+a :class:`Track`: its rows and their pose keys, in observation order (one observation per camera
+and state: a stereo rig gives a point two at one state).
 The per-update work over all observations of the window (the chi-square gate's residuals) then
 gathers arrays instead of walking Python objects: 1,600 observations in ~0.2 ms instead of ~2.4 ms.
 
 Rows are appended; a row that leaves (gated, dropped, conditioned, its landmark gone) is simply no
 longer referenced, and the table is compacted (rows renumbered, in order) when it fills.
+
+Factors (:func:`projection_factor_maker`): gtsam's C++ projection factors on the camera's gtsam
+calibration (``Cal3_S2``, ``Cal3DS2``, ``Cal3Fisheye``: the same model as
+:class:`~tagvio.geometry.camera.PinholeCamera`, tested to agree). A radtan camera with ``k3 != 0``
+has no gtsam calibration (``Cal3DS2`` has no k3): its observations are undistorted to normalized
+coordinates ``x_n`` with the full model (:class:`UndistortedObservations`) and enter a projection
+factor on the unit ``Cal3_S2`` with the noise carried through the distortion: with
+``J = d uv / d x_n`` at the measurement, the information ``J^T J / sigma^2``, so the whitened
+residual ``R (pi_n(p) - x_n)`` is the pixel residual over ``sigma`` to first order in the residual
+(the neglected second-order term is ``|d2 uv / d x_n2| |e|^2``: below 1e-4 px for a pixel error of
+1 px on EuRoC-like lenses) and the Huber weight acts on the same pixel error.
 """
 
 from __future__ import annotations
@@ -22,9 +34,21 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from tagvio.estimator.intrinsics import make_map_point_factor
 from tagvio.estimator.statics import StaticRegistry
+from tagvio.geometry.camera import PinholeCamera
+from tagvio.geometry.distortion import distort_jacobian
+from tagvio.geometry.gtsam_adapter import calibration_from_camera, has_calibration
 
-__all__ = ["ObservationTable", "Track", "projection_factor_maker", "reprojection_errors"]
+__all__ = [
+    "ObservationTable",
+    "Track",
+    "UndistortedObservations",
+    "camera_factor_maker",
+    "projection_factor_calibration",
+    "projection_factor_maker",
+    "reprojection_errors",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -41,12 +65,19 @@ _ESTIMATED = {
 
 
 def projection_factor_maker(
-    K: Any, ext_key: int | None, T_b_c: FloatArray, noise: gtsam.noiseModel.Base
+    K: Any, ext_key: int | None, T_b_c: FloatArray, noise: gtsam.noiseModel.Base,
+    intrinsics: tuple[PinholeCamera, int] | None = None,
 ) -> Callable[[FloatArray, int, int], Any]:
     """``make(uv (2,), pose key, landmark key) -> factor``: gtsam's projection factor for the
     calibration ``K`` (Cal3DS2, Cal3Fisheye or Cal3_S2) with the extrinsics fixed at ``T_b_c``
     (``body_P_sensor``), or, with ``ext_key``, gtsam_unstable's factor on (pose, extrinsics,
-    point)."""
+    point). ``intrinsics`` (camera, key of its block): the camera's intrinsics are a variable,
+    :func:`tagvio.estimator.intrinsics.make_map_point_factor` (``K`` unused)."""
+    if intrinsics is not None:
+        cam, intr_key = intrinsics
+        T_bc = np.asarray(T_b_c, dtype=np.float64)
+        return lambda uv, pk, lk: make_map_point_factor(cam, uv, noise, pk, lk, intr_key, ext_key,
+                                                        None if ext_key is not None else T_bc)
     kind = type(K).__name__
     if ext_key is None:
         cls = getattr(gtsam, _FIXED[kind])
@@ -56,6 +87,38 @@ def projection_factor_maker(
 
     cls = getattr(gtsam_unstable, _ESTIMATED[kind])
     return lambda uv, pk, lk: cls(uv, noise, pk, ext_key, lk, K)
+
+
+def camera_factor_maker(
+    cal: Any, ext_key: int | None, T_b_c: FloatArray, noise: gtsam.noiseModel.Base, table: ObservationTable
+) -> Callable[[FloatArray, int, int], Any]:
+    """``make(uv (2,), pose key, landmark key) -> factor`` for ``cal``: a gtsam calibration
+    (:func:`projection_factor_calibration`; then :func:`projection_factor_maker`) or the
+    :class:`UndistortedObservations` of a camera gtsam has no calibration of (then each
+    observation has its own noise, ``noise`` is unused, and the pixels are looked up in ``table``)."""
+    if not isinstance(cal, UndistortedObservations):
+        return projection_factor_maker(cal, ext_key, T_b_c, noise)
+    K = cal.K
+
+    def look(uv: FloatArray) -> tuple[FloatArray, Any]:
+        return cal.lookup(uv, table)
+
+    if ext_key is None:
+        cls = getattr(gtsam, _FIXED["Cal3_S2"])
+        body = gtsam.Pose3(T_b_c)
+        return lambda uv, pk, lk: cls(*look(uv), pk, lk, K, False, False, body)
+    import gtsam_unstable
+
+    cls = getattr(gtsam_unstable, _ESTIMATED["Cal3_S2"])
+    return lambda uv, pk, lk: cls(*look(uv), pk, ext_key, lk, K)
+
+
+def projection_factor_calibration(camera: PinholeCamera, name: str, sigma_px: float, huber_k: float) -> Any:
+    """What :func:`camera_factor_maker` takes for ``camera`` (observed as ``name``): its gtsam
+    calibration, or, for a radtan camera with ``k3 != 0``, its :class:`UndistortedObservations`."""
+    if has_calibration(camera):
+        return calibration_from_camera(camera)
+    return UndistortedObservations(camera, name, sigma_px, huber_k)
 
 
 @dataclass
@@ -70,8 +133,8 @@ class Track:
         self.poses.append(pose_key)
 
     def pop_pose(self, pose_key: int) -> int | None:
-        """Take the observation of state ``pose_key`` out of the track; returns its row (None
-        when the state did not observe it)."""
+        """Take one observation of state ``pose_key`` out of the track (the first; a stereo state
+        has one per camera: call until None); returns its row (None when there is none left)."""
         if pose_key not in self.poses:
             return None
         k = self.poses.index(pose_key)
@@ -97,6 +160,7 @@ class ObservationTable:
         self.cameras: list[str] = []
         self._code: dict[str, int] = {}
         self.n = 0
+        self.compactions = 0  # how often the rows were renumbered
         self._alloc(capacity)
 
     def _alloc(self, capacity: int) -> None:
@@ -138,6 +202,7 @@ class ObservationTable:
         self.pose[:m], self.cam[:m], self.uv[:m], self.c_w[:m] = (a[keep] for a in old[:4])
         self.factor[:m] = [old[4][i] for i in keep.tolist()]
         self.n = m
+        self.compactions += 1
         for t in tracks:
             t.rows = remap[t.rows].tolist()
 
@@ -161,6 +226,75 @@ class ObservationTable:
         self.c_w[r0:r0 + k] = c_w
         self.n += k
         return r0
+
+
+class UndistortedObservations:
+    """The observations of one camera that gtsam has no calibration of (radtan with ``k3 != 0``)
+    as normalized coordinates with their own noise (module docstring): :meth:`lookup` gives
+    ``(x_n (2,), noise)`` for a pixel of the camera's rows of a table. The rows appended since
+    the last lookup are undistorted together (one vectorized call of the camera model: a single
+    pixel costs about as much as a frame's), pixels not in the table one by one. A pixel without a
+    preimage in the model's valid range (the frontend tracks none) gets a factor of no weight."""
+
+    K = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)  # the unit camera: pixels are normalized coordinates
+
+    def __init__(self, camera: PinholeCamera, name: str, sigma_px: float, huber_k: float) -> None:
+        self.camera = camera
+        self.name = name
+        self.inv_var = 1.0 / (sigma_px * sigma_px)
+        self.huber = gtsam.noiseModel.mEstimator.Huber.Create(huber_k)
+        self._void = gtsam.noiseModel.Isotropic.Sigma(2, 1e6)
+        self._cache: dict[bytes, tuple[FloatArray, Any]] = {}
+        self._table: ObservationTable | None = None  # the table scanned, its rows undistorted
+        self._scanned = 0
+        self._compactions = 0
+
+    def lookup(self, uv: FloatArray, table: ObservationTable) -> tuple[FloatArray, Any]:
+        """``(x_n (2,), noise)`` of the pixel ``uv`` (2,), a row of ``table`` or not."""
+        uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(2)
+        key = uv.tobytes()
+        hit = self._cache.get(key)
+        if hit is None:
+            self._scan(table)
+            hit = self._cache.get(key)
+            if hit is None:
+                self._add(uv.reshape(1, 2))
+                hit = self._cache[key]
+        return hit
+
+    def _scan(self, tab: ObservationTable) -> None:
+        if tab is not self._table or tab.compactions != self._compactions:
+            # another table (a reset) or rows renumbered: forget, undistort the live rows anew
+            self._cache.clear()
+            self._table, self._scanned, self._compactions = tab, 0, tab.compactions
+        if tab.n <= self._scanned or self.name not in tab.cameras:
+            return
+        lo = self._scanned
+        rows = lo + np.flatnonzero(tab.cam[lo:tab.n] == tab.code(self.name))
+        self._scanned = tab.n
+        if rows.size:
+            self._add(tab.uv[rows])
+
+    def _add(self, uv: FloatArray) -> None:
+        cam = self.camera
+        xn = cam.undistort(uv)
+        ok = np.all(np.isfinite(xn), axis=1)
+        xs = np.where(ok[:, None], xn, 0.0)
+        j00, j01, j11 = distort_jacobian(cam.distortion, cam.dist_coeffs, xs[:, 0], xs[:, 1])
+        # J = diag(fx, fy) [[j00, j01], [j01, j11]]; information J^T J / sigma^2
+        a, b, c, d = cam.fx * j00, cam.fx * j01, cam.fy * j01, cam.fy * j11
+        info = np.empty((uv.shape[0], 2, 2))
+        info[:, 0, 0] = a * a + c * c
+        info[:, 0, 1] = info[:, 1, 0] = a * b + c * d
+        info[:, 1, 1] = b * b + d * d
+        info *= self.inv_var
+        for i in range(uv.shape[0]):
+            key = np.ascontiguousarray(uv[i]).tobytes()
+            if ok[i]:
+                gauss = gtsam.noiseModel.Gaussian.Information(info[i])
+                self._cache[key] = (xn[i].copy(), gtsam.noiseModel.Robust.Create(self.huber, gauss))
+            else:
+                self._cache[key] = (np.zeros(2), self._void)
 
 
 def reprojection_errors(

@@ -2,11 +2,14 @@
 
 Each map point observed by the frontend (``FrameMeasurements.points``, one
 :class:`~tagvio.frontend.messages.FrontendResult` per camera; only points with a position are used)
-becomes a ``Point3`` variable ``L(n)`` (world frame, metres) once it has been observed from two
-states of the window; before that its observations wait (a single view leaves its depth
-undetermined), and once the rays from the observing camera centres span ``vo_min_parallax_deg``;
+becomes a ``Point3`` variable ``L(n)`` (world frame, metres) once it has ``vo_min_views`` (2)
+observations in the window, from two states or from two cameras of a stereo rig at one state;
+before that its observations wait (a single view leaves its depth undetermined), and once the
+rays from the observing camera centres span ``vo_min_parallax_deg``;
 a weak prior at its map position (``vo_landmark_prior_sigma_m``, 1 m) keeps a variable with
-little parallax well-posed. Every observation is one gtsam C++ projection factor with a Huber-robust isotropic
+little parallax well-posed. A candidate (no position yet) seen by two cameras at one state is
+triangulated from that pair (``vo_stereo_init``, :mod:`~tagvio.estimator.stereo_init`). Every
+observation, of every camera, is one gtsam C++ projection factor with a Huber-robust isotropic
 pixel noise (``vo_pixel_sigma_px``, ``vo_huber_k``; one factor per observation, so the robust
 weight is per observation):
 
@@ -21,23 +24,22 @@ and each track's image velocity (:func:`~tagvio.estimator.landmark_obs.shift_by_
 Chi-square gate (after every update, vectorized numpy over all observations of the window):
 an observation whose squared pixel error over ``vo_gate_sigma_px``^2 exceeds ``vo_chi2_gate`` (2 DoF, 9.21 =
 99 %) leaves the problem (``vo_obs_gated``); a landmark with half or more of its observations
-gated, or left with fewer than two, leaves the problem, and in the first case the map too
+gated, or left with fewer than two observations, leaves the problem, and in the first case the map too
 (reason ``outlier``, ``vo_landmarks_outlier``). The refined positions are written back to the
 :class:`~tagvio.mapping.map.Map` (``set_positions(..., state=TRACKED)``, with the RMS pixel
 error), so the frontend and ``map.ply`` see them and each point keeps its history.
 
 Budget (``vo_max_landmarks``): when more points are ready to become variables than the budget
-leaves room for, the longest tracks (most observing states in the window) go first; the others
+leaves room for, the longest tracks (most observations in the window) go first; the others
 wait (``vo_landmarks_over_budget``) while their observations stay in the window.
 
 Marginalization policy (``vo_marginalization``) when a state leaves the window (docs/vo.md):
-``"marginalize"`` (landmarks first observed by the leaving state are eliminated with it; a
-non-keyframe's observations are dropped), ``"keep"`` (its observations enter the prior, the
-landmark stays while observed), ``"condition"`` (default: its observations leave the problem,
-their information, the state held at its estimate, joins a Gaussian prior on the landmark alone,
-replaced at every step or lazily, ``vo_condition_refresh``; the states' prior stays sparse; the
-landmark is erased with its last observation) or ``"drop"`` (its observations are dropped;
-landmarks left with fewer than two observations leave the problem).
+``"condition"`` (default: its observations leave the problem, their information, the state held
+at its estimate, joins a Gaussian prior on the landmark alone, replaced at every step or lazily,
+``vo_condition_refresh``; the states' prior stays sparse; the landmark is erased with its last
+observation) or ``"marginalize"`` (landmarks first observed by the leaving state are eliminated
+with it; a non-keyframe's observations are dropped, and landmarks left with fewer than two
+observations leave the problem).
 
 Map points not observed since the oldest state left are removed from the map (``left_window``).
 """
@@ -59,15 +61,18 @@ from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.landmark_obs import (
     ObservationTable,
     Track,
+    camera_factor_maker,
+    projection_factor_calibration,
     projection_factor_maker,
     reprojection_errors,
     shift_by_time_offset,
 )
-from tagvio.estimator.measurements import BuiltFactor
+from tagvio.estimator.measurements import BuiltFactor, ModelHooks
+from tagvio.estimator.params import MAP_POINT
 from tagvio.estimator.point_store import PointStore
 from tagvio.estimator.statics import StaticRegistry
+from tagvio.estimator.stereo_init import seed_stereo
 from tagvio.estimator.types import FrameMeasurements
-from tagvio.geometry.gtsam_adapter import calibration_from_camera
 from tagvio.mapping.mappoint import PointState, RemovalReason
 
 __all__ = ["L", "MapPointModel", "PointStore"]
@@ -77,7 +82,7 @@ FloatArray = NDArray[np.float64]
 
 def L(n: int) -> int:
     """Key of landmark variable number ``n`` (a new number for every variable created)."""
-    return int(gtsam.symbol("l", n))
+    return MAP_POINT.key(n)
 
 
 @dataclass
@@ -87,14 +92,13 @@ class _Landmark:
     track: Track = field(default_factory=Track)  # its observations in the problem (rows, pose keys)
     n_gated: int = 0
     prior: Any = None
-    in_prior: bool = False  # ("keep" policy) some of its factors were marginalized into the prior
     conditioned: bool = False  # ("condition") its prior holds observations of states that left
     prior_info: Any = None  # ("condition") the conditioned information (3, 3) and mean (3,)
     prior_mean: Any = None
     graph_trace: float = 0.0  # ("condition") trace of the information of the prior in the graph
 
 
-class MapPointModel:
+class MapPointModel(ModelHooks):
     """The map point measurement model (see the module docstring). One per estimator."""
 
     name = "points"
@@ -121,6 +125,7 @@ class MapPointModel:
         self._pending: dict[int, Track] = {}  # map id -> observations waiting for a 2nd state
         self._alive: dict[int, int] = {}  # pose keys of the window -> t_ns
         self._obs = ObservationTable()  # the rows of every track
+        self._newest: tuple[int, float] = (0, float("nan"))  # pose key, median px error (after_update)
         self._last_uv: dict[str, tuple[int, NDArray[np.int64], FloatArray]] = {}  # per camera
 
     @property
@@ -158,17 +163,22 @@ class MapPointModel:
         counts: Counter[str],
     ) -> list[BuiltFactor]:
         self._alive[pose_key] = frame.t_ns
+        self._newest = (pose_key, float("nan"))
         out: list[BuiltFactor] = []
         new_ids: list[int] = []
         n_obs = 0
         tab = self._obs
         t_d = statics.time_offsets_s()  # empty unless estimated; reading it creates nothing
+        seeded = np.zeros(0, np.int64)  # candidates this stereo frame gave a position
+        if self.config.vo_stereo_init and len(frame.points) > 1:
+            seeded = seed_stereo(frame, T_w_b, statics, self.config.vo_min_parallax_deg, self.map, counts)
         for cam in sorted(frame.points):
             res = frame.points[cam]
             if statics.camera(cam) is None:
                 counts["skipped_uncalibrated_camera"] += int(np.sum(res.has_position))
                 continue
-            sel = np.flatnonzero(res.has_position)
+            sel = np.flatnonzero(res.has_position | np.isin(res.point_ids, seeded) if seeded.size
+                                 else res.has_position)
             _, T_b_c = statics.extrinsic(cam)
             c_w = (T_w_b @ T_b_c)[:3, 3].copy()
             make = self._maker(cam, statics)
@@ -181,12 +191,9 @@ class MapPointModel:
             r0 = tab.append(pose_key, cam, uvs, c_w)
             for i, pid in enumerate(res.point_ids[sel].tolist()):
                 lm = self._lm.get(pid)
-                if lm is not None:
-                    tr = lm.track
-                    if tr.poses and tr.poses[-1] == pose_key:
-                        continue  # seen by two cameras at once: one observation per state (mono VO)
+                if lm is not None:  # (each camera's observation at this state is a factor)
                     f = tab.factor[r0 + i] = make(uvs[i], pose_key, lm.key)
-                    tr.append(r0 + i, pose_key)
+                    lm.track.append(r0 + i, pose_key)
                     out.append(BuiltFactor(f, keys=self._keys(cam, pose_key, lm.key)))
                     n_obs += 1
                     continue
@@ -195,26 +202,48 @@ class MapPointModel:
                     pend = self._pending[pid] = Track()
                 elif pend.poses and pend.poses[0] not in self._alive:
                     pend.keep([p in self._alive for p in pend.poses])
-                if not pend.poses or pend.poses[-1] != pose_key:
-                    pend.append(r0 + i, pose_key)
+                pend.append(r0 + i, pose_key)
                 if len(pend) >= self.config.vo_min_views:
                     new_ids.append(pid)
         counts["vo_observations"] += n_obs
         if new_ids:
-            out.extend(self._create(new_ids, statics, counts))
+            out.extend(self._create(list(dict.fromkeys(new_ids)), statics, counts))  # (once per point)
         return out
+
+    def _forget_pending(self, pose_key: int) -> None:
+        """The waiting observations of state ``pose_key`` leave (it left or was not kept)."""
+        for pid in list(self._pending):
+            pend = self._pending[pid]
+            while pend.pop_pose(pose_key) is not None:
+                pass
+            if not pend.rows:
+                del self._pending[pid]
+
+    def drop_state(self, pose_key: int) -> None:
+        """The state ``pose_key`` was not kept (its frame built no factor, so the next frame takes
+        its number): forget the frame, its entry among the window's states and its observations
+        waiting for a second state, which would otherwise stand under the next frame's state."""
+        self._alive.pop(pose_key, None)
+        self._forget_pending(pose_key)
+        if self._newest[0] == pose_key:
+            self._newest = (0, float("nan"))
 
     def _maker(self, cam: str, statics: StaticRegistry) -> Any:
         """A function (uv, pose key, landmark key) -> factor for camera ``cam`` (class, calibration
         and extrinsics looked up once)."""
         cal = statics.camera(cam)
         assert cal is not None
-        K = self._cal.get(cam)
-        if K is None:
-            K = self._cal[cam] = calibration_from_camera(cal.camera)
         ext_key, T_b_c = statics.extrinsic(cam)
         self._cams[cam] = (cal.camera, ext_key, np.asarray(T_b_c, dtype=np.float64))
-        return projection_factor_maker(K, ext_key, T_b_c, self._noise)
+        intr_key = statics.intrinsics(cam)  # estimated intrinsics: the factor on K(k)
+        if intr_key is not None:
+            return projection_factor_maker(None, ext_key, T_b_c, self._noise, (cal.camera, intr_key))
+        K = self._cal.get(cam)
+        if K is None:  # the gtsam calibration, or the undistortion of a radtan camera with k3
+            K = self._cal[cam] = projection_factor_calibration(
+                cal.camera, cam, self.config.vo_pixel_sigma_px, self.config.vo_huber_k
+            )
+        return camera_factor_maker(K, ext_key, T_b_c, self._noise, self._obs)
 
     def _create(self, new_ids: list[int], statics: StaticRegistry, counts: Counter[str]) -> list[BuiltFactor]:
         """Landmark variables for the points in ``new_ids`` whose waiting observations span the
@@ -268,6 +297,7 @@ class MapPointModel:
 
     def after_update(self, window: Any, t_ns: int, statics: StaticRegistry, counts: Counter[str]) -> None:
         """Chi-square gate, then write the refined positions back to the map."""
+        self._newest = (self._newest[0], float("nan"))
         if not self._lm:
             return
         values = window.values
@@ -278,6 +308,9 @@ class MapPointModel:
         rows = np.fromiter(chain.from_iterable(lm.track.rows for lm in lms), dtype=np.intp)
         P_l = np.array([values.atPoint3(lm.key) for lm in lms], dtype=np.float64).reshape(-1, 3)
         err = reprojection_errors(self._obs, rows, np.repeat(P_l, n_obs, axis=0), values, statics)
+        newest = err[self._obs.pose[rows] == self._newest[0]]  # before the gate takes them out
+        if newest.size:
+            self._newest = (self._newest[0], float(np.median(newest)))
         gate = np.sqrt(self.config.vo_chi2_gate) * self.config.vo_gate_sigma_px
         bad = ~(err <= gate)
         ok = np.isfinite(err) & ~bad
@@ -305,12 +338,18 @@ class MapPointModel:
         fin = np.all(np.isfinite(pos), axis=1)
         self.map.set_positions(ids[fin], pos[fin], t_ns, rms[fin], state=PointState.TRACKED)
 
+    def newest_reprojection_px(self) -> float:
+        """The median pixel error of the newest state's map point observations at the last update's
+        estimate, before the gate (NaN without any): the divergence check of a run without tags
+        (a median: the mismatches the Huber loss and the gate are there for do not move it)."""
+        return self._newest[1]
+
     def _gate(
         self, bad: NDArray[np.bool_], n_obs: NDArray[np.intp], window: Any, counts: Counter[str]
     ) -> None:
         """Take the gated observations (``bad``, in landmark order) out of the problem; a
         landmark with half or more of its observations gated leaves the problem and the map
-        (outlier), one left with fewer than two observing states leaves the problem."""
+        (outlier), one left with fewer than two observations leaves the problem."""
         owners = np.repeat(np.arange(len(n_obs)), n_obs)
         starts = np.r_[0, np.cumsum(n_obs)[:-1]]
         pid_list = list(self._lm)
@@ -332,7 +371,7 @@ class MapPointModel:
             counts["vo_obs_gated"] += len(gated)
             lm.track.keep((~mine).tolist())
             ids = {id(factor[r]) for r in gated}
-            if len(set(lm.track.poses)) < 2 and not (lm.in_prior or lm.conditioned):
+            if len(lm.track) < 2 and not lm.conditioned:
                 window.remove_factors(ids)
                 self._remove_landmark(pid, window)
                 counts["vo_landmarks_underconstrained"] += 1
@@ -345,20 +384,14 @@ class MapPointModel:
             window.remove_factors(drop)
 
     def _remove_landmark(self, pid: int, window: Any) -> None:
-        """Take a landmark out of the problem now: its factors leave the window and its value is
-        erased, or, when the prior already involves it (``keep`` policy), it is marginalized."""
+        """Take a landmark out of the problem now: its factors (observations and its own prior)
+        leave the window and its value is erased (no marginal prior involves a landmark that is
+        still a variable)."""
         lm = self._lm.pop(pid)
-        # in the prior: its weak prior stays for the elimination, which the prior alone may leave
-        # rank deficient (one observation there: rank 2; Cholesky then fails as indeterminate)
         ids = {id(self._obs.factor[r]) for r in lm.track.rows}
-        if not lm.in_prior:
-            ids.add(id(lm.prior))
+        ids.add(id(lm.prior))
         window.remove_factors(ids)
-        if not window.values.exists(lm.key):
-            return
-        if lm.in_prior:
-            window.marginalize([lm.key])
-        else:
+        if window.values.exists(lm.key):
             window.values.erase(lm.key)
 
     # ---------------------------------------------------------------------- marginalizing
@@ -423,12 +456,7 @@ class MapPointModel:
         t_leave = self._alive.pop(pose_key, None)
         # the oldest state of the window leaves, or a newer one (a non-keyframe, keyframe policy)
         oldest = t_leave is None or all(t > t_leave for t in self._alive.values())
-        for pid in list(self._pending):
-            pend = self._pending[pid]
-            while pend.pop_pose(pose_key) is not None:
-                pass
-            if not pend.rows:
-                del self._pending[pid]
+        self._forget_pending(pose_key)
         factor = self._obs.factor
         extra: list[int] = []
         drop: set[int] = set()
@@ -447,23 +475,14 @@ class MapPointModel:
             if policy == "condition":
                 to_condition.append(pid)
                 continue
-            # "marginalize" and a non-keyframe leaving: its observations are dropped as under
-            # "drop" below, so that only keyframes bring landmarks into the prior (docs/vo.md)
-            if policy == "keep":
-                while tr.pop_pose(pose_key) is not None:
-                    pass
-                lm.in_prior = True
-                if not tr.rows:
-                    extra.append(lm.key)
-                    del self._lm[pid]
-                    counts["vo_landmarks_marginalized"] += 1
-                continue
+            # "marginalize" and a non-keyframe leaving: its observations are dropped, so that only
+            # keyframes bring landmarks into the prior (docs/vo.md)
             r = tr.pop_pose(pose_key)
             while r is not None:
                 drop.add(id(factor[r]))
                 counts["vo_obs_dropped"] += 1
                 r = tr.pop_pose(pose_key)
-            if len(set(tr.poses)) < 2:
+            if len(tr) < 2:
                 window.remove_factors(drop)
                 drop = set()
                 self._remove_landmark(pid, window)
@@ -491,6 +510,6 @@ class MapPointModel:
             counts["vo_map_points_left_window"] += int(gone.size)
             for pid in gone.tolist():
                 self._pending.pop(int(pid), None)
-                if int(pid) in self._lm and policy in ("drop", "condition"):
+                if int(pid) in self._lm and policy == "condition":
                     self._remove_landmark(int(pid), window)
         return extra

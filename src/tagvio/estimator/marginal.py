@@ -19,46 +19,42 @@ basis, ``A_g * d local(g_lin, g Exp(xi)) / d xi``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from typing import Any
 
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.estimator.keys import GRAVITY
+from tagvio.estimator.params import PARAMS, ParamKind
 
-__all__ = ["marginal_factor"]
+__all__ = ["cost_floor", "marginal_factor"]
 
 FloatArray = NDArray[np.float64]
 
 _EPS = 1e-6
 
 
-def _chart(key: int, lin: gtsam.Values) -> tuple[int, Callable[[gtsam.Values], FloatArray], bool]:
-    """(dimension, local coordinates of the current value at the linearization point, is Unit3)."""
-    c = chr(gtsam.Symbol(key).chr())
-    if c == "g":
-        u = lin.atUnit3(key)
-        return 2, lambda v: np.asarray(u.localCoordinates(v.atUnit3(key))), True
-    if c in "xet":
-        p = lin.atPose3(key)
-        return 6, lambda v: np.asarray(p.localCoordinates(v.atPose3(key))), False
-    if c == "b":
-        b = lin.atConstantBias(key)
-        return 6, lambda v: np.asarray(b.localCoordinates(v.atConstantBias(key))), False
-    if c == "l":
-        q = np.asarray(lin.atPoint3(key))
-        return 3, lambda v: np.asarray(v.atPoint3(key)) - q, False
-    x0 = np.asarray(lin.atVector(key))
-    return x0.shape[0], lambda v: np.asarray(v.atVector(key)) - x0, False
-
-
 def marginal_factor(linear: gtsam.GaussianFactor, values: gtsam.Values) -> gtsam.NonlinearFactor:
     """The nonlinear factor for a marginal (linear) factor linearized at ``values``."""
     keys = [int(k) for k in linear.keys()]
-    if GRAVITY not in keys:
+    if not any(kind is not None and kind.basis_dependent for kind in map(PARAMS.get, keys)):
         return gtsam.LinearContainerFactor(linear, values)
     return UnitAwareMarginal.create(linear, values, keys)
+
+
+def cost_floor(factor: gtsam.NonlinearFactor) -> float:
+    """The least cost a marginal prior can take, its constant: a ``LinearContainerFactor`` keeps
+    the cost of every measurement marginalized into it that no value explains (the residuals at
+    their optimum; it grows with the run), ``0.5 (c - g^T G^+ g)`` of its augmented information
+    ``[[G, g], [g^T, c]]``; a :class:`UnitAwareMarginal` has none (``|A x - b|^2`` with ``b`` in
+    the range of ``A``). Never more than the factor's cost at its linearization point."""
+    if not isinstance(factor, gtsam.LinearContainerFactor):
+        return 0.0
+    info = np.asarray(factor.factor().augmentedInformation())
+    c = float(info[-1, -1])
+    _, b = _square_root(info)  # g^T G^+ g = |b|^2 (b = L^-1 g), rank deficient marginals included
+    floor = 0.5 * (c - float(b @ b))
+    return min(max(floor, 0.0), 0.5 * c) if np.isfinite(floor) else 0.0
 
 
 
@@ -72,7 +68,7 @@ class UnitAwareMarginal:
             A, b = Ab[:, :-1], Ab[:, -1]
         else:
             A, b = _square_root(np.asarray(linear.augmentedInformation()))
-        charts = [_chart(k, values) for k in keys]
+        charts = [PARAMS.chart(k, values) for k in keys]
         cols: list[slice] = []
         j = 0
         for d, _, _ in charts:
@@ -80,7 +76,8 @@ class UnitAwareMarginal:
             j += d
         if j != A.shape[1]:
             raise ValueError(f"marginal factor: {A.shape[1]} columns for variables of total dimension {j}")
-        lin_units = {k: values.atUnit3(k) for k, (_, _, is_u) in zip(keys, charts) if is_u}
+        lin_units = {k: (PARAMS.of(k), PARAMS.of(k).read(values, k))
+                     for k, (_, _, is_u) in zip(keys, charts) if is_u}
 
         def error(this: gtsam.CustomFactor, v: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
             delta = np.concatenate([f(v) for _, f, _ in charts])
@@ -89,7 +86,8 @@ class UnitAwareMarginal:
                 for n, (k, (_, _, is_u)) in enumerate(zip(keys, charts)):
                     Ak = A[:, cols[n]]
                     if is_u:
-                        Ak = Ak @ _unit_chart_jacobian(lin_units[k], v.atUnit3(k))
+                        kind, lin = lin_units[k]
+                        Ak = Ak @ _chart_jacobian(kind, lin, kind.read(v, k))
                     H[n] = Ak
             return r
 
@@ -117,13 +115,15 @@ def _square_root(info: FloatArray) -> tuple[FloatArray, FloatArray]:
     return r[:, None] * Uk.T, (Uk.T @ g) / r
 
 
-def _unit_chart_jacobian(lin: gtsam.Unit3, cur: gtsam.Unit3) -> FloatArray:
-    """d local(lin, cur.retract(xi)) / d xi at xi = 0 (2, 2), by central differences."""
-    J = np.empty((2, 2))
-    for i in range(2):
-        e = np.zeros(2)
+def _chart_jacobian(kind: ParamKind, lin: Any, cur: Any) -> FloatArray:
+    """d local(lin, cur.retract(xi)) / d xi at xi = 0 for a basis-dependent kind (Unit3: 2x2), by
+    central differences."""
+    d = kind.tangent_dim(cur)
+    J = np.empty((d, d))
+    for i in range(d):
+        e = np.zeros(d)
         e[i] = _EPS
-        plus = np.asarray(lin.localCoordinates(cur.retract(e)))
-        minus = np.asarray(lin.localCoordinates(cur.retract(-e)))
+        plus = kind.local(lin, kind.retract(cur, e))
+        minus = kind.local(lin, kind.retract(cur, -e))
         J[:, i] = (plus - minus) / (2 * _EPS)
     return J

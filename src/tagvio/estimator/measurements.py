@@ -20,16 +20,28 @@ from numpy.typing import NDArray
 
 from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.corner_builtin import make_corner_factors
+from tagvio.estimator.factor_seam import MeasurementFactors
 from tagvio.estimator.keys import V, state_index
 from tagvio.estimator.pnp import check_corners, pnp_tag_candidates, reprojection_rms_px
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.tag_factor import TagCornerFactorData, TimeOffsetTerm, make_tag_corner_factor
+from tagvio.estimator.tag_hypotheses import (
+    DECIDE_MIN_SIGHTINGS,
+    Hypothesis,
+    choose_jointly,
+    decided,
+    tag_hypotheses,
+)
 from tagvio.estimator.types import FrameMeasurements
+from tagvio.estimator.window import Window
 from tagvio.io.tagmap import tag_corners
 
-__all__ = ["BuiltFactor", "MeasurementModel", "PendingTags", "TagMeasurementModel"]
+__all__ = ["BuiltFactor", "MeasurementModel", "ModelHooks", "PendingTags", "TagMeasurementModel"]
 
 FloatArray = NDArray[np.float64]
+
+FORCE_MIN_SIGHTINGS = 2  # earlier sightings a pending tag needs to be created where a frame is stuck
 
 
 @dataclass(frozen=True)
@@ -45,10 +57,14 @@ class BuiltFactor:
     #: a late sighting: the factor is on an earlier state (at ``late_t_ns``), made when its tag was
     #: added; it joins the window where that state still is, else only the full batch's history
     late_t_ns: int | None = None
+    #: the measurement's factors through the window's seam (:mod:`tagvio.estimator.factor_seam`),
+    #: where the model built several or owns variables; ``factor`` is then its first
+    measurement: MeasurementFactors | None = None
 
 
 class MeasurementModel(Protocol):
-    """Builds the factors of one measurement type for one frame."""
+    """Builds the factors of one measurement type for one frame, and takes part in the window's
+    life through hooks (:class:`ModelHooks` gives every hook a no-op default)."""
 
     name: str
 
@@ -63,6 +79,61 @@ class MeasurementModel(Protocol):
         """Factors on ``pose_key`` (and static parameters) from ``frame``; skips go to ``counts``."""
         ...
 
+    def after_update(self, window: Window, t_ns: int, statics: StaticRegistry, counts: Counter[str]) -> None:
+        """After the window's optimization of the frame at ``t_ns`` (gates, write-backs)."""
+        ...
+
+    def before_marginalize(self, pose_key: int, window: Window, counts: Counter[str]) -> list[int]:
+        """The state of ``pose_key`` leaves the window: keys the model eliminates with it."""
+        ...
+
+    def pending_pose_keys(self) -> set[int]:
+        """Pose keys of states the model still needs in the window (without IMU: held)."""
+        ...
+
+    def seed_points(self, ids: NDArray[np.int64], p_w: FloatArray, t_ns: int) -> int:
+        """Map point positions ``p_w`` (N, 3) of ``ids`` found by the start; returns how many took them."""
+        ...
+
+    def reset(self) -> None:
+        """A re-initialization: forget the variables and the state of the run segment."""
+        ...
+
+    def drop_state(self, pose_key: int) -> None:
+        """The state of ``pose_key`` got no factor and is erased (no IMU): forget the frame (its
+        state number is reused by the next frame)."""
+        ...
+
+    def newest_reprojection_px(self) -> float:
+        """The median pixel error of the newest state's observations (NaN: none), for the
+        divergence test."""
+        ...
+
+
+class ModelHooks:
+    """No-op defaults of :class:`MeasurementModel`'s hooks (a model overrides those it needs)."""
+
+    def after_update(self, window: Window, t_ns: int, statics: StaticRegistry, counts: Counter[str]) -> None:
+        return None
+
+    def before_marginalize(self, pose_key: int, window: Window, counts: Counter[str]) -> list[int]:
+        return []
+
+    def pending_pose_keys(self) -> set[int]:
+        return set()
+
+    def seed_points(self, ids: NDArray[np.int64], p_w: FloatArray, t_ns: int) -> int:
+        return 0
+
+    def reset(self) -> None:
+        return None
+
+    def drop_state(self, pose_key: int) -> None:
+        return None
+
+    def newest_reprojection_px(self) -> float:
+        return float("nan")
+
 
 class PendingTags:
     """Initialization of tags estimated online, robust to the planar pose ambiguity.
@@ -70,15 +141,19 @@ class PendingTags:
     Each sighting of an unknown tag adds both IPPE solutions (as ``T_w_t`` through the current
     camera pose) to its candidates. The tag is created once the camera centres of its sightings,
     seen from the tag, span ``min_parallax_deg`` (or after ``max_sightings``): the candidate with
-    the smallest reprojection RMS over all its sightings, if below ``max_rms_px``. Until then its
+    the smallest reprojection RMS over all its sightings, if below ``max_rms_px``; earlier where
+    its sightings already decide between the two IPPE branches
+    (:func:`~tagvio.estimator.tag_hypotheses.decided`). Until then its
     detections are skipped (counted as ``tag_sightings_pending_init``), but kept: once the tag is
     created, :meth:`take_sightings` returns the earlier sightings' payloads, so that their corners
     constrain the states they were seen from (a start-up that sees only a small known tag and
     larger unknown ones is otherwise fitted to the known tag alone).
     """
 
-    def __init__(self, max_rms_px: float, min_parallax_deg: float = 5.0, max_sightings: int = 30) -> None:
+    def __init__(self, max_rms_px: float, min_parallax_deg: float = 5.0, max_sightings: int = 30,
+                 sigma_px: float = 1.0) -> None:
         self.max_rms_px = max_rms_px
+        self.sigma_px = sigma_px
         self.min_parallax_rad = np.radians(min_parallax_deg)
         self.max_sightings = max_sightings
         self._obs: dict[tuple[str, int], list[tuple[Any, FloatArray, FloatArray]]] = {}
@@ -93,6 +168,38 @@ class PendingTags:
     def take_sightings(self, key: tuple[str, int]) -> list[Any]:
         """The payloads of the sightings before the one that created tag ``key`` (once)."""
         return self._released.pop(key, [])
+
+    def release(self, key: tuple[str, int]) -> None:
+        """Tag ``key`` was created elsewhere (the retroactive start): its sightings so far are
+        released for :meth:`take_sightings` (all of them) and it is pending no more."""
+        pay = self._payload.pop(key, None)
+        self._obs.pop(key, None)
+        self._cand.pop(key, None)
+        if pay:
+            self._released[key] = [x for x in pay if x is not None]
+
+    def force(self, frame: list[tuple[tuple[str, int], Any, str, FloatArray]], pose_key: int,
+              sizes: dict[tuple[str, int], float]) -> dict[tuple[str, int], FloatArray]:
+        """Create now the pending tags seen in ``frame`` ((tag, camera model, camera name,
+        corners) of the frame of state ``pose_key``, which has nothing else to go by) that have
+        ``FORCE_MIN_SIGHTINGS`` sightings from earlier states: both poses of each and the joint
+        choice (:mod:`tagvio.estimator.tag_hypotheses`). Their earlier sightings are released
+        for :meth:`take_sightings`; the frame's own (through a predicted pose) are dropped."""
+        hyps: dict[tuple[str, int], list[Hypothesis]] = {}
+        for key in {k for k, _, _, _ in frame}:
+            obs, pay = self._obs.get(key, []), self._payload.get(key, [])
+            earlier = [o for o, x in zip(obs, pay) if x is None or x[1] != pose_key]
+            if len(earlier) >= FORCE_MIN_SIGHTINGS:
+                hyps[key] = tag_hypotheses(earlier, sizes[key], self.max_rms_px)
+        chosen = choose_jointly(hyps, frame, sizes, self.max_rms_px)
+        out: dict[tuple[str, int], FloatArray] = {}
+        for tk, T in chosen.items():
+            pay = self._payload.pop(tk, [])
+            self._released[tk] = [x for x in pay if x is not None and x[1] != pose_key]
+            self._obs.pop(tk, None)
+            self._cand.pop(tk, None)
+            out[tk] = T
+        return out
 
     def observe(
         self, key: tuple[str, int], camera: Any, corners: FloatArray, size: float, T_w_c: FloatArray,
@@ -120,7 +227,11 @@ class PendingTags:
         rays /= np.linalg.norm(rays, axis=1, keepdims=True)
         spread = float(np.arccos(np.clip(np.min(rays @ rays[0]), -1.0, 1.0)))
         if spread < self.min_parallax_rad and len(obs) < self.max_sightings:
-            return None
+            if len(obs) < DECIDE_MIN_SIGHTINGS or (len(obs) > 10 and len(obs) % 5):
+                return None
+            hyps = tag_hypotheses(obs, size, self.max_rms_px)
+            if not hyps or not decided(hyps, self.sigma_px):
+                return None
         P = tag_corners(size)
         best, best_rms = None, np.inf
         for T in self._cand[key]:
@@ -144,7 +255,7 @@ class PendingTags:
         return best
 
 
-class TagMeasurementModel:
+class TagMeasurementModel(ModelHooks):
     """Tag corner reprojection: one factor per (frame, camera) with all its valid corners.
 
     Skipped with a count: detections of cameras without calibration (``skipped_uncalibrated_camera``),
@@ -161,14 +272,16 @@ class TagMeasurementModel:
     name = "tags"
 
     def __init__(
-        self, config: EstimatorConfig, body_rate: Callable[[int, int], FloatArray] | None = None
+        self, config: EstimatorConfig, body_rate: Callable[[int, int], FloatArray] | None = None,
+        use_imu: bool = False,
     ) -> None:
         self.config = config
         self.body_rate = body_rate
-        self._pending = PendingTags(config.init_max_reproj_px)
+        self.use_imu = use_imu  # the state's pose is then the IMU's prediction, not a guess
+        self._pending = PendingTags(config.init_max_reproj_px, sigma_px=config.pixel_sigma_px)
 
     def reset(self) -> None:
-        self._pending = PendingTags(self.config.init_max_reproj_px)
+        self._pending = PendingTags(self.config.init_max_reproj_px, sigma_px=self.config.pixel_sigma_px)
 
     def pending_pose_keys(self) -> set[int]:
         """Pose keys of states that saw a tag not created yet (their sightings wait for it)."""
@@ -207,6 +320,55 @@ class TagMeasurementModel:
         statics: StaticRegistry,
         counts: Counter[str],
     ) -> list[BuiltFactor]:
+        guessed = self.config.estimate_unknown_tags and frame.odometry is None and not self.use_imu
+        if not guessed or self._sees_known(frame, statics):
+            return self._build(frame, pose_key, T_w_b, statics, counts, observe=True)
+        # no tag of known pose in view (and no odometry, no IMU): the pose is a guess, its sightings of
+        # pending tags are not kept; those with earlier sightings are created now (both poses of
+        # each, chosen jointly: :mod:`tagvio.estimator.tag_hypotheses`) where they exist
+        stuck = self._pending_sightings(frame, statics)
+        sizes = {k: float(statics.tag_size(k) or 0.0) for k, _, _, _ in stuck}
+        out: list[BuiltFactor] = []
+        for key, T_w_t in sorted(self._pending.force(stuck, pose_key, sizes).items()):
+            slot = statics.add_tag(key, sizes[key], T_w_t)
+            counts["tags_added"] += 1
+            counts["tags_created_stuck"] += 1
+            out.extend(self._late_factors(key, slot, statics, counts))
+        return out + self._build(frame, pose_key, T_w_b, statics, counts, observe=False)
+
+    def _sees_known(self, frame: FrameMeasurements, statics: StaticRegistry) -> bool:
+        """Whether a calibrated camera of the frame sees a usable tag of known (or estimated) pose."""
+        for cam_name, msg in frame.tags.items():
+            if statics.camera(cam_name) is None:
+                continue
+            for det in msg.detections:
+                if (statics.tag((det.family, int(det.tag_id))) is not None
+                        and check_corners(np.asarray(det.corners, dtype=np.float64),
+                                          self.config.min_tag_side_px) is None):
+                    return True
+        return False
+
+    def _pending_sightings(self, frame: FrameMeasurements,
+                           statics: StaticRegistry) -> list[tuple[tuple[str, int], Any, str, FloatArray]]:
+        """The frame's usable sightings of unknown tags of known size (tag, camera model, camera
+        name, corners)."""
+        out: list[tuple[tuple[str, int], Any, str, FloatArray]] = []
+        for cam_name in sorted(frame.tags):
+            cal = statics.camera(cam_name)
+            if cal is None:
+                continue
+            for det in frame.tags[cam_name].detections:
+                key = (det.family, int(det.tag_id))
+                corners = np.asarray(det.corners, dtype=np.float64)
+                if (statics.tag(key) is None and statics.tag_size(key) is not None
+                        and check_corners(corners, self.config.min_tag_side_px) is None):
+                    out.append((key, cal.camera, cam_name, corners))
+        return out
+
+    def _build(self, frame: FrameMeasurements, pose_key: int, T_w_b: FloatArray, statics: StaticRegistry,
+               counts: Counter[str], observe: bool) -> list[BuiltFactor]:
+        """The frame's corner factors; ``observe``: sightings of unknown tags are recorded (and
+        create them, :class:`PendingTags`), else only counted."""
         cfg = self.config
         out: list[BuiltFactor] = []
         td_term: TimeOffsetTerm | None = None
@@ -249,6 +411,9 @@ class TagMeasurementModel:
                     if not cfg.estimate_unknown_tags or size is None:
                         counts["skipped_unknown_tag"] += 1
                         continue
+                    if not observe:
+                        counts["tag_sightings_pending_init"] += 1
+                        continue
                     late = (frame.t_ns, pose_key, cam_name, corners) if td_term is None else None
                     T_w_t = self._pending.observe(key, cal.camera, corners, size, T_w_b @ T_b_c, late)
                     if T_w_t is None:
@@ -277,11 +442,23 @@ class TagMeasurementModel:
                 extrinsic_key=ext_key,
                 pose_key=pose_key,
                 time_offset=td_term,
+                intrinsics_key=statics.intrinsics(cam_name),
             )
             counts["corners"] += data.n_corners
             counts["tag_observations"] += len(tag_T)
-            out.append(BuiltFactor(make_tag_corner_factor(data, cfg.pixel_sigma_px, cfg.huber_k), data))
+            mf = make_corner_factors(data, cfg.pixel_sigma_px, cfg.huber_k, cfg.corner_factors)
+            counts[f"corner_factors_{mf.backend}"] += 1
+            out.append(BuiltFactor(mf.factor, data, measurement=mf))
         return out
+
+    def adopt(self, key: tuple[str, int], statics: StaticRegistry, counts: Counter[str]) -> list[BuiltFactor]:
+        """Tag ``key`` was created outside this model (:mod:`tagvio.estimator.prestart`): the
+        corner factors of its sightings that waited for it, each on the state it was seen from."""
+        slot = statics.tag(key)
+        if slot is None:
+            return []
+        self._pending.release(key)
+        return self._late_factors(key, slot, statics, counts)
 
     def _late_factors(self, key: tuple[str, int], slot: Any, statics: StaticRegistry,
                       counts: Counter[str]) -> list[BuiltFactor]:
@@ -298,6 +475,7 @@ class TagMeasurementModel:
                 tag_slot=np.zeros(4, dtype=np.int64),
                 tag_T_w_t=(slot.T_w_t if slot.key is None else None,), tag_keys=(slot.key,),
                 T_b_c=T_b_c, extrinsic_key=ext_key, pose_key=pose_key, time_offset=None,
+                intrinsics_key=statics.intrinsics(cam_name),
             )
             factor = make_tag_corner_factor(data, self.config.pixel_sigma_px, self.config.huber_k)
             out.append(BuiltFactor(factor, data, late_t_ns=int(t_ns)))

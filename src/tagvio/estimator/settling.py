@@ -1,7 +1,7 @@
 """Which states must stay in the window for now (start-up and static-parameter settling).
 
 A state leaves the window (is marginalized) only once the prior it leaves behind is linearized at
-good values. Two cases hold it back, up to the window's hard bound (``mhe.MAX_WINDOW``):
+good values. Two cases hold it back, up to the window's hard bound (:data:`MAX_WINDOW`):
 
 - start-up, with an IMU: for ``init_settle_s`` after the first state nothing leaves (biases and
   gravity take seconds to settle; states marginalized before that carried a prior the run could
@@ -24,7 +24,9 @@ from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.keys import X
 from tagvio.estimator.window import Window
 
-__all__ = ["Settling"]
+MAX_WINDOW = 50  # states: hard bound of the window, also while static parameters settle
+
+__all__ = ["MAX_WINDOW", "Settling"]
 
 
 class Settling:

@@ -10,7 +10,13 @@ variables (initial value + prior factor) on first use, and reads the estimates b
   the map pose, with :func:`~tagvio.estimator.tag_priors.tag_prior_factors`) and for tags seen but
   not in the map when ``estimate_unknown_tags`` (initialized from first sight, no prior: the
   corners constrain all 6 DoF); tags estimated online and frozen by a re-initialization become
-  constants, map tags with a prior restart at their estimate with the same prior.
+  constants, map tags with a prior restart at their estimate with the same prior. A tag of a board
+  (``estimator.tag_boards``) brings the rest of its board along, tied by its layout
+  (:mod:`tagvio.estimator.boards`).
+- Camera intrinsics: a Vector variable ``K(k)`` (fx, fy, cx, cy, distortion;
+  :mod:`tagvio.estimator.intrinsics`) with a prior around the calibration for the cameras in
+  ``EstimatorConfig.estimate_intrinsics``; :meth:`StaticRegistry.camera` then returns the camera at
+  the current estimate. Constants otherwise.
 - Camera-IMU time offset ``t_d``: with ``estimate_time_offset``, one Vector1 variable ``D`` shared
   by all cameras (t_imu = t_cam + t_d, on top of each camera's calibrated ``timeshift_ns``) with a
   prior ``time_offset_s`` +- ``time_offset_sigma_s``; None otherwise (no key, no cost).
@@ -25,8 +31,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.errors import EstimatorError
+from tagvio.estimator.boards import board_of_tags, tie_factor
 from tagvio.estimator.config import EstimatorConfig
-from tagvio.estimator.keys import GRAVITY, TIME_OFFSET, E, T
+from tagvio.estimator.intrinsics import camera_at, intrinsics_prior, intrinsics_vector
+from tagvio.estimator.keys import GRAVITY, TIME_OFFSET, E, K, T
+from tagvio.estimator.params import EXTRINSIC, PARAMS, TAG_POSE, TIME_OFFSET_KIND
 from tagvio.estimator.tag_priors import PriorTag, is_practically_fixed, tag_prior_factors
 from tagvio.estimator.types import TagKey
 from tagvio.io.calibration import CameraCalibration, SensorRig
@@ -62,7 +71,7 @@ class StaticRegistry:
         self.config = config
         self.tag_map = tag_map
         names = [c.name for c in rig.cameras]
-        for opt in ("estimate_extrinsics", "extrinsics_unknown"):
+        for opt in ("estimate_extrinsics", "extrinsics_unknown", "estimate_intrinsics"):
             unknown = [c for c in getattr(config, opt) if c not in names]
             if unknown:
                 raise EstimatorError(
@@ -84,6 +93,7 @@ class StaticRegistry:
         self._prior_current: dict[TagKey, FloatArray] = {}  # estimate of a tag not live now
         self._prior_restart: dict[TagKey, tuple[FloatArray, FloatArray]] = {}  # (T, cov) after a reinit
         self.repeated_prior_factors: list[gtsam.NonlinearFactor] = []  # after a re-initialization
+        self._prior_made: set[int] = set()  # static keys whose first prior was made (in the history)
         if tag_map is not None:
             for spec in tag_map.tags:
                 T_m_t = np.asarray(spec.T_m_t, dtype=np.float64)
@@ -92,9 +102,14 @@ class StaticRegistry:
                 else:
                     self._const_tags[spec.key] = (float(spec.size), T_m_t)
         self._var_tags: dict[TagKey, tuple[float, int]] = {}
+        self._boards = board_of_tags(config.tag_boards)  # tag id -> its board (estimator.tag_boards)
         self._ext_keys: dict[str, int] = {}
         self._ext_centre: dict[str, FloatArray] = {
             c.name: np.asarray(c.T_b_c, dtype=np.float64) for c in rig.cameras
+        }
+        self._intr_keys: dict[str, int] = {}
+        self._intr_centre: dict[str, FloatArray] = {  # the prior's centre of estimated intrinsics
+            c.name: intrinsics_vector(c.camera) for c in rig.cameras if c.name in config.estimate_intrinsics
         }
         self._td_centre = float(config.time_offset_s)
         self._td: float | None = None  # current estimate once the variable exists
@@ -117,14 +132,19 @@ class StaticRegistry:
         k = self._cam_index.get(name)
         if k is None:
             return None
-        if name not in self._unknown_ext:
+        estimated = name in self._intr_centre
+        if name not in self._unknown_ext and not estimated:
             return self.rig.cameras[k]
-        if name not in self._unknown_found:
+        if name in self._unknown_ext and name not in self._unknown_found:
             return None
         cal = self._cal_cache.get(name)
-        T_b_c = self.extrinsic(name)[1]
-        if cal is None or cal.T_b_c is not T_b_c:
+        T_b_c = self.extrinsic(name)[1] if name in self._unknown_ext else self.rig.cameras[k].T_b_c
+        theta = self._intrinsics_now(name) if estimated else None
+        if cal is None or cal.T_b_c is not T_b_c or (theta is not None and not np.array_equal(
+                intrinsics_vector(cal.camera), theta)):
             cal = replace(self.rig.cameras[k], T_b_c=T_b_c)
+            if theta is not None:
+                cal = replace(cal, camera=camera_at(cal.camera, theta))
             self._cal_cache[name] = cal
         return cal
 
@@ -169,15 +189,46 @@ class StaticRegistry:
             cfg = self.config
             sig = (np.full(6, UNKNOWN_EXTRINSIC_PRIOR_SIGMA) if unknown else
                    np.r_[[cfg.extrinsic_prior_sigma_rot_rad] * 3, [cfg.extrinsic_prior_sigma_pos_m] * 3])
-            self.pending_factors.append(
-                gtsam.PriorFactorPose3(key, gtsam.Pose3(T0), gtsam.noiseModel.Diagonal.Sigmas(sig))
-            )
+            noise = gtsam.noiseModel.Diagonal.Sigmas(sig)
+            self._new_prior(key, EXTRINSIC.prior(key, gtsam.Pose3(T0), noise))
             self._estimates[key] = T0
         return key, self._estimates[key]
 
     @property
     def extrinsic_keys(self) -> dict[str, int]:
         return dict(self._ext_keys)
+
+    # ----------------------------------------------------------------------- intrinsics
+
+    def _intrinsics_now(self, name: str) -> FloatArray:
+        key = self._intr_keys.get(name)
+        return self._estimates[key] if key is not None else self._intr_centre[name]
+
+    def intrinsics(self, name: str) -> int | None:
+        """The key of camera ``name``'s intrinsics block, creating the variable with its prior on
+        first use; None when the camera's intrinsics are not estimated (``estimate_intrinsics``)."""
+        if name not in self._intr_centre:
+            return None
+        key = self._intr_keys.get(name)
+        if key is None:
+            key = K(self._cam_index[name])
+            self._intr_keys[name] = key
+            theta = self._intr_centre[name]
+            self.pending_values.insert(key, theta)
+            cfg = self.config
+            self._new_prior(key, intrinsics_prior(
+                key, self.rig.cameras[self._cam_index[name]].camera, cfg.intrinsics_prior_sigma_px,
+                cfg.intrinsics_prior_sigma_dist, theta))
+            self._estimates[key] = theta
+        return key
+
+    @property
+    def intrinsics_keys(self) -> dict[str, int]:
+        return dict(self._intr_keys)
+
+    def intrinsics_all(self) -> dict[str, FloatArray]:
+        """Per camera of ``estimate_intrinsics`` its current block (fx, fy, cx, cy, distortion)."""
+        return {name: self._intrinsics_now(name).copy() for name in sorted(self._intr_centre)}
 
     # ------------------------------------------------------------------ camera-IMU time offset
 
@@ -189,14 +240,19 @@ class StaticRegistry:
         if self._td is None:
             self._td = self._td_centre
             self.pending_values.insert(TIME_OFFSET, np.array([self._td]))
-            self.pending_factors.append(
-                gtsam.PriorFactorVector(
-                    TIME_OFFSET,
-                    np.array([self._td]),
-                    gtsam.noiseModel.Isotropic.Sigma(1, self.config.time_offset_sigma_s),
-                )
-            )
+            noise = gtsam.noiseModel.Isotropic.Sigma(1, self.config.time_offset_sigma_s)
+            self._new_prior(TIME_OFFSET, TIME_OFFSET_KIND.prior(TIME_OFFSET, np.array([self._td]), noise))
         return TIME_OFFSET, self._td
+
+    def _new_prior(self, key: int, factor: gtsam.NonlinearFactor) -> None:
+        """The prior of a static variable made (again, after a re-initialization): the first one
+        with the pending factors (window and history), a later one for the window only
+        (:meth:`take_repeated_priors`): the full batch holds each prior once."""
+        if key in self._prior_made:
+            self.repeated_prior_factors.append(factor)
+        else:
+            self._prior_made.add(key)
+            self.pending_factors.append(factor)
 
     def time_offsets_s(self) -> dict[str, float]:
         """Per camera the estimated offset t_d (s) beyond its calibrated ``timeshift_ns`` (the
@@ -279,6 +335,20 @@ class StaticRegistry:
         self._var_tags[tag] = (float(size), key)
         self.pending_values.insert(key, gtsam.Pose3(np.asarray(T_w_t, dtype=np.float64)))
         self._estimates[key] = np.asarray(T_w_t, dtype=np.float64)
+        board = self._boards.get(tag[1])
+        if board is not None:  # the rest of its board through the layout, tied to this tag
+            for j in board.T_board_tag:
+                other = (tag[0], j)
+                size_j = self.tag_size(other)
+                if j == tag[1] or self.tag(other) is not None or size_j is None:
+                    continue
+                key_j = T(self._next_tag)
+                self._next_tag += 1
+                T_w_tj = np.asarray(T_w_t, dtype=np.float64) @ board.relative(tag[1], j)
+                self._var_tags[other] = (float(size_j), key_j)
+                self.pending_values.insert(key_j, gtsam.Pose3(T_w_tj))
+                self._estimates[key_j] = T_w_tj
+                self.pending_factors.append(tie_factor(board, key, key_j, tag[1], j))
         return TagSlot(float(size), None, key)
 
     def add_constant_tag(self, tag: TagKey, size: float, T_w_t: FloatArray) -> None:
@@ -334,6 +404,9 @@ class StaticRegistry:
         for tag, (size, key) in list(self._var_tags.items()):
             self._const_tags[tag] = (size, self._estimates.pop(key))
         self._var_tags.clear()
+        for name, key in list(self._intr_keys.items()):  # restart from the estimate (new prior centre)
+            self._intr_centre[name] = self._estimates.pop(key)
+            del self._intr_keys[name]
         for name, key in list(self._ext_keys.items()):
             self._ext_centre[name] = self._estimates.pop(key)
             del self._ext_keys[name]
@@ -378,8 +451,8 @@ class StaticRegistry:
         return v, f
 
     def take_repeated_priors(self) -> list[gtsam.NonlinearFactor]:
-        """Prior factors of map tags re-created after a re-initialization: for the window only
-        (the run's history holds the first ones)."""
+        """Prior factors of map tags, extrinsics and the time offset re-created after a
+        re-initialization: for the window only (the run's history holds the first ones)."""
         f, self.repeated_prior_factors = self.repeated_prior_factors, []
         return f
 
@@ -388,12 +461,12 @@ class StaticRegistry:
         tags with a prior whose variable is not in the window now: a full batch's values)."""
         for key in list(self._estimates):
             if values.exists(key):
-                self._estimates[key] = values.atPose3(key).matrix()
+                self._estimates[key] = PARAMS.of(key).read_array(values, key)
         for tag, key in self._prior_keys.items():
             if tag not in self._prior_live and values.exists(key):
-                self._prior_current[tag] = values.atPose3(key).matrix()
+                self._prior_current[tag] = TAG_POSE.read_array(values, key)
         if self._td is not None and values.exists(TIME_OFFSET):
-            self._td = float(values.atVector(TIME_OFFSET)[0])
+            self._td = float(TIME_OFFSET_KIND.read_array(values, TIME_OFFSET)[0])
 
     def T_b_c_all(self) -> dict[str, FloatArray]:
         out: dict[str, FloatArray] = {}
@@ -418,11 +491,15 @@ class StaticRegistry:
                              values: gtsam.Values) -> dict[str, FloatArray]:
         """Marginal covariances (gtsam local coordinates) of the estimated static variables in
         ``values``: ``T_b_c:<camera>`` and ``T_w_t:<family>:<id>`` (6, 6); ``gravity`` (2, 2) and
-        ``time_offset`` (1, 1, s^2) where estimated."""
+        ``time_offset`` (1, 1, s^2) and ``intrinsics:<camera>`` (fx, fy, cx, cy, distortion) where
+        estimated."""
         m = gtsam.Marginals(graph, values)
         out: dict[str, FloatArray] = {}
         for name, key in self.extrinsic_keys.items():
             out[f"T_b_c:{name}"] = np.asarray(m.marginalCovariance(key))
+        for name, key in self.intrinsics_keys.items():
+            if values.exists(key):
+                out[f"intrinsics:{name}"] = np.asarray(m.marginalCovariance(key))
         for (fam, tid), key in (self.variable_tags | self.prior_tags).items():
             out[f"T_w_t:{fam}:{tid}"] = np.asarray(m.marginalCovariance(key))
         for name, key in (("gravity", GRAVITY), ("time_offset", TIME_OFFSET)):

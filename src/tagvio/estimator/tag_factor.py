@@ -5,7 +5,9 @@ Residual of corner k (2 rows, whitened by the pixel sigma):
 distortion) and ``P_t,k`` the corner in its tag frame. Variables (gtsam keys, Pose3, local
 coordinates ``xi = [omega, v]`` with the right perturbation ``T Exp(xi)``: gtsam 4.3's Pose3
 retraction is the exponential map, verified in the tests): ``T_w_b`` always; ``T_b_c`` when the
-camera's extrinsics are estimated; ``T_w_t`` for tags estimated online (map tags are constants).
+camera's extrinsics are estimated; ``T_w_t`` for tags estimated online (map tags are constants);
+the camera's intrinsics block ``theta`` (:mod:`tagvio.estimator.intrinsics`) when estimated
+(``d r / d theta``: gtsam's calibration Jacobian, ``intrinsics.pixel_jacobian_intrinsics``).
 
 Analytic Jacobians (``p_b = T_w_b^-1 p_w``, ``p_c = T_b_c^-1 p_b``, ``J = d pi / d p_c``):
 - ``d r / d xi_wb = J R_b_c^T [ [p_b]x, -I ]``
@@ -44,12 +46,15 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from tagvio.estimator.intrinsics import camera_at, pixel_jacobian_intrinsics
+from tagvio.estimator.params import INTRINSICS
 from tagvio.estimator.tag_fast import PixelErrors, fused_pair
 from tagvio.geometry.camera import PinholeCamera
 
 __all__ = [
     "TagCornerFactorData",
     "TimeOffsetTerm",
+    "camera_of",
     "corner_points_w",
     "exposure_pose",
     "huber_scale",
@@ -72,11 +77,9 @@ def _cross_rows(A: FloatArray, p: FloatArray, out: FloatArray) -> None:
 
 def huber_scale(e: FloatArray, k: float) -> tuple[FloatArray, FloatArray]:
     """Per-corner ``(sqrt(w), sqrt(2 rho(e)) / e)`` for whitened error norms ``e`` (N,)."""
-    big = e > k
-    es = np.where(big, e, 1.0)
-    sw = np.where(big, np.sqrt(k / es), 1.0)
-    se = np.where(big, np.sqrt(np.maximum(2.0 * k / es - (k / es) ** 2, 0.0)), 1.0)
-    return sw, se
+    q = np.ones_like(e)  # k / e beyond the threshold, else 1 (both factors are then 1 exactly)
+    np.divide(k, e, out=q, where=e > k)  # k may be infinite (plain least squares): q stays 1
+    return np.sqrt(q), np.sqrt(np.maximum(2.0 * q - q * q, 0.0))
 
 
 @dataclass(frozen=True)
@@ -99,7 +102,9 @@ class TagCornerFactorData:
     ``tag_T_w_t``: per tag its constant pose (None when a variable), ``tag_keys``: per tag its
     gtsam key (None when a constant); ``T_b_c`` the constant extrinsics (used when
     ``extrinsic_key`` is None); ``time_offset``: the camera-IMU time offset term, None when the
-    offset is not estimated (the factor then has exactly the keys above).
+    offset is not estimated (the factor then has exactly the keys above); ``intrinsics_key``: the
+    camera's intrinsics block (:mod:`tagvio.estimator.intrinsics`) when they are estimated
+    (``camera`` is then the calibration it starts from, the factor projects at the variable).
     """
 
     camera: PinholeCamera
@@ -112,6 +117,7 @@ class TagCornerFactorData:
     extrinsic_key: int | None
     pose_key: int
     time_offset: TimeOffsetTerm | None = None
+    intrinsics_key: int | None = None
 
     @property
     def n_corners(self) -> int:
@@ -120,15 +126,22 @@ class TagCornerFactorData:
     @cached_property
     def pixel_errors(self) -> PixelErrors | None:
         """The fused pixel errors of these corners where their world points and the extrinsics are
-        constants, there is no time offset (the errors then depend on the pose alone) and the
-        camera model has a fused form, else None (made at first use, kept with the data)."""
-        if self.time_offset is not None or self.extrinsic_key is not None:
+        constants and there is no time offset (the errors then depend on the pose alone), else
+        None (made at first use, kept with the data)."""
+        if self.time_offset is not None or self.extrinsic_key is not None or self.intrinsics_key is not None:
             return None
         tags = self.tag_T_w_t
         if any(T is None for T in tags):
             return None
         p_w = corner_points_w(self, [T for T in tags if T is not None])
         return PixelErrors.make(self.camera, self.uv, p_w, self.T_b_c)
+
+
+def camera_of(data: TagCornerFactorData, values: gtsam.Values) -> PinholeCamera:
+    """The camera of ``data`` at ``values`` (at its intrinsics variable, when estimated)."""
+    if data.intrinsics_key is None:
+        return data.camera
+    return camera_at(data.camera, INTRINSICS.read_array(values, data.intrinsics_key))
 
 
 def corner_points_w(data: TagCornerFactorData, T_w_t: list[FloatArray]) -> FloatArray:
@@ -146,11 +159,13 @@ def tag_corner_residuals(
     sigma: float,
     jacobians: bool,
     tag_rotations: dict[int, FloatArray] | None = None,
+    camera: PinholeCamera | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, dict[int, FloatArray], NDArray[np.bool_]]:
     """Whitened residuals ``r`` (N, 2) of the corners ``p_w`` (N, 3, world frame) and, when asked,
     Jacobians ``H_wb`` (N, 2, 6), ``H_bc`` (N, 2, 6) and ``H_wt[slot]`` (N, 2, 6, zero rows for other
     tags' corners) for the slots in ``tag_rotations`` (slot -> R_w_t), plus ``valid`` (N,).
-    Invalid corners have zero residual and Jacobian rows. Uses ``a^T [p]x = (a x p)^T``."""
+    Invalid corners have zero residual and Jacobian rows. Uses ``a^T [p]x = (a x p)^T``.
+    ``camera``: the model to project with (default ``data.camera``; estimated intrinsics)."""
     R_wb, t_wb = T_w_b[:3, :3], T_w_b[:3, 3]
     R_bc, t_bc = T_b_c[:3, :3], T_b_c[:3, 3]
     p_b = (p_w - t_wb) @ R_wb
@@ -158,10 +173,11 @@ def tag_corner_residuals(
     n = p_c.shape[0]
     ahead = p_c[:, 2] > 1e-6
     p_safe = np.where(ahead[:, None], p_c, _FORWARD) if not np.all(ahead) else p_c
+    cam = data.camera if camera is None else camera
     if jacobians:
-        uv, J, valid = data.camera.project_with_jacobian(p_safe)
+        uv, J, valid = cam.project_with_jacobian(p_safe)
     else:  # error evaluation only (most calls inside the optimizer): no Jacobian of the model
-        uv, valid = data.camera.project(p_safe)
+        uv, valid = cam.project(p_safe)
     valid = valid & ahead
     r = (uv - data.uv) * (1.0 / sigma)
     all_valid = bool(np.all(valid))
@@ -243,16 +259,19 @@ class _Layout:
     var_tags: list[tuple[int, int]]
     p_w_const: FloatArray
     var_rows: list[tuple[int, int, NDArray[np.bool_]]]
+    intr_key: int | None = None
 
     @staticmethod
     def of(data: TagCornerFactorData, leading: list[int]) -> _Layout:
         """Keys ``leading`` (the pose, ...), then the extrinsics (when estimated), then the tags
-        estimated online."""
+        estimated online, then the intrinsics (when estimated)."""
         keys = list(leading)
         if data.extrinsic_key is not None:
             keys.append(data.extrinsic_key)
         var_tags = [(m, k) for m, k in enumerate(data.tag_keys) if k is not None]
         keys.extend(k for _, k in var_tags)
+        if data.intrinsics_key is not None:
+            keys.append(data.intrinsics_key)
         const_tags = list(data.tag_T_w_t)
         if sum(T is not None for T in const_tags) + len(var_tags) != len(const_tags):
             raise ValueError("tag corner factor: every tag needs a constant pose or a key")
@@ -260,11 +279,20 @@ class _Layout:
         p_w_const = corner_points_w(data, [T if T is not None else np.eye(4) for T in const_tags])
         return _Layout(
             keys, data.n_corners, np.asarray(data.T_b_c, dtype=np.float64), data.extrinsic_key, var_tags,
-            p_w_const, [(m, k, data.tag_slot == m) for m, k in var_tags],
+            p_w_const, [(m, k, data.tag_slot == m) for m, k in var_tags], data.intrinsics_key,
         )
 
     def T_b_c_at(self, values: gtsam.Values) -> FloatArray:
         return values.atPose3(self.ext_key).matrix() if self.ext_key is not None else self.T_b_c
+
+    def intrinsics_jacobian(self, cam: PinholeCamera, T_w_b: FloatArray, T_b_c: FloatArray, p_w: FloatArray,
+                            valid: NDArray[np.bool_], sigma: float, sw3: FloatArray) -> FloatArray:
+        """The IRLS-weighted ``d r / d theta`` (2N, len(theta)) of the corners ``p_w``."""
+        p_c = ((p_w - T_w_b[:3, 3]) @ T_w_b[:3, :3] - T_b_c[:3, 3]) @ T_b_c[:3, :3]
+        z = np.where(valid, p_c[:, 2], 1.0)
+        Hk = pixel_jacobian_intrinsics(cam, p_c[:, :2] / z[:, None]) * (1.0 / sigma)
+        Hk[~valid] = 0.0
+        return (Hk * sw3).reshape(2 * self.n, -1)
 
     def static_jacobians(
         self, H: list[FloatArray], first: int, H_bc: FloatArray, H_wt: dict[int, FloatArray], sw3: FloatArray
@@ -288,7 +316,7 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
         return _make_time_offset_factor(data, data.time_offset, sigma_px, huber_k)
     lay = _Layout.of(data, [data.pose_key])
     n = lay.n
-    simple = lay.ext_key is None and not lay.var_rows
+    simple = lay.ext_key is None and not lay.var_rows and lay.intr_key is None
     args = (data.camera, data.uv, lay.p_w_const, lay.T_b_c, sigma_px, huber_k)
     pair = fused_pair(*args) if simple else None
     fast, fast_lin = pair if pair is not None else (None, None)
@@ -312,8 +340,10 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
                 H[0] = res[1]
                 return res[0]
         p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
-        r, H_wb, H_bc, H_wt, _ = tag_corner_residuals(
-            data, T_w_b, lay.T_b_c_at(values), p_w, sigma_px, H is not None, rots
+        cam = camera_of(data, values)
+        T_b_c = lay.T_b_c_at(values)
+        r, H_wb, H_bc, H_wt, valid = tag_corner_residuals(
+            data, T_w_b, T_b_c, p_w, sigma_px, H is not None, rots, cam
         )
         e = np.sqrt(np.einsum("ni,ni->n", r, r))
         sw, se = huber_scale(e, huber_k)
@@ -322,6 +352,8 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
         sw3 = sw[:, None, None]
         H[0] = (H_wb * sw3).reshape(2 * n, 6)
         lay.static_jacobians(H, 1, H_bc, H_wt, sw3)
+        if lay.intr_key is not None:
+            H[-1] = lay.intrinsics_jacobian(cam, T_w_b, T_b_c, p_w, valid, sigma_px, sw3)
         return (r * sw[:, None]).reshape(2 * n)
 
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), lay.keys, error)
@@ -347,8 +379,10 @@ def _make_time_offset_factor(
         E = gtsam.Pose3.Expmap(xi)
         T_e = T_w_b @ E.matrix()
         p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
-        r, H_e, H_bc, H_wt, _ = tag_corner_residuals(
-            data, T_e, lay.T_b_c_at(values), p_w, sigma_px, H is not None, rots
+        cam = camera_of(data, values)
+        T_b_c = lay.T_b_c_at(values)
+        r, H_e, H_bc, H_wt, valid = tag_corner_residuals(
+            data, T_e, T_b_c, p_w, sigma_px, H is not None, rots, cam
         )
         e = np.sqrt(np.einsum("ni,ni->n", r, r))
         sw, se = huber_scale(e, huber_k)
@@ -363,6 +397,8 @@ def _make_time_offset_factor(
         H[1] = He @ (t_d * (Jr[:, 3:] @ R_wb.T))
         H[2] = (He @ (Jr @ w)).reshape(2 * n, 1)
         lay.static_jacobians(H, 3, H_bc, H_wt, sw3)
+        if lay.intr_key is not None:
+            H[-1] = lay.intrinsics_jacobian(cam, T_e, T_b_c, p_w, valid, sigma_px, sw3)
         return (r * sw[:, None]).reshape(2 * n)
 
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), lay.keys, error)

@@ -3,10 +3,12 @@
 Levenberg-Marquardt evaluates the error of every factor after each trial step, more often than
 it linearizes (measured: 45 error evaluations and 27 linearizations of corner factors per update
 of the default window). For a factor whose tags are constants and whose extrinsics are fixed,
-without a time offset, and a camera without distortion or with radtan, :func:`fused_pair` gives
-``error(T_w_b)`` and ``lin(T_w_b)``: the whitened, Huber-scaled residual (and the pose Jacobian)
-of :func:`tagvio.estimator.tag_factor.make_tag_corner_factor` in a few array operations, with
-the projection inlined (:class:`_Corners` holds what both share). They return None, and the
+without a time offset, :func:`fused_pair` gives ``error(T_w_b)`` and ``lin(T_w_b)``: the
+whitened, Huber-scaled residual (and the pose Jacobian) of
+:func:`tagvio.estimator.tag_factor.make_tag_corner_factor` in a few array operations on
+coordinate arrays (:class:`_Corners` holds what both share). The camera model is
+:mod:`tagvio.geometry.distortion`, the one of :class:`~tagvio.geometry.camera.PinholeCamera`
+(every model: none, radtan with or without k3, equidistant). They return None, and the
 caller takes the general path, whenever a corner needs the general path's care: behind the
 camera or outside the distortion's valid range. Tested equal to the general path to 1e-12
 (tests/estimator/test_tag_fast.py). The two share the projection: Gauss-Newton linearizes at the
@@ -17,6 +19,7 @@ that evaluation's projection (bitwise the same numbers; measured in the 10 s ``t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -25,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.geometry.camera import PinholeCamera
+from tagvio.geometry.distortion import Parts, distort_jacobian, distort_parts
 
 __all__ = ["PixelErrors", "fused_pair"]
 
@@ -35,8 +39,8 @@ FloatArray = NDArray[np.float64]
 class _Corners:
     """The constants of one factor's fused evaluation."""
 
-    radtan: bool
-    k: tuple[float, float, float, float, float]  # k1, k2, p1, p2, k3 (zeros without distortion)
+    model: str
+    coeffs: tuple[float, ...]
     f: tuple[float, float, float, float]  # fx, fy, cx, cy
     r2max: float
     inv_s: float
@@ -55,14 +59,10 @@ class _Corners:
         T_b_c: FloatArray,
         sigma: float,
         huber_k: float,
-    ) -> _Corners | None:
-        if camera.distortion not in ("none", "radtan"):
-            return None
-        radtan = camera.distortion == "radtan"
-        c = (tuple(float(v) for v in camera.dist_coeffs) + (0.0,) * 5)[:5] if radtan else (0.0,) * 5
+    ) -> _Corners:
         return _Corners(
-            radtan,
-            (c[0], c[1], c[2], c[3], c[4]),
+            camera.distortion,
+            camera.dist_coeffs,
             (camera.fx, camera.fy, camera.cx, camera.cy),
             camera.max_radius2,
             1.0 / sigma,
@@ -86,52 +86,41 @@ class _Corners:
         iz = 1.0 / z
         x = p[:, 0] * iz
         y = p[:, 1] * iz
-        r2 = x * x + y * y
-        if r2.max() >= self.r2max:
-            return None
-        k1, k2, p1, p2, k3 = self.k
+        r2 = None
+        if self.r2max < math.inf:
+            r2 = x * x + y * y
+            if r2.max() >= self.r2max:
+                return None
         fx, fy, cx, cy = self.f
         inv_s = self.inv_s
-        n = x.shape[0]
-        r = np.empty((n, 2))
-        radial = xy = None
-        if self.radtan:
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xy = x * y
-            r[:, 0] = (fx * (x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x)) + cx - self.u_m) * inv_s
-            r[:, 1] = (fy * (y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy) + cy - self.v_m) * inv_s
-        else:
-            r[:, 0] = (fx * x + cx - self.u_m) * inv_s
-            r[:, 1] = (fy * y + cy - self.v_m) * inv_s
-        return _Projection(r, p_b, x, y, iz, r2, radial, xy)
+        xd, yd, parts = distort_parts(self.model, self.coeffs, x, y, r2)
+        r = np.empty((x.shape[0], 2))
+        r[:, 0] = (fx * xd + cx - self.u_m) * inv_s
+        r[:, 1] = (fy * yd + cy - self.v_m) * inv_s
+        return _Projection(r, p_b, x, y, iz, parts)
 
     def jacobian(self, q: _Projection) -> FloatArray:
         """d r / d p_b (N, 2, 3) at the projection ``q``."""
-        x, y, r2 = q.x, q.y, q.r2
+        x, y = q.x, q.y
         n = x.shape[0]
-        k1, k2, p1, p2, k3 = self.k
-        fx, fy = self.f[0], self.f[1]
-        inv_s = self.inv_s
-        if self.radtan:
-            assert q.radial is not None and q.xy is not None
-            radial, xy = q.radial, q.xy
-            drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-            j00 = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
-            j01 = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y
-            j11 = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
-        else:
-            j00 = np.ones(n)
-            j01 = np.zeros(n)
-            j11 = j00
-        a = fx * inv_s * q.iz
-        b = fy * inv_s * q.iz
+        a = (self.f[0] * self.inv_s) * q.iz
+        b = (self.f[1] * self.inv_s) * q.iz
         P = np.empty((n, 2, 3))  # d pi / d p_c, whitened
-        P[:, 0, 0] = a * j00
-        P[:, 0, 1] = a * j01
-        P[:, 0, 2] = -a * (j00 * x + j01 * y)
-        P[:, 1, 0] = b * j01
-        P[:, 1, 1] = b * j11
-        P[:, 1, 2] = -b * (j01 * x + j11 * y)
+        if self.model == "none":
+            P[:, 0, 0] = a
+            P[:, 0, 1] = 0.0
+            P[:, 0, 2] = -a * x
+            P[:, 1, 0] = 0.0
+            P[:, 1, 1] = b
+            P[:, 1, 2] = -b * y
+        else:
+            j00, j01, j11 = distort_jacobian(self.model, self.coeffs, x, y, q.parts)
+            P[:, 0, 0] = a * j00
+            P[:, 0, 1] = a * j01
+            P[:, 0, 2] = -a * (j00 * x + j01 * y)
+            P[:, 1, 0] = b * j01
+            P[:, 1, 1] = b * j11
+            P[:, 1, 2] = -b * (j01 * x + j11 * y)
         out: FloatArray = (P.reshape(2 * n, 3) @ self.R_bc.T).reshape(n, 2, 3)  # d r / d p_b
         return out
 
@@ -157,9 +146,7 @@ class _Projection(NamedTuple):
     x: FloatArray
     y: FloatArray
     iz: FloatArray
-    r2: FloatArray
-    radial: FloatArray | None
-    xy: FloatArray | None
+    parts: Parts  # the distortion's intermediates (geometry.distortion.distort_parts)
 
 
 class PixelErrors:
@@ -172,11 +159,9 @@ class PixelErrors:
         self._c = corners
 
     @staticmethod
-    def make(camera: PinholeCamera, uv: FloatArray, p_w: FloatArray, T_b_c: FloatArray) -> PixelErrors | None:
-        """For corners ``p_w`` (N, 3) seen at ``uv`` (N, 2); None where the camera model has no
-        fused form (equidistant)."""
-        c = _Corners.make(camera, uv, p_w, T_b_c, 1.0, float("inf"))
-        return PixelErrors(c) if c is not None else None
+    def make(camera: PinholeCamera, uv: FloatArray, p_w: FloatArray, T_b_c: FloatArray) -> PixelErrors:
+        """For corners ``p_w`` (N, 3) seen at ``uv`` (N, 2)."""
+        return PixelErrors(_Corners.make(camera, uv, p_w, T_b_c, 1.0, float("inf")))
 
     def at(self, T_w_b: FloatArray) -> FloatArray | None:
         """|uv_hat - uv| (N,) at ``T_w_b``; None where a corner needs the general path (behind
@@ -196,17 +181,15 @@ def fused_pair(
     sigma_px: float,
     huber_k: float,
 ) -> tuple[Callable[[FloatArray], FloatArray | None],
-           Callable[[FloatArray], tuple[FloatArray, FloatArray] | None]] | None:
-    """``(error, lin)`` of one factor for corners ``p_w`` (N, 3) seen at ``uv`` (N, 2), or None
-    when the camera model has no fused form (equidistant). ``error(T_w_b) -> r (2N,) | None``;
+           Callable[[FloatArray], tuple[FloatArray, FloatArray] | None]]:
+    """``(error, lin)`` of one factor for corners ``p_w`` (N, 3) seen at ``uv`` (N, 2).
+    ``error(T_w_b) -> r (2N,) | None``;
     ``lin(T_w_b) -> (sqrt(w) r (2N,), sqrt(w) dr/dxi_wb (2N, 6)) | None``: the IRLS-weighted
     residual and pose Jacobian of the general path (``J R_b_c^T [[p_b]x, -I]``); both None where
     a corner needs the general path. ``lin`` reuses the last error evaluation's projection at the
     same pose (Gauss-Newton linearizes where it has just evaluated; bitwise the same numbers,
     ~25 us of ~85 us per linearization of 100 corners)."""
     c = _Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k)
-    if c is None:
-        return None
     kk = huber_k * huber_k
     last: list[Any] = [None, None]  # the pose (bytes) and projection of the last error evaluation
 

@@ -85,6 +85,9 @@ class StaticParameters:
     - ``time_offset_s``: per camera name, the estimated camera-IMU time offset ``t_d`` (s) beyond
       the camera's calibrated ``timeshift_ns`` (Kalibr's convention, ``t_imu = t_cam + t_d``; the
       camera's total shift is ``timeshift_ns * 1e-9 + t_d``); empty when not estimated.
+    - ``intrinsics``: per camera of ``estimate_intrinsics``, its estimated intrinsics block
+      (fx, fy, cx, cy, distortion coefficients; :mod:`tagvio.estimator.intrinsics`); empty when
+      none is estimated.
     """
 
     T_b_c: dict[str, FloatArray]
@@ -95,6 +98,7 @@ class StaticParameters:
     time_offset_s: dict[str, float] = field(default_factory=dict)
     prior_tags: tuple[TagKey, ...] = ()
     extrinsics_uninitialized: tuple[str, ...] = ()
+    intrinsics: dict[str, FloatArray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

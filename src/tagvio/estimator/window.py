@@ -20,74 +20,40 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.estimator.config import OPTIMIZERS
-from tagvio.estimator.keys import elimination_ordering
-from tagvio.estimator.marginal import marginal_factor
-from tagvio.estimator.tag_factor import (
+from tagvio.estimator.factor_seam import (
+    MeasurementFactors,
+    ReprojectionStats,
     TagCornerFactorData,
-    corner_points_w,
-    exposure_pose,
-    tag_corner_residuals,
+    corner_errors_px,
 )
+from tagvio.estimator.keys import elimination_ordering
+from tagvio.estimator.marginal import cost_floor, marginal_factor
+from tagvio.estimator.params import PARAMS
 
-__all__ = ["FactorRecord", "MarginalConditional", "Window"]
+__all__ = ["FactorRecord", "MarginalConditional", "ReprojectionStats", "Window", "corner_errors_px"]
 
 FloatArray = NDArray[np.float64]
 
 
 @dataclass(slots=True)
 class FactorRecord:
-    """A factor of the window with its keys; ``tag_data`` for corner factors (reprojection RMS);
-    ``kind`` names its cost (``prior``, ``marginal``, ``imu``, ``motion``, ``tags``, ...)."""
+    """A measurement's factor(s) in the window with its keys; ``tag_data`` for corner factors
+    (reprojection RMS); ``kind`` names its cost (``prior``, ``marginal``, ``imu``, ``motion``,
+    ``tags``, ...). ``factor`` is the record's handle (its first factor), ``extra`` the others of
+    the same measurement (:class:`~tagvio.estimator.factor_seam.MeasurementFactors`), ``owned``
+    the variables only these factors use (they leave the window with the record)."""
 
     factor: gtsam.NonlinearFactor
     keys: frozenset[int]
     kind: str
     tag_data: TagCornerFactorData | None = None
-
-
-@dataclass
-class ReprojectionStats:
-    """Running sums of squared pixel errors of corners (inliers and all)."""
-
-    sum_sq: float = 0.0
-    n: int = 0
-    n_outliers: int = 0
+    extra: tuple[gtsam.NonlinearFactor, ...] = ()
+    owned: tuple[int, ...] = ()
 
     @property
-    def rms_px(self) -> float:
-        return float(np.sqrt(self.sum_sq / self.n)) if self.n else float("nan")
-
-    def add(self, e: FloatArray, threshold_px: float) -> None:
-        """Add corner error norms ``e`` (px, NaN for corners that do not project)."""
-        ok = np.isfinite(e)
-        self.sum_sq += float(np.sum(e[ok] ** 2))
-        self.n += int(ok.sum())
-        self.n_outliers += int(np.sum(e[ok] > threshold_px))
-
-
-def corner_errors_px(data: TagCornerFactorData, values: gtsam.Values | None,
-                     T_w_b: FloatArray | None = None) -> FloatArray:
-    """Pixel error norms (N,) of a corner factor's corners at ``values`` (NaN: not projecting);
-    with a time offset at the exposure pose (``values`` then needs the velocity and ``t_d``).
-    ``T_w_b``: the pose, where the corners depend on it alone (``data.pixel_errors``; ``values``
-    may then be None)."""
-    if values is None:  # only the pose is known
-        if T_w_b is None:
-            raise ValueError("corner_errors_px: give the values or the pose")
-        values = gtsam.Values()
-        values.insert(data.pose_key, gtsam.Pose3(T_w_b))
-    fused = data.pixel_errors
-    if fused is not None:  # constant tags and extrinsics, no time offset: the fused projection
-        e = fused.at(T_w_b if T_w_b is not None else values.atPose3(data.pose_key).matrix())
-        if e is not None:
-            return e
-    T_w_b = exposure_pose(data, values)
-    T_b_c = values.atPose3(data.extrinsic_key).matrix() if data.extrinsic_key is not None else data.T_b_c
-    tags = [values.atPose3(k).matrix() if k is not None else T for T, k in zip(data.tag_T_w_t, data.tag_keys)]
-    p_w = corner_points_w(data, [t if t is not None else np.eye(4) for t in tags])
-    r, _, _, _, valid = tag_corner_residuals(data, T_w_b, T_b_c, p_w, 1.0, False)
-    e = np.sqrt(np.sum(r * r, axis=1))
-    return np.where(valid, e, np.nan)
+    def factors(self) -> tuple[gtsam.NonlinearFactor, ...]:
+        """Every gtsam factor of the record (what a graph of it holds)."""
+        return (self.factor, *self.extra) if self.extra else (self.factor,)
 
 
 @dataclass(frozen=True)
@@ -114,26 +80,9 @@ class MarginalConditional:
         return subset(self.linearization, self.frontals).retract(frontal_delta)
 
 
-_GETTERS = {
-    "x": "atPose3", "e": "atPose3", "t": "atPose3", "v": "atVector", "d": "atVector",
-    "b": "atConstantBias", "g": "atUnit3", "l": "atPoint3",
-}  # fmt: skip
-
-
 def subset(values: gtsam.Values, keys: tuple[int, ...] | list[int]) -> gtsam.Values:
-    """A copy of ``values`` restricted to ``keys`` (all present)."""
-    out = gtsam.Values()
-    for k in keys:
-        getter = _GETTERS.get(chr(gtsam.Symbol(k).chr()))
-        if getter is None:  # a variable type this module does not know: copy and filter
-            one = gtsam.Values(values)
-            for j in list(one.keys()):
-                if j != k:
-                    one.erase(j)
-            out.insert(one)
-        else:
-            out.insert(k, getattr(values, getter)(k))
-    return out
+    """A copy of ``values`` restricted to ``keys`` (all present), read by the parameter registry."""
+    return PARAMS.subset(values, keys)
 
 
 def _conditional(
@@ -174,7 +123,11 @@ class Window:
         self._size = 0  # the graph's size: factors and null slots
         self._records: dict[int, FactorRecord] = {}  # graph slot -> record, in the graph's order
         self._slot: dict[int, int] = {}  # id(factor) -> graph slot
+        self._more: dict[int, list[int]] = {}  # graph slot -> slots of the record's other factors
+        self._n_live = 0  # the graph's factors (not null slots)
         self._tags: dict[int, FactorRecord] = {}  # graph slot -> record of a corner factor
+        self._floors: dict[int, float] = {}  # graph slot -> constant cost of a marginal prior
+        self._floor = 0.0  # their sum: the part of the cost no value can lower
 
     @property
     def records(self) -> list[FactorRecord]:
@@ -204,12 +157,32 @@ class Window:
         if fid in self._slot:
             raise ValueError("Window.add: this factor object is in the window already")
         slot = self._size
-        self._graph.add(rec.factor)
-        self._size += 1
+        for f in rec.factors:
+            self._graph.add(f)
+        self._size += len(rec.factors)
+        self._n_live += len(rec.factors)
+        if rec.extra:
+            self._more[slot] = list(range(slot + 1, self._size))
         self._records[slot] = rec
         self._slot[fid] = slot
         if rec.tag_data is not None:
             self._tags[slot] = rec
+        if rec.kind == "marginal":
+            self._set_floor(slot, cost_floor(rec.factor))
+
+    def _set_floor(self, slot: int, floor: float) -> None:
+        self._floor += floor - self._floors.pop(slot, 0.0)
+        if floor:
+            self._floors[slot] = floor
+        if not self._floors:
+            self._floor = 0.0  # no rounding residue once the last one left
+
+    @property
+    def constant_cost(self) -> float:
+        """The marginal priors' constant (:func:`~tagvio.estimator.marginal.cost_floor`): the part
+        of the window's cost that no value can lower; the solver's stopping tests are relative to
+        the cost beyond it."""
+        return self._floor
 
     def add(
         self,
@@ -225,6 +198,16 @@ class Window:
         self._linear = None  # the last step's system no longer is the window's
         return rec
 
+    def add_measurement(self, m: MeasurementFactors, kind: str) -> FactorRecord:
+        """Append one measurement's factors (:class:`~tagvio.estimator.factor_seam.MeasurementFactors`;
+        its owned variables inserted first, where given); returns its record."""
+        if m.owned_values is not None and m.owned_values.size():
+            self.values.insert(m.owned_values)
+        rec = FactorRecord(m.factors[0], m.keys, kind, m.stats, m.factors[1:], m.owned)
+        self._append(rec)
+        self._linear = None
+        return rec
+
     def replace(self, old: gtsam.NonlinearFactor, new: gtsam.NonlinearFactor) -> FactorRecord | None:
         """Put ``new`` in the slot of ``old`` (the same keys and kind: a landmark's prior made
         anew); returns its record, or None when ``old`` is not in the window (nothing changes).
@@ -233,6 +216,8 @@ class Window:
         if slot is None:
             return None
         rec = self._records[slot]
+        if rec.extra:
+            raise ValueError("Window.replace: the record holds several factors")
         new_rec = FactorRecord(new, rec.keys, rec.kind, rec.tag_data)
         if id(new) in self._slot:
             raise ValueError("Window.replace: the new factor object is in the window already")
@@ -242,20 +227,31 @@ class Window:
         self._slot[id(new)] = slot
         if rec.tag_data is not None:
             self._tags[slot] = new_rec
+        if rec.kind == "marginal":
+            self._set_floor(slot, cost_floor(new))
         self._linear = None
         return new_rec
 
-    def remove_factors(self, factor_ids: set[int]) -> int:
+    def remove_factors(self, factor_ids: set[int], erase_owned: bool = True) -> int:
         """Remove the records whose factor object's ``id()`` is in ``factor_ids`` (gated or dropped
-        observations); returns how many were removed."""
+        observations) and, with ``erase_owned``, the variables they own; returns how many were
+        removed."""
         n = 0
         for fid in factor_ids:
             slot = self._slot.pop(fid, None)
             if slot is None:
                 continue
-            del self._records[slot]
+            rec = self._records.pop(slot)
             self._tags.pop(slot, None)
+            if slot in self._floors:
+                self._set_floor(slot, 0.0)
             self._graph.remove(slot)
+            for s in self._more.pop(slot, ()):
+                self._graph.remove(s)
+            self._n_live -= len(rec.factors)
+            for k in rec.owned if erase_owned else ():  # the record's own variables leave with it
+                if self.values.exists(k):
+                    self.values.erase(k)
             n += 1
         self._linear = None
         return n
@@ -267,7 +263,7 @@ class Window:
     def _live_graph(self) -> gtsam.NonlinearFactorGraph:
         """The window's graph (null slots where factors left), compacted first when the holes
         outnumber the factors 3 to 1."""
-        if self._size > 4 * len(self._records) + 1024:
+        if self._size > 4 * self._n_live + 1024:
             self._rebuild(list(self._records.values()))
         return self._graph
 
@@ -275,7 +271,8 @@ class Window:
         """A new graph of the window's factors (compact, in the window's order)."""
         g = gtsam.NonlinearFactorGraph()
         for r in self._records.values():
-            g.add(r.factor)
+            for f in r.factors:
+                g.add(f)
         return g
 
     def optimize(
@@ -284,7 +281,11 @@ class Window:
         """Minimize the window's cost from the current values, at most ``max_iterations``, stopping
         when the cost decreases by less than ``relative_tol`` (relative) or when the step's decrease
         was the quadratic model's prediction to within ``model_tol`` of the cost (default
-        ``relative_tol``): a further step could only gain about the model's error. Returns
+        ``relative_tol``): a further step could only gain about the model's error. "The cost" in
+        both tests is the cost beyond the marginal priors' constant (:attr:`constant_cost`), which
+        grows with the run and which no step can lower: relative to the total, the tolerance
+        would loosen as the run goes on (measured on a 30 s simulated run without a gravity
+        variable: 96 % of the cost at its end). Returns
         (initial error, final error, iterations). On an indeterminant system the values stay and ``failures``
         counts it.
 
@@ -301,6 +302,7 @@ class Window:
         if self.optimizer == "levenberg-marquardt":
             return self._levenberg_marquardt(graph, self.values, n_max, relative_tol, 0, None)
         values = self.values
+        floor = self._floor
         e0 = e = float(graph.error(values))
         for it in range(n_max):
             predicted = 0.0
@@ -335,9 +337,9 @@ class Window:
             # iteration could only gain about the model's error
             self._linear = (linear, step)
             if (
-                e_prev - e <= relative_tol * e_prev
-                or abs((e_prev - e) - predicted) <= model_tol * e
-                or e < 1e-9
+                e_prev - e <= relative_tol * max(e_prev - floor, 0.0)
+                or abs((e_prev - e) - predicted) <= model_tol * max(e - floor, 0.0)
+                or e - floor < 1e-9
             ):
                 self.values = values
                 return e0, e, it + 1
@@ -350,12 +352,18 @@ class Window:
     ) -> tuple[float, float, int]:
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(max(n_max, 1))
-        params.setRelativeErrorTol(relative_tol)
-        params.setAbsoluteErrorTol(1e-9)
+        floor = self._floor
         try:
             opt = gtsam.LevenbergMarquardtOptimizer(graph, start, params)
-            e0 = float(opt.error())
-            result = opt.optimize()
+            e0 = e = float(opt.error())
+            # gtsam's convergence test (relative decrease <= relative_tol, absolute <= 1e-9),
+            # relative to the cost beyond the marginal priors' constant (see optimize)
+            while opt.iterations() < max(n_max, 1):
+                opt.iterate()
+                e_prev, e = e, float(opt.error())
+                if not np.isfinite(e) or e_prev - e <= max(relative_tol * max(e_prev - floor, 0.0), 1e-9):
+                    break
+            result = opt.values()
         except RuntimeError:
             self.failures += 1
             if done:  # keep the Gauss-Newton steps that lowered the cost
@@ -380,11 +388,16 @@ class Window:
         kset = set(keys)
         linear = self._linear  # the Schur complement keeps the last step's marginals of the rest
         out = [r for r in self._records.values() if not r.keys.isdisjoint(kset)]
-        self.remove_factors({id(r.factor) for r in out})
         g = gtsam.NonlinearFactorGraph()
         for r in out:
-            g.add(r.factor)
+            for nf in r.factors:
+                g.add(nf)
         gfg = g.linearize(self.values)
+        # the leaving records' own variables (built-in corner factors' points) are eliminated
+        # with the leaving keys, first: the marginal never involves them
+        owned = [k for r in out for k in r.owned if k not in kset]
+        self.remove_factors({id(r.factor) for r in out}, erase_owned=False)  # erased below
+        keys = owned + list(keys)
         ordering = gtsam.Ordering()
         for k in keys:
             ordering.push_back(k)

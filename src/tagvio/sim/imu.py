@@ -18,11 +18,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tagvio.io.records import ImuData
-from tagvio.sim.motion import MotionSample
+from tagvio.sim.motion import Motion, MotionSample
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ImuErrorModel", "ImuSeries", "clean_imu", "corrupt_imu", "sensor_matrix"]
+__all__ = ["ImuErrorModel", "ImuSeries", "clean_imu", "corrupt_imu", "interval_mean_imu", "sensor_matrix"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,26 @@ def clean_imu(t_ns: NDArray[np.int64], motion: MotionSample, gravity: float) -> 
     f_w = motion.a_w_b - g_w
     accel = np.einsum("nji,nj->ni", motion.R_w_b, f_w)  # R_w_b^T f_w
     return ImuData(t_ns=np.asarray(t_ns, dtype=np.int64), gyro=motion.omega_b.copy(), accel=accel)
+
+
+def interval_mean_imu(
+    t_ns: NDArray[np.int64], t_s: FloatArray, motion: Motion, gravity: float, interval_s: float
+) -> ImuData:
+    """Exact means of the gyroscope and specific-force signals over ``[t - interval_s, t]`` (what an
+    IMU with an averaging, decimating output filter writes), stamped ``t_ns``; ``t_s`` the same
+    times in the motion's seconds. Gauss-Legendre quadrature with 6 nodes (exact for the smooth
+    motion to far below any noise). To second order in the interval such a sample is the
+    instantaneous one at ``t - interval_s / 2``: a constant delay of half the interval."""
+    x, w = np.polynomial.legendre.leggauss(6)
+    t = np.asarray(t_s, dtype=np.float64)
+    gyro = np.zeros((t.size, 3))
+    accel = np.zeros((t.size, 3))
+    for xk, wk in zip(x, w, strict=True):
+        m = motion.evaluate(t - 0.5 * interval_s * (1.0 - xk))
+        c = clean_imu(np.asarray(t_ns, dtype=np.int64), m, gravity)
+        gyro += 0.5 * wk * c.gyro
+        accel += 0.5 * wk * c.accel
+    return ImuData(t_ns=np.asarray(t_ns, dtype=np.int64).copy(), gyro=gyro, accel=accel)
 
 
 def _initial_bias(
