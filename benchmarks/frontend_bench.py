@@ -16,6 +16,9 @@ reference-patch refinement of 200 corners, and AprilTag detection at full resolu
 scenario (rendered first; rendering is not part of the run) with the matching side in a process
 of its own, in a thread and in sequence (the speed-ups), and through ``tagvio run``; tag detection
 is part of the run (benchmarks/vo_whole_run.py, benchmarks/results/vo_whole_run.json).
+``--tags-vo BASE``: the ``tags+vo`` frontend row, revision BASE against HEAD alternated on 8 s of
+``default`` (benchmarks/frontend_ab.py: frontend replay ms a frame and tracks hash, real-time
+factor, matching-process CPU; benchmarks/results/frontend_ab.json).
 ``--acceptance``: tags vs tags+vo on ``default`` and ``tags-sparse``, vo on ``no-tags`` (ATE, RPE,
 drift), tags detected as ``tagvio run`` does (``quad_decimate`` 1, the map's tags predicted from the
 pose), with the estimator's defaults, 0.5 px map point observations and the ``keep`` landmark
@@ -51,7 +54,7 @@ from tagvio.frontend.patches import ReferencePatches, as_float_image
 from tagvio.frontend.stereo import stereo_match
 from tagvio.frontend.tags import TagDetector
 from tagvio.frontend.tracker import track_klt
-from tagvio.frontend.visual import FrontendConfig, VisualFrontend
+from tagvio.frontend.visual import VisualConfig, VisualFrontend
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.lie import (
     interpolate_poses,
@@ -167,7 +170,7 @@ def bench_frames(
         if k + 1 < len(frames):
             nxt = frames[k + 1]
             add(stage("KLT + fwd-bwd (200)"), timed(partial(track_klt, img, nxt, uv), reps))
-            fcfg = FrontendConfig()
+            fcfg = VisualConfig()
             add(stage("KLT forward, frontend default (200)"),
                 timed(partial(track_klt, img, nxt, uv, fcfg.klt), reps))
             fwd = track_klt(img, nxt, uv, fcfg.klt)
@@ -248,7 +251,12 @@ def main() -> int:
                     help="tags+vo real-time factor, 30 s default scenario")
     ap.add_argument("--acceptance", action="store_true", help="tags vs tags+vo vs vo on the scenarios")
     ap.add_argument("--duration", type=float, default=None, help="seconds of each scenario (default: all)")
+    ap.add_argument("--tags-vo", metavar="BASE", help="tags+vo frontend row: BASE vs HEAD (frontend_ab.py)")
     args = ap.parse_args()
+    if args.tags_vo:
+        from frontend_ab import main as ab_main
+
+        return ab_main(["--base", args.tags_vo, "--duration", str(args.duration or 8.0)])
     if args.whole_run or args.acceptance:
         if args.whole_run:
             whole_run(args.duration or 30.0)

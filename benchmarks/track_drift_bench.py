@@ -5,7 +5,7 @@
 
 Renders the simulator's ``default`` scene (752x480, rendering not timed), runs the visual
 frontend on it with the true camera poses, with and without the refinement against reference
-patches (``FrontendConfig.patches``), and measures every stored observation against the truth:
+patches (``VisualConfig.patches``), and measures every stored observation against the truth:
 the pixel distance between the observation and the true projection of the scene point its track
 was created on (``tagvio.mapping.truth.track_drift``), by the observation's age (frames since
 the track's first observation). Also the frontend's time per frame (wall and process CPU, median
@@ -28,7 +28,7 @@ import numpy as np
 
 from tagvio.frontend.patches import PatchConfig
 from tagvio.frontend.tracker import KltConfig
-from tagvio.frontend.visual import FrontendConfig, VisualFrontend
+from tagvio.frontend.visual import VisualConfig, VisualFrontend
 from tagvio.mapping.map import Map
 from tagvio.mapping.truth import track_drift
 from tagvio.sim import generate, load_scenario
@@ -37,7 +37,7 @@ OUT = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "track_dr
 AGE_BINS = (1, 2, 5, 10, 20, 40, 80, 160)
 
 
-def run(rec: Any, frames: list[tuple[int, np.ndarray]], config: FrontendConfig) -> dict[str, Any]:
+def run(rec: Any, frames: list[tuple[int, np.ndarray]], config: VisualConfig) -> dict[str, Any]:
     cal = rec.rig.cameras[0]
     T_b_c = np.asarray(cal.T_b_c)
     m = Map(max_observations=100_000, max_retired=100_000)  # keep every observation for the truth
@@ -78,10 +78,10 @@ def main() -> int:
     print(f"default: rendered {len(frames)} frames in {time.perf_counter() - t0:.1f} s (not timed)")
     configs = {
         "KLT only (frame to frame)": replace(
-            FrontendConfig(), klt=KltConfig(), patches=PatchConfig(enabled=False)  # with the backward check
+            VisualConfig(), klt=KltConfig(), patches=PatchConfig(enabled=False)  # with the backward check
         ),
-        "KLT full res. 21 px + ref. patches": replace(FrontendConfig(), klt=KltConfig(backward_check=False)),
-        "KLT + reference patches (default)": FrontendConfig(),  # KLT at half resolution, 11 px
+        "KLT full res. 21 px + ref. patches": replace(VisualConfig(), klt=KltConfig(backward_check=False)),
+        "KLT + reference patches (default)": VisualConfig(),  # KLT at half resolution, 11 px
     }
     rows = {name: run(rec, frames, cfg) for name, cfg in configs.items()}
     names = list(rows)

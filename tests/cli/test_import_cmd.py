@@ -59,11 +59,18 @@ def test_import_then_run_test_16(tagslam_case, tmp_path: Path, capsys: pytest.Ca
 def test_import_refuses_what_it_cannot_run(
     tagslam_case, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    case = tagslam_case(23)
+    import shutil
+
+    case = tmp_path / "case"
+    shutil.copytree(tagslam_case(23), case, ignore=shutil.ignore_patterns("*.bag"))
+    # test_23's static camera watching the board, the board made static: nothing moves
+    text = (case / "tagslam.yaml").read_text()
+    (case / "tagslam.yaml").write_text(text.replace("is_static: false", "is_static: true"))
     assert main(["import", "tagslam", str(case), "--out", str(tmp_path / "x")]) == 1
-    err = capsys.readouterr().err
-    assert (
-        err.startswith("tagvio import: error: ") and "static cameras watching a moving tagged object" in err
+    assert capsys.readouterr().err.strip() == (
+        f"tagvio import: error: {case / 'cameras.yaml'}: every camera is on a static body (rig), and no "
+        "moving body has tags (nor is the default_body): nothing moves that tagvio could estimate; give "
+        "the moving body its tags in tagslam.yaml"
     )
     assert not (tmp_path / "x").exists()
     assert main(["import", "tagslam", str(tmp_path / "nowhere"), "--out", str(tmp_path / "y")]) == 1

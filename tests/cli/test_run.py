@@ -77,6 +77,10 @@ def test_run_with_overrides_full_batch(sim5: Path, tmp_path: Path) -> None:
                 "--full-batch",
                 "--batch-size",
                 "4",
+                "--set",
+                "estimator.max_iterations=2",
+                "--set",
+                "estimator.estimate_extrinsics=all",
                 "--quiet",
             ]
         )
@@ -84,8 +88,15 @@ def test_run_with_overrides_full_batch(sim5: Path, tmp_path: Path) -> None:
     )
     s = json.loads((out / "summary.json").read_text())
     assert s["full_batch"] is True and s["config"]["estimator"]["batch_size"] == 4
-    assert s["config"]["estimator"]["max_iterations"] == 3 and s["config_file"] == str(cfg)
-    assert s["batch"]["iterations"] >= 1 and s["ate"]["align"] == "posyaw"
+    # --set wins over the file; the echo is the configuration that ran ("all" resolved to the cameras)
+    assert s["config"]["estimator"]["max_iterations"] == 2 and s["config_file"] == str(cfg)
+    assert s["config"]["cameras"] == s["cameras"]
+    assert s["config"]["estimator"]["estimate_extrinsics"] == s["cameras"]
+    assert s["static_parameters"]["extrinsics_estimated"] == sorted(s["cameras"])
+    # the robust first stage iterated; here no corner is beyond huber_k sigmas, so the second
+    # stage's least-squares cost is the first's and it may start at its minimum (0 iterations)
+    assert s["batch"]["stage1_iterations"] >= 1 and s["batch"]["converged"] is True
+    assert s["ate"]["align"] == "posyaw"
     assert s["ate"]["translation_m"]["rmse"] < 0.01
     assert s["online_states"] == 0 and s["states"] >= 90
 
@@ -99,6 +110,14 @@ def test_run_with_overrides_full_batch(sim5: Path, tmp_path: Path) -> None:
         (["--cameras", "cam0,cam3"], "camera 'cam3' has no calibration"),
         (["--batch-size", "1"], "batch_size must be an integer in 2..50"),
         (["--topics", "imu"], "--topics: 'imu' is not KEY=TOPIC"),
+        (["--set", "estimator.batchsize=4"],
+         "--set estimator.batchsize=4: unknown key 'estimator.batchsize'; "
+         "did you mean 'estimator.batch_size'?"),
+        (["--set", "frontend.visual.klt.levels=9"],
+         "--set frontend.visual.klt.levels=9: 'frontend.visual.klt.levels' = 9 must be at most 8"),
+        (["--set", "frontend.matching=fork"],
+         "--set frontend.matching=fork: 'frontend.matching' = 'fork' is not one of: process, thread"),
+        (["--set", "estimator.batch_size"], "--set: 'estimator.batch_size' is not KEY=VALUE"),
     ],
 )
 def test_bad_options_are_clear_errors(
@@ -210,7 +229,9 @@ def test_ctrl_c_keeps_valid_outputs(
     # window, finished after the interruption
     traj = read_trajectory(out / "trajectory.tum")
     assert len(traj) == s["states"] >= 30
-    assert len(read_trajectory(out / "trajectory_online.tum")) == s["online_states"] == s["states"]
+    # online: every state but those of the frames before the start (solved once it started)
+    pre = s["estimator_counts"].get("prestart_states", 0)
+    assert len(read_trajectory(out / "trajectory_online.tum")) == s["online_states"] == s["states"] - pre
     assert s["ate"]["translation_m"]["rmse"] < 0.01
     assert len(read_kalibr_camchain(out / "calibration.yaml")) == 1
 

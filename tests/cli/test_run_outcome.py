@@ -153,7 +153,13 @@ def test_a_full_batch_that_never_initializes(sim2: Path, tmp_path: Path,
 def test_a_full_batch_stopped_before_convergence_says_so(sim2: Path, tmp_path: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
     config = tmp_path / "run.yaml"
-    config.write_text("estimator:\n  batch_max_iterations: 1\n")
+    # one iteration per stage; without the retroactive start (its joint solution of the first frames
+    # leaves the batch, on these 2 s, converged after its first step); corner noise understated (0.1
+    # px for the simulator's 0.3 px), so that the first stage's Huber optimum is far from the
+    # second's least-squares one: the second stage, whose result the batch is, does not converge in
+    # one iteration either
+    config.write_text("estimator:\n  batch_max_iterations: 1\n  prestart_buffer_s: 0\n"
+                      "  pixel_sigma_px: 0.1\n")
     out = tmp_path / "out"
     code = main(["run", str(sim2), "--out", str(out), "--full-batch", "--config", str(config)])
     captured = capsys.readouterr()
@@ -168,6 +174,11 @@ def test_a_full_batch_stopped_before_convergence_says_so(sim2: Path, tmp_path: P
     assert f"tagvio run: not_converged: {s['reason']} (exit code 4)" in captured.err
     assert (f"full batch: 1 iterations, cost {b['initial_error']:.6g} -> {b['final_error']:.6g}, "
             "not converged (batch_max_iterations reached before convergence)") in captured.out
+    assert b["stage1_iterations"] == 1 and b["stage1_stop_reason"] == "max_iterations"
+    assert s["estimator_counts"]["batch_detections_rejected"] == 0
+    rms1 = b["stage1_reprojection_rms_px"]
+    assert (f"full batch first (robust) stage: 1 iterations, corner RMS {rms1:.3f} px; 0 detections "
+            "beyond estimator.batch_outlier_px left out") in captured.out
 
 
 def test_a_bad_dataset_tag_map_names_the_option_that_replaces_it(sim2: Path, tmp_path: Path,

@@ -85,11 +85,19 @@ def _state_lines(path: Path) -> int:
         return 0
 
 
+def _sigint_default() -> None:
+    """The child's SIGINT as a terminal gives it, also where pytest runs with SIGINT ignored (a CI
+    script's background job, nohup): tagvio keeps an inherited ignored SIGINT ignored
+    (tests/pipeline/test_stop.py)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run_and_signal(data: Path, out: Path, mode: str, sig: int, times: int) -> tuple[int, str, int, set[int]]:
     env = {**os.environ, "PYTHONPATH": str(SRC)}
     proc = subprocess.Popen(
         [sys.executable, "-m", "tagvio.cli.main", "run", str(data), "--out", str(out), "--mode", mode],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
+        preexec_fn=_sigint_default)
     try:
         while _state_lines(out / "states.csv") < 1:  # the first states are written
             if proc.poll() is not None:

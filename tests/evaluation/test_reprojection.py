@@ -58,10 +58,11 @@ ORDERS = {"as recorded": [0, 1, 2, 3], "rotated by one": [1, 2, 3, 0], "rotated 
 def _tagslam_solution(case: Path, n: int) -> tuple[dict[int, np.ndarray], CameraCalibration,
                                                      dict[tuple[str, int], tuple[np.ndarray, float]]]:
     """TagSLAM's poses (T_w_b by time), camera (T_b_c from its /tf) and tags of a case."""
-    from _tagslam_cases import camera_of, reference_tf
+    from _tagslam_cases import reference_tf
+    from tagvio.interop import import_tagslam, read_tagslam
 
     tf = reference_tf(case)
-    cal, _ = camera_of(case)
+    cal = import_tagslam(read_tagslam(case)).cameras[0]
     if n == 16:  # world: TagSLAM's map; body: the camera rig
         T_map_lab = tf[("map", "lab")][0][1]
         tags = {("tag36h11", int(c[4:])): (T_map_lab @ v[-1][1], 0.16)
@@ -86,12 +87,12 @@ def test_tagslam_detections_reproject_in_the_recorded_corner_order(
     conventions' corner order: TagSLAM's own solution (its /tf) reprojects the corners as tagvio
     reads them at its fit's level (~0.1 px and ~0.9 px), every other order at tens of pixels. The
     reader's per-detector offset (0 for mit, -0.5 for the AprilTag library) is applied."""
-    from _tagslam_cases import camera_of
+    from tagvio.interop import import_tagslam, read_bag_info, read_tagslam
     from tagvio.io.bag import BagTopics
     from tagvio.io.bag_reader import BagSource
 
     case = tagslam_case(n)
-    _, topic = camera_of(case)
+    topic = import_tagslam(read_tagslam(case), read_bag_info(case / "tag_detections.bag")).tag_topics["cam0"]
     src = BagSource(case / "tag_detections.bag", topics=BagTopics(tags={"cam0": topic}))
     msgs = [r for r in src.stream(images=False, imu=False) if isinstance(r, TagDetectionsMessage)]
     assert {d.family for m in msgs for d in m.detections} == {name}

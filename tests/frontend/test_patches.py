@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tagvio.errors import ConfigError, GeometryError
+from tagvio.frontend import patch_kernel
 from tagvio.frontend.patches import STATUS_NAMES, PatchConfig, ReferencePatches, as_float_image
 
 W, H = 320, 240
@@ -160,3 +161,54 @@ def test_config_is_validated() -> None:
         PatchConfig(min_zncc=0.95, reanchor_zncc=0.9)
     with pytest.raises(ConfigError, match="max_scale_change"):
         PatchConfig(max_scale_change=1.0)
+
+
+def test_a_track_that_does_not_converge_is_diverged(scene) -> None:  # type: ignore[no-untyped-def]
+    """A track whose pixel still moves by more than ``epsilon_px`` in its last iteration has not
+    converged: verdict ``diverged`` (not a pixel where the iterations happened to stop). One whose
+    pixel settled while the warp's corners still move is ok: its pixel is accurate."""
+    ref_img, cur_img, M, uv = scene
+    truth = uv @ M[:, :2].T + M[:, 2]
+    start = truth + 1.0  # 1.4 px off: the first step moves each track by about that much
+    one = ReferencePatches(PatchConfig(max_iterations=1))
+    one.append(ref_img, uv)
+    res = one.refine(cur_img, start)
+    assert [STATUS_NAMES[s] for s in res.status] == ["diverged"] * uv.shape[0], res.counts
+    assert np.isnan(res.uv).all() and res.counts["refine_diverged"] == uv.shape[0]
+    rp = ReferencePatches()  # 4 iterations: most warps still move, nearly every pixel settled
+    rp.append(ref_img, uv)
+    res = rp.refine(cur_img, start)
+    assert res.ok.sum() >= uv.shape[0] - 2, res.counts  # measured 15 of 17
+    assert np.max(np.linalg.norm(res.uv[res.ok] - truth[res.ok], axis=1)) < 0.06
+
+
+@pytest.mark.skipif(patch_kernel.kernel() is None, reason="numba is not installed: only the numpy path")
+def test_the_compiled_loop_gives_the_numpy_paths_verdicts_and_pixels(scene) -> None:  # type: ignore[no-untyped-def]
+    """``PatchConfig(compiled=True)`` (numba, exact bilinear samples) against the numpy path
+    (``cv2.remap``, samples at 1/32 px): the same verdicts, pixels within 0.01 px, both accurate."""
+    ref_img, cur_img, M, uv = scene
+    truth = uv @ M[:, :2].T + M[:, 2]
+    rng = np.random.default_rng(3)
+    starts = [truth + rng.uniform(-0.8, 0.8, truth.shape), truth + 1.0]
+    edge = truth.copy()
+    edge[0] = [3.0, 200.0]  # the patch leaves the image: border
+    edge[1] = np.nan  # not refined
+    starts.append(edge)
+    other = texture(np.c_[np.eye(2), [40.0, -25.0]])  # wrong content: zncc
+    for cfg_kw, img, start in [({}, cur_img, starts[0]), ({"max_iterations": 1}, cur_img, starts[1]),
+                               ({}, cur_img, starts[1]), ({}, cur_img, starts[2]), ({}, other, starts[0])]:
+        out = []
+        for compiled in (True, False):
+            rp = ReferencePatches(PatchConfig(compiled=compiled, **cfg_kw))
+            rp.append(ref_img, uv)
+            out.append((rp.refine(img, start), rp._A.copy(), rp._gb.copy()))
+        (c, cA, cgb), (n, nA, ngb) = out
+        assert [STATUS_NAMES[s] for s in c.status] == [STATUS_NAMES[s] for s in n.status], cfg_kw
+        assert dict(c.counts) == dict(n.counts)
+        np.testing.assert_allclose(c.uv[c.ok], n.uv[n.ok], atol=0.01)
+        np.testing.assert_allclose(c.zncc[c.ok], n.zncc[n.ok], atol=1e-3)
+        np.testing.assert_allclose(cA, nA, atol=0.01)
+        np.testing.assert_allclose(cgb, ngb, atol=0.01, rtol=0.01)
+        if img is cur_img and c.ok.any():
+            assert np.max(np.linalg.norm(c.uv[c.ok] - truth[c.ok], axis=1)) < 0.06
+    assert (~c.ok).sum() > 0.8 * uv.shape[0]  # the wrong content: lost (diverged, zncc) in both

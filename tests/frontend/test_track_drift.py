@@ -12,7 +12,7 @@ import pytest
 
 from tagvio.frontend.patches import PatchConfig
 from tagvio.frontend.tracker import KltConfig
-from tagvio.frontend.visual import FrontendConfig, VisualFrontend
+from tagvio.frontend.visual import VisualConfig, VisualFrontend
 from tagvio.mapping.map import Map
 from tagvio.mapping.truth import TrackDrift, track_drift
 from tagvio.sim import generate, load_scenario
@@ -28,7 +28,7 @@ def sequence():  # type: ignore[no-untyped-def]
     return rec, [(int(t), rec.render(CAM, int(t))) for t in times]
 
 
-def _drift(sequence, config: FrontendConfig) -> TrackDrift:  # type: ignore[no-untyped-def]
+def _drift(sequence, config: VisualConfig) -> TrackDrift:  # type: ignore[no-untyped-def]
     rec, frames = sequence
     cal = rec.rig.cameras[0]
     T_b_c = np.asarray(cal.T_b_c)
@@ -42,7 +42,7 @@ def _drift(sequence, config: FrontendConfig) -> TrackDrift:  # type: ignore[no-u
 
 
 def test_tracks_stay_on_their_scene_point(sequence) -> None:  # type: ignore[no-untyped-def]
-    d = _drift(sequence, FrontendConfig())
+    d = _drift(sequence, VisualConfig())
     old = d.age >= 20
     assert old.sum() > 2000  # ~100 tracks followed for 20-49 frames
     # measured: median 0.062 px at ages 1-19, 0.072 px at 20-49 (90th percentile 0.24 px)
@@ -51,6 +51,6 @@ def test_tracks_stay_on_their_scene_point(sequence) -> None:  # type: ignore[no-
     assert np.percentile(d.err_px[old], 90) < 0.35, d.by_age()
     # frame-to-frame KLT alone on the same frames: the error grows with the track's age
     # (measured: median 0.045 px at age 1, 0.49 px at 10-19, 0.63 px at 20-49)
-    klt = _drift(sequence, replace(FrontendConfig(), klt=KltConfig(), patches=PatchConfig(enabled=False)))
+    klt = _drift(sequence, replace(VisualConfig(), klt=KltConfig(), patches=PatchConfig(enabled=False)))
     klt_old = klt.age >= 20
     assert np.median(klt.err_px[klt_old]) > 5 * np.median(d.err_px[old]), klt.by_age()

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from frontend_synth import shift_image, textured_image
 
+from tagvio.errors import GeometryError
 from tagvio.frontend.features import FeatureConfig, build_mask, detect_corners
 from tagvio.frontend.tracker import KltConfig, track_klt
 
@@ -67,3 +69,18 @@ def test_without_the_backward_check_the_forward_track_is_the_same() -> None:
     right = uv[:, 0] > 400
     # the backward track is what rejects the changed half: without it a caller must check tracks
     assert fwd.ok[right].sum() > both.ok[right].sum()
+
+
+def test_reusing_the_previous_reduced_image_gives_the_same_tracks_bit_for_bit() -> None:
+    img = textured_image(seed=3)
+    a, b = shift_image(img, 1.3, 0.4), shift_image(img, 2.9, 1.1)
+    cfg = KltConfig(half_resolution=True, window_px=11, backward_check=False)
+    uv = np.array([[u, v] for u in range(60, 700, 40) for v in range(60, 420, 40)], dtype=float)
+    first = track_klt(img, a, uv, cfg)
+    assert first.curr_tracked is not None and first.curr_tracked.shape == (240, 376)
+    fresh = track_klt(a, b, first.uv, cfg)
+    reused = track_klt(a, b, first.uv, cfg, prev_tracked=first.curr_tracked)
+    np.testing.assert_array_equal(reused.uv, fresh.uv)
+    np.testing.assert_array_equal(reused.ok, fresh.ok)
+    with pytest.raises(GeometryError, match=r"prev_tracked is 752x480, expected 376x240"):
+        track_klt(a, b, first.uv, cfg, prev_tracked=a)

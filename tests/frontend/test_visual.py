@@ -13,7 +13,7 @@ from frontend_synth import euroc_frontend_frames, shift_image, textured_image
 from conftest import shared_dataset
 from tagvio.errors import DatasetError
 from tagvio.frontend.messages import FRAME_STATUSES, FrontendResult
-from tagvio.frontend.visual import FrontendConfig, VisualFrontend
+from tagvio.frontend.visual import VisualConfig, VisualFrontend
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.lie import se3_apply, se3_inv
 from tagvio.mapping.map import Map
@@ -30,7 +30,7 @@ def euroc() -> tuple:
 
 
 def _run(
-    euroc: tuple, with_poses: bool, config: FrontendConfig | None = None
+    euroc: tuple, with_poses: bool, config: VisualConfig | None = None
 ) -> tuple[Map, list[FrontendResult], dict[int, np.ndarray]]:
     times, files0, _, cam0, _, T_w_b = euroc
     m = Map()
@@ -75,7 +75,7 @@ def _reprojection_errors(m: Map, cam: PinholeCamera, poses: dict[int, np.ndarray
 
 
 def test_euroc_projection_matcher_refinds_map_points(euroc: tuple) -> None:
-    m, res, poses = _run(euroc, with_poses=True, config=FrontendConfig(matcher="projection"))
+    m, res, poses = _run(euroc, with_poses=True, config=VisualConfig(matcher="projection"))
     matched = [r.counts.get("matched_projection", 0) for r in res]
     lost = [r.counts.get("lost_projection", 0) for r in res]
     assert sum(matched) >= 200 and sum(matched) >= 2.5 * sum(lost), (matched, lost)
@@ -159,7 +159,7 @@ def test_sudden_jump_loses_tracks_and_restarts() -> None:
 def test_tag_quads_are_masked_for_new_corners() -> None:
     img = textured_image(seed=12)
     quad = np.array([[200.0, 400.0], [500.0, 400.0], [500.0, 100.0], [200.0, 100.0]])
-    fe = VisualFrontend(CAM, "cam0", Map(), FrontendConfig())
+    fe = VisualFrontend(CAM, "cam0", Map(), VisualConfig())
     r = fe.process(img, 1, tags=[quad])
     inside = (r.uv[:, 0] > 195) & (r.uv[:, 0] < 505) & (r.uv[:, 1] > 95) & (r.uv[:, 1] < 405)
     assert len(r) > 50 and not inside.any()
@@ -205,3 +205,26 @@ def test_pure_rotation_gives_no_parallax_keyframe_when_poses_are_known() -> None
 
     assert "parallax" in run(with_poses=False)  # 6 degrees move the tracks by ~48 px
     assert "parallax" not in run(with_poses=True)  # but none of it is translation
+
+
+def test_reusing_each_reduced_image_changes_no_track(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The KLT reuses the previous frame's reduced image (also across a skipped frame): the same
+    ids, pixels and coordinates as reducing both images at every frame."""
+    import tagvio.frontend.visual as visual
+
+    frames = _synthetic_sequence()
+    seq = [frames[0], frames[1], np.zeros_like(frames[0]), frames[2], frames[3], frames[4], frames[5]]
+
+    def run() -> list[FrontendResult]:
+        fe = VisualFrontend(CAM, "cam0", Map())
+        return [fe.process(img, (k + 1) * 50 * MS) for k, img in enumerate(seq)]
+
+    reused = run()
+    fresh_klt = visual.track_klt
+    monkeypatch.setattr(visual, "track_klt", lambda *a, prev_tracked=None, **kw: fresh_klt(*a, **kw))
+    fresh = run()
+    assert [r.status for r in reused][:3] == ["first_frame", "ok", "black_frame"]
+    for r, f in zip(reused, fresh, strict=True):
+        np.testing.assert_array_equal(r.point_ids, f.point_ids)
+        np.testing.assert_array_equal(r.uv, f.uv)
+        np.testing.assert_array_equal(r.xn, f.xn)

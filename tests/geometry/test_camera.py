@@ -349,3 +349,42 @@ def test_property_undistort_inverts_distort_for_random_models(
     xn = np.array([[r * math.cos(angle), r * math.sin(angle)]])
     back = cam.undistort(cam.distort(xn))
     np.testing.assert_allclose(back, xn, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(CAMERAS))
+def test_intrinsics_jacobian_matches_central_differences(name: str) -> None:
+    """``project_with_jacobians``: the point Jacobian is ``project_with_jacobian``'s and the
+    intrinsics Jacobian matches central differences over :meth:`with_params`."""
+    cam = CAMERAS[name]
+    rng = np.random.default_rng(4)
+    p = np.c_[rng.uniform(-0.5, 0.5, (60, 2)), np.ones(60)] * rng.uniform(0.5, 6.0, (60, 1))
+    uv, Jp, Jk, valid = cam.project_with_jacobians(p)
+    uv1, Jp1, valid1 = cam.project_with_jacobian(p)
+    np.testing.assert_array_equal(uv, uv1)
+    np.testing.assert_array_equal(Jp, Jp1)
+    np.testing.assert_array_equal(valid, valid1)
+    params = cam.as_params()
+    assert Jk.shape == (60, 2, params.size) and len(cam.param_names) == params.size
+    for i, pname in enumerate(cam.param_names):
+        h = 1e-6 * max(1.0, abs(params[i]))
+        hi, lo = params.copy(), params.copy()
+        hi[i] += h
+        lo[i] -= h
+        d = (cam.with_params(hi).project(p)[0] - cam.with_params(lo).project(p)[0]) / (2 * h)
+        tol = 2e-5 * max(1.0, float(np.abs(d).max()))
+        np.testing.assert_allclose(Jk[:, :, i], d, atol=tol, err_msg=pname)
+
+
+def test_params_round_trip_and_names() -> None:
+    assert RADTAN5.param_names == ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+    assert EUROC.param_names == ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2")
+    assert FISHEYE.param_names == ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4")
+    assert PLAIN.param_names == ("fx", "fy", "cx", "cy")
+    for cam in CAMERAS.values():
+        np.testing.assert_array_equal(cam.as_params(), (cam.fx, cam.fy, cam.cx, cam.cy, *cam.dist_coeffs))
+        assert PinholeCamera.from_params(cam.as_params(), cam.width, cam.height, cam.distortion) == cam
+        assert cam.with_params(cam.as_params()) == cam
+    with pytest.raises(GeometryError, match="distortion 'radtan' takes 4 or 5 coefficients, got 3"):
+        EUROC.with_params([400.0, 400.0, 320.0, 240.0, 0.1, 0.2, 0.3])
+    with pytest.raises(GeometryError, match=r"from_params: expected fx, fy, cx, cy and coefficients"):
+        PinholeCamera.from_params([400.0, 400.0], 640, 480)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import gtsam
 import numpy as np
 import pytest
@@ -13,6 +15,9 @@ from tagvio.geometry.gtsam_adapter import (
     cal3ds2_from_camera,
     cal3fisheye_from_camera,
     calibration_from_camera,
+    calibration_param_index,
+    camera_from_calibration,
+    has_calibration,
     matrices_from_poses3,
     matrix_from_pose3,
     matrix_from_rot3,
@@ -31,6 +36,7 @@ from tagvio.geometry.lie import (
     so3_exp,
     so3_log,
 )
+from tagvio.geometry.projection import project_points
 
 EUROC = PinholeCamera(
     752,
@@ -166,3 +172,61 @@ def test_adapter_errors() -> None:
         cal3fisheye_from_camera(EUROC)
     with pytest.raises(GeometryError, match="Cal3_S2 has no distortion"):
         cal3_s2_from_camera(EUROC)
+
+
+_GTSAM_CAMERAS = {
+    "none": PinholeCamera(640, 480, 400.0, 410.0, 320.5, 239.5),
+    "radtan": EUROC,
+    "equidistant": FISHEYE,
+}
+_GTSAM_CLASSES = {
+    "none": "PinholeCameraCal3_S2",
+    "radtan": "PinholeCameraCal3DS2",
+    "equidistant": "PinholeCameraCal3Fisheye",
+}
+
+
+@pytest.mark.parametrize("model", sorted(_GTSAM_CAMERAS))
+def test_numpy_camera_and_gtsam_calibration_agree(model: str) -> None:
+    """On random points over the whole field of view: the same pixels to 1e-9 px, the same point
+    Jacobian, and the intrinsics Jacobian is gtsam's ``Dcal`` without the skew column; through a
+    posed camera (``project_points``) the same pose and world point Jacobians."""
+    cam = _GTSAM_CAMERAS[model]
+    cal = calibration_from_camera(cam)
+    gcam = getattr(gtsam, _GTSAM_CLASSES[model])(gtsam.Pose3(), cal)
+    rng = np.random.default_rng(7)
+    px = np.c_[rng.uniform(-0.5, cam.width - 0.5, 300), rng.uniform(-0.5, cam.height - 0.5, 300)]
+    rays = cam.unproject(px)
+    p = rays * rng.uniform(0.3, 20.0, (300, 1))
+    uv, Jp, Jk, valid = cam.project_with_jacobians(p)
+    assert valid.all()
+    # and through a posed camera: the pose and world point Jacobians of project_points
+    T_w_c = _random_poses(1, 8)[0]
+    gposed = getattr(gtsam, _GTSAM_CLASSES[model])(pose3_from_matrix(T_w_c), cal)
+    p_w = p @ T_w_c[:3, :3].T + T_w_c[:3, 3]
+    pr = project_points(cam, T_w_c, p_w)
+    cols = list(calibration_param_index(cam))
+    for i in range(p.shape[0]):
+        Dpose, Dpoint = np.zeros((2, 6), order="F"), np.zeros((2, 3), order="F")
+        Dcal = np.zeros((2, cal.dim()), order="F")
+        g = gcam.project(p[i], Dpose, Dpoint, Dcal)
+        np.testing.assert_allclose(uv[i], g, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(Jp[i], Dpoint, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(Jk[i], Dcal[:, cols], rtol=1e-9, atol=1e-9)
+        g = gposed.project(p_w[i], Dpose, Dpoint, Dcal)
+        np.testing.assert_allclose(pr.uv[i], g, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(pr.J_pose[i], Dpose, rtol=1e-8, atol=1e-8 * np.abs(Dpose).max())
+        np.testing.assert_allclose(pr.J_point[i], Dpoint, rtol=1e-8, atol=1e-8 * np.abs(Dpoint).max())
+        np.testing.assert_allclose(pr.J_params[i], Dcal[:, cols], rtol=1e-8, atol=1e-8)
+    assert camera_from_calibration(cal, cam.width, cam.height) == cam
+
+
+def test_k3_has_no_gtsam_calibration_and_other_kinds_are_refused() -> None:
+    k3 = PinholeCamera(640, 480, 400.0, 400.0, 320.0, 240.0, "radtan", (-0.2, 0.05, 0.0, 0.0, 0.01))
+    assert not has_calibration(k3)
+    assert has_calibration(EUROC) and has_calibration(FISHEYE)
+    assert has_calibration(dataclasses.replace(k3, dist_coeffs=(-0.2, 0.05, 0.0, 0.0, 0.0)))
+    with pytest.raises(GeometryError, match="camera_from_calibration: Cal3Bundler is not one of"):
+        camera_from_calibration(gtsam.Cal3Bundler(), 640, 480)
+    with pytest.raises(GeometryError, match=r"camera_from_calibration: skew 0\.5 is not supported"):
+        camera_from_calibration(gtsam.Cal3_S2(400.0, 400.0, 0.5, 320.0, 240.0), 640, 480)

@@ -98,7 +98,19 @@ def test_board_case_test_13_tags_match_tagslams_solution(tagslam_case, tmp_path:
     assert len(cfg.source.tag_ids) == 16 * 6 and cfg.estimator.tag_size_m == 0.12
     assert len(cfg.source.ignore_tags) == 40  # TagSLAM's squash entries
     assert RunConfig.from_dict(cfg.to_dict(), base_dir=tmp_path) == cfg
-    assert any("board_6' without a pose" in m for m in result.mapped)
+    assert any("board_6' without a pose: its 6 tags are estimated as one rigid body" in m
+               for m in result.mapped)
+    # the boards without a pose as rigid bodies: their layout as TagSLAM solved it
+    boards = cfg.estimator.tag_boards
+    assert "board_60" not in boards and sorted(boards["board_6"]["tags"]) == list(range(6, 12))
+    assert boards["board_6"]["sigma_pos_m"] == 0.001 and boards["board_6"]["sigma_rot_rad"] == 0.001
+    from tagvio.estimator.boards import board_of_tags
+
+    b6 = board_of_tags(boards)[6]
+    for j in range(7, 12):
+        T_ref = np.linalg.inv(tf[("board_6", "tag_6")]) @ tf[("board_6", f"tag_{j}")]
+        rel = b6.relative(6, j)
+        assert np.linalg.norm(rel[:3, 3] - T_ref[:3, 3]) < 3e-3 and _angle_deg(rel, T_ref) < 0.3, j
     text = (tmp_path / "run.yaml").read_text()
     assert "# not supported:" in text and "tagslam.yaml: distance_measurements" in text
 
@@ -157,17 +169,97 @@ def test_per_tag_sizes_and_approximate_sync_test_21(tagslam_case, tmp_path: Path
     assert cfg.estimator.tag_sizes_m == {i: 0.1 for i in range(100, 109)}
 
 
-@pytest.mark.parametrize(("n", "static", "moving"), [(15, "grasp_lab", "cube"), (23, "rig", "tag_board")])
-def test_static_cameras_watching_a_moving_object_are_refused(
-    tagslam_case, n: int, static: str, moving: str
-) -> None:
-    case = tagslam_case(n)
+def test_static_camera_watching_a_board_test_23_swaps_the_roles(tagslam_case, tmp_path: Path) -> None:
+    """test_23: a static camera (body ``rig``, posed in the map) watching a moving 3x3 board. The
+    board is tagvio's world, the rig moves in it; the run writes the board's pose in TagSLAM's map
+    (``output.invert_trajectory`` = T_map_rig), which agrees with TagSLAM's odometry of the board
+    without any alignment."""
+    case = tagslam_case(23)
+    result = _import(case, tmp_path)
+    assert result.swap is not None
+    assert (result.rig_body, result.swap.world_body) == ("rig", "tag_board")
+    assert result.reference_topic == "/tagslam/odom/body_tag_board"
+    tf = _reference_tf(case)
+    # the board's tags in the board frame, as TagSLAM has them (its layout and board pose)
+    tags = read_tag_map(tmp_path / "tags.yaml").tags
+    assert sorted(t.tag_id for t in tags) == list(range(9))
+    for t in tags:
+        T_ref = tf[("tag_board", f"tag_{t.tag_id}")]
+        # TagSLAM moves them within a few sigmas of their 1 mm / 1 mrad prior
+        assert np.linalg.norm(t.T_m_t[:3, 3] - T_ref[:3, 3]) < 2e-3 and _angle_deg(t.T_m_t, T_ref) < 0.3
+    cfg = load_run_config(tmp_path / "run.yaml")
+    inv = cfg.output.invert_trajectory
+    assert inv is not None
+    T_map_rig = tf[("map", "rig")]  # TagSLAM's estimate of the rig's pose: its prior, moved by mm
+    assert np.linalg.norm(np.asarray(inv[:3]) - T_map_rig[:3, 3]) < 0.01
+    assert RunConfig.from_dict(cfg.to_dict(), base_dir=tmp_path) == cfg
+    assert any("roles swapped, 'tag_board' is tagvio's world" in m for m in result.mapped)
+    assert (
+        "bodies.rig.pose noise: the static rig's pose in the map is taken as exact "
+        "(output.invert_trajectory); its noise does not enter the estimate"
+    ) in result.unsupported
+    from tagvio.evaluation.evaluate import EvaluationConfig, evaluate_trajectories
+    from tagvio.io.trajectory import Trajectory, read_trajectory
+    from tagvio.pipeline.runner import run
+
+    res = run(case / "tag_detections.bag", tmp_path / "run", cfg)
+    assert res.summary["states"] == 372
+    gt = BagSource(
+        case / "reference.bag",
+        topics=BagTopics(imu="", images={}, tags={}, ground_truth=result.reference_topic),
+    ).ground_truth()
+    ref = Trajectory(gt.t_ns, gt.p_w_b, gt.q_w_b_xyzw)
+    ev = evaluate_trajectories(read_trajectory(tmp_path / "run" / "trajectory.tum"), ref,
+                               EvaluationConfig(align="none"))
+    d = ev.to_dict()
+    assert d["matched_poses"] == 372
+    # measured: median 0.75 mm, 0.11 deg (a board 0.4 m from the camera)
+    assert d["ate"]["translation_m"]["median"] < 0.002, d["ate"]
+    assert float(np.median(ev.ate.rot_err_deg)) < 0.3
+
+
+def test_static_cameras_watching_a_cube_test_15_swap_the_roles(tagslam_case, tmp_path: Path) -> None:
+    """test_15: two static cameras of the lab (the map body itself) watching a moving cube whose
+    tag 0 defines its frame; the cube's other tags have priors of 1 m / 1 rad (estimated)."""
+    case = tagslam_case(15)
+    result = _import(case, tmp_path)
+    assert result.swap is not None and result.swap.world_body == "cube" and result.rig_body == "grasp_lab"
+    np.testing.assert_allclose(result.swap.T_map_rig, np.eye(4))
+    tags = {t.tag_id: t for t in read_tag_map(tmp_path / "tags.yaml").tags}
+    assert sorted(tags) == list(range(18))
+    assert np.allclose(tags[0].T_m_t, np.eye(4))  # 1e-4 m / 1e-5 rad: fixed (sigmas <= 1e-4)
+    assert max(tags[0].position_sigma_m + tags[0].rotation_sigma_rad) <= 1e-4  # type: ignore[operator]
+    assert tags[1].has_prior and tags[1].rotation_sigma_rad == pytest.approx((1.0, 1.0, 1.0))
+    cams = read_kalibr_camchain(tmp_path / "camchain.yaml")
+    tf = _reference_tf(case)
+    for c in cams:  # the static cameras' poses are the rig's extrinsics
+        assert np.linalg.norm(c.T_b_c[:3, 3] - tf[("grasp_lab", c.name)][:3, 3]) < 0.01, c.name
+    cfg = load_run_config(tmp_path / "run.yaml")
+    assert cfg.cameras == ("cam0", "cam1") and cfg.estimator.estimate_unknown_tags
+    assert cfg.output.invert_trajectory == (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    assert cfg.estimator.motion_sigma_pos == pytest.approx(0.2 / np.sqrt(0.201), rel=0.01)
+
+
+def test_static_cameras_without_a_moving_tagged_body_are_refused(tmp_path: Path) -> None:
+    (tmp_path / "tagslam.yaml").write_text(
+        "bodies:\n"
+        " - lab: {is_static: true, type: simple, default_tag_size: 0.1,\n"
+        "         pose: {position: {x: 0, y: 0, z: 0}, rotation: {x: 0, y: 0, z: 0}}}\n"
+        " - cart: {is_static: false, type: simple}\n"
+    )
+    (tmp_path / "cameras.yaml").write_text(
+        "cam0: {intrinsics: [500, 500, 320, 240], distortion_model: radtan,\n"
+        "       distortion_coeffs: [0, 0, 0, 0], resolution: [640, 480], tagtopic: /tags, rig_body: lab}\n"
+    )
+    (tmp_path / "camera_poses.yaml").write_text(
+        "cam0: {pose: {position: {x: 0, y: 0, z: 0}, rotation: {x: 0, y: 0, z: 0}}}\n"
+    )
     with pytest.raises(ConfigError) as e:
-        import_tagslam(read_tagslam(case))
+        import_tagslam(read_tagslam(tmp_path))
     assert str(e.value) == (
-        f"{case / 'cameras.yaml'}: every camera is on a static body ({static}) watching the moving bodies "
-        f"{moving}; tagvio estimates the motion of a moving camera rig and does not support static cameras "
-        "watching a moving tagged object: nothing to import"
+        f"{tmp_path / 'cameras.yaml'}: every camera is on a static body (lab) watching the moving bodies "
+        "cart, and no moving body has tags (nor is the default_body): nothing moves that tagvio could "
+        "estimate; give the moving body its tags in tagslam.yaml"
     )
 
 

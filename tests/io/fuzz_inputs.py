@@ -291,6 +291,12 @@ def _read_tags(path: Path) -> None:
         _finite(t.T_m_t)
 
 
+def _write_aprilgrid(p: Path) -> None:
+    from tagvio.io.aprilgrid import AprilGrid, write_aprilgrid
+
+    write_aprilgrid(p, AprilGrid(6, 6, 0.088, 0.3))
+
+
 def _read_run_config(path: Path) -> None:
     from tagvio.pipeline.config import RunConfig, load_run_config
 
@@ -413,6 +419,7 @@ TARGETS: tuple[Target, ...] = (
     Target("euroc cam0/sensor.yaml", _single("sensor.yaml", _write_camera_yaml), _read_camera_yaml),
     Target("euroc imu sensor.yaml", _single("sensor.yaml", _write_imu_yaml), _read_imu_yaml),
     Target("tags.yaml", _single("tags.yaml", _write_tags), _read_tags),
+    Target("aprilgrid.yaml", _single("aprilgrid.yaml", _write_aprilgrid), _read_tags),
     Target("run config", _single("run.yaml", lambda p: p.write_text(RUN_CONFIG)), _read_run_config),
     Target("kalibr camchain.yaml", _single("camchain.yaml", _write_camchain), _read_camchain),
     Target("kalibr imu.yaml", _single("imu.yaml", _write_kalibr_imu), _read_kalibr_imu),

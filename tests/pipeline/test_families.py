@@ -91,18 +91,12 @@ def test_frontend_families_is_checked_for_recorded_detections(cam_april_tags: Pa
 
 def _case_config(tagslam_case: Callable[[int], Path], n: int, tmp_path: Path,
                  tag_map: TagMap | None = None) -> tuple[Path, Path]:
-    from _tagslam_cases import write_case
+    from _tagslam_cases import import_case
 
     case = tagslam_case(n)
-    files = write_case(case, tmp_path / "files")
+    _, run_yaml = import_case(case, tmp_path / "files")
     if tag_map is not None:
-        write_tag_map(files.tags, tag_map)
-    run_yaml = tmp_path / "files" / "run.yaml"
-    d: dict[str, object] = {"source": {"calibration": str(files.camchain), "tag_map": str(files.tags),
-                                       "topics": {"tags": {"cam0": files.topic}}}}
-    if files.tag_size_m is not None:
-        d["estimator"] = {"tag_size_m": files.tag_size_m}
-    run_yaml.write_text(yaml.safe_dump(d))
+        write_tag_map(tmp_path / "files" / "tags.yaml", tag_map)
     return case / "tag_detections.bag", run_yaml
 
 
@@ -168,7 +162,8 @@ def test_source_tag_pixel_offset_replaces_the_detectors(tagslam_case: Callable[[
     from tagvio.pipeline.setup import prepare_run
 
     bag, run_yaml = _case_config(tagslam_case, 16, tmp_path)
-    assert prepare_run(bag, load_run_config(run_yaml)).source.tag_pixel_offset is None
+    # the import writes 0: TagSLAM fits its messages' corners as they are (docs/tagslam.md)
+    assert prepare_run(bag, load_run_config(run_yaml)).source.tag_pixel_offset == 0.0
     d = yaml.safe_load(run_yaml.read_text())
     d["source"]["tag_pixel_offset"] = -0.5
     run_yaml.write_text(yaml.safe_dump(d))

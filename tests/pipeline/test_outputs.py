@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +74,23 @@ def test_trajectories_and_states_round_trip_exactly(tmp_path: Path) -> None:
     np.testing.assert_array_equal(data[:, 8:11], np.stack([s.v_w_b for s in states]))
     np.testing.assert_array_equal(data[:, 11:14], np.stack([s.b_gyro for s in states]))
     np.testing.assert_array_equal(data[:, 14:17], np.stack([s.b_accel for s in states]))
+    gt = read_trajectory(tmp_path / "states.csv", fmt="euroc")
+    np.testing.assert_allclose(gt.matrices(), np.stack([s.T_w_b for s in states]), atol=1e-12)
+
+
+def test_inverted_trajectory_is_the_world_seen_from_a_fixed_frame(tmp_path: Path) -> None:
+    """``output.invert_trajectory`` = T_f_b: the trajectory files hold T_f_w = T_f_b inv(T_w_b)
+    (a moving tagged body seen by static cameras), states.csv keeps T_w_b."""
+    rng = np.random.default_rng(4)
+    states = [_state(i, rng) for i in range(4)]
+    T_f_b = se3_exp(np.array([0.3, -0.2, 0.1, 0.5, 1.0, -2.0]))
+    with RunOutputs(tmp_path, _rig(), invert_trajectory=T_f_b) as out:
+        out.add_states(states)
+        for s in states:
+            out.add_online(s)
+    want = np.stack([T_f_b @ se3_inv(s.T_w_b) for s in states])
+    for name in ("trajectory.tum", "trajectory_online.tum"):
+        np.testing.assert_allclose(read_trajectory(tmp_path / name).matrices(), want, atol=1e-12)
     gt = read_trajectory(tmp_path / "states.csv", fmt="euroc")
     np.testing.assert_allclose(gt.matrices(), np.stack([s.T_w_b for s in states]), atol=1e-12)
 
@@ -186,3 +204,21 @@ def test_static_to_json_lists_everything() -> None:
     np.testing.assert_allclose(np.array(d["T_b_c"]["cam0"]), static.T_b_c["cam0"])
     assert d["gravity_w"] == pytest.approx([0.1, 0.0, -9.80])
     json.dumps(d)
+
+
+def test_estimated_intrinsics_in_calibration_yaml_and_summary(tmp_path: Path) -> None:
+    rng = np.random.default_rng(6)
+    rig = _rig()
+    theta = np.array([460.1, 455.2, 366.0, 249.9, -0.27, 0.068, 1e-4, -3e-5])
+    static = replace(_static(rig, rng), intrinsics={"cam1": theta})
+    with RunOutputs(tmp_path, rig, None) as out:
+        out.write_static(static)
+    cams = {c.name: c.camera for c in read_kalibr_camchain(tmp_path / "calibration.yaml")}
+    assert cams["cam0"] == rig.camera("cam0").camera  # not estimated: the calibration
+    c1 = cams["cam1"]
+    np.testing.assert_allclose([c1.fx, c1.fy, c1.cx, c1.cy, *c1.dist_coeffs], theta, rtol=1e-12)
+    assert (c1.distortion, c1.width, c1.height) == ("radtan", 752, 480)
+    d = static_to_json(static)
+    assert d["intrinsics"] == {"cam1": {"intrinsics": [460.1, 455.2, 366.0, 249.9],
+                                        "distortion_coeffs": [-0.27, 0.068, 1e-4, -3e-5]}}
+    assert static_to_json(_static(rig, rng))["intrinsics"] == {}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -80,7 +81,8 @@ def test_complete_run_writes_every_file(dataset: Path, tmp_path: Path) -> None:
     assert "corners" not in s["skips"]
     assert s["timing_ms"]["optimize"]["median"] == pytest.approx(0.2)
     assert s["config"]["estimator"]["batch_size"] == 4
-    assert RunConfig.from_dict(s["config"]) == cfg
+    # the echo is the configuration that ran: the file's and options' plus the cameras the run used
+    assert RunConfig.from_dict(s["config"]) == replace(cfg, cameras=("cam0", "cam1"))
     assert len(s["static_parameters"]["tags"]) == 6
     rows = list(csv.DictReader((out / "timing.csv").open()))
     assert len(rows) == 21 and all(float(r["total_ms"]) >= float(r["estimator_ms"]) for r in rows)

@@ -70,3 +70,16 @@ def test_tags_are_searched_around_the_last_ones_and_in_full_where_configured(ren
     assert dets[1]["frames"] == dets[1]["full_frames"] == 21
     assert dets[10]["frames"] == 21 and 3 <= dets[10]["full_frames"] < 21  # frame 0, 10, 20 at least
     assert dets[10]["kept"] == dets[1]["kept"]  # the same tags found
+
+
+def test_the_detector_options_of_the_configuration_reach_the_detector(rendered: Path, tmp_path: Path) -> None:
+    """``frontend.tag_detector``: every detection of the rendered tags is smaller than 1e7 px^2, so
+    with that ``min_area_px2`` each is rejected as degenerate, and counted."""
+    base = run(rendered, tmp_path / "base", RunConfig.from_dict({"frontend": {"threaded": False}}))
+    cfg = RunConfig.from_dict({"frontend": {"threaded": False}}).with_settings(
+        ["frontend.tag_detector.min_area_px2=1e7"])
+    res = run(rendered, tmp_path / "big", cfg)
+    assert base.summary["tag_detector"]["kept"] > 0
+    assert res.summary["tag_detector"]["kept"] == 0
+    assert res.summary["skips"]["detector_rejected_degenerate"] >= base.summary["tag_detector"]["kept"]
+    assert res.summary["config"]["frontend"]["tag_detector"]["min_area_px2"] == 1e7

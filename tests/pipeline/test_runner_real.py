@@ -59,16 +59,21 @@ def test_euroc_micro_images_without_tags_is_reported_not_a_crash(euroc_micro: Pa
 
 def test_euroc_micro_vo_at_rest_holds_still(euroc_micro: Path, tmp_path: Path) -> None:
     """The real MAV standing on the floor with its rotors on (4.7 s; 0.5-1.5 m/s^2 of accelerometer
-    vibration): ``--mode vo`` starts without tags (no tag map needed) and the zero-velocity updates
-    hold the pose; without them the IMU alone drifts."""
+    vibration): ``--mode vo`` starts without tags (no tag map needed). With one camera the scene
+    gives no parallax, so the zero-velocity updates hold the pose and without them the IMU alone
+    drifts; with the stereo pair the points triangulated from both views hold it even without."""
     moved = {}
-    for zupt in (True, False):
-        cfg = RunConfig.from_dict({"mode": "vo", "estimator": {"zero_velocity_updates": zupt},
+    for zupt, cams in ((True, ["cam0"]), (False, ["cam0"]), (False, ["cam0", "cam1"])):
+        cfg = RunConfig.from_dict({"mode": "vo", "cameras": cams,
+                                   "estimator": {"zero_velocity_updates": zupt},
                                    "evaluation": {"align": "none"}})
-        res = run(euroc_micro, tmp_path / f"zupt_{zupt}", cfg)
+        out = tmp_path / f"zupt_{zupt}_{len(cams)}"
+        res = run(euroc_micro, out, cfg)
         assert res.summary["status"] == "complete" and res.summary["states"] >= 85
         assert res.summary["estimator_counts"].get("zero_velocity_updates", 0) >= (60 if zupt else 0)
-        tum = np.loadtxt(tmp_path / f"zupt_{zupt}" / "trajectory.tum")
-        moved[zupt] = float(np.max(np.linalg.norm(tum[:, 1:4] - tum[0, 1:4], axis=1)))
-    assert moved[True] < 0.02  # m; measured 5.3 mm (77 updates of 90 states)
-    assert moved[False] > 0.1  # measured 339 mm
+        tum = np.loadtxt(out / "trajectory.tum")
+        moved[(zupt, len(cams))] = float(np.max(np.linalg.norm(tum[:, 1:4] - tum[0, 1:4], axis=1)))
+    print({k: f"{1e3 * v:.1f} mm" for k, v in moved.items()})
+    assert moved[(True, 1)] < 0.02  # m
+    assert moved[(False, 1)] > 0.1  # the IMU alone drifts
+    assert moved[(False, 2)] < 0.02  # measured 3.1 mm: stereo points hold it

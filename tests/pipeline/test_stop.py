@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,18 @@ def test_exit_codes_follow_the_shell() -> None:
     assert exit_code_for_signal(signal.SIGINT) == 130 and exit_code_for_signal(signal.SIGTERM) == 143
 
 
+@pytest.fixture
+def sigint_default() -> Iterator[None]:
+    """SIGINT with Python's own handler, also where pytest inherited it ignored (a CI script's
+    background job, nohup: tagvio then keeps ignoring it, tested below)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@pytest.mark.usefixtures("sigint_default")
 def test_the_first_signal_requests_a_burst_is_absorbed_a_late_one_forces(
         monkeypatch: pytest.MonkeyPatch) -> None:
     said: list[str] = []

@@ -180,5 +180,5 @@ def test_map_points_against_the_rendered_scene(data) -> None:  # type: ignore[no
 
 
 def test_config_replace_keeps_vo_options() -> None:
-    cfg = replace(EstimatorConfig(), vo_marginalization="drop")
-    assert cfg.vo_marginalization == "drop"
+    cfg = replace(EstimatorConfig(), vo_marginalization="marginalize")
+    assert cfg.vo_marginalization == "marginalize"

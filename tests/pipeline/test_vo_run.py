@@ -135,3 +135,20 @@ def test_vo_modes_refuse_cameras_without_images(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match=msg):
         run(data, tmp_path / "out", _cfg("tags+vo"))
     assert not (tmp_path / "out").exists()
+
+
+def test_the_visual_frontend_settings_of_the_configuration_reach_every_camera(rendered: Path) -> None:
+    from tagvio.mapping.map import Map
+    from tagvio.pipeline.setup import prepare_run
+    from tagvio.pipeline.vo import VoFrameFrontend
+
+    cfg = _cfg("tags+vo").with_settings(["frontend.visual.features.max_features=90",
+                                         "frontend.visual.klt.levels=2",
+                                         "frontend.visual.patches.radius_px=5"])
+    fe = VoFrameFrontend(prepare_run(rendered, cfg), Map())
+    assert fe.visual.frontends
+    for frontend in fe.visual.frontends.values():
+        assert frontend.config == cfg.frontend.visual
+        assert (frontend.config.features.max_features, frontend.config.klt.levels,
+                frontend.config.patches.radius_px) == (90, 2, 5)
+        assert frontend.config.klt.window_px == 11  # the frontend's own default, not KltConfig's 21

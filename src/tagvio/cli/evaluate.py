@@ -243,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = EvaluationConfig(
         align=args.align,
         n_align=args.n_align,
-        max_diff_ns=round(args.max_diff_ms * 1e6),
+        max_diff_ms=float(args.max_diff_ms),
         offset_ns=round(args.offset_ms * 1e6),
         interpolate=args.interpolate,
         rpe_delta=args.delta,

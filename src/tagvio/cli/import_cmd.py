@@ -73,7 +73,11 @@ def run_tagslam(args: argparse.Namespace) -> int:
     result = import_tagslam(files, bag, odometry=not args.no_odometry)
     paths = write_import(result, out, args.config_dir)
     print(f"tagvio import tagslam: wrote {', '.join(str(p) for p in paths)}")
-    print(f"  rig body {result.rig_body!r}: compare the trajectory with {result.reference_topic}")
+    if result.swap is not None:
+        print(f"  static cameras on {result.rig_body!r}: the trajectory is that of the moving body "
+              f"{result.swap.world_body!r}; compare it with {result.reference_topic}")
+    else:
+        print(f"  rig body {result.rig_body!r}: compare the trajectory with {result.reference_topic}")
     for line in result.mapped:
         print(f"  - {line}")
     if result.unsupported:

@@ -13,7 +13,8 @@ from tagvio.threads import limit_blas_threads
 
 # Each module defines ``register(subparsers)``, which adds its parser and sets ``func`` (a callable
 # taking the parsed namespace and returning an exit code).
-_COMMANDS = ("demo", "run", "simulate", "evaluate", "report", "view", "inspect", "import_cmd")
+_COMMANDS = ("demo", "run", "simulate", "evaluate", "report", "view", "inspect", "import_cmd", "config_cmd",
+             "calibrate", "sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:

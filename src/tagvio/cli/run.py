@@ -23,6 +23,8 @@ examples:
       --topics imu=/imu0 cam0=/cam0/image_raw --out runs/bag
   tagvio run data --config run.yaml --full-batch --out runs/batch
   tagvio run ~/data/V1_01_easy --mode tags+vo --out runs/vo
+  tagvio run data --config run.yaml --set estimator.batch_size=16 --set frontend.quad_decimate=2 \
+      --out runs/b16
 
 The run writes trajectory.tum, trajectory_online.tum, states.csv, calibration.yaml,
 tags_estimated.yaml, timing.csv and summary.json into --out (see docs/cli.md, docs/config.md);
@@ -59,12 +61,16 @@ def register(subparsers: Any) -> None:
     p.add_argument("--topics", nargs="+", metavar="KEY=TOPIC",
                    help="bag topics: imu=/imu0 cam0=/cam0/image_raw cam0.tags=/cam0/tags ground_truth=/gt "
                         "odometry=/odom")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="set any run configuration key by its dotted name, the value read as YAML, e.g. "
+                        "--set estimator.batch_size=16 --set frontend.visual.klt.levels=4 (repeatable; "
+                        "applied after --config and the options above; docs/config.md)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no printed summary")
     p.set_defaults(func=main)
 
 
 def build_config(args: argparse.Namespace) -> RunConfig:
-    """The run configuration from ``--config`` and the command-line overrides."""
+    """The run configuration from ``--config``, the command-line options, then ``--set`` items."""
     cfg = load_run_config(args.config) if args.config is not None else RunConfig()
     cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
     return cfg.with_overrides(
@@ -77,7 +83,7 @@ def build_config(args: argparse.Namespace) -> RunConfig:
         calibration=args.calibration,
         imu_calibration=args.imu_calibration,
         topics=parse_topics(args.topics) if args.topics else None,
-    )
+    ).with_settings(getattr(args, "settings", None) or [])
 
 
 def _fmt_ate(ate: Any) -> str:
@@ -142,6 +148,12 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
             verdict += f" ({STOP_REASONS.get(str(stop), stop)})"
         cost = f"{float(batch['initial_error']):.6g} -> {float(batch['final_error']):.6g}"
         lines.append(f"full batch: {batch['iterations']} iterations, cost {cost}, {verdict}")
+        if batch.get("stage1_iterations") is not None:
+            rejected = (s.get("estimator_counts") or {}).get("batch_detections_rejected", 0)
+            rms1 = batch.get("stage1_reprojection_rms_px")
+            rms1_txt = f"{float(rms1):.3f} px" if isinstance(rms1, (int, float)) else "n/a"
+            lines.append(f"full batch first (robust) stage: {batch['stage1_iterations']} iterations, corner "
+                         f"RMS {rms1_txt}; {rejected} detections beyond estimator.batch_outlier_px left out")
     if s.get("reprojection_rms_px") is not None:
         lines.append(f"tag corner reprojection RMS: {s['reprojection_rms_px']:.3f} px")
     if s.get("ate") is not None:

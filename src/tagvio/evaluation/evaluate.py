@@ -27,6 +27,7 @@ from tagvio.evaluation.rpe import (
     segment_errors,
 )
 from tagvio.io.trajectory import Trajectory
+from tagvio.schema import setting
 
 __all__ = ["Evaluation", "EvaluationConfig", "evaluate_trajectories"]
 
@@ -35,20 +36,33 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class EvaluationConfig:
-    """What to compute. Times in ns; ``rpe_unit`` "m" (metres), "f" (frames) or "s" (seconds);
-    ``segments_m`` None for rpg's default: 10..50 % of the path length of the whole reference."""
+    """What to compute. ``max_diff_ms``: association tolerance; ``offset_ns``: added to the
+    estimate's times; ``rpe_unit`` "m" (metres), "f" (frames) or "s" (seconds); ``segments_m``
+    None for rpg's default: 10..50 % of the path length of the whole reference.
 
-    align: str = "se3"
-    n_align: int | None = None
-    max_diff_ns: int = 10_000_000
-    offset_ns: int = 0
-    interpolate: bool = False
-    rpe_delta: float = 1.0
-    rpe_unit: str = "m"
-    rpe_all_pairs: bool = False
-    rpe_rel_tol: float = 0.1
-    rpe_pairs_from_reference: bool = False
-    segments_m: tuple[float, ...] | None = None
+    Also the run configuration's ``evaluation`` section (the ATE in ``summary.json``): its keys
+    are ``align`` and ``max_diff_ms``; the others are options of ``tagvio evaluate`` and
+    ``tagvio report`` (the run computes no RPE)."""
+
+    align: str = setting("se3", choices=("se3", "sim3", "posyaw", "none"), doc=
+        "alignment of the estimate to the ground truth before the ATE. The world frame of a run with a "
+        "tag map is the map's frame, not the ground truth's, hence the default.")
+    n_align: int | None = setting(None, key=False)
+    max_diff_ms: float = setting(10.0, lo=0.0, hi=10_000.0, doc=
+        "association tolerance: each estimated pose takes the nearest ground-truth pose within this (ms).")
+    offset_ns: int = setting(0, key=False)
+    interpolate: bool = setting(False, key=False)
+    rpe_delta: float = setting(1.0, key=False)
+    rpe_unit: str = setting("m", key=False)
+    rpe_all_pairs: bool = setting(False, key=False)
+    rpe_rel_tol: float = setting(0.1, key=False)
+    rpe_pairs_from_reference: bool = setting(False, key=False)
+    segments_m: tuple[float, ...] | None = setting(None, key=False)
+
+    @property
+    def max_diff_ns(self) -> int:
+        """``max_diff_ms`` in ns."""
+        return round(self.max_diff_ms * 1e6)
 
     def __post_init__(self) -> None:
         if self.align not in ALIGN_METHODS:

@@ -14,13 +14,13 @@ static scene point when tags are estimated), and disks of ``min_distance_px`` ar
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tagvio.errors import ConfigError, GeometryError
+from tagvio.errors import GeometryError
+from tagvio.frontend.visual_config import FeatureConfig
 
 __all__ = [
     "NO_MATCH",
@@ -90,31 +90,6 @@ def hamming_matrix(a: ArrayLike, b: ArrayLike) -> NDArray[np.int64]:
         return out
     x8 = da[:, None, :] ^ db[None, :, :]
     return np.asarray(_POPCOUNT8[x8].sum(axis=-1, dtype=np.int64), dtype=np.int64)
-
-
-@dataclass(frozen=True)
-class FeatureConfig:
-    """Extraction parameters (pixels unless stated)."""
-
-    detector: str = "fast"  # "fast" or "gftt" (Shi-Tomasi)
-    max_features: int = 200  # total tracks wanted per image
-    grid_cols: int = 8
-    grid_rows: int = 5
-    max_per_cell: int = 8
-    min_distance_px: float = 15.0
-    border_px: int = 16
-    fast_threshold: int = 15
-    gftt_quality: float = 0.01
-    subpixel: bool = True
-    tag_margin_px: float = 8.0
-
-    def __post_init__(self) -> None:
-        if self.detector not in ("fast", "gftt"):
-            raise ConfigError(f"FeatureConfig: detector must be 'fast' or 'gftt', got {self.detector!r}")
-        if self.max_features < 1 or self.grid_cols < 1 or self.grid_rows < 1 or self.max_per_cell < 1:
-            raise ConfigError("FeatureConfig: max_features, grid_cols, grid_rows, max_per_cell must be >= 1")
-        if self.min_distance_px < 1.0 or self.border_px < 0:
-            raise ConfigError("FeatureConfig: min_distance_px must be >= 1 and border_px >= 0")
 
 
 def build_mask(

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tagvio.errors import ConfigError
+from tagvio.schema import setting
 
 __all__ = ["KeyframeDecision", "KeyframePolicy"]
 
@@ -38,11 +39,16 @@ class KeyframeDecision:
 class KeyframePolicy:
     """Thresholds of the keyframe decision (see the module docstring)."""
 
-    min_parallax_px: float = 20.0
-    min_tracks: int = 60
-    min_tracked_ratio: float = 0.6
-    max_interval_ns: int = 500_000_000
-    min_interval_ns: int = 0
+    min_parallax_px: float = setting(20.0, gt=0.0, doc=
+        "a keyframe once the median track displacement since the last keyframe (rotation removed when "
+        "both poses are known) exceeds this (px)")
+    min_tracks: int = setting(60, lo=0, doc=
+        "a keyframe when fewer tracks than this survive (new corners are needed)")
+    min_tracked_ratio: float = setting(0.6, lo=0.0, hi=1.0, doc=
+        "a keyframe when fewer than this fraction of the tracks at the last keyframe survive")
+    max_interval_ns: int = setting(500_000_000, lo=1, doc=
+        "a keyframe at the latest this long after the previous (ns)")
+    min_interval_ns: int = setting(0, lo=0, doc="never two keyframes within this (ns; 0: no limit)")
 
     def __post_init__(self) -> None:
         if self.min_parallax_px <= 0.0 or not 0.0 <= self.min_tracked_ratio <= 1.0:

@@ -22,8 +22,9 @@ computed once per reference; each iteration samples the current image once per p
 (``cv2.remap``, all tracks at once) and applies one 8x8 matrix per track.
 
 Verdicts per track (``RefineResult.status``): ``ok``; ``border`` (the warped patch leaves the
-image); ``diverged`` (no convergence, or the refined pixel lies farther than ``max_shift_px`` from
-the KLT pixel, or the warp degenerates); ``zncc`` (zero-mean normalized cross-correlation with the
+image); ``diverged`` (no convergence: the pixel still moved by more than ``epsilon_px`` in the
+last iteration; or the refined pixel lies farther than ``max_shift_px`` from the KLT pixel, or
+the warp degenerates); ``zncc`` (zero-mean normalized cross-correlation with the
 reference below ``min_zncc``: the point is occluded or is not the same surface point any more).
 A track whose deformation or appearance has changed much (singular values of ``A`` outside
 ``1/max_scale_change .. max_scale_change``, or ZNCC below ``reanchor_zncc``) is re-anchored: its
@@ -43,7 +44,9 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tagvio.errors import ConfigError, GeometryError
+from tagvio.errors import GeometryError
+from tagvio.frontend import patch_kernel
+from tagvio.frontend.visual_config import PatchConfig
 
 __all__ = ["PatchConfig", "ReferencePatches", "RefineResult", "as_float_image"]
 
@@ -52,40 +55,6 @@ F64 = NDArray[np.float64]
 
 STATUS_OK, STATUS_BORDER, STATUS_DIVERGED, STATUS_ZNCC = 0, 1, 2, 3
 STATUS_NAMES = ("ok", "border", "diverged", "zncc")
-
-
-@dataclass(frozen=True)
-class PatchConfig:
-    """``radius_px``: the patch is (2 r + 1)^2 pixels; Gauss-Newton stops after ``max_iterations``
-    or when a step moves no pixel of the patch by more than (about) ``epsilon_px``; ``max_shift_px`` (distance
-    from the KLT pixel), ``min_zncc`` (drop), ``reanchor_zncc`` and ``max_scale_change``
-    (re-anchor); ``min_texture`` (gray levels RMS of the reference patch's gradient: flatter
-    references are not refined, the KLT pixel is kept)."""
-
-    enabled: bool = True
-    radius_px: int = 7
-    max_iterations: int = 4
-    epsilon_px: float = 0.1
-    max_shift_px: float = 2.0
-    min_zncc: float = 0.75
-    reanchor_zncc: float = 0.9
-    max_scale_change: float = 1.3
-    min_texture: float = 2.0
-
-    def __post_init__(self) -> None:
-        if not 2 <= self.radius_px <= 20:
-            raise ConfigError(f"PatchConfig: radius_px must be in 2..20, got {self.radius_px}")
-        if self.max_iterations < 1:
-            raise ConfigError(f"PatchConfig: max_iterations must be >= 1, got {self.max_iterations}")
-        if not -1.0 <= self.min_zncc <= self.reanchor_zncc <= 1.0:
-            raise ConfigError(
-                f"PatchConfig: need -1 <= min_zncc <= reanchor_zncc <= 1, got {self.min_zncc}, "
-                f"{self.reanchor_zncc}"
-            )
-        if self.max_scale_change <= 1.0:
-            raise ConfigError(f"PatchConfig: max_scale_change must be > 1, got {self.max_scale_change}")
-        if self.max_shift_px <= 0.0:
-            raise ConfigError(f"PatchConfig: max_shift_px must be positive, got {self.max_shift_px}")
 
 
 @dataclass(frozen=True)
@@ -114,6 +83,8 @@ class ReferencePatches:
 
     def __init__(self, config: PatchConfig | None = None) -> None:
         self.config = config or PatchConfig()
+        # the compiled loop, made here (the frontend's start), not at the first frame
+        self._kernel = patch_kernel.kernel() if self.config.compiled else None
         r = self.config.radius_px
         g = np.arange(-r, r + 1, dtype=np.float64)
         xx, yy = np.meshgrid(g, g)
@@ -219,6 +190,22 @@ class ReferencePatches:
             tmpl, tx, ty, Hinv = self._tmpl[idx], self._tx[idx], self._ty[idx], self._Hinv[idx]
         A, gb = self._A[idx].copy(), self._gb[idx].copy()
         t = start.copy()
+        if self._kernel is not None:  # the same loop, compiled (patch_kernel; made when compiled is on)
+            c = np.ascontiguousarray
+            status, last = self._kernel(c(imgf), c(tmpl), c(tx), c(ty), c(Hinv), A, gb, t,
+                                        self._x, self._y, float(cfg.radius_px),
+                                        int(cfg.max_iterations), float(cfg.epsilon_px))
+        else:
+            status, last = self._iterate(imgf, tmpl, tx, ty, Hinv, A, gb, t)
+        return self._verdicts(status, last, tmpl, A, t, gb, start, w, h)
+
+    def _iterate(self, imgf: F32, tmpl: F32, tx: F32, ty: F32, Hinv: F64, A: F64, gb: F64,
+                 t: F64) -> tuple[NDArray[np.int8], F32]:
+        """The Gauss-Newton iterations of all tracks at once (numpy): ``A``, ``t``, ``gb`` updated
+        in place; the status after the loop and each track's last evaluated warp."""
+        cfg = self.config
+        h, w = imgf.shape[:2]
+        k = tmpl.shape[0]
         status = np.full(k, STATUS_OK, dtype=np.int8)
         last = np.zeros_like(tmpl)  # each track's last evaluated warp (for the ZNCC)
         a = np.arange(k)  # the tracks still iterating
@@ -262,8 +249,19 @@ class ReferencePatches:
             gb[a] += d[:, 6:8]
             step = np.hypot(np.abs(move[:, 0]) + corner[:, 0], np.abs(move[:, 1]) + corner[:, 1])
             done = (step < cfg.epsilon_px) | (it == cfg.max_iterations - 1)
+            # no convergence: the track's pixel still moved by more than epsilon_px in the last
+            # iteration (the warp's corners may still move: the pixel is what the track gives,
+            # the warp carries over to the next frame; measured on an 8 % zoom and 6 deg turn
+            # from 1.4 px off: after 4 iterations 12 of 17 tracks still move, 10 in the warp
+            # only, their pixels within 0.047 px of the truth, 0.038 px after 20 iterations)
+            status[a[done & ~(np.hypot(move[:, 0], move[:, 1]) <= cfg.epsilon_px)]] = STATUS_DIVERGED
             last[a[done]] = warped[rows[done]]
             a = a[~done]
+        return status, last
+
+    def _verdicts(self, status: NDArray[np.int8], last: F32, tmpl: F32, A: F64, t: F64, gb: F64,
+                  start: F64, w: int, h: int) -> tuple[NDArray[np.int8], F64, F64, F64, F64]:
+        cfg = self.config
         zncc = np.where(status == STATUS_OK, _zncc(last, tmpl), np.nan)
         inside = _inside(t, cfg.radius_px * np.abs(A).sum(axis=2), w, h)
         status[(status == STATUS_OK) & ~inside] = STATUS_BORDER

@@ -59,6 +59,7 @@ from numpy.typing import NDArray
 from tagvio.errors import ConfigError
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.io.tagmap import TagMap
+from tagvio.schema import setting
 
 __all__ = ["MapTagProjector", "Rect", "RoiConfig", "RoiPlanner", "grid_alignment", "merge_rects"]
 
@@ -80,15 +81,25 @@ class RoiConfig:
     a prediction is used only while the last frame's tags were found within this distance of their
     predicted corners (a worse one, e.g. from a bad calibration, searches as without)."""
 
-    full_frame_interval: int = 10
-    margin_px: float = 24.0
-    predicted_margin_px: float = 16.0
-    predicted_full_frame_interval: int = 30
-    max_prediction_error_px: float = 4.0
-    max_motion_px: float = 24.0
-    max_area_fraction: float = 0.5
-    max_gap_ns: int = 250_000_000
-    tagless_decimate: float = 2.0
+    full_frame_interval: int = setting(10, key=False)  # the run's frontend.tag_full_frame_interval
+    margin_px: float = setting(24.0, lo=0.0, doc=
+        "growth of each tag's box around the previous frame's corners (px)")
+    predicted_margin_px: float = setting(16.0, lo=0.0, doc=
+        "the margin of tags whose corners are predicted from the tag map and a predicted camera pose (px)")
+    predicted_full_frame_interval: int = setting(30, lo=1, doc=
+        "the whole-image search interval (frames) while tags are predicted")
+    max_prediction_error_px: float = setting(4.0, lo=0.0, doc=
+        "predictions are used only while the last frame's tags were found within this of their predicted "
+        "corners (px)")
+    max_motion_px: float = setting(24.0, gt=0.0, doc=
+        "a corner that moved farther between two frames makes the next search a whole-image one (px)")
+    max_area_fraction: float = setting(0.5, gt=0.0, hi=1.0, doc=
+        "regions over this fraction of the image: the whole image is searched")
+    max_gap_ns: int = setting(250_000_000, lo=1, doc=
+        "a longer gap between two frames of a camera searches the whole image (ns)")
+    tagless_decimate: float = setting(2.0, lo=0.0, doc=
+        "quad decimation of the whole-image searches while no tag is in view (0, or not above "
+        "`frontend.quad_decimate`: off)")
 
     def __post_init__(self) -> None:
         if int(self.full_frame_interval) < 1:

@@ -18,41 +18,16 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import cast
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tagvio.errors import ConfigError
+from tagvio.errors import GeometryError
+from tagvio.frontend.visual_config import KltConfig
 
 __all__ = ["KltConfig", "KltResult", "track_klt"]
-
-
-@dataclass(frozen=True)
-class KltConfig:
-    """``window_px`` (odd) search window, ``levels`` pyramid levels above the base, iteration
-    limits, ``max_fb_error_px`` forward-backward tolerance (``backward_check``: whether to run the
-    backward track at all), ``border_px`` margin inside the image, ``half_resolution``: track on
-    the images reduced by 2 (window, levels and the KLT's epsilon then in half-image pixels;
-    tolerances, margins and results in full-image pixels)."""
-
-    window_px: int = 21
-    levels: int = 3
-    max_iterations: int = 30
-    epsilon: float = 0.01
-    max_fb_error_px: float = 1.0
-    border_px: float = 2.0
-    min_eig_threshold: float = 1e-4
-    backward_check: bool = True
-    half_resolution: bool = False
-
-    def __post_init__(self) -> None:
-        if self.window_px < 5 or self.window_px % 2 == 0:
-            raise ConfigError(f"KltConfig: window_px must be odd and >= 5, got {self.window_px}")
-        if not 0 <= self.levels <= 8:
-            raise ConfigError(f"KltConfig: levels must be in 0..8, got {self.levels}")
-        if self.max_fb_error_px <= 0.0:
-            raise ConfigError(f"KltConfig: max_fb_error_px must be positive, got {self.max_fb_error_px}")
 
 
 @dataclass(frozen=True)
@@ -65,6 +40,7 @@ class KltResult:
     ok: NDArray[np.bool_]
     fb_error_px: NDArray[np.float64]
     counts: Mapping[str, int]
+    curr_tracked: NDArray[np.uint8] | None = None  # ``curr`` as tracked (halved with ``half_resolution``)
 
 
 def track_klt(
@@ -73,11 +49,14 @@ def track_klt(
     uv_prev: ArrayLike,
     config: KltConfig | None = None,
     uv_pred: ArrayLike | None = None,
+    prev_tracked: NDArray[np.uint8] | None = None,
 ) -> KltResult:
     """Track pixels ``uv_prev`` (N, 2) from image ``prev`` into ``curr`` (same shape, uint8).
 
     ``uv_pred`` (N, 2): predicted positions in ``curr`` used as the initial guess (rows with NaN
-    fall back to ``uv_prev``).
+    fall back to ``uv_prev``). ``prev_tracked``: ``prev`` as the previous call tracked it (its
+    result's ``curr_tracked``, the image reduced by 2 with ``half_resolution``): a caller tracking
+    frame after frame reduces each image once instead of twice (the same result bit for bit).
     """
     cfg = config or KltConfig()
     p0 = np.asarray(uv_prev, dtype=np.float64).reshape(-1, 2)
@@ -89,7 +68,12 @@ def track_klt(
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.max_iterations, cfg.epsilon)
     scale = 0.5 if cfg.half_resolution else 1.0  # tracked image pixels per full-image pixel
     if cfg.half_resolution:
-        prev_t, curr_t = cv2.pyrDown(prev), cv2.pyrDown(curr)
+        prev_t = cv2.pyrDown(prev) if prev_tracked is None else prev_tracked
+        curr_t = cv2.pyrDown(curr)
+        if prev_t.shape != curr_t.shape:
+            raise GeometryError(
+                f"track_klt: prev_tracked is {prev_t.shape[1]}x{prev_t.shape[0]}, expected "
+                f"{curr_t.shape[1]}x{curr_t.shape[0]} (the previous image reduced by 2)")
     else:
         prev_t, curr_t = prev, curr
     src = (scale * p0).astype(np.float32).reshape(-1, 1, 2)
@@ -139,7 +123,7 @@ def track_klt(
     uv[~ok] = np.nan
     fb[~klt_ok] = np.nan
     counts = _counts(int((~klt_ok).sum()), int((klt_ok & ~fb_ok).sum()), int((fb_ok & ~inside).sum()))
-    return KltResult(uv, ok, fb, MappingProxyType(counts))
+    return KltResult(uv, ok, fb, MappingProxyType(counts), cast(NDArray[np.uint8], curr_t))
 
 
 def _counts(klt: int, fb: int, border: int) -> dict[str, int]:

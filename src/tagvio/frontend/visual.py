@@ -38,88 +38,46 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tagvio.errors import ConfigError, DatasetError
+from tagvio.errors import DatasetError
 from tagvio.frontend.epipolar import essential_inliers, pnp_inliers
-from tagvio.frontend.features import FeatureConfig, build_mask, compute_orb, detect_corners
+from tagvio.frontend.features import build_mask, compute_orb, detect_corners
 from tagvio.frontend.image_checks import check_image, image_quality
-from tagvio.frontend.keyframes import KeyframePolicy
 from tagvio.frontend.matcher import match_by_projection, predict_pixels
 from tagvio.frontend.messages import FrontendResult
-from tagvio.frontend.patches import STATUS_BORDER, PatchConfig, ReferencePatches, as_float_image
-from tagvio.frontend.tracker import KltConfig, track_klt
+from tagvio.frontend.patches import STATUS_BORDER, ReferencePatches, as_float_image
+from tagvio.frontend.tracker import track_klt
+from tagvio.frontend.visual_config import VisualConfig
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.io.records import TagDetectionsMessage
 from tagvio.mapping.map import Map
 from tagvio.mapping.mappoint import PointState, RemovalReason
-from tagvio.mapping.new_points import NewPointConfig, triangulate_tracks
+from tagvio.mapping.new_points import triangulate_tracks
 
-__all__ = ["FrontendConfig", "VisualFrontend"]
-
-
-@dataclass(frozen=True)
-class FrontendConfig:
-    """Composed configuration of the visual frontend (pixels, intensities 0..255, nanoseconds)."""
-
-    features: FeatureConfig = field(default_factory=FeatureConfig)
-    # KLT forward only at half resolution (11 px, 3 levels: the range of 21 px at full resolution,
-    # a third of the cost): the reference patches check every track and refine it at full
-    # resolution; with ``patches.enabled=False`` give ``klt=KltConfig()`` (full, forward-backward).
-    klt: KltConfig = field(
-        default_factory=lambda: KltConfig(window_px=11, backward_check=False, half_resolution=True)
-    )
-    patches: PatchConfig = field(default_factory=PatchConfig)  # refinement against reference patches
-    keyframes: KeyframePolicy = field(default_factory=KeyframePolicy)
-    new_points: NewPointConfig = field(default_factory=NewPointConfig)
-    essential_threshold_px: float = 1.5
-    pnp_threshold_px: float = 3.0
-    black_mean: float = 10.0
-    saturated_mean: float = 245.0
-    min_texture_std: float = 3.0
-    descriptors: bool = True
-    max_keyframe_obs: int = 8  # keyframe observations kept per track for triangulation
-    max_poses: int = 256  # poses remembered (by t_ns)
-    lost_fraction: float = 0.2  # status "tracking_lost" when fewer of the previous tracks survive
-    # "klt": every track by KLT. "projection": points with a position and a descriptor are found
-    # by projecting them with the given pose and searching a window (descriptor + ratio test);
-    # candidates (no position yet) still by KLT. Without a pose, KLT for all.
-    matcher: str = "klt"
-    projection_radius_px: float = 15.0
-    projection_max_hamming: int = 60
-    projection_ratio: float = 0.85
-    projection_keypoints: int = 1500
-    keep_lost_points: bool = True  # lost points with a position stay in the map (see _drop_lost)
-    point_window_ns: int | None = 2_000_000_000  # points unseen this long leave the map
-    projection_features: FeatureConfig = field(
-        default_factory=lambda: FeatureConfig(max_per_cell=40, min_distance_px=6.0)
-    )
-
-    def __post_init__(self) -> None:
-        if self.matcher not in ("klt", "projection"):
-            raise ConfigError(f"FrontendConfig: matcher must be 'klt' or 'projection', got {self.matcher!r}")
-        if not 0.0 <= self.lost_fraction <= 1.0:
-            raise ConfigError(f"FrontendConfig: lost_fraction must be in [0, 1], got {self.lost_fraction}")
+__all__ = ["VisualConfig", "VisualFrontend"]
 
 
 class VisualFrontend:
     """Feature tracking and map point creation for one camera, writing into a shared Map."""
 
     def __init__(
-        self, camera: PinholeCamera, camera_name: str, map_: Map, config: FrontendConfig | None = None
+        self, camera: PinholeCamera, camera_name: str, map_: Map, config: VisualConfig | None = None
     ) -> None:
         self.camera = camera
         self.camera_name = str(camera_name)
         self.map = map_
-        self.config = config or FrontendConfig()
+        self.config = config or VisualConfig()
         self._focal = 0.5 * (camera.fx + camera.fy)
         self._prev: NDArray[np.uint8] | None = None
         self._prev_t: int | None = None
+        # the previous image as the KLT tracked it (reduced by 2), reused by the next frame's KLT
+        self._prev_tracked: NDArray[np.uint8] | None = None
+        self._next_tracked: NDArray[np.uint8] | None = None
         self._ids = np.zeros(0, dtype=np.int64)
         self._uv = np.zeros((0, 2))
         self._kf_uv = np.zeros((0, 2))  # each track's pixel at the last keyframe (NaN if newer)
@@ -166,8 +124,13 @@ class VisualFrontend:
         t_ns: int,
         T_w_c: ArrayLike | None = None,
         tags: TagDetectionsMessage | Sequence[ArrayLike] = (),
+        occupied: ArrayLike | None = None,
     ) -> FrontendResult:
-        """Process one image (grayscale uint8 (H, W) of this camera) taken at ``t_ns``."""
+        """Process one image (grayscale uint8 (H, W) of this camera) taken at ``t_ns``.
+
+        ``occupied`` (K, 2): pixels where this image already observes map points of another
+        camera (the stereo lookup, :func:`~tagvio.frontend.stereo_tracks.stereo_track`): no new corner
+        is detected near them, so the same point does not become two."""
         t0 = time.perf_counter()
         img = check_image(image, self.camera, self.camera_name, t_ns)
         counts: dict[str, int] = {}
@@ -193,6 +156,7 @@ class VisualFrontend:
         first = self._prev is None
         n_before = int(self._ids.size)
         self._has = None
+        self._next_tracked = None
         if not first and self._ids.size:
             self._track(img, T, counts, timing)
         ts = time.perf_counter()
@@ -211,8 +175,8 @@ class VisualFrontend:
         )
         new_ids = np.zeros(0, np.int64)
         if dec.is_keyframe:
-            new_ids = self._keyframe(img, int(t_ns), quads, counts, timing)
-        self._prev, self._prev_t = img, int(t_ns)
+            new_ids = self._keyframe(img, int(t_ns), quads, counts, timing, occupied)
+        self._prev, self._prev_t, self._prev_tracked = img, int(t_ns), self._next_tracked
         if first:
             status = "first_frame"
         elif self._ids.size == 0:
@@ -266,7 +230,9 @@ class VisualFrontend:
         if cfg.matcher == "projection" and T is not None:
             by_proj, refound_ids, refound_uv = self._match_projection(img, T, has, uv_new, ok, counts)
         rest = ~by_proj
-        klt = track_klt(self._prev, img, self._uv[rest], cfg.klt, None if pred is None else pred[rest])
+        klt = track_klt(self._prev, img, self._uv[rest], cfg.klt, None if pred is None else pred[rest],
+                        prev_tracked=self._prev_tracked)
+        self._next_tracked = klt.curr_tracked
         uv_new[rest] = klt.uv
         ok[rest] = klt.ok
         for k, v in klt.counts.items():
@@ -397,6 +363,7 @@ class VisualFrontend:
         quads: list[ArrayLike],
         counts: dict[str, int],
         timing: dict[str, float],
+        occupied: ArrayLike | None = None,
     ) -> NDArray[np.int64]:
         cfg = self.config
         for i, xn in zip(self._ids.tolist(), self._xn):
@@ -413,7 +380,8 @@ class VisualFrontend:
         want = cfg.features.max_features - int(self._ids.size)
         new_ids = np.zeros(0, np.int64)
         if want > 0:
-            mask = build_mask(img.shape, cfg.features, quads, self._uv)
+            taken = self._uv if occupied is None else np.r_[self._uv, np.asarray(occupied).reshape(-1, 2)]
+            mask = build_mask(img.shape, cfg.features, quads, taken)
             uv_new = detect_corners(img, cfg.features, mask, want)
             desc = None
             if cfg.descriptors and uv_new.shape[0]:

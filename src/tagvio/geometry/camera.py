@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from tagvio.errors import GeometryError
+from tagvio.geometry.distortion import coeff_jacobian, distort, distort_jac, smallest_positive_root
 
 __all__ = ["MIN_DEPTH", "Distortion", "PinholeCamera", "distortion_from_name"]
 
@@ -52,6 +53,11 @@ _ALIASES: dict[str, Distortion] = {
     "equi": "equidistant",
     "fisheye": "equidistant",
 }
+_COEFF_NAMES: dict[str, tuple[str, ...]] = {
+    "none": (),
+    "radtan": ("k1", "k2", "p1", "p2", "k3"),
+    "equidistant": ("k1", "k2", "k3", "k4"),
+}
 _UNDISTORT_MAX_ITER = 50
 _UNDISTORT_TOL = 1e-15  # normalized units: iterate until the residual norm is below this
 _UNDISTORT_FAIL = 1e-10  # normalized units (~5e-8 px): a larger final residual gives NaN
@@ -70,21 +76,6 @@ def distortion_from_name(name: str) -> Distortion:
             "equidistant (equi, fisheye) or none"
         )
     return _ALIASES[key]
-
-
-def _smallest_positive_root(coeffs_low_to_high: list[float]) -> float:
-    """Smallest positive real root of a polynomial given low-to-high coefficients (inf if none)."""
-    c = np.asarray(coeffs_low_to_high, dtype=np.float64)
-    # negligible leading coefficients only put roots at astronomically large radii: drop them
-    scale = float(np.abs(c).max())
-    while c.size > 1 and abs(c[-1]) <= 1e-12 * scale:
-        c = c[:-1]
-    if c.size <= 1:
-        return math.inf
-    roots = np.roots(c[::-1])
-    real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real))].real
-    pos = real[real > 0.0]
-    return float(pos.min()) if pos.size else math.inf
 
 
 def _check_points(a: ArrayLike, cols: int, what: str) -> FloatArray:
@@ -202,6 +193,35 @@ class PinholeCamera:
             return self.K, np.zeros(4)
         return self.K, np.array(self.dist_coeffs, dtype=np.float64)
 
+    as_opencv = to_opencv
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Names of :meth:`as_params`: ``fx, fy, cx, cy`` then the distortion coefficients
+        (radtan ``k1, k2, p1, p2[, k3]``, equidistant ``k1, k2, k3, k4``)."""
+        return ("fx", "fy", "cx", "cy", *_COEFF_NAMES[self.distortion][: len(self.dist_coeffs)])
+
+    def as_params(self) -> FloatArray:
+        """The intrinsics as one vector ``[fx, fy, cx, cy, *dist_coeffs]`` (:attr:`param_names`):
+        the columns of :meth:`project_with_jacobians`' intrinsics Jacobian."""
+        return np.array((self.fx, self.fy, self.cx, self.cy, *self.dist_coeffs), dtype=np.float64)
+
+    @classmethod
+    def from_params(
+        cls, params: ArrayLike, width: int, height: int, distortion: Distortion = "none"
+    ) -> PinholeCamera:
+        """The camera of an intrinsics vector ``[fx, fy, cx, cy, *dist_coeffs]`` (:meth:`as_params`)."""
+        v = np.asarray(params, dtype=np.float64).ravel()
+        if v.size < 4:
+            raise GeometryError(
+                f"PinholeCamera.from_params: expected fx, fy, cx, cy and coefficients, got {v}"
+            )
+        return cls(width, height, v[0], v[1], v[2], v[3], distortion, tuple(v[4:].tolist()))
+
+    def with_params(self, params: ArrayLike) -> PinholeCamera:
+        """This camera (size, model) with other intrinsics ``[fx, fy, cx, cy, *dist_coeffs]``."""
+        return PinholeCamera.from_params(params, self.width, self.height, self.distortion)
+
     # ------------------------------------------------------------------------ monotonic range
 
     @cached_property
@@ -214,7 +234,7 @@ class PinholeCamera:
         c = self.dist_coeffs
         if self.distortion == "radtan":
             k3 = c[4] if len(c) == 5 else 0.0
-            return _smallest_positive_root([1.0, 3.0 * c[0], 5.0 * c[1], 7.0 * k3])
+            return smallest_positive_root([1.0, 3.0 * c[0], 5.0 * c[1], 7.0 * k3])
         if self.distortion == "equidistant":
             th_max = self.max_theta
             return math.inf if th_max >= math.pi / 2 else math.tan(th_max) ** 2
@@ -226,7 +246,7 @@ class PinholeCamera:
         if self.distortion != "equidistant":
             return math.atan(math.sqrt(self.max_radius2)) if math.isfinite(self.max_radius2) else math.pi / 2
         k1, k2, k3, k4 = self.dist_coeffs
-        s = _smallest_positive_root([1.0, 3.0 * k1, 5.0 * k2, 7.0 * k3, 9.0 * k4])
+        s = smallest_positive_root([1.0, 3.0 * k1, 5.0 * k2, 7.0 * k3, 9.0 * k4])
         return min(math.sqrt(s), math.pi / 2) if math.isfinite(s) else math.pi / 2
 
     # ------------------------------------------------------------------ distortion (normalized)
@@ -243,57 +263,15 @@ class PinholeCamera:
     def _distort(
         self, x: FloatArray, y: FloatArray, jac: bool
     ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
-        n = x.shape[0]
-        if self.distortion == "none":
-            if not jac:
-                return x.copy(), y.copy(), None
-            J = np.zeros((n, 2, 2))
-            J[:, 0, 0] = 1.0
-            J[:, 1, 1] = 1.0
-            return x.copy(), y.copy(), J
-        if self.distortion == "radtan":
-            c = self.dist_coeffs
-            k1, k2, p1, p2 = c[:4]
-            k3 = c[4] if len(c) == 5 else 0.0
-            r2 = x * x + y * y
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xy = x * y
-            xd = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x)
-            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy
-            if not jac:
-                return xd, yd, None
-            drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-            J = np.empty((n, 2, 2))
-            J[:, 0, 0] = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
-            J[:, 0, 1] = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y
-            J[:, 1, 0] = J[:, 0, 1]
-            J[:, 1, 1] = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
-            return xd, yd, J
-        # equidistant (OpenCV fisheye): theta = atan(r), theta_d = theta (1 + k1 t^2 + ... + k4 t^8)
-        k1, k2, k3, k4 = self.dist_coeffs
-        r = np.hypot(x, y)
-        th = np.arctan(r)
-        t2 = th * th
-        th_d = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-        small = r < 1e-8
-        rs = np.where(small, 1.0, r)
-        scale = np.where(small, 1.0, th_d / rs)
-        xd = scale * x
-        yd = scale * y
         if not jac:
+            xd, yd = distort(self.distortion, self.dist_coeffs, x, y)
             return xd, yd, None
-        dthd_dth = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
-        # d scale / d r divided by r, for the rank-one part of the Jacobian; series at r -> 0
-        ds_over_r = np.where(
-            small,
-            2.0 * (k1 - 1.0 / 3.0),
-            (dthd_dth / (1.0 + rs * rs) * rs - th_d) / (rs * rs * rs),
-        )
-        J = np.empty((n, 2, 2))
-        J[:, 0, 0] = scale + ds_over_r * x * x
-        J[:, 0, 1] = ds_over_r * x * y
-        J[:, 1, 0] = J[:, 0, 1]
-        J[:, 1, 1] = scale + ds_over_r * y * y
+        xd, yd, j00, j01, j11 = distort_jac(self.distortion, self.dist_coeffs, x, y)
+        J = np.empty((x.shape[0], 2, 2))
+        J[:, 0, 0] = j00
+        J[:, 0, 1] = j01
+        J[:, 1, 0] = j01
+        J[:, 1, 1] = j11
         return xd, yd, J
 
     def _in_range(self, x: FloatArray, y: FloatArray) -> BoolArray:
@@ -466,6 +444,27 @@ class PinholeCamera:
         uv, J, valid = self._project(p_c, "PinholeCamera.project_with_jacobian", jac=True)
         assert J is not None
         return uv, J, valid
+
+    def project_with_jacobians(
+        self, p_c: ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+        """Like :meth:`project`, plus ``d uv / d p_c`` (N, 2, 3) and the Jacobian in the intrinsics
+        ``d uv / d params`` (N, 2, 4 + len(dist_coeffs)), columns :attr:`param_names`."""
+        p = _check_points(p_c, 3, "PinholeCamera.project_with_jacobians")
+        uv, J, valid = self._project(p, "PinholeCamera.project_with_jacobians", jac=True)
+        assert J is not None
+        front = p[:, 2] > MIN_DEPTH
+        zs = np.where(front, p[:, 2], 1.0)
+        x, y = p[:, 0] / zs, p[:, 1] / zs
+        xd, yd = distort(self.distortion, self.dist_coeffs, x, y)
+        Jk = np.zeros((p.shape[0], 2, 4 + len(self.dist_coeffs)))
+        Jk[:, 0, 0], Jk[:, 1, 1] = xd, yd
+        Jk[:, 0, 2], Jk[:, 1, 3] = 1.0, 1.0
+        Jc = coeff_jacobian(self.distortion, self.dist_coeffs, x, y)
+        Jk[:, 0, 4:] = self.fx * Jc[:, 0]
+        Jk[:, 1, 4:] = self.fy * Jc[:, 1]
+        Jk[~front] = np.nan
+        return uv, J, Jk, valid
 
     def unproject(self, uv: ArrayLike, *, unit: bool = False) -> FloatArray:
         """Raw pixels (N, 2) -> rays in the camera frame (N, 3): ``[x, y, 1]`` or, with

@@ -11,6 +11,11 @@ gtsam 4.3 wheel):
 - ``Cal3DS2`` is the radtan model with ``(k1, k2, p1, p2)`` (no ``k3``); ``Cal3Fisheye`` is the
   equidistant model ``(k1..k4)``; ``Cal3_S2`` the undistorted pinhole. All in the OpenCV pixel
   convention of :class:`~tagvio.geometry.camera.PinholeCamera`.
+- The three map one-to-one onto :class:`PinholeCamera` (:func:`calibration_from_camera`,
+  :func:`camera_from_calibration`): the same pixels (tested to 1e-9 px) and the same Jacobians;
+  gtsam's calibration vector is ``(fx, fy, s, u0, v0, *coefficients)``, tagvio's
+  (:meth:`PinholeCamera.as_params`) the same without the skew ``s`` (:func:`calibration_param_index`).
+  A radtan camera with ``k3 != 0`` has no gtsam calibration (:func:`has_calibration`).
 """
 
 from __future__ import annotations
@@ -30,6 +35,9 @@ __all__ = [
     "cal3ds2_from_camera",
     "cal3fisheye_from_camera",
     "calibration_from_camera",
+    "calibration_param_index",
+    "camera_from_calibration",
+    "has_calibration",
     "matrices_from_poses3",
     "matrix_from_pose3",
     "matrix_from_rot3",
@@ -147,3 +155,37 @@ def calibration_from_camera(cam: PinholeCamera) -> Any:
     if cam.distortion == "equidistant":
         return cal3fisheye_from_camera(cam)
     return cal3ds2_from_camera(cam)
+
+
+def has_calibration(cam: PinholeCamera) -> bool:
+    """Whether gtsam has a calibration of the camera's model: all but radtan with ``k3 != 0``."""
+    return not (cam.distortion == "radtan" and len(cam.dist_coeffs) == 5 and cam.dist_coeffs[4] != 0.0)
+
+
+def calibration_param_index(cam: PinholeCamera) -> tuple[int, ...]:
+    """Where each of :attr:`PinholeCamera.param_names` sits in the vector of the camera's gtsam
+    calibration (``vector()``, the columns of ``uncalibrate``'s ``Dcal``): all but the skew."""
+    return (0, 1, 3, 4, *range(5, 5 + len(cam.dist_coeffs)))
+
+
+def camera_from_calibration(cal: Any, width: int, height: int) -> PinholeCamera:
+    """The :class:`PinholeCamera` of a ``Cal3_S2``, ``Cal3DS2`` or ``Cal3Fisheye`` (zero skew) and
+    an image size: the inverse of :func:`calibration_from_camera`."""
+    kinds = {"Cal3_S2": "none", "Cal3DS2": "radtan", "Cal3Fisheye": "equidistant"}
+    kind = kinds.get(type(cal).__name__)
+    if kind is None:
+        raise GeometryError(
+            f"camera_from_calibration: {type(cal).__name__} is not one of {', '.join(kinds)}"
+        )
+    if cal.skew() != 0.0:
+        raise GeometryError(
+            f"camera_from_calibration: skew {cal.skew():g} is not supported (OpenCV has none)"
+        )
+    coeffs: tuple[float, ...] = ()
+    if kind == "radtan":
+        coeffs = (cal.k1(), cal.k2(), cal.p1(), cal.p2())
+    elif kind == "equidistant":  # Cal3Fisheye.vector() has no coefficients in the Python wrapper
+        coeffs = (cal.k1(), cal.k2(), cal.k3(), cal.k4())
+    return PinholeCamera(
+        int(width), int(height), cal.fx(), cal.fy(), cal.px(), cal.py(), kind, coeffs  # type: ignore[arg-type]
+    )

@@ -19,7 +19,9 @@ to what. In short:
   filters ``source.ignore_tags``, ``source.tag_ids`` and ``source.tag_id_remap``.
 
 What has no counterpart is listed by name in :attr:`TagslamImport.unsupported`, never dropped
-silently. Configurations with nothing tagvio can run (every camera static, say) raise
+silently. Static cameras watching a moving tagged body run with the roles swapped
+(:mod:`tagvio.interop.tagslam_swap`). Configurations with nothing tagvio can run (static cameras and
+no moving tagged body, say) raise
 :class:`~tagvio.errors.ConfigError` saying why.
 """
 
@@ -41,6 +43,7 @@ from tagvio.geometry.lie import se3_to_pos_quat_xyzw
 from tagvio.interop.tagslam_bag import BagInfo, match_topic, median_period_ns, require_topic, sync_sets
 from tagvio.interop.tagslam_files import TagslamBody, TagslamCamera, TagslamFiles
 from tagvio.interop.tagslam_map import tag_map_and_rules, time_rules
+from tagvio.interop.tagslam_swap import RoleSwap, swap_roles
 from tagvio.io.calibration import CameraCalibration
 from tagvio.io.kalibr import write_kalibr_camchain
 from tagvio.io.tagmap import TagMap, write_tag_map
@@ -80,11 +83,18 @@ class TagslamImport:
     mapped: tuple[str, ...]
     unsupported: tuple[str, ...]
     ignored: tuple[str, ...]
+    swap: RoleSwap | None = None  # static cameras watching a moving tagged body: roles swapped
+
+    @property
+    def trajectory_body(self) -> str:
+        """The TagSLAM body whose trajectory the run writes: the rig body, or, with static
+        cameras, the moving tagged body."""
+        return self.swap.world_body if self.swap is not None else self.rig_body
 
     @property
     def reference_topic(self) -> str:
-        """TagSLAM's odometry of the rig body in its output bag: the trajectory to compare with."""
-        return f"/tagslam/odom/body_{self.rig_body}"
+        """TagSLAM's odometry of that body in its output bag: the trajectory to compare with."""
+        return f"/tagslam/odom/body_{self.trajectory_body}"
 
 
 def _sigmas(cov: FloatArray) -> FloatArray:
@@ -95,15 +105,8 @@ def _rig_body(files: TagslamFiles, unsupported: list[str]) -> tuple[TagslamBody,
     by_body: dict[str, list[TagslamCamera]] = {}
     for c in files.cameras:
         by_body.setdefault(c.rig_body, []).append(c)
+    # every camera static: swap_roles made the camera body the moving one
     moving = [n for n in by_body if not files.body(n).is_static]  # type: ignore[union-attr]
-    if not moving:
-        others = [b.name for b in files.bodies if not b.is_static]
-        watched = f" watching the moving bodies {', '.join(others)}" if others else ""
-        raise ConfigError(
-            f"{files.folder / 'cameras.yaml'}: every camera is on a static body "
-            f"({', '.join(sorted(by_body))}){watched}; tagvio estimates the motion of a moving camera rig "
-            "and does not support static cameras watching a moving tagged object: nothing to import"
-        )
     moving.sort(key=lambda n: -len(by_body[n]))
     rig = files.body(moving[0])
     assert rig is not None
@@ -333,11 +336,16 @@ def import_tagslam(
     mapped: list[str] = []
     unsupported: list[str] = []
     ignored: list[str] = []
+    swapped = swap_roles(files, mapped, unsupported)
+    swap = None
+    if swapped is not None:
+        files, swap = swapped
     rig, cams = _rig_body(files, unsupported)
-    mapped.append(
-        f"rig body {rig.name!r} (the cameras' rig_body) is tagvio's body frame: its trajectory is "
-        f"comparable to /tagslam/odom/body_{rig.name}"
-    )
+    if swap is None:
+        mapped.append(
+            f"rig body {rig.name!r} (the cameras' rig_body) is tagvio's body frame: its trajectory is "
+            f"comparable to /tagslam/odom/body_{rig.name}"
+        )
     est: dict[str, Any] = {}
     src: dict[str, Any] = {}
     T_b_c, unknown = _extrinsics(cams, files, est, mapped)
@@ -365,8 +373,12 @@ def import_tagslam(
         "tag_map": "tags.yaml",
         "topics": {"tags": dict(topics), "ground_truth": "", **src.pop("topics", {})},
         "sync_tolerance_ms": tol,
+        # TagSLAM fits the corners of its messages as they are, with cameras.yaml: so does the run
+        "tag_pixel_offset": 0.0,
         **src,
     }
+    mapped.append("corners as the messages give them (TagSLAM fits them so with cameras.yaml): "
+                  "source.tag_pixel_offset 0, whichever detector wrote them")
     run: dict[str, Any] = {
         "mode": "tags",
         "cameras": [c.name for c in calib],
@@ -375,6 +387,11 @@ def import_tagslam(
         "estimator": est,
         "evaluation": {"max_diff_ms": max_diff},
     }
+    if swap is not None:
+        p, q = se3_to_pos_quat_xyzw(swap.T_map_rig)
+        run["output"] = {
+            "invert_trajectory": {"position": [float(v) for v in p], "quat_xyzw": [float(v) for v in q]}
+        }
     images = {names[c.name]: c.rostopic or topics[names[c.name]] for c in cams}
     return TagslamImport(
         rig.name,
@@ -387,6 +404,7 @@ def import_tagslam(
         tuple(mapped),
         tuple(unsupported),
         tuple(ignored),
+        swap,
     )
 
 
@@ -405,6 +423,11 @@ def write_import(result: TagslamImport, out: str | Path, config_dir: str | Path)
         origin,
         f"T_cam_imu is T_cam_<rig body {result.rig_body}> (no IMU: the rig body is the body frame).",
     ]
+    if result.swap is not None:
+        head.append(
+            f"Static cameras: the rig {result.rig_body} moves in the frame of the tagged body "
+            f"{result.swap.world_body} (tagvio's world)."
+        )
     if result.extrinsics_unknown:
         head.append(
             f"{', '.join(result.extrinsics_unknown)}: no pose in camera_poses.yaml; T_cam_imu is an identity "
@@ -412,10 +435,15 @@ def write_import(result: TagslamImport, out: str | Path, config_dir: str | Path)
         )
     write_text_atomic(camchain, _comment(head) + camchain.read_text())
     tags = out_dir / "tags.yaml"
+    frame = (
+        f"the frame of the moving body {result.swap.world_body} (static cameras: the body is the world)"
+        if result.swap is not None
+        else "TagSLAM's map frame"
+    )
     write_tag_map(
         tags,
         result.tag_map,
-        comment=f"{origin}\nT_m_t in TagSLAM's map frame; priors: TagSLAM's "
+        comment=f"{origin}\nT_m_t in {frame}; priors: TagSLAM's "
         "position_noise / rotation_noise of the bodies and tags, propagated.",
     )
     run = out_dir / "run.yaml"

@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.geometry.lie import se3_adjoint, se3_inv
-from tagvio.interop.tagslam_files import TagslamBody, TagslamFiles, TagslamPose
+from tagvio.geometry.lie import se3_adjoint, se3_inv, se3_to_pos_quat_xyzw
+from tagvio.interop.tagslam_files import TagslamBody, TagslamFiles, TagslamPose, TagslamTag
 from tagvio.io.tagmap import TagMap, TagSpec
 
 __all__ = ["tag_map_and_rules", "tag_prior", "time_rules"]
@@ -47,6 +47,21 @@ def tag_prior(
     return T_m_t, (float(pos[0]), float(pos[1]), float(pos[2])), (float(rot[0]), float(rot[1]), float(rot[2]))
 
 
+def _board(tags: list[TagslamTag]) -> dict[str, Any]:
+    """``estimator.tag_boards`` entry of a static body without a pose: its tags' T_body_tag and
+    their largest noise in the body (TagSLAM's ``tag_position_noise`` / ``tag_rotation_noise``)."""
+    rot, pos = 0.0, 0.0
+    out: dict[int, list[float]] = {}
+    for t in tags:
+        assert t.pose is not None
+        if t.pose.cov is not None:
+            s = _sigmas(t.pose.cov)
+            rot, pos = max(rot, float(s[:3].max())), max(pos, float(s[3:].max()))
+        p, q = se3_to_pos_quat_xyzw(t.pose.T)
+        out[t.tag_id] = [float(v) for v in p] + [float(v) for v in q]
+    return {"sigma_pos_m": pos, "sigma_rot_rad": rot, "tags": out}
+
+
 def tag_map_and_rules(
     files: TagslamFiles,
     rig: TagslamBody,
@@ -61,6 +76,7 @@ def tag_map_and_rules(
     moving_ids: list[int] = []
     static_ids: list[int] = []
     seen: dict[int, str] = {}
+    boards: dict[str, dict[str, Any]] = {}
     for body in files.bodies:
         for t in body.tags:
             if t.tag_id in seen:
@@ -80,18 +96,22 @@ def tag_map_and_rules(
             else:
                 unknown_sizes[t.tag_id] = t.size
         if body.is_static and body.pose is None and body.tags:
-            how = (
-                "its tags are estimated one by one (the board's layout is not imposed)"
-                if body.type != "simple"
-                else "its tags are estimated"
-            )
+            laid = [t for t in body.tags if t.pose is not None and seen.get(t.tag_id) == body.name]
+            if len(laid) >= 2:
+                boards[body.name] = _board(laid)
+                how = (
+                    f"its {len(laid)} tags are estimated as one rigid body, tied by their poses in the "
+                    "body (estimator.tag_boards)"
+                )
+            else:
+                how = "its tags are estimated"
             mapped.append(f"static body {body.name!r} without a pose: {how}")
         if body.ignore_tags and body.name != files.default_body:
             unsupported.append(
                 f"bodies.{body.name}.ignore_tags: TagSLAM applies the ignore_tags of the default "
                 "body only (to tags listed nowhere); no effect here either"
             )
-    others = [b.name for b in files.bodies if not b.is_static and b.name != rig.name]
+    others = [b.name for b in files.bodies if not b.is_static and b.name != rig.name and b.tags]
     if others:
         unsupported.append(
             f"moving bodies {', '.join(others)}: tagvio estimates one moving body (the rig "
@@ -124,6 +144,8 @@ def tag_map_and_rules(
             est["tag_size_m"] = Counter(unknown_sizes.values()).most_common(1)[0][0]
         else:
             est["estimate_unknown_tags"] = False
+    if boards:
+        est["tag_boards"] = boards
     common = est.get("tag_size_m")
     sizes = {i: s for i, s in sorted(unknown_sizes.items()) if s != common}
     if sizes:

@@ -123,9 +123,11 @@ def read_kalibr_camchain(path: str | os.PathLike[str], *, check_chain: bool = Tr
 
 
 def write_kalibr_camchain(path: str | os.PathLike[str], cams: Sequence[CameraCalibration], *,
-                          topics: Mapping[str, str] | None = None) -> None:
+                          topics: Mapping[str, str] | None = None, imu: bool = True) -> None:
     """Write cameras as a Kalibr ``camchain.yaml`` (``T_cam_imu = inv(T_b_c)``, ``T_cn_cnm1`` for
     every camera after the first, ``timeshift_cam_imu`` in seconds, exact to the nanosecond).
+    ``imu=False``: a camera-only chain as Kalibr's ``kalibr_calibrate_cameras`` writes it (no
+    ``T_cam_imu``, no ``timeshift_cam_imu``; read back with cam0 as the body frame).
 
     ``topics`` maps camera names to ``rostopic`` values (default ``/<name>/image_raw``). tagvio's
     ``rate_hz`` is written as an extra key that Kalibr ignores.
@@ -138,7 +140,7 @@ def write_kalibr_camchain(path: str | os.PathLike[str], cams: Sequence[CameraCal
     for cal in cams:
         c = cal.camera
         T_c_b = se3_inv(np.asarray(cal.T_b_c, dtype=np.float64))
-        out.append(f"{cal.name}:\n  T_cam_imu:\n" + format_matrix_rows(T_c_b, "  "))
+        out.append(f"{cal.name}:\n" + ("  T_cam_imu:\n" + format_matrix_rows(T_c_b, "  ") if imu else ""))
         if T_c_b_prev is not None:
             out.append("  T_cn_cnm1:\n" + format_matrix_rows(T_c_b @ se3_inv(T_c_b_prev), "  "))
         overlaps = [str(i) for i, n in enumerate(names) if n != cal.name]
@@ -151,8 +153,8 @@ def write_kalibr_camchain(path: str | os.PathLike[str], cams: Sequence[CameraCal
             f"  intrinsics: [{', '.join(format_float(v) for v in (c.fx, c.fy, c.cx, c.cy))}]\n"
             f"  resolution: [{c.width}, {c.height}]\n"
             f"  rostopic: {topic}\n"
-            f"  timeshift_cam_imu: {_ns_to_seconds_text(cal.timeshift_ns)}\n"
-            f"  rate_hz: {format_float(cal.rate_hz)}\n"
+            + (f"  timeshift_cam_imu: {_ns_to_seconds_text(cal.timeshift_ns)}\n" if imu else "")
+            + f"  rate_hz: {format_float(cal.rate_hz)}\n"
         )
         T_c_b_prev = T_c_b
     write_text_atomic(path, "".join(out))

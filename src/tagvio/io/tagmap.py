@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import CalibrationError, TagMapError
 from tagvio.geometry.lie import se3_from_pos_quat_xyzw, se3_to_pos_quat_xyzw
+from tagvio.io.aprilgrid import AprilGrid, aprilgrid_of_mapping, is_kalibr_target, load_target_mapping
 from tagvio.io.yamlio import (
     check_rigid,
     field_float,
@@ -34,8 +35,17 @@ from tagvio.io.yamlio import (
     write_text_atomic,
 )
 
-__all__ = ["TAG_FAMILIES", "TAG_FAMILY_CODES", "TagMap", "TagSpec", "read_tag_map", "tag_corners",
-           "write_tag_map"]
+__all__ = [
+    "TAG_FAMILIES",
+    "TAG_FAMILY_CODES",
+    "TagMap",
+    "TagSpec",
+    "read_tag_map",
+    "read_target",
+    "tag_corners",
+    "tag_map_of_grid",
+    "write_tag_map",
+]
 
 #: Tag families as the AprilTag 3 library spells them.
 TAG_FAMILIES = ("tag36h11", "tag25h9", "tag16h5", "tagCircle21h7", "tagCircle49h12", "tagStandard41h12",
@@ -175,8 +185,30 @@ def _format_sigma(s: tuple[float, float, float]) -> str:
     return "[" + ", ".join(format_float(v) for v in s) + "]"
 
 
+def tag_map_of_grid(grid: AprilGrid) -> TagMap:
+    """The tags of an AprilGrid in its target frame (the map frame m), fixed."""
+    out = []
+    for i in grid.tag_ids:
+        T = np.eye(4)
+        T[:3, 3] = grid.tag_center(i)
+        out.append(TagSpec(grid.family, i, grid.tag_size, T))
+    return TagMap(tuple(out))
+
+
+def read_target(path: str | os.PathLike[str]) -> tuple[TagMap, AprilGrid | None]:
+    """A tag map from a ``tags.yaml`` or a Kalibr ``aprilgrid.yaml`` (``target_type: aprilgrid``,
+    :mod:`tagvio.io.aprilgrid`), and the grid when it is one."""
+    p, d = load_target_mapping(path)
+    if is_kalibr_target(d):
+        grid = aprilgrid_of_mapping(d, p)
+        return tag_map_of_grid(grid), grid
+    return read_tag_map(p), None
+
+
 def read_tag_map(path: str | os.PathLike[str]) -> TagMap:
-    """A :class:`TagMap` from a ``tags.yaml``; errors name the file and the tag's index.
+    """A :class:`TagMap` from a ``tags.yaml``; errors name the file and the tag's index. A Kalibr
+    AprilGrid target file (``target_type: aprilgrid``) is read as its grid's tags in the target
+    frame (:func:`tag_map_of_grid`).
 
     Quaternions must have unit norm within :data:`QUAT_TOLERANCE` (they are normalized); a
     (family, id) may appear only once; unknown keys are rejected (typos would otherwise pass).
@@ -192,6 +224,8 @@ def read_tag_map(path: str | os.PathLike[str]) -> TagMap:
 
 def _read_tag_map(p: Path) -> TagMap:
     d = load_yaml_mapping(p)
+    if is_kalibr_target(d):
+        return tag_map_of_grid(aprilgrid_of_mapping(d, p))
     unknown = [k for k in d if k != "tags"]
     if unknown:
         raise TagMapError(f"{p}: unknown top-level keys {unknown}; a tag map holds only 'tags:'")

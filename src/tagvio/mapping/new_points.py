@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from tagvio.errors import ConfigError, GeometryError
 from tagvio.geometry.triangulation import triangulate_points
+from tagvio.schema import setting
 
 __all__ = ["RETRY_VERDICTS", "VERDICTS", "NewPointConfig", "NewPoints", "triangulate_tracks"]
 
@@ -38,10 +39,12 @@ class NewPointConfig:
     """Acceptance thresholds: parallax (degrees, the largest angle between the rays), depth in
     every view (metres), reprojection error in every view (pixels, ``focal_px`` times normalized)."""
 
-    min_parallax_deg: float = 1.0
-    min_depth_m: float = 0.1
-    max_depth_m: float = 60.0
-    max_reproj_px: float = 2.0
+    min_parallax_deg: float = setting(1.0, lo=0.0, hi=89.999, doc=
+        "a candidate becomes a map point once its rays span at least this angle (deg, 0..90)")
+    min_depth_m: float = setting(0.1, gt=0.0, doc=
+        "and it lies at least this far in front of every camera that saw it (m)")
+    max_depth_m: float = setting(60.0, gt=0.0, doc="and at most this far (m)")
+    max_reproj_px: float = setting(2.0, gt=0.0, doc="and it reprojects within this in every view (px)")
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.min_parallax_deg < 90.0):

@@ -52,8 +52,7 @@ class FrameFrontend:
         # the cameras whose tags are detected in their images (the others' are recorded)
         self.detect_cameras = frozenset(c for c, v in setup.detections.items() if v == "images")
         self._families = setup.families
-        self._quad_decimate = setup.config.frontend.quad_decimate
-        self._full_frame_interval = setup.config.frontend.tag_full_frame_interval
+        self._frontend_config = setup.config.frontend
         self._detector_obj: Any = None
         self.errors: list[str] = []
         #: the family rule for recorded detections (pipeline.families), with its counts
@@ -67,11 +66,9 @@ class FrameFrontend:
         another process for :class:`~tagvio.pipeline.vo_process.ProcessVoFrontend`), or None
         when no camera's tags are detected in its images."""
         if self._detector_obj is None and self.detect_cameras:
-            from tagvio.frontend.tag_roi import RoiConfig
             from tagvio.frontend.tags import TagDetector
 
-            self._detector_obj = TagDetector(families=self._families, quad_decimate=self._quad_decimate,
-                                             roi=RoiConfig(full_frame_interval=self._full_frame_interval))
+            self._detector_obj = TagDetector(**self._frontend_config.detector_kwargs(self._families))
         return self._detector_obj
 
     def close(self) -> None:

@@ -166,12 +166,16 @@ class RunOutputs:
     """The output folder of one run; use as a context manager (closing flushes everything).
 
     ``rig`` gives the cameras' intrinsics, rates and time shifts for ``calibration.yaml``;
-    ``tag_map`` the input map (its sizes and frame) for ``tags_estimated.yaml``.
+    ``tag_map`` the input map (its sizes and frame) for ``tags_estimated.yaml``;
+    ``invert_trajectory``: T_f_b (4, 4) (``output.invert_trajectory``): the trajectory files then
+    hold T_f_w = T_f_b inv(T_w_b) (the world, a moving tagged body, seen from fixed cameras).
     """
 
     def __init__(self, out_dir: str | Path, rig: SensorRig, tag_map: TagMap | None = None,
-                 cameras: Sequence[str] | None = None, vo: bool = False) -> None:
+                 cameras: Sequence[str] | None = None, vo: bool = False,
+                 invert_trajectory: NDArray[np.float64] | None = None) -> None:
         self.out_dir = Path(out_dir)
+        self._T_f_b = None if invert_trajectory is None else np.asarray(invert_trajectory, dtype=np.float64)
         self._columns = ((TIMING_COLUMNS[:1] + VO_TIMING_COLUMNS + TIMING_COLUMNS[1:]) if vo
                          else TIMING_COLUMNS)
         if self.out_dir.exists() and not self.out_dir.is_dir():
@@ -225,13 +229,17 @@ class RunOutputs:
             return False
         return True
 
+    def _trajectory_pose(self, T_w_b: Any) -> NDArray[np.float64]:
+        T = np.asarray(T_w_b, dtype=np.float64)
+        return T if self._T_f_b is None else self._T_f_b @ se3_inv(T)
+
     def add_online(self, state: State) -> bool:
         """The newest state at a frame (trajectory_online.tum); False (and counted in
         :attr:`skipped`) when not written: a repeated stamp or non-finite values."""
         if not self._usable(state, self._last_online_t, "online_states"):
             return False
         with writing(self.out_dir / "trajectory_online.tum"):
-            self._online.append(int(state.t_ns), np.asarray(state.T_w_b, dtype=np.float64))
+            self._online.append(int(state.t_ns), self._trajectory_pose(state.T_w_b))
         self._last_online_t = int(state.t_ns)
         self.n_online += 1
         return True
@@ -259,7 +267,7 @@ class RunOutputs:
                 continue
             T = np.asarray(s.T_w_b, dtype=np.float64)
             with writing(self.out_dir / "trajectory.tum"):
-                self._smoothed.append(int(s.t_ns), T)
+                self._smoothed.append(int(s.t_ns), self._trajectory_pose(T))
             q = matrix_to_quat_wxyz(T[:3, :3])
             row = [str(int(s.t_ns))]
             row += [repr(float(x)) for x in T[:3, 3]]
@@ -300,7 +308,8 @@ class RunOutputs:
 
     def write_static(self, static: StaticParameters, tag_sizes: Mapping[TagKey, float] | None = None,
                      default_tag_size: float | None = None) -> None:
-        """calibration.yaml (Kalibr camchain: the estimated T_b_c, intrinsics from the rig, and
+        """calibration.yaml (Kalibr camchain: the estimated T_b_c, intrinsics from the rig or their
+        estimate (``estimator.estimate_intrinsics``), and
         ``timeshift_cam_imu`` = the calibrated shift plus the estimated time offset, where it is
         estimated) and tags_estimated.yaml (every tag pose of ``static``), each replaced atomically."""
         cams = []
@@ -311,6 +320,9 @@ class RunOutputs:
             t_d = static.time_offset_s.get(name)
             if t_d is not None:
                 cal = replace(cal, timeshift_ns=int(cal.timeshift_ns) + round(t_d * 1e9))
+            theta = static.intrinsics.get(name)
+            if theta is not None:  # estimate_intrinsics: the estimated intrinsics and distortion
+                cal = replace(cal, camera=cal.camera.with_params(theta))
             cams.append(cal)
         with writing(self.out_dir / "calibration.yaml"):
             write_kalibr_camchain(self.out_dir / "calibration.yaml", tuple(cams))
@@ -384,7 +396,8 @@ class RunOutputs:
 def static_to_json(static: StaticParameters, estimated_extrinsics: Sequence[str] = ()) -> dict[str, Any]:
     """The static parameters for summary.json: T_b_c per camera, tag poses T_w_t, T_w_m, gravity,
     and the estimated camera-IMU time offset per camera (s, beyond the calibrated shift; empty when
-    not estimated)."""
+    not estimated), the estimated intrinsics per camera of ``estimate_intrinsics`` (Kalibr's
+    ``intrinsics`` fx, fy, cx, cy and ``distortion_coeffs``; empty when none is estimated)."""
 
     def mat(T: NDArray[np.float64]) -> list[list[float]]:
         return [[float(v) for v in row] for row in np.asarray(T)]
@@ -401,4 +414,7 @@ def static_to_json(static: StaticParameters, estimated_extrinsics: Sequence[str]
         "gravity_w": [float(v) for v in np.asarray(static.gravity_w).reshape(3)],
         "time_offset_s": {name: float(v) for name, v in sorted(static.time_offset_s.items())},
         "extrinsics_uninitialized": list(static.extrinsics_uninitialized),
+        "intrinsics": {name: {"intrinsics": [float(v) for v in theta[:4]],
+                              "distortion_coeffs": [float(v) for v in theta[4:]]}
+                       for name, theta in sorted(static.intrinsics.items())},
     }

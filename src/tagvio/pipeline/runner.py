@@ -44,6 +44,7 @@ from tagvio.estimator.batch import BatchNotInitializedError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.mhe import MovingHorizonEstimator as MovingHorizonEstimatorType
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters, StepResult
+from tagvio.geometry.lie import se3_from_pos_quat_xyzw
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuData, ImuSample
 from tagvio.io.tagmap import TagMap
@@ -201,7 +202,10 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
     try:
         if stop is not None and stop.requested:  # stopped while the input was opened: an earlier
             raise KeyboardInterrupt               # run's files in out_dir stay as they are
-        outputs = RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras, vo=vo)
+        inv = cfg.output.invert_trajectory
+        outputs = RunOutputs(out_dir, setup.rig, setup.tag_map, setup.cameras, vo=vo,
+                             invert_trajectory=None if inv is None else
+                             se3_from_pos_quat_xyzw(inv[:3], inv[3:]))
     except BaseException:
         frontend.close()
         raise
@@ -463,7 +467,9 @@ def _run_batch(setup: RunSetup, items: Iterator[ImuSample | MeasuredFrame], fron
     summary.estimator_counts = dict(getattr(result, "counts", {}) or {})
     summary.reprojection_rms_px = _finite_or_none(getattr(result, "reprojection_rms_px", None))
     info = {k: getattr(result, k) for k in ("iterations", "initial_error", "final_error", "converged",
-                                            "stop_reason") if hasattr(result, k)}
+                                            "stop_reason", "stage1_iterations", "stage1_final_error",
+                                            "stage1_reprojection_rms_px", "stage1_converged",
+                                            "stage1_stop_reason") if hasattr(result, k)}
     timing_s = getattr(result, "timing_s", None)
     if isinstance(timing_s, Mapping):
         info["timing_s"] = {str(k): float(v) for k, v in timing_s.items()}

@@ -68,6 +68,14 @@ class RunSetup:
     #: recorded detections per family name as written (scanned before the run; pipeline.families)
     recorded_families: Mapping[str, int] = field(default_factory=dict)
 
+    def effective_config(self) -> RunConfig:
+        """The configuration that runs: ``config`` (file, command-line options, ``--set``) with what
+        this set-up resolved: the cameras used, the estimator's (``estimate_extrinsics: all`` as
+        the camera names, ``use_imu: false`` without an IMU). ``summary.json`` echoes it; a run
+        with ``--config`` on it uses the same settings."""
+        return replace(self.config, cameras=self.cameras, estimator=self.estimator,
+                       estimate_all_extrinsics=False)
+
 
 def _euroc_imu(path: Path) -> ImuCalibration | None:
     """The IMU calibration of an EuRoC folder's imu0/sensor.yaml, if it has one."""

@@ -15,13 +15,14 @@ Errors name the file and the dotted key (``source.ignore_tags[1].camera``).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from tagvio.errors import ConfigError
 from tagvio.pipeline.tag_filter import IgnoreRule, RemapRule
+from tagvio.schema import Context
 
-__all__ = ["RULE_KEYS", "parse_source_rules", "source_rules_dict"]
+__all__ = ["RULE_KEYS", "parse_source_rules", "rule_dumper", "rule_parser", "source_rules_dict"]
 
 RULE_KEYS = ("ignore_tags", "tag_id_remap", "tag_ids", "odometry_frame")
 _NO_END = 2**63 - 1
@@ -86,7 +87,7 @@ def _remap(e: Any, source: str, key: str) -> RemapRule:
     )
 
 
-def _pose7(value: Any, source: str, key: str) -> tuple[float, ...] | None:
+def parse_pose7(value: Any, source: str, key: str) -> tuple[float, ...] | None:
     if value is None:
         return None
     d = _map(value, source, key, ("position", "quat_xyzw"))
@@ -125,7 +126,7 @@ def parse_source_rules(d: Mapping[str, Any], source: str) -> dict[str, Any]:
             if ids is not None
             else None
         ),
-        "odometry_frame": _pose7(d.get("odometry_frame"), source, "source.odometry_frame"),
+        "odometry_frame": parse_pose7(d.get("odometry_frame"), source, "source.odometry_frame"),
     }
 
 
@@ -153,3 +154,23 @@ def source_rules_dict(src: Any) -> dict[str, Any]:
             {"position": list(pose[:3]), "quat_xyzw": list(pose[3:])} if pose is not None else None
         ),
     }
+
+
+def rule_parser(name: str) -> Callable[[Any, Context, str], Any]:
+    """The schema's ``parse`` hook of the rule key ``name`` (one of :data:`RULE_KEYS`)."""
+    return lambda value, ctx, key: parse_source_rules({name: value}, ctx.source)[name]
+
+
+def rule_dumper(name: str) -> Callable[[Any], Any]:
+    """The schema's ``dump`` hook of the rule key ``name``: a value that parses back to it."""
+
+    def dump(value: Any) -> Any:
+        if name in ("ignore_tags", "tag_id_remap"):
+            return [_rule_dict(r) for r in value]
+        if value is None:
+            return None
+        if name == "tag_ids":
+            return list(value)
+        return {"position": list(value[:3]), "quat_xyzw": list(value[3:])}
+
+    return dump

@@ -47,7 +47,9 @@ Keys (all present in every summary; ``null`` where not applicable):
 - ``reprojection_rms_px``: RMS tag corner reprojection error (px) of the final estimates.
 - ``batch``: for a full batch, LM ``iterations``, ``initial_error`` and ``final_error`` (cost),
   ``converged`` and ``stop_reason`` (:data:`~tagvio.estimator.batch.STOP_REASONS`; not converged:
-  status ``not_converged``), the MHE time it started from.
+  status ``not_converged``), the MHE time it started from; all of its second (maximum likelihood)
+  stage, ``stage1_*`` those of its first (robust) stage. The detections the second stage left out
+  are ``estimator_counts.batch_detections_rejected``.
 - ``ate`` / ``ate_online``: ATE of ``trajectory.tum`` / ``trajectory_online.tum`` against the
   input's ground truth (association by evo's rule within ``evaluation.max_diff_ms``, alignment
   ``evaluation.align``), translation (m) and rotation (deg) statistics; ``{"error": ...}`` when it
@@ -91,7 +93,7 @@ __all__ = ["SKIP_PREFIXES", "SummaryBuilder", "compute_ate", "compute_nees"]
 
 # Estimator counters that are skips (the others, e.g. corners, states, count what was used).
 SKIP_PREFIXES = ("skipped", "frames_waiting", "frames_without", "reinitializ", "divergen", "optimizer_fail",
-                 "init_", "rejected", "dropped")
+                 "init_", "rejected", "dropped", "prestart_frames_beyond", "prestart_frames_unsolved")
 
 
 def _ground_truth_file(setup: RunSetup) -> str | None:
@@ -332,5 +334,5 @@ class SummaryBuilder:
             "ate_online": ate_online,
             "nees_online": nees_online,
             "notes": notes,
-            "config": cfg.to_dict(),
+            "config": s.effective_config().to_dict(),
         }

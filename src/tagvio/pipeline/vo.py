@@ -33,9 +33,11 @@ from tagvio.estimator.landmarks import MapPointModel, PointStore
 from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.estimator.types import FrameMeasurements, State, StepResult
 from tagvio.frontend.messages import FrontendResult
+from tagvio.frontend.stereo_tracks import StereoLookup
 from tagvio.frontend.tag_roi import MapTagProjector
 from tagvio.frontend.tags import TagDetector
-from tagvio.frontend.visual import FrontendConfig, VisualFrontend
+from tagvio.frontend.visual import VisualConfig, VisualFrontend
+from tagvio.geometry.lie import se3_inv
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuSample, TagDetectionsMessage
 from tagvio.io.tagmap import TagMap
@@ -134,7 +136,7 @@ class VisualMeasurer:
         rig: SensorRig,
         cameras: Sequence[str],
         map_: Map,
-        config: FrontendConfig | None = None,
+        config: VisualConfig | None = None,
         integration_sigma: float = 1e-4,
     ) -> None:
         self.map = map_
@@ -145,6 +147,8 @@ class VisualMeasurer:
                 self.frontends[cal.name] = VisualFrontend(cal.camera, cal.name, map_, config)
                 self._T_b_c[cal.name] = np.asarray(cal.T_b_c, dtype=np.float64)
         self.predictor = ImuPredictor(rig, integration_sigma)
+        #: the first camera's tracks looked up in the other cameras (frontend/stereo_tracks.py)
+        self.stereo = StereoLookup(self._T_b_c, (config or VisualConfig()).stereo)
         self.status_counts: dict[str, int] = {}
         self._feedback: queue.SimpleQueue[PoseFeedback] = queue.SimpleQueue()
         #: called at the start of every :meth:`measure`, before the feedback is applied (the
@@ -220,12 +224,25 @@ class VisualMeasurer:
         t0 = time.perf_counter()
         out: dict[str, FrontendResult] = {}
         timing: dict[str, float] = {}
+        st = self.stereo
         for cam in sorted(images):
             fe = self.frontends.get(cam)
             if fe is None:
                 continue
             T_w_c = None if T_w_b is None else T_w_b @ self._T_b_c[cam]
-            res = fe.process(images[cam], int(t_ns), T_w_c=T_w_c, tags=tags.get(cam, ()))
+            found = None
+            a = st.first
+            if a is not None and cam in st.pairs and a in out:  # the first camera's tracks in cam
+                ts = time.perf_counter()
+                found = st.find(images[a], images[cam], out[a], fe.camera, cam, self._depths(out[a], T_w_b))
+                timing["stereo_ms"] = 1e3 * (time.perf_counter() - ts)
+            res = fe.process(images[cam], int(t_ns), T_w_c=T_w_c, tags=tags.get(cam, ()),
+                             occupied=None if found is None else found.uv_b[found.ok])
+            if found is not None and a is not None:
+                n_own = len(res)
+                res = st.merge(res, out[a], found)
+                if len(res) > n_own:
+                    self.map.add_observations(res.point_ids[n_own:], int(t_ns), cam, res.uv[n_own:])
             out[cam] = res
             self.status_counts[res.status] = self.status_counts.get(res.status, 0) + 1
             for k, v in res.timing_ms.items():
@@ -233,9 +250,19 @@ class VisualMeasurer:
         timing["matching"] = 1e3 * (time.perf_counter() - t0)
         return out, timing
 
+    def _depths(self, res: FrontendResult, T_w_b: FloatArray | None) -> FloatArray | None:
+        """The depths (N,) in the first camera of its points with a position under the predicted
+        pose ``T_w_b`` (NaN for the others; None without a pose): the stereo lookup's seeds."""
+        if T_w_b is None or not np.any(res.has_position):
+            return None
+        p, has = self.map.positions(res.point_ids)
+        T_c_w = se3_inv(T_w_b @ self._T_b_c[res.camera])
+        return np.where(has & res.has_position, p @ T_c_w[2, :3] + T_c_w[2, 3], np.nan)
+
     def totals(self) -> dict[str, int]:
-        """Every frontend count summed over the cameras (``status_<status>`` included)."""
-        tot: dict[str, int] = {}
+        """Every frontend count summed over the cameras (``status_<status>`` included) and the
+        stereo lookup's counts (``stereo_found``, ...)."""
+        tot: dict[str, int] = dict(self.stereo.totals)
         for fe in self.frontends.values():
             for k, v in fe.totals.items():
                 tot[k] = tot.get(k, 0) + int(v)
@@ -305,10 +332,11 @@ class VoFrameFrontend(VoFrontend):
     visual frontend on every decoded image. Feedback from the tracking side arrives through
     :meth:`post_feedback` (thread-safe, any thread) and is applied before the next frame."""
 
-    def __init__(self, setup: RunSetup, map_: Map, config: FrontendConfig | None = None) -> None:
+    def __init__(self, setup: RunSetup, map_: Map, config: VisualConfig | None = None) -> None:
         super().__init__(setup)
         self.point_store = map_
-        self.visual = VisualMeasurer(setup.rig, setup.cameras, map_, config,
+        self.visual = VisualMeasurer(setup.rig, setup.cameras, map_,
+                                     config if config is not None else setup.config.frontend.visual,
                                      setup.estimator.integration_sigma)
         self.last_timing: dict[str, float] = {}
         self.tag_ms = 0.0

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from tagvio.errors import ConfigError, TagvioError
 from tagvio.estimator.types import FrameMeasurements
-from tagvio.frontend.visual import FrontendConfig
+from tagvio.frontend.visual import VisualConfig
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuSample
 from tagvio.io.tagmap import TagMap
@@ -100,7 +100,7 @@ class DriveSpec:
     rig: SensorRig
     cameras: tuple[str, ...]
     mode: str = "tags+vo"
-    frontend: FrontendConfig | None = None
+    frontend: VisualConfig | None = None
     detector: Callable[[], Any] | None = None
     integration_sigma: float = 1e-4
     # send every live and removed map point at the end (statistics: the child then keeps every

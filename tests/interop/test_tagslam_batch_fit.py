@@ -1,0 +1,77 @@
+"""The full batch as the maximum likelihood fit on a real recording (shared data; skipped where
+absent): on TagSLAM's test_23 it reprojects no worse than TagSLAM's own solution on the same
+detections (issue 17's acceptance), computed as ``benchmarks/tagslam_suite.py`` does."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import sys
+from pathlib import Path
+from typing import Any
+
+from _tagslam_cases import import_case
+from tagvio.pipeline.config import load_run_config
+
+SUITE = Path(__file__).resolve().parents[2] / "benchmarks" / "tagslam_suite.py"
+
+
+def _suite() -> Any:
+    """The benchmark's reprojection of both solutions (one computation for the table and this test)."""
+    spec = importlib.util.spec_from_file_location("tagslam_suite", SUITE)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("tagslam_suite", mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_test_23_batch_reprojects_no_worse_than_tagslam(tagslam_case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """``source.tag_pixel_offset: 0``: TagSLAM fitted the corners of its messages as they are
+    (no half-pixel shift), so only with the same corners are the two fits of the same data and
+    the least-squares batch must reach at most TagSLAM's RMS (measured: 0.58876885 vs 0.58876891
+    px; with the robust corner factors alone, as before the second stage, 0.5926 px).
+    With the detector's default offset (-0.5 px for this UMich detector) the fit is of other
+    corners, and the suite compares those against TagSLAM's."""
+    from tagvio.pipeline.runner import run
+
+    case = tagslam_case(23)
+    result, run_yaml = import_case(case, tmp_path / "import")
+    cfg = load_run_config(run_yaml)
+    cfg = dataclasses.replace(cfg, source=dataclasses.replace(cfg.source, tag_pixel_offset=0.0))
+    out = tmp_path / "run"
+    res = run(case / "tag_detections.bag", out, cfg.with_overrides(full_batch=True))
+    s = res.summary
+    assert s["status"] == "complete" and s["batch"]["converged"] is True
+    assert s["estimator_counts"]["batch_detections_rejected"] == 0  # no gross outlier in this case
+    suite = _suite()
+    rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
+    assert rep["corners"] > 7000
+    assert rep["tagvio_px"] <= rep["tagslam_px"] + 1e-6, rep
+    # the batch's own RMS (its fitted corners) is the suite's on the corners both solutions have
+    assert abs(s["reprojection_rms_px"] - rep["tagvio_px"]) < 1e-3
+
+
+def test_test_8_every_frame_gets_a_state_and_the_batch_fits_as_tagslam(tagslam_case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """test_8 (4 cameras, 3 without a pose; the map tag leaves camera 0's view after 19 of 158
+    frames, the other tags are never seen with it early): the frames that see only pending tags
+    create them from their earlier sightings (both IPPE poses, chosen jointly), the far tags'
+    camera samples agree within their own depth error, so every frame gets a state (before: 16 of
+    158), and the full batch with the views the MHE held back (cameras found later) reprojects
+    the messages' corners no worse than TagSLAM's solution (measured 0.7895 vs 0.7896 px)."""
+    from tagvio.pipeline.runner import run
+
+    case = tagslam_case(8)
+    result, run_yaml = import_case(case, tmp_path / "import")
+    cfg = load_run_config(run_yaml)
+    assert cfg.source.tag_pixel_offset == 0.0  # the import fits the corners as TagSLAM does
+    out = tmp_path / "run"
+    s = run(case / "tag_detections.bag", out, cfg.with_overrides(full_batch=True)).summary
+    assert s["status"] == "complete" and s["batch"]["converged"] is True
+    assert s["states"] >= 0.95 * 158
+    counts = s["estimator_counts"]
+    assert counts["extrinsics_initialized"] == 3 and counts["batch_detections_added"] > 300
+    suite = _suite()
+    rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
+    assert rep["corners"] > 8000
+    assert rep["tagvio_px"] <= rep["tagslam_px"] + 1e-4, rep
