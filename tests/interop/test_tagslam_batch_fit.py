@@ -75,3 +75,25 @@ def test_test_8_every_frame_gets_a_state_and_the_batch_fits_as_tagslam(tagslam_c
     rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
     assert rep["corners"] > 8000
     assert rep["tagvio_px"] <= rep["tagslam_px"] + 1e-4, rep
+
+
+def test_test_7_imported_batch_fits_every_corner_below_tagslam(tagslam_case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """test_7 (4 fisheye cameras, noisy: TagSLAM's own solution reprojects at 3.14 px RMS): the
+    import writes ``estimator.batch_outlier_px: null``, as TagSLAM fits every corner by least
+    squares, so the full batch leaves out no detection and reprojects all of them below TagSLAM's
+    solution (measured 2.31 vs 3.14 px; with tagvio's default of 10 px it left out the gross
+    detections and the RMS over all corners was 3.52 px, median 0.27 px)."""
+    from tagvio.pipeline.runner import run
+
+    case = tagslam_case(7)
+    result, run_yaml = import_case(case, tmp_path / "import")
+    cfg = load_run_config(run_yaml)
+    assert cfg.estimator.batch_outlier_px is None
+    out = tmp_path / "run"
+    s = run(case / "tag_detections.bag", out, cfg.with_overrides(full_batch=True)).summary
+    assert s["status"] == "complete" and s["batch"]["converged"] is True
+    assert s["estimator_counts"]["batch_detections_rejected"] == 0
+    suite = _suite()
+    rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
+    assert rep["corners"] > 12000
+    assert rep["tagvio_px"] < 0.8 * rep["tagslam_px"], rep

@@ -191,7 +191,7 @@ class EstimatorConfig:
         "after the first stage: largest corner error 0.40 px (test_16), 7.6 px (test_23). On EuRoC's "
         "AprilGrid stereo excerpt (30 frames) the batch's cam0-cam1 baseline lands within 3 mm of EuRoC's "
         "calibration at 10 px, 6.7 mm off with null; on TagSLAM's noisy test_7 null fits all corners at "
-        "2.48 px RMS, 10 px at 3.59 px (median 0.38 -> 0.25 px)")
+        "2.31 px RMS, 10 px at 3.52 px (median 0.40 -> 0.27 px); `tagvio import tagslam` writes null")
     pixel_sigma_px: float = setting(1.0, gt=0.0, doc="tag corner noise, 1 sigma (px)")
     huber_k: float = setting(2.0, gt=0.0, doc="Huber threshold in sigmas, per corner")
     corner_factors: str = setting("fused", choices=CORNER_FACTORS, doc=

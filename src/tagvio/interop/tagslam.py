@@ -293,6 +293,15 @@ def _parameters(
     if "pixel_noise" in par:
         est["pixel_sigma_px"] = float(par["pixel_noise"])
         mapped.append(f"pixel_noise {par['pixel_noise']:g}: estimator.pixel_sigma_px")
+    # TagSLAM's graph is a least-squares fit of every corner it was given: so is the full batch's
+    # second stage without batch_outlier_px (measured on test_7: 2.48 px RMS over all corners,
+    # below TagSLAM's 3.14; with tagvio's default of 10 px, 3.52 px, median 0.27 against 0.98).
+    est["batch_outlier_px"] = None
+    mapped.append(
+        "TagSLAM fits every corner by least squares (no outlier rejection): estimator.batch_outlier_px "
+        "null, the full batch's second stage fits every detection (set 10 to leave out detections "
+        "reprojecting beyond 10 px, tagvio's default)"
+    )
     area = par.get("minimum_tag_area")
     if area:
         est["min_tag_side_px"] = math.sqrt(float(area))
