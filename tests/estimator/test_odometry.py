@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tagvio.errors import ConfigError
 from tagvio.estimator import EstimatorConfig, MovingHorizonEstimator, run_full_batch
 from tagvio.estimator.keys import X
 from tagvio.estimator.odometry import OdometryLinks
@@ -39,6 +40,52 @@ def test_factor_measures_the_relative_pose_in_the_previous_body_frame() -> None:
     assert links.factor(4, 5, FrameMeasurements(20)) is None  # no odometry at this frame
     links.mark(5, FrameMeasurements(20))
     assert links.factor(5, 6, FrameMeasurements(30, odometry=T_o_a)) is None
+
+
+def test_adaptive_noise_is_the_departure_from_constant_velocity_clamped() -> None:
+    """TagSLAM's adaptive odometry noise: steady motion gets the floor (accel_min dt^2), a jump
+    its own size, and no more than the ceiling (accel_max dt^2); the first measurement departs
+    from rest."""
+    cfg = EstimatorConfig(odometry_noise="adaptive", odometry_accel_min_mps2=1.0,
+                          odometry_accel_max_mps2=10.0,
+                          odometry_angular_accel_min_radps2=0.1, odometry_angular_accel_max_radps2=1.0)
+    links = OdometryLinks(cfg)
+    dt2 = 0.2**2
+    step = se3_exp(np.array([0.0, 0.0, 0.01, 0.1, 0.0, 0.0]))  # 0.5 m/s, 0.05 rad/s
+    T = np.eye(4)
+    links.mark(0, FrameMeasurements(0, odometry=T))
+    f = links.factor(0, 1, FrameMeasurements(200_000_000, odometry=T @ step))
+    assert f is not None  # from rest: the step itself, 0.1 m and 0.01 rad, above the floor
+    np.testing.assert_allclose(f.noiseModel().sigmas(), [0.01] * 3 + [0.1] * 3, rtol=1e-5)
+    T = T @ step
+    links.mark(1, FrameMeasurements(200_000_000, odometry=T))
+    f = links.factor(1, 2, FrameMeasurements(400_000_000, odometry=T @ step))
+    assert f is not None  # constant velocity: the floor
+    np.testing.assert_allclose(f.noiseModel().sigmas(), [0.1 * dt2] * 3 + [1.0 * dt2] * 3, rtol=1e-9)
+    jump = se3_exp(np.array([0.0, 0.0, 0.01, 0.1, 0.25, 0.0]))  # 0.25 m sideways on top of the step
+    f = links.factor(1, 2, FrameMeasurements(400_000_000, odometry=T @ jump))
+    assert f is not None
+    np.testing.assert_allclose(f.noiseModel().sigmas()[3:], [0.25] * 3, rtol=1e-5)
+    wild = se3_exp(np.array([0.0, 0.0, 0.01, 0.1, 2.0, 0.0]))  # 2 m: held at the ceiling
+    f = links.factor(1, 2, FrameMeasurements(400_000_000, odometry=T @ wild))
+    assert f is not None
+    np.testing.assert_allclose(f.noiseModel().sigmas()[3:], [10.0 * dt2] * 3, rtol=1e-9)
+    fixed = OdometryLinks(EstimatorConfig(odometry_sigma_pos_m=0.05, odometry_sigma_rot_rad=0.02))
+    fixed.mark(1, FrameMeasurements(200_000_000, odometry=T))
+    f = fixed.factor(1, 2, FrameMeasurements(400_000_000, odometry=T @ wild))
+    assert f is not None
+    np.testing.assert_allclose(f.noiseModel().sigmas(), [0.02] * 3 + [0.05] * 3)
+
+
+def test_adaptive_noise_settings_are_checked() -> None:
+    msg = r"estimator.odometry_noise must be 'fixed' or 'adaptive', got 'tagslam'"
+    with pytest.raises(ConfigError, match=msg):
+        EstimatorConfig(odometry_noise="tagslam")
+    low = OdometryLinks(EstimatorConfig(odometry_noise="adaptive", odometry_accel_max_mps2=1.0))
+    low.mark(0, FrameMeasurements(0, odometry=np.eye(4)))
+    f = low.factor(0, 1, FrameMeasurements(200_000_000, odometry=se3_exp(np.array([0, 0, 0, 3.0, 0, 0]))))
+    assert f is not None  # a ceiling below the floor (5 m/s^2 by default): the floor holds
+    np.testing.assert_allclose(f.noiseModel().sigmas()[3:], [5.0 * 0.2**2] * 3, rtol=1e-9)
 
 
 @pytest.fixture(scope="module")

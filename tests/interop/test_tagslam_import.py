@@ -149,8 +149,11 @@ def test_per_tag_sizes_and_approximate_sync_test_21(tagslam_case, tmp_path: Path
     assert src["topics"]["odometry"] == "/vio_node/odom"
     p, q = src["odometry_frame"]["position"], src["odometry_frame"]["quat_xyzw"]
     assert p == pytest.approx([0.010699568316340447, 0, 0]) and abs(q[2]) > 0.9999  # about pi around z
-    # odom_acceleration 1 m/s^2 at TagSLAM's 5 Hz frames: the floor of its adaptive noise, 1 * 0.2^2
-    assert est["odometry_sigma_pos_m"] == pytest.approx(0.04, rel=2e-3)
+    # no fixed odometry noise: TagSLAM's adaptive one, floor odom_acceleration 1 m/s^2, ceiling 10x
+    assert est["odometry_noise"] == "adaptive" and "odometry_sigma_pos_m" not in est
+    assert est["odometry_accel_min_mps2"] == 1.0 and est["odometry_accel_max_mps2"] == 10.0
+    assert est["odometry_angular_accel_min_radps2"] == 1.0
+    assert est["odometry_angular_accel_max_radps2"] == 10.0
     # approximate sync: the tolerance forms the 431 sets of four cameras TagSLAM forms
     tol = src["sync_tolerance_ms"]
     assert 20.0 < tol < 100.0
@@ -160,7 +163,7 @@ def test_per_tag_sizes_and_approximate_sync_test_21(tagslam_case, tmp_path: Path
     plain = import_tagslam(read_tagslam(case), read_bag_info(case / "tag_detections.bag"), odometry=False)
     assert (
         "odometry" not in plain.run["source"]["topics"]
-        and "odometry_sigma_pos_m" not in plain.run["estimator"]
+        and "odometry_noise" not in plain.run["estimator"]
     )
     if not {"extrinsics_unknown"} <= ESTIMATOR_KEYS:
         pytest.skip("estimator.extrinsics_unknown is not in this tagvio's EstimatorConfig yet")

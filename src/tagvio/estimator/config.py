@@ -15,6 +15,7 @@ from tagvio import schema
 from tagvio.errors import ConfigError
 from tagvio.estimator.config_checks import (
     CORNER_FACTORS,
+    ODOMETRY_NOISE,
     OPTIMIZERS,
     RETIRED_VO_POLICIES,
     check_estimator_config,
@@ -108,6 +109,10 @@ class EstimatorConfig:
     Odometry (:mod:`tagvio.estimator.odometry`; frames with ``FrameMeasurements.odometry``)
         ``odometry_sigma_rot_rad`` (rad), ``odometry_sigma_pos_m`` (m): sigmas of each
         relative-pose measurement between consecutive states (gtsam's ``BetweenFactorPose3``).
+        ``odometry_noise``: ``fixed`` (those sigmas) or ``adaptive`` (TagSLAM's: the deviation of
+        each relative pose from the previous one's constant velocity, clamped to
+        ``odometry_accel_min_mps2 * dt^2`` .. ``odometry_accel_max_mps2 * dt^2`` (position) and
+        ``odometry_angular_accel_min_radps2`` .. ``_max_radps2`` times ``dt^2`` (rotation)).
     Initialization
         ``init_still_gyro_std`` (rad/s) and ``init_still_accel_std`` (m/s^2): the IMU is still
         over ``init_still_window_s`` when the sample standard deviations are below these.
@@ -257,6 +262,23 @@ class EstimatorConfig:
         "states, rotation (rad, per axis of the earlier state's body frame)")
     odometry_sigma_pos_m: float = setting(0.01, gt=0.0, doc=
         "the same, translation (m, per axis of the earlier state's body frame)")
+    odometry_noise: str = setting("fixed", choices=ODOMETRY_NOISE, doc=
+        "`fixed`: the sigmas above; `adaptive` (TagSLAM's odometry noise): each relative pose's sigmas "
+        "are how far it departs from the previous relative pose's constant velocity (position: the "
+        "norm of `dp - v dt`, rotation: of `dtheta - w dt`), clamped between the floor and ceiling "
+        "below times dt^2, so that a jump of the odometry weighs less")
+    odometry_accel_min_mps2: float = setting(5.0, gt=0.0, doc=
+        "adaptive odometry noise: position sigma at least this times dt^2 (m/s^2; TagSLAM's "
+        "`odom_acceleration_noise_min`)")
+    odometry_accel_max_mps2: float = setting(50.0, gt=0.0, doc=
+        "adaptive odometry noise: position sigma at most this times dt^2 (m/s^2; TagSLAM's "
+        "`odom_acceleration_noise_max`, 10x the floor by default; below the floor, the floor holds)")
+    odometry_angular_accel_min_radps2: float = setting(5.0, gt=0.0, doc=
+        "adaptive odometry noise: rotation sigma at least this times dt^2 (rad/s^2; TagSLAM's "
+        "`odom_angular_acceleration_noise_min`)")
+    odometry_angular_accel_max_radps2: float = setting(50.0, gt=0.0, doc=
+        "adaptive odometry noise: rotation sigma at most this times dt^2 (rad/s^2; TagSLAM's "
+        "`odom_angular_acceleration_noise_max`)")
     init_still_gyro_std: float = setting(0.03, gt=0.0, doc=
         "still detection: gyroscope std below this (rad/s)")
     init_still_accel_std: float = setting(0.2, gt=0.0, doc=

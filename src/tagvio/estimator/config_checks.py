@@ -14,10 +14,11 @@ from typing import Any
 from tagvio.errors import ConfigError
 from tagvio.estimator.boards import normalize_tag_boards
 
-__all__ = ["CORNER_FACTORS", "OPTIMIZERS", "RETIRED_VO_POLICIES", "check_estimator_config"]
+__all__ = ["CORNER_FACTORS", "ODOMETRY_NOISE", "OPTIMIZERS", "RETIRED_VO_POLICIES", "check_estimator_config"]
 
 OPTIMIZERS = ("gauss-newton", "levenberg-marquardt")  # estimator.window.Window.optimize
 CORNER_FACTORS = ("fused", "builtin")  # estimator.corner_builtin.make_corner_factors
+ODOMETRY_NOISE = ("fixed", "adaptive")  # estimator.odometry.OdometryLinks
 # landmark marginalization policies that lost on every rendered scenario (docs/vo.md, "Retired")
 RETIRED_VO_POLICIES = {
     "keep": "its dense prior over the landmarks was worse than 'condition' on every rendered scenario "
@@ -51,6 +52,10 @@ def check_estimator_config(cfg: Any) -> None:
         "motion_sigma_pos",
         "odometry_sigma_rot_rad",
         "odometry_sigma_pos_m",
+        "odometry_accel_min_mps2",
+        "odometry_accel_max_mps2",
+        "odometry_angular_accel_min_radps2",
+        "odometry_angular_accel_max_radps2",
         "init_still_gyro_std",
         "init_still_accel_std",
         "init_still_window_s",
@@ -140,6 +145,10 @@ def check_estimator_config(cfg: Any) -> None:
     if cfg.optimizer not in OPTIMIZERS:
         raise ConfigError(
             f"estimator.optimizer must be 'gauss-newton' or 'levenberg-marquardt', got {cfg.optimizer!r}"
+        )
+    if cfg.odometry_noise not in ODOMETRY_NOISE:
+        raise ConfigError(
+            f"estimator.odometry_noise must be 'fixed' or 'adaptive', got {cfg.odometry_noise!r}"
         )
     if cfg.vo_marginalization in RETIRED_VO_POLICIES:
         raise ConfigError(

@@ -258,13 +258,18 @@ def _odometry(
                 est["odometry_sigma_rot_rad"] = rig.odom_rotation_noise
                 how = "odom_translation_noise / odom_rotation_noise"
             else:
-                est["odometry_sigma_pos_m"] = rig.odom_acceleration * dt * dt
-                est["odometry_sigma_rot_rad"] = rig.odom_angular_acceleration * dt * dt
+                floor = 1e-6  # tagvio's sigmas are positive; TagSLAM allows a floor of 0
+                est["odometry_noise"] = "adaptive"
+                est["odometry_accel_min_mps2"] = max(rig.odom_acceleration, floor)
+                est["odometry_accel_max_mps2"] = max(rig.odom_acceleration_max, floor)
+                est["odometry_angular_accel_min_radps2"] = max(rig.odom_angular_acceleration, floor)
+                est["odometry_angular_accel_max_radps2"] = max(rig.odom_angular_acceleration_max, floor)
                 how = (
-                    f"the floor of TagSLAM's adaptive noise, odom_acceleration {rig.odom_acceleration:g} and "
-                    f"odom_angular_acceleration {rig.odom_angular_acceleration:g} times dt^2 at dt "
-                    f"{dt:.3g} s{dt_note} (TagSLAM raises it where the odometry deviates from constant "
-                    "velocity; tagvio keeps it fixed)"
+                    f"TagSLAM's adaptive noise (estimator.odometry_noise adaptive): the deviation from "
+                    f"constant velocity, clamped to odom_acceleration {rig.odom_acceleration:g} .. "
+                    f"{rig.odom_acceleration_max:g} m/s^2 and odom_angular_acceleration "
+                    f"{rig.odom_angular_acceleration:g} .. {rig.odom_angular_acceleration_max:g} rad/s^2 "
+                    "times dt^2"
                 )
             mapped.append(
                 f"odometry {topic} (T_body_odom in source.odometry_frame) between consecutive "

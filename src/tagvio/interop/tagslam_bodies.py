@@ -43,6 +43,8 @@ _BODY_KEYS = {
     "odom_acceleration_noise_min",
     "odom_angular_acceleration",
     "odom_angular_acceleration_noise_min",
+    "odom_acceleration_noise_max",
+    "odom_angular_acceleration_noise_max",
     "fake_odom_translation_noise",
     "fake_odom_rotation_noise",
     "override_tag_position_noise",
@@ -165,6 +167,10 @@ def _body(name: str, d: dict[str, Any], path: Path, defaults: tuple[float, float
         seen.add(t.tag_id)
     T_bo = d.get("T_body_odom")
     hamming = d.get("max_hamming_distance")
+    acc = _num(d.get("odom_acceleration_noise_min", d.get("odom_acceleration", 5.0)), path,
+               f"{key}.odom_acceleration", lo=0.0)
+    ang = _num(d.get("odom_angular_acceleration_noise_min", d.get("odom_angular_acceleration", 5.0)), path,
+               f"{key}.odom_angular_acceleration", lo=0.0)
     return TagslamBody(
         name=name,
         type=str(btype),
@@ -184,17 +190,16 @@ def _body(name: str, d: dict[str, Any], path: Path, defaults: tuple[float, float
             d.get("odom_translation_noise", -1.0), path, f"{key}.odom_translation_noise"
         ),
         odom_rotation_noise=_num(d.get("odom_rotation_noise", -1.0), path, f"{key}.odom_rotation_noise"),
-        odom_acceleration=_num(
-            d.get("odom_acceleration_noise_min", d.get("odom_acceleration", 5.0)),
-            path,
-            f"{key}.odom_acceleration",
-            lo=0.0,
+        odom_acceleration=acc,
+        odom_angular_acceleration=ang,
+        odom_acceleration_max=_num(
+            d.get("odom_acceleration_noise_max", 10 * acc), path, f"{key}.odom_acceleration_noise_max", lo=acc
         ),
-        odom_angular_acceleration=_num(
-            d.get("odom_angular_acceleration_noise_min", d.get("odom_angular_acceleration", 5.0)),
+        odom_angular_acceleration_max=_num(
+            d.get("odom_angular_acceleration_noise_max", 10 * ang),
             path,
-            f"{key}.odom_angular_acceleration",
-            lo=0.0,
+            f"{key}.odom_angular_acceleration_noise_max",
+            lo=ang,
         ),
         fake_odom_translation_noise=_num(
             d.get("fake_odom_translation_noise", -1.0), path, f"{key}.fake_odom_translation_noise"

@@ -92,8 +92,10 @@ class TagslamBody:
     T_body_odom: FloatArray = field(default_factory=lambda: np.eye(4))
     odom_translation_noise: float = -1.0
     odom_rotation_noise: float = -1.0
-    odom_acceleration: float = 5.0
+    odom_acceleration: float = 5.0  # odom_acceleration_noise_min (or the older odom_acceleration)
     odom_angular_acceleration: float = 5.0
+    odom_acceleration_max: float = 50.0  # odom_acceleration_noise_max (TagSLAM: 10x the floor)
+    odom_angular_acceleration_max: float = 50.0
     fake_odom_translation_noise: float = -1.0
     fake_odom_rotation_noise: float = -1.0
     max_hamming_distance: int | None = None
