@@ -39,14 +39,21 @@ __all__ = ["OdometryLinks", "adaptive_sigmas"]
 FloatArray = NDArray[np.float64]
 
 
+MIN_DT_S = 1e-3  # TagSLAM's floor of the interval between two odometry measurements
+
+
+def _increment(rel: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The rotation vector (rad) and translation (m) of the relative pose ``rel``."""
+    return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(rel[:3, :3])), dtype=np.float64), rel[:3, 3]
+
+
 def adaptive_sigmas(
     rel: FloatArray, dt: float, rates: tuple[FloatArray, FloatArray] | None, config: EstimatorConfig
 ) -> tuple[float, float]:
     """TagSLAM's adaptive sigmas (rotation rad, position m) of the relative pose ``rel`` over
     ``dt`` s, given the previous measurement's rates ``(w, v)`` (None: at rest)."""
-    dt = max(dt, 1e-3)  # TagSLAM's floor of the interval
-    dtheta = np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(rel[:3, :3])), dtype=np.float64)
-    dp = rel[:3, 3]
+    dt = max(dt, MIN_DT_S)
+    dtheta, dp = _increment(rel)
     w, v = rates if rates is not None else (np.zeros(3), np.zeros(3))
     c, dt2 = config, dt * dt
     rot = max(min(float(np.linalg.norm(dtheta - w * dt)), c.odometry_angular_accel_max_radps2 * dt2),
@@ -99,11 +106,9 @@ class OdometryLinks:
             self._last = self._rates = None
             return
         T = np.asarray(frame.odometry, dtype=np.float64)
-        if self._last is not None and frame.t_ns > self._last[2]:
-            rel = np.linalg.inv(self._last[1]) @ T
-            dt = max((frame.t_ns - self._last[2]) * 1e-9, 1e-3)
-            w = np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(rel[:3, :3])), dtype=np.float64) / dt
-            self._rates = (w, rel[:3, 3] / dt)
-        else:
-            self._rates = None
+        self._rates = None
+        if self.config.odometry_noise == "adaptive" and self._last is not None and frame.t_ns > self._last[2]:
+            dtheta, dp = _increment(np.linalg.inv(self._last[1]) @ T)
+            dt = max((frame.t_ns - self._last[2]) * 1e-9, MIN_DT_S)
+            self._rates = (dtheta / dt, dp / dt)
         self._last = (i, T, frame.t_ns)
