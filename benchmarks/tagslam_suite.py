@@ -111,7 +111,8 @@ def _frames(case: Path, cfg: Any) -> list[tuple[int, dict[str, Any]]]:
         tag_pixel_offset=0.0,
     )
     asm = FrameAssembler(
-        cams, cams, tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6), wait_for_imu=False
+        cams, cams, tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6), wait_for_imu=False,
+        stamp_camera=cfg.source.frame_time_camera,
     )
     flt = cfg.source.tag_filter()
     out: list[tuple[int, dict[str, Any]]] = []

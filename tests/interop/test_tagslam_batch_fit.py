@@ -97,3 +97,49 @@ def test_test_7_imported_batch_fits_every_corner_below_tagslam(tagslam_case, tmp
     rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
     assert rep["corners"] > 12000
     assert rep["tagvio_px"] < 0.8 * rep["tagslam_px"], rep
+
+
+def test_test_16_without_a_motion_model_the_batch_fits_as_tagslam(tagslam_case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """test_16's rig has neither fake odometry nor odometry: TagSLAM ties its poses by the corners
+    alone. The import keeps tagvio's random walk at a negligible weight
+    (``NO_MOTION_MODEL_SIGMA``), so the full batch is the same least-squares problem and reaches
+    TagSLAM's RMS (measured 0.0974021067138 px for both; with tagvio's default random walk of
+    1 m and 1 rad per sqrt(s) it was 0.097442 px, 0.04 % above TagSLAM's)."""
+    from tagvio.interop.tagslam import NO_MOTION_MODEL_SIGMA
+    from tagvio.pipeline.runner import run
+
+    case = tagslam_case(16)
+    result, run_yaml = import_case(case, tmp_path / "import")
+    cfg = load_run_config(run_yaml)
+    assert cfg.estimator.motion_sigma_pos == cfg.estimator.motion_sigma_rot == NO_MOTION_MODEL_SIGMA
+    out = tmp_path / "run"
+    s = run(case / "tag_detections.bag", out, cfg.with_overrides(full_batch=True)).summary
+    assert s["status"] == "complete" and s["batch"]["converged"] is True
+    assert s["states"] == 297
+    suite = _suite()
+    rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
+    assert rep["corners"] == 5884
+    assert rep["tagvio_px"] <= rep["tagslam_px"] + 1e-9, rep
+
+
+def test_test_21_odometry_at_the_first_camera_s_stamp_fits_as_tagslam(tagslam_case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """test_21 (four cameras in approximate sync, Basalt's odometry at 30 Hz, TagSLAM's adaptive
+    noise): TagSLAM's frame, and with it the odometry's relative pose, is at its first camera's
+    stamp; the import writes ``source.frame_time_camera`` so, and the full batch then reaches
+    TagSLAM's fit: measured 0.3797721 vs 0.3797720 px (3e-7 relative, the solvers' stopping
+    tolerance). With the earliest stamp of each set (up to 15 ms before, tagvio's default) the
+    odometry was taken at other times and the RMS was 0.379793 px (5.5e-5 relative)."""
+    from tagvio.pipeline.runner import run
+
+    case = tagslam_case(21)
+    result, run_yaml = import_case(case, tmp_path / "import")
+    cfg = load_run_config(run_yaml)
+    assert cfg.source.frame_time_camera == "cam0" and cfg.estimator.odometry_noise == "adaptive"
+    out = tmp_path / "run"
+    s = run(case / "tag_detections.bag", out, cfg.with_overrides(full_batch=True)).summary
+    assert s["status"] == "complete" and s["batch"]["converged"] is True
+    assert s["estimator_counts"]["odometry_factors"] > 400
+    suite = _suite()
+    rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
+    assert rep["corners"] == 12284
+    assert rep["tagvio_px"] <= rep["tagslam_px"] * (1 + 1e-6), rep

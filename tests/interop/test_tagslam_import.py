@@ -42,12 +42,14 @@ def _angle_deg(A: np.ndarray, B: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
-def _frames(case: Path, topics: dict[str, str], tolerance_ms: float) -> list[PendingFrame]:
+def _frames(case: Path, topics: dict[str, str], tolerance_ms: float,
+            stamp_camera: str | None = None) -> list[PendingFrame]:
     src = BagSource(
         case / "tag_detections.bag", topics=BagTopics(imu="", images={}, tags=topics, ground_truth="")
     )
     asm = FrameAssembler(
-        sorted(topics), sorted(topics), tolerance_ns=round(tolerance_ms * 1e6), wait_for_imu=False
+        sorted(topics), sorted(topics), tolerance_ns=round(tolerance_ms * 1e6), wait_for_imu=False,
+        stamp_camera=stamp_camera,
     )
     frames: list[PendingFrame] = []
     for rec in src.stream(images=False, tags=True):
@@ -157,8 +159,13 @@ def test_per_tag_sizes_and_approximate_sync_test_21(tagslam_case, tmp_path: Path
     # approximate sync: the tolerance forms the 431 sets of four cameras TagSLAM forms
     tol = src["sync_tolerance_ms"]
     assert 20.0 < tol < 100.0
-    frames = _frames(case, dict(result.tag_topics), tol)
+    frames = _frames(case, dict(result.tag_topics), tol, src["frame_time_camera"])
     assert len(frames) == 431 and all(len(f.records) == 4 for f in frames)
+    # each frame at its first camera's stamp (cam0, /t265/fisheye1/tags), as TagSLAM's; the
+    # earliest stamp of a set is up to 15 ms before it (/right_tof/tags)
+    assert src["frame_time_camera"] == "cam0"
+    assert all(f.t_ns == f.records["cam0"].t_ns for f in frames)
+    assert max(f.t_ns - min(r.t_ns for r in f.records.values()) for f in frames) > 10_000_000
     assert result.run["evaluation"]["max_diff_ms"] > 20.0  # TagSLAM stamps a set with cam0's stamp
     plain = import_tagslam(read_tagslam(case), read_bag_info(case / "tag_detections.bag"), odometry=False)
     assert (

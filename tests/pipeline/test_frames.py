@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tagvio.io.records import ImageMessage, ImuSample, TagDetection, TagDetectionsMessage
 from tagvio.pipeline.frames import FrameAssembler, PendingFrame
@@ -86,6 +87,27 @@ def test_records_within_tolerance_join_and_take_the_first_stamp() -> None:
         (100 + 3 * MS, ["cam0"]),
     ]
     assert frames[0].records["cam1"].t_ns == 100 + MS // 2  # records keep their own stamps
+
+
+def test_a_frame_takes_the_stamp_camera_s_stamp_where_it_has_one() -> None:
+    """``stamp_camera`` (source.frame_time_camera, TagSLAM's first camera): a frame with that
+    camera takes its stamp, a frame without it the earliest; an IMU run waits for a sample at or
+    after the frame's time (cam1's here, 3 ms after the first record)."""
+    asm = FrameAssembler(["cam0", "cam1"], recorded_tags=["cam0", "cam1"], tolerance_ns=5 * MS,
+                         stamp_camera="cam1")
+    recs = [imu(0), tags(10 * MS, "cam0"), tags(13 * MS, "cam1"), imu(12 * MS), imu(14 * MS),
+            tags(50 * MS, "cam0"), imu(60 * MS)]
+    assert kinds(feed(asm, recs)) == [
+        ("imu", 0),
+        ("imu", 12 * MS),
+        ("imu", 14 * MS),
+        ("frame", 13 * MS, ("cam0", "cam1")),
+        ("imu", 60 * MS),
+        ("frame", 50 * MS, ("cam0",)),
+    ]
+    assert asm.last_frame_t_ns == 50 * MS
+    with pytest.raises(ValueError, match=r"^stamp_camera 'cam3' is not one of the cameras \['cam0'\]$"):
+        FrameAssembler(["cam0"], stamp_camera="cam3")
 
 
 def test_same_camera_twice_splits_frames_and_is_counted() -> None:

@@ -207,6 +207,11 @@ def test_bad_input_is_reported_before_anything_is_written(dataset: Path, tmp_pat
             dataset,
             RunConfig.from_dict({"cameras": ["cam0"], "estimator": {"estimate_extrinsics": ["cam1"]}}),
         )
+    with pytest.raises(ConfigError, match=r"source.frame_time_camera names camera 'cam1', which this run "
+                       r"does not use \(cameras: cam0\); name one of them, or leave it null"):
+        prepare_run(
+            dataset, RunConfig.from_dict({"cameras": ["cam0"], "source": {"frame_time_camera": "cam1"}})
+        )
     with pytest.raises(DatasetError, match="camera 'cam0' has neither images nor tag detections"):
         prepare_run(dataset, RunConfig.from_dict({"frontend": {"detections": "images"}}))
     assert not (tmp_path / "out").exists()

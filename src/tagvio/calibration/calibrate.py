@@ -163,6 +163,7 @@ def read_recording(
         tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6),
         wait_for_imu=setup.use_imu,
         timeshift_ns={c: 0 for c in setup.cameras},
+        stamp_camera=cfg.source.frame_time_camera,
     )
     frames: list[FrameMeasurements] = []
     imu: list[ImuSample] = []

@@ -56,6 +56,11 @@ FloatArray = NDArray[np.float64]
 #: Camera pose sigmas at or below these (rad, m) are taken as exact: TagSLAM's usual ``R`` of
 #: 1e6 on the diagonal means 1e-6.
 FIXED_EXTRINSIC_SIGMA = 1e-3
+#: The random walk's sigmas (m and rad per sqrt(s)) for a rig TagSLAM gives no motion model
+#: (neither fake odometry nor odometry alone): a weight of 1e-6 per second against corner weights
+#: of 1 / pixel_noise^2, which moves test_16's full batch fit by under 1e-12 px (1 m/sqrt(s), tagvio's
+#: default, made it 0.04 % worse than TagSLAM's).
+NO_MOTION_MODEL_SIGMA = 1e3
 #: TagSLAM solver settings that steer its own optimizer (iSAM2, subgraphs); tagvio's estimator
 #: has its own and they have no meaning there.
 SOLVER_SETTINGS = (
@@ -209,8 +214,8 @@ def _sync(
         mapped.append(
             f"use_approximate_sync: {len(sets.sets)} frames of every camera, spread up to "
             f"{sets.max_spread_ns / 1e6:.1f} ms: source.sync_tolerance_ms {tol} (frame period "
-            f"{period / 1e6:.1f} ms); a tagvio frame takes its earliest stamp, TagSLAM's the stamp "
-            f"of {next(iter(topics))}: evaluation.max_diff_ms {math.ceil(sets.max_spread_ns / 1e6) + 1}"
+            f"{period / 1e6:.1f} ms); a frame takes the stamp of {next(iter(topics))}, as TagSLAM's "
+            f"(its first camera; source.frame_time_camera), and so do the odometry's relative poses"
         )
         return tol, float(max(10, math.ceil(sets.max_spread_ns / 1e6) + 1)), period
     mapped.append(
@@ -282,6 +287,15 @@ def _odometry(
             f"fake odometry of {rig.name!r}: tagvio's random-walk motion model, sigma per frame "
             f"{rig.fake_odom_translation_noise:g} m / {rig.fake_odom_rotation_noise:g} rad at dt "
             f"{dt:.3g} s{dt_note}"
+        )
+    else:  # TagSLAM ties the rig's poses by their measurements alone (and the odometry, if any)
+        est["motion_sigma_pos"] = NO_MOTION_MODEL_SIGMA
+        est["motion_sigma_rot"] = NO_MOTION_MODEL_SIGMA
+        mapped.append(
+            f"no fake odometry for {rig.name!r}: TagSLAM has no motion model between the rig's poses; "
+            f"tagvio's random walk is kept at a negligible {NO_MOTION_MODEL_SIGMA:g} m and rad per "
+            "sqrt(s) (estimator.motion_sigma_pos, _rot), which keeps every state determined where a "
+            "frame sees only tags being mapped"
         )
 
 
@@ -370,6 +384,8 @@ def import_tagslam(
             mapped.append(f"camera {old!r} is {new!r} (Kalibr's camchain names cameras cam0, cam1, ...)")
     topics = {names[c.name]: _topic(c.tagtopic, bag, f"{c.name}'s tag", mapped) for c in cams}
     tol, max_diff, period = _sync(files, topics, bag, mapped)
+    if tol > 0 and len(topics) > 1:  # approximate sync: TagSLAM's frame is at its first camera's stamp
+        src["frame_time_camera"] = next(iter(topics))
     rate = 1e9 / period if period else 20.0
     calib = tuple(
         sorted(

@@ -139,7 +139,11 @@ class SourceConfig:
         "folder (`odometry` there is an error).")
     sync_tolerance_ms: float = setting(1.0, lo=0.0, hi=1000.0, doc=
         "camera records whose times (on the IMU clock) differ by at most this form one frame; the frame "
-        "takes the earliest stamp.")
+        "takes the earliest stamp (or `frame_time_camera`'s).")
+    frame_time_camera: str | None = setting(None, kind="camera name or null", doc=
+        "a camera whose stamp a frame takes where that camera is in it (else the earliest stamp): "
+        "TagSLAM's frames take their first camera's stamp, and so do its odometry factors. null: the "
+        "earliest stamp.")
     on_disorder: str = setting("error", choices=("error", "sort", "drop"), doc=
         "samples out of time order or with a repeated timestamp in a CSV file (IMU, image list, tag "
         "detections, ground truth) or on a bag topic. `error`: the run stops with the file and line "

@@ -6,8 +6,9 @@ messages, images) and returns, in the order to feed them to the estimator, IMU s
 
 - **Stereo grouping.** Camera records whose times (on the IMU clock) lie within
   ``tolerance_ns`` of the first record of the open frame join it; the frame takes that first
-  stamp. A frame closes when every expected camera has reported, when a record beyond the
-  tolerance arrives, or when a camera reports twice.
+  stamp, or that of ``stamp_camera``'s record where it has one. A frame closes when every
+  expected camera has reported, when a record beyond the tolerance arrives, or when a camera
+  reports twice.
 - **IMU first.** With an IMU, a closed frame waits until an IMU sample at or after its time has
   been handed out, so that the estimator can integrate up to the frame (at most one sample beyond
   the frame is fed first). At the end of the stream every frame is released.
@@ -58,9 +59,12 @@ class FrameAssembler:
     def __init__(self, cameras: Sequence[str], recorded_tags: Iterable[str] = (), *,
                  tolerance_ns: int = 1_000_000, wait_for_imu: bool = True,
                  timeshift_ns: Mapping[str, int] | None = None, image_clock: Iterable[str] = (),
-                 paired_images: Iterable[str] = ()) -> None:
+                 paired_images: Iterable[str] = (), stamp_camera: str | None = None) -> None:
         if tolerance_ns < 0:
             raise ValueError(f"tolerance_ns must be >= 0, got {tolerance_ns}")
+        if stamp_camera is not None and stamp_camera not in cameras:
+            raise ValueError(f"stamp_camera {stamp_camera!r} is not one of the cameras {list(cameras)}")
+        self.stamp_camera = stamp_camera
         self.cameras = tuple(cameras)
         self.recorded_tags = frozenset(recorded_tags)
         self.image_clock = frozenset(image_clock) & self.recorded_tags
@@ -172,9 +176,13 @@ class FrameAssembler:
                 self._open[cam] = TagDetectionsMessage(self._open_images[cam].t_ns, cam, ())
             elif cam in self._open and cam not in self._open_images:
                 self.counts["detections_without_image"] += 1
-        self._ready.append(PendingFrame(self._open_t, dict(self._open), dict(self._open_images)))
-        if self.last_frame_t_ns is None or self._open_t > self.last_frame_t_ns:
-            self.last_frame_t_ns = self._open_t
+        t = self._open_t
+        ref = self._open.get(self.stamp_camera) if self.stamp_camera is not None else None
+        if ref is not None:  # within the tolerance of the first stamp: the frames stay in order
+            t = int(ref.t_ns)
+        self._ready.append(PendingFrame(t, dict(self._open), dict(self._open_images)))
+        if self.last_frame_t_ns is None or t > self.last_frame_t_ns:
+            self.last_frame_t_ns = t
         self._open_t = None
         self._open.clear()  # in place: _join holds them
         self._open_images.clear()

@@ -179,7 +179,8 @@ def _run_setup(setup: RunSetup, out_dir: str | Path, progress: Callable[[Progres
     assembler = FrameAssembler(setup.cameras, recorded,
                                tolerance_ns=round(cfg.source.sync_tolerance_ms * 1e6),
                                wait_for_imu=setup.use_imu, timeshift_ns=timeshift,
-                               image_clock=setup.image_clock, paired_images=recorded if vo else ())
+                               image_clock=setup.image_clock, paired_images=recorded if vo else (),
+                               stamp_camera=cfg.source.frame_time_camera)
     if vo and cfg.full_batch:
         raise TagvioError(f"--full-batch runs tags only; mode {cfg.mode!r} needs the moving horizon "
                           "estimator (drop --full-batch or use --mode tags)")

@@ -368,6 +368,11 @@ def prepare_run(path: str | Path, config: RunConfig) -> RunSetup:
             if cam not in cameras:
                 raise ConfigError(f"{config.origin}: estimator.{opt} names camera {cam!r}, which "
                                   f"this run does not use (cameras: {', '.join(cameras)})")
+    stamp_cam = config.source.frame_time_camera
+    if stamp_cam is not None and stamp_cam not in cameras:
+        raise ConfigError(f"{config.origin}: source.frame_time_camera names camera {stamp_cam!r}, which "
+                          f"this run does not use (cameras: {', '.join(cameras)}); name one of them, or "
+                          "leave it null (frames take their earliest stamp)")
     if est_cfg.extrinsics_unknown and set(est_cfg.extrinsics_unknown) >= set(cameras):
         raise ConfigError(f"{config.origin}: estimator.extrinsics_unknown lists every camera of the run "
                           f"({', '.join(cameras)}): at least one needs a known pose on the body to find "
