@@ -24,6 +24,7 @@ import gtsam
 import numpy as np
 
 from tagvio.estimator import EstimatorConfig, FrameMeasurements, MovingHorizonEstimator, StepResult
+from tagvio.estimator.imu import imu_through
 from tagvio.io.records import ImuData, ImuSample, TagDetectionsMessage
 from tagvio.sim.recording import Recording, generate
 from tagvio.sim.scenario import load_scenario
@@ -61,13 +62,15 @@ def run(rec: Recording, fr: list[FrameMeasurements], cfg: EstimatorConfig) -> tu
     est = MovingHorizonEstimator(rec.rig, rec.tag_map, cfg)
     imu: ImuData = rec.imu
     samples = [ImuSample(int(t), g, a) for t, g, a in zip(imu.t_ns, imu.gyro, imu.accel)]
+    t_samples = imu.t_ns
     k = 0
     results = []
     t0 = time.perf_counter()
     for f in fr:
-        while k < len(samples) and samples[k].t_ns <= f.t_ns:
-            est.add_imu(samples[k])
-            k += 1
+        end = imu_through(t_samples, k, f.t_ns)
+        for i in range(k, end):
+            est.add_imu(samples[i])
+        k = max(k, end)
         results.append(est.add_frame(f))
     est.finish()
     return results, time.perf_counter() - t0
@@ -92,9 +95,10 @@ def compare_fixed_lag(rec: Recording, fr: list[FrameMeasurements], cfg: Estimato
     k = 0
     t_own, t_fls, err_own, err_fls = [], [], [], []
     for f in fr:
-        while k < len(imu) and int(imu.t_ns[k]) <= f.t_ns:
-            est.add_imu(ImuSample(int(imu.t_ns[k]), imu.gyro[k], imu.accel[k]))
-            k += 1
+        end = imu_through(imu.t_ns, k, f.t_ns)
+        for i in range(k, end):
+            est.add_imu(ImuSample(int(imu.t_ns[i]), imu.gyro[i], imu.accel[i]))
+        k = max(k, end)
         res = est.add_frame(f)
         if res.state is None:
             continue

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from tagvio.estimator import EstimatorConfig, FrameMeasurements, MovingHorizonEstimator, run_full_batch
+from tagvio.estimator.imu import imu_through
 from tagvio.estimator.types import State
 from tagvio.io.records import ImuSample
 from tagvio.sim.recording import Recording, generate
@@ -55,9 +56,10 @@ def run_mhe(rec: Recording, cfg: EstimatorConfig) -> dict[str, Any]:
     k, smoothed, online, upd, td = 0, [], [], [], []
     t_first: int | None = None
     for f in frames_of(rec):
-        while k < len(rec.imu) and rec.imu.t_ns[k] <= f.t_ns:
-            est.add_imu(ImuSample(int(rec.imu.t_ns[k]), rec.imu.gyro[k], rec.imu.accel[k]))
-            k += 1
+        end = imu_through(rec.imu.t_ns, k, f.t_ns)
+        for i in range(k, end):
+            est.add_imu(ImuSample(int(rec.imu.t_ns[i]), rec.imu.gyro[i], rec.imu.accel[i]))
+        k = max(k, end)
         r = est.add_frame(f)
         smoothed.extend(r.marginalized)
         if r.state is not None:
@@ -129,9 +131,10 @@ def timing(duration_s: float, repeats: int, offset_s: float) -> list[dict[str, A
                 )
                 k, upd = 0, []
                 for f in fr:
-                    while k < len(rec.imu) and rec.imu.t_ns[k] <= f.t_ns:
-                        est.add_imu(ImuSample(int(rec.imu.t_ns[k]), rec.imu.gyro[k], rec.imu.accel[k]))
-                        k += 1
+                    end = imu_through(rec.imu.t_ns, k, f.t_ns)
+                    for i in range(k, end):
+                        est.add_imu(ImuSample(int(rec.imu.t_ns[i]), rec.imu.gyro[i], rec.imu.accel[i]))
+                    k = max(k, end)
                     r = est.add_frame(f)
                     if r.status == "ok":
                         upd.append(r.timing_ms["total"])

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from tagvio.estimator.imu import imu_through
 from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.estimator.types import FrameMeasurements, State, StepResult
 from tagvio.frontend.messages import FrontendResult
-from tagvio.io.records import ImuData, TagDetectionsMessage
+from tagvio.io.records import ImuData, ImuSample, TagDetectionsMessage
 from tagvio.mapping.map import Map
 
 
@@ -26,13 +27,12 @@ def run_mhe(
     results: list[StepResult] = []
     smoothed: list[State] = []
     k = 0
-    n_imu = len(imu) if imu is not None else 0
     for f in frames:
-        while imu is not None and k < n_imu and int(imu.t_ns[k]) <= f.t_ns:
-            from tagvio.io.records import ImuSample
-
-            est.add_imu(ImuSample(int(imu.t_ns[k]), imu.gyro[k], imu.accel[k]))
-            k += 1
+        end = imu_through(imu.t_ns, k, f.t_ns) if imu is not None else 0
+        for i in range(k, end):  # up to the frame and the first sample after it
+            assert imu is not None
+            est.add_imu(ImuSample(int(imu.t_ns[i]), imu.gyro[i], imu.accel[i]))
+        k = max(k, end)
         r = est.add_frame(f)
         results.append(r)
         smoothed.extend(r.marginalized)

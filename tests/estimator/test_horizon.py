@@ -14,6 +14,7 @@ import pytest
 
 from tagvio.estimator import EstimatorConfig, MovingHorizonEstimator
 from tagvio.estimator.horizon import Horizon
+from tagvio.estimator.imu import imu_through
 from tagvio.estimator.measurements import BuiltFactor, ModelHooks
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.types import FrameMeasurements, State
@@ -92,9 +93,11 @@ def _run(est: MovingHorizonEstimator, imu: ImuData | None, frames: list[FrameMea
     k = 0
     pending_before = 0
     for f in frames:
-        while imu is not None and k < len(imu) and int(imu.t_ns[k]) <= f.t_ns:
-            est.add_imu(ImuSample(int(imu.t_ns[k]), imu.gyro[k], imu.accel[k]))
-            k += 1
+        end = imu_through(imu.t_ns, k, f.t_ns) if imu is not None else 0
+        for i in range(k, end):
+            assert imu is not None
+            est.add_imu(ImuSample(int(imu.t_ns[i]), imu.gyro[i], imu.accel[i]))
+        k = max(k, end)
         before = est.horizon
         r = est.add_frame(f)
         if r.status.startswith("reinitialized"):

@@ -12,6 +12,7 @@ import pytest
 
 from tagvio.errors import ConfigError
 from tagvio.estimator import EstimatorConfig, MovingHorizonEstimator, run_full_batch
+from tagvio.estimator.imu import imu_through
 from tagvio.geometry.lie import se3_exp
 from tagvio.io.calibration import SensorRig
 from tagvio.io.records import ImuSample
@@ -96,9 +97,10 @@ def test_newest_state_nees_is_consistent(rec: Recording) -> None:
     est = MovingHorizonEstimator(rec.rig, rec.tag_map, EstimatorConfig(pixel_sigma_px=SIGMA))
     k, nees = 0, []
     for j, f in enumerate(frames):
-        while k < len(rec.imu) and rec.imu.t_ns[k] <= f.t_ns:
-            est.add_imu(ImuSample(int(rec.imu.t_ns[k]), rec.imu.gyro[k], rec.imu.accel[k]))
-            k += 1
+        end = imu_through(rec.imu.t_ns, k, f.t_ns)
+        for i in range(k, end):
+            est.add_imu(ImuSample(int(rec.imu.t_ns[i]), rec.imu.gyro[i], rec.imu.accel[i]))
+        k = max(k, end)
         res = est.add_frame(f)
         if res.state is not None and j % 4 == 0 and j > 10:
             P = est.covariance_newest()
@@ -194,9 +196,10 @@ def test_keyframe_policy_spans_the_window_over_more_time(rec: Recording) -> None
     )
     k, online, smoothed, spans = 0, 0, [], []
     for f in frames:
-        while k < len(rec.imu) and rec.imu.t_ns[k] <= f.t_ns:
-            est.add_imu(ImuSample(int(rec.imu.t_ns[k]), rec.imu.gyro[k], rec.imu.accel[k]))
-            k += 1
+        end = imu_through(rec.imu.t_ns, k, f.t_ns)
+        for i in range(k, end):
+            est.add_imu(ImuSample(int(rec.imu.t_ns[i]), rec.imu.gyro[i], rec.imu.accel[i]))
+        k = max(k, end)
         res = est.add_frame(f)
         online += res.state is not None
         smoothed.extend(res.marginalized)

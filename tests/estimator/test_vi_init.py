@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tagvio.estimator.config import EstimatorConfig
-from tagvio.estimator.imu import ImuBuffer, preintegration_params
+from tagvio.estimator.imu import ImuBuffer, imu_through, preintegration_params
 from tagvio.estimator.landmarks import MapPointModel
 from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.estimator.types import FrameMeasurements
@@ -104,9 +104,10 @@ def _feed(rec, est, m, imu_data, pose, times, rng):  # type: ignore[no-untyped-d
     results, j = [], 0
     frames, uvs = _tracks(rec, pose, times, rng, with_uv=True)
     for fr, uv in zip(frames, uvs):
-        while j < len(imu_data.t_ns) and imu_data.t_ns[j] <= fr.t_ns:
-            est.add_imu(ImuSample(int(imu_data.t_ns[j]), imu_data.gyro[j], imu_data.accel[j]))
-            j += 1
+        end = imu_through(imu_data.t_ns, j, fr.t_ns)
+        for i in range(j, end):
+            est.add_imu(ImuSample(int(imu_data.t_ns[i]), imu_data.gyro[i], imu_data.accel[i]))
+        j = max(j, end)
         ids = ids_map[fr.ids]
         m.add_observations(ids, fr.t_ns, cam, uv)
         _, has = m.positions(ids)

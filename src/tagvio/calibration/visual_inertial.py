@@ -41,6 +41,9 @@ PRIOR_DIST = 1.0  # ... of each distortion coefficient
 PRIOR_ROT_RAD = 0.5  # prior sigma of T_b_c's rotation around the hand-eye start (rad)
 PRIOR_POS_M = 0.5  # ... of its translation (m)
 PRIOR_TIME_S = 0.05  # prior sigma of the time offset around the correlation's start (s)
+#: a remainder of the time offset beyond this (s) re-stamps the frames and solves again
+RESTAMP_S = 1e-3
+RESTAMP_PASSES = 2  # at most this many more solves
 
 
 @dataclass(frozen=True)
@@ -75,9 +78,6 @@ def solve_visual_inertial(
         imu_cal,
         tuple(CameraCalibration(c, cameras[c], np.asarray(T_b_c[c]), rates_hz.get(c, 20.0)) for c in names),
     )
-    shift = 0.0 if estimate_time_offset else float(time_offset_s)
-    if shift:
-        frames = [replace(f, t_ns=f.t_ns + round(shift * 1e9)) for f in frames]
     cfg = replace(
         base or EstimatorConfig(),
         estimate_extrinsics=tuple(names),
@@ -87,15 +87,33 @@ def solve_visual_inertial(
         intrinsics_prior_sigma_px=PRIOR_PX,
         intrinsics_prior_sigma_dist=PRIOR_DIST,
         estimate_time_offset=estimate_time_offset,
-        time_offset_s=float(time_offset_s) if estimate_time_offset else 0.0,
+        time_offset_s=0.0,  # the remainder beyond the frames' shift
         time_offset_sigma_s=PRIOR_TIME_S,
         tag_map_gravity_aligned=False,
         estimate_unknown_tags=False,
         pixel_sigma_px=float(pixel_sigma_px),
     )
-    res = run_full_batch(rig, tag_map, imu, frames, cfg, covariances=True)
-    st = res.static
-    td = next(iter(st.time_offset_s.values())) if estimate_time_offset and st.time_offset_s else None
+    # The frames go onto the IMU clock at the start's offset; the batch estimates the remainder
+    # (first order in it: the corners' pose is the state's moved by the remainder times the body
+    # twist). Where the remainder is large, the frames are re-stamped by it and solved again, so
+    # that the first-order model's error (half the acceleration times the remainder squared; a
+    # 12 ms offset solved from 0 put T_b_c 3.5 mm / 0.07 deg off on the simulator's exact sweep)
+    # vanishes: it falls with the remainder squared.
+    shift = float(time_offset_s)
+    passes = 1 + (RESTAMP_PASSES if estimate_time_offset else 0)
+    for k in range(passes):
+        shifted = [replace(f, t_ns=f.t_ns + round(shift * 1e9)) for f in frames] if shift else frames
+        res = run_full_batch(rig, tag_map, imu, shifted, cfg, covariances=True)
+        st = res.static
+        rest = next(iter(st.time_offset_s.values())) if estimate_time_offset and st.time_offset_s else None
+        if rest is None or abs(rest) <= RESTAMP_S or k == passes - 1:
+            break
+        shift += rest
+        start = {c: cameras[c].with_params(st.intrinsics[c]) if c in st.intrinsics else cameras[c]
+                 for c in names}
+        rig = SensorRig(imu_cal, tuple(
+            CameraCalibration(c, start[c], np.asarray(st.T_b_c[c]), rates_hz.get(c, 20.0)) for c in names))
+    td = shift + rest if rest is not None else None
     total = td if td is not None else shift
     cams = tuple(
         CameraCalibration(

@@ -25,6 +25,7 @@ from tagvio.errors import EstimatorError
 from tagvio.estimator.batch_refit import refit_graph
 from tagvio.estimator.batch_views import missing_views
 from tagvio.estimator.config import EstimatorConfig
+from tagvio.estimator.imu import imu_through
 from tagvio.estimator.keys import GRAVITY, B, V, X
 from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.estimator.tag_factor import TagCornerFactorData, make_tag_corner_factor
@@ -113,11 +114,12 @@ def run_full_batch(
     t0 = time.perf_counter()
     mhe_states: list[State] = []
     k = 0
-    n_imu = len(imu) if imu is not None else 0
     for f in frames:
-        while imu is not None and k < n_imu and int(imu.t_ns[k]) <= f.t_ns:
-            est.add_imu(ImuSample(int(imu.t_ns[k]), imu.gyro[k], imu.accel[k]))
-            k += 1
+        end = imu_through(imu.t_ns, k, f.t_ns) if imu is not None else 0
+        for i in range(k, end):  # up to the frame and the first sample after it
+            assert imu is not None
+            est.add_imu(ImuSample(int(imu.t_ns[i]), imu.gyro[i], imu.accel[i]))
+        k = max(k, end)
         mhe_states.extend(est.add_frame(f).marginalized)
     mhe_states.extend(est.finish())
     t_mhe = time.perf_counter() - t0

@@ -36,14 +36,27 @@ from tagvio.io.records import ImuData, ImuSample
 __all__ = [
     "ImuBuffer",
     "ImuInterval",
-    "imu_behind",
     "imu_gap_reason",
+    "imu_missing",
+    "imu_through",
     "make_imu_factor",
     "predict",
     "preintegration_params",
 ]
 
 FloatArray = NDArray[np.float64]
+
+
+def imu_through(t_ns: NDArray[np.int64], k: int, frame_t_ns: int) -> int:
+    """The end (exclusive) of the samples of ``t_ns[k:]`` to feed before the frame at
+    ``frame_t_ns``: every sample up to it and the first one after it. The interval ending at the
+    frame interpolates the signal between the samples around it; without the later one its last
+    piece would hold the earlier sample's value, an error of first order in the sample interval
+    (on the simulator's calibration sweep with frames 2 ms into a 5 ms sample interval: T_b_c
+    0.65 mm / 0.010 deg off on exact data). :class:`~tagvio.pipeline.frames.FrameAssembler` feeds
+    a stream so."""
+    j = int(np.searchsorted(t_ns, frame_t_ns, side="left"))  # the first sample at or after the frame
+    return max(k, min(j + 1, int(t_ns.shape[0])))
 
 
 def preintegration_params(
@@ -169,6 +182,15 @@ class ImuBuffer:
         i1 = int(np.searchsorted(t, t1_ns, side="right"))
         return t[i0:i1], np.asarray(self._g[i0:i1]).reshape(-1, 3), np.asarray(self._a[i0:i1]).reshape(-1, 3)
 
+    def around(self, t_ns: int) -> tuple[int | None, int | None]:
+        """The stamps of the last sample at or before ``t_ns`` and the first at or after it."""
+        t = self._t
+        k = int(np.searchsorted(np.asarray(t, dtype=np.int64), t_ns, side="left"))
+        after = t[k] if k < len(t) else None
+        if after is not None and after == t_ns:
+            return after, after
+        return (t[k - 1] if k > 0 else None), after
+
     def gyro_at(self, t_ns: int) -> FloatArray | None:
         """The gyroscope signal (3,) at ``t_ns``: linear between samples, the end sample held
         beyond the ends; None without samples."""
@@ -258,12 +280,26 @@ def make_imu_factor(
     )
 
 
-def imu_behind(buffer: ImuBuffer, t_ns: int, rate_hz: float) -> bool:
-    """Whether the newest IMU sample is more than 3 sample periods (at least 20 ms) older than
-    ``t_ns``: the frame is then skipped rather than predicted by holding a stale sample."""
+def imu_missing(buffer: ImuBuffer, t_ns: int, max_gap_s: float) -> tuple[str, str] | None:
+    """Why the IMU cannot reach the frame at ``t_ns``, as ``(count, reason)``, or None when it can.
+
+    - No sample at or after the frame (``skipped_frames_imu_behind``): the frame is skipped rather
+      than integrated up to by holding the last sample's value. A stream feeds the first sample
+      after a frame before it (:func:`imu_through`), so this skips the frames after the IMU's end
+      (one 12 ms after it, held, put T_b_c 0.6 mm / 0.005 deg off on an exact 3 s calibration).
+    - The frame inside a hole of the IMU longer than ``max_gap_s`` (``skipped_frames_in_imu_gap``):
+      nothing to integrate over; the first frame after the hole re-initializes the estimator.
+    """
     last = buffer.t_last_ns
-    tol = max(3.0 / max(rate_hz, 1.0), 0.02)
-    return last is None or (t_ns - last) * 1e-9 > tol
+    if last is None or t_ns > last:
+        older = "" if last is None else f" (newest sample {(t_ns - last) * 1e-6:.1f} ms older)"
+        return "skipped_frames_imu_behind", f"no IMU data up to the frame{older}"
+    before, after = buffer.around(t_ns)
+    if before is not None and after is not None and (after - before) * 1e-9 > max_gap_s:
+        return ("skipped_frames_in_imu_gap",
+                f"the frame lies in an IMU gap of {(after - before) * 1e-9:.3f} s (limit max_imu_gap_s = "
+                f"{max_gap_s} s)")
+    return None
 
 
 def imu_gap_reason(buffer: ImuBuffer, t0: int, t1: int, max_gap_s: float) -> str | None:

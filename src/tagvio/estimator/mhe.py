@@ -41,7 +41,7 @@ from tagvio.errors import EstimatorError
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.extrinsic_init import ExtrinsicInitModel
 from tagvio.estimator.horizon import History, Horizon, StateLayout
-from tagvio.estimator.imu import ImuBuffer, imu_behind, imu_gap_reason, preintegration_params
+from tagvio.estimator.imu import ImuBuffer, imu_gap_reason, imu_missing, preintegration_params
 from tagvio.estimator.initializer import Initializer
 from tagvio.estimator.keys import B, state_index
 from tagvio.estimator.measurements import MeasurementModel, TagMeasurementModel
@@ -108,7 +108,6 @@ class MovingHorizonEstimator:
         self.counts: Counter[str] = Counter()
         self.reprojection = ReprojectionStats()
         self.history = History(keep_history)
-        self._imu_rate_hz = float(rig.imu.rate_hz) if rig.imu is not None else 200.0
         self._propagator = Propagator(self.config, self.imu, self._params, self.statics, self.models)
         self._finished: bool = False
         self._initialized: bool = False
@@ -197,6 +196,12 @@ class MovingHorizonEstimator:
                 None, [], timing, "skipped: frame not after the previous one", counts, t_start
             )
         if self._initialized and self.use_imu:
+            # a frame after the IMU's end or inside a hole is skipped (the first after a hole
+            # re-initializes below)
+            missing = imu_missing(self.imu, frame.t_ns, self.config.max_imu_gap_s)
+            if missing is not None:
+                counts[missing[0]] += 1
+                return self._result(None, [], timing, f"skipped: {missing[1]}", counts, t_start)
             assert h.last_t_ns is not None
             gap = imu_gap_reason(self.imu, h.last_t_ns, frame.t_ns, self.config.max_imu_gap_s)
             if gap is not None:
@@ -225,18 +230,6 @@ class MovingHorizonEstimator:
             return self._result(
                 state, marginalized, timing, status if status != "ok" else "ok: initialized",
                 counts, t_start,
-            )
-        if self.use_imu and imu_behind(self.imu, frame.t_ns, self._imu_rate_hz):
-            counts["skipped_frames_imu_behind"] += 1
-            last = self.imu.t_last_ns or 0
-            return self._result(
-                None,
-                marginalized,
-                timing,
-                f"skipped: no IMU data up to the frame (newest sample {(frame.t_ns - last) * 1e-6:.1f} ms "
-                "older)",
-                counts,
-                t_start,
             )
         t0 = time.perf_counter()
         ok = self._propagator.add_state(h, frame, counts)
