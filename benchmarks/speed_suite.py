@@ -1,8 +1,14 @@
-"""The speed suite (issue 19): whole runs of the simulator's ``default`` scene, the previous
-revision against this one (and this one with ``estimator.corner_factors=builtin``), alternated.
+"""The speed suite (issue 19): whole runs of a simulated scene (``default`` unless
+``--scenario``), the previous revision against this one (and this one with
+``estimator.corner_factors=builtin``), alternated.
 
     PYTHONPATH=src /work/venv/bin/python benchmarks/speed_suite.py [--base ca479e2] [--duration 12]
         [--repeats 2] [--rows tags,tags+vo]
+    # the AprilGrid row: the estimator alone (detections given), extrinsics estimated
+    PYTHONPATH=src /work/venv/bin/python benchmarks/speed_suite.py --scenario calib-aprilgrid \
+        --no-render --rows tags --no-builtin --duration 20 \
+        --settings '{"cameras": ["cam0"], "estimator": {"estimate_extrinsics": ["cam0"]}}' \
+        --out benchmarks/results/speed_suite_aprilgrid.json
 
 Each revision is cloned from this repository's commits into a temporary folder (uncommitted
 changes are not measured); the scene is simulated once (EuRoC folder with rendered images and the
@@ -118,13 +124,29 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--rows", default="tags,tags+vo", help="modes, comma-separated")
     ap.add_argument("--no-builtin", action="store_true", help="leave out the built-in corner factor variant")
+    ap.add_argument("--scenario", default="default", help="the simulator's scenario (default 'default')")
+    ap.add_argument("--no-render", action="store_true",
+                    help="no images: the runs read the simulator's tag detections (the estimator alone)")
+    ap.add_argument("--settings", default="{}",
+                    help="run settings (JSON) for every variant, e.g. "
+                         "'{\"cameras\": [\"cam0\"], \"estimator\": {\"estimate_extrinsics\": [\"cam0\"]}}'")
     ap.add_argument("--out", default=str(OUT), help=f"the JSON written (default {OUT.relative_to(ROOT)})")
     args = ap.parse_args()
-    variants: list[tuple[str, str, dict[str, Any]]] = [("base", "base", {}), ("head", "head", {})]
+    common: dict[str, Any] = json.loads(args.settings)
+
+    def with_common(extra: dict[str, Any]) -> dict[str, Any]:
+        out = {**common, **extra}
+        if "estimator" in common and "estimator" in extra:
+            out["estimator"] = {**common["estimator"], **extra["estimator"]}
+        return out
+
+    variants: list[tuple[str, str, dict[str, Any]]] = [("base", "base", with_common({})),
+                                                       ("head", "head", with_common({}))]
     if not args.no_builtin:
-        variants.append(("head builtin", "head", {"estimator": {"corner_factors": "builtin"}}))
+        variants.append(("head builtin", "head", with_common({"estimator": {"corner_factors": "builtin"}})))
     rows = [m.strip() for m in args.rows.split(",") if m.strip()]
-    doc: dict[str, Any] = {"base": args.base, "head": args.head, "scenario": "default",
+    doc: dict[str, Any] = {"base": args.base, "head": args.head, "scenario": args.scenario,
+                           "render": not args.no_render, "settings": common,
                            "duration_s": args.duration, "repeats": args.repeats,
                            "load_before": os.getloadavg(), "cpus": os.cpu_count(), "rows": {}}
     with tempfile.TemporaryDirectory() as t:
@@ -132,8 +154,9 @@ def main() -> None:
         revs = {"base": _clone(args.base, tmp / "base"), "head": _clone(args.head, tmp / "head")}
         from tagvio.sim import load_scenario, simulate
 
-        data = tmp / "default"
-        simulate(load_scenario("default"), data, duration_s=args.duration, render=True, detections=True)
+        data = tmp / args.scenario
+        simulate(load_scenario(args.scenario), data, duration_s=args.duration, render=not args.no_render,
+                 detections=True)
         script = tmp / "speed_child.py"
         script.write_text(CHILD)
         for mode in rows:
@@ -146,7 +169,7 @@ def main() -> None:
                     print(f"  {mode:8s} {name:13s} run {rep + 1}: {shown}", flush=True)
             doc["rows"][mode] = {name: {"runs": rs, "median": _summary(rs)} for name, rs in runs.items()}
     doc["load_after"] = os.getloadavg()
-    print(f"\nsimulated 'default', {args.duration:g} s; medians of {args.repeats} alternated runs; "
+    print(f"\nsimulated {args.scenario!r}, {args.duration:g} s; medians of {args.repeats} alternated runs; "
           f"load {doc['load_before'][0]:.1f} before, {doc['load_after'][0]:.1f} after")
     head = (f"{'row':8s} {'variant':13s} {'RTF':>6s} {'CPU s':>6s} {'match':>6s} "
             + " ".join(f"{s[:8]:>8s}" for s in STAGES) + f" {'RSS MiB':>8s} {'ATE mm':>8s}")

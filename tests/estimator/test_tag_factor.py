@@ -53,24 +53,34 @@ def _data(camera: PinholeCamera, T_w_b, T_b_c, tags, variable: tuple[bool, ...],
 
 @pytest.mark.parametrize("camera", [CAM_RADTAN, CAM_K3, CAM_EQUI], ids=["radtan", "radtan-k3", "equidistant"])
 @pytest.mark.parametrize("huber_k", [1e9, 1.0])
-def test_jacobians_match_numeric_derivatives_through_retract(camera: PinholeCamera, huber_k: float) -> None:
+@pytest.mark.parametrize("variable_tags", [True, False], ids=["general", "fused"])
+def test_jacobians_match_numeric_derivatives_through_retract(
+    camera: PinholeCamera, huber_k: float, variable_tags: bool
+) -> None:
+    """Pose and extrinsics variables, with tags estimated online (the general path) or all tags
+    constants (the fused path of tagvio.estimator.tag_fast, extrinsic Jacobian included)."""
     rng = np.random.default_rng(3)
     T_w_b, T_b_c, tags = _scene(rng)
-    data = _data(camera, T_w_b, T_b_c, tags, (False, True, True), True, rng)
+    data = _data(camera, T_w_b, T_b_c, tags, (False, variable_tags, variable_tags), True, rng)
     f = make_tag_corner_factor(data, sigma_px=0.7, huber_k=huber_k)
+    from tagvio.estimator.tag_factor import _fast_pair, _Layout
+
+    assert (_fast_pair(data, _Layout.of(data, [X(0)]), 0.7, huber_k)[0] is None) == variable_tags
     v = gtsam.Values()
     v.insert(X(0), gtsam.Pose3(T_w_b))
     v.insert(C(0), gtsam.Pose3(T_b_c))
-    v.insert(T(1), gtsam.Pose3(tags[1]))
-    v.insert(T(2), gtsam.Pose3(tags[2]))
+    keys = [X(0), C(0)]
+    if variable_tags:
+        v.insert(T(1), gtsam.Pose3(tags[1]))
+        v.insert(T(2), gtsam.Pose3(tags[2]))
+        keys += [T(1), T(2)]
     lin = f.linearize(v)
     A, b = lin.jacobian()
     # the linearized residual of the IRLS model: sqrt(w) r (whitened); numeric derivative with the
     # weights frozen at the linearization point
     r0 = -b
     e0 = np.linalg.norm(f.unwhitenedError(v).reshape(-1, 2), axis=1)  # huber-scaled norms
-    assert np.all(np.isfinite(A)) and A.shape == (2 * data.n_corners, 24)
-    keys = [X(0), C(0), T(1), T(2)]
+    assert np.all(np.isfinite(A)) and A.shape == (2 * data.n_corners, 6 * len(keys))
     eps = 1e-6
     big = huber_k > 1e8
     col = 0

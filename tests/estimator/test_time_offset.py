@@ -53,24 +53,30 @@ def _perturbed(v: gtsam.Values, key: int, d: np.ndarray) -> gtsam.Values:
 
 @pytest.mark.parametrize("camera", [CAM_RADTAN, CAM_EQUI], ids=["radtan", "equidistant"])
 @pytest.mark.parametrize("t_d", [0.03, -0.004])
-def test_jacobians_match_numeric_derivatives_through_retract(camera: PinholeCamera, t_d: float) -> None:
+@pytest.mark.parametrize("variable_tags", [True, False], ids=["general", "fused"])
+def test_jacobians_match_numeric_derivatives_through_retract(
+    camera: PinholeCamera, t_d: float, variable_tags: bool
+) -> None:
+    """With tags estimated online (the general path) or all tags constants (the fused projection
+    at the exposure pose, as in a calibration)."""
     rng = np.random.default_rng(11)
     T_w_b, T_b_c, tags = _scene(rng)
-    base = _data(camera, T_w_b, T_b_c, tags, (False, True, True), True, rng)
+    base = _data(camera, T_w_b, T_b_c, tags, (False, variable_tags, variable_tags), True, rng)
     omega_b = np.array([0.8, -1.5, 0.6])  # rad/s
     v_w = np.array([0.7, -0.4, 1.1])  # m/s
     data = replace(base, time_offset=TimeOffsetTerm(D(0), V(0), omega_b))
     f = make_tag_corner_factor(data, sigma_px=0.7, huber_k=1e9)
     v = _values(T_w_b, T_b_c, tags, v_w, t_d)
-    assert [int(k) for k in f.keys()] == [X(0), V(0), D(0), C(0), T(1), T(2)]
+    blocks = [(X(0), 6), (V(0), 3), (D(0), 1), (C(0), 6)] + ([(T(1), 6), (T(2), 6)] if variable_tags else [])
+    assert [int(k) for k in f.keys()] == [k for k, _ in blocks]
     A, _ = f.linearize(v).jacobian()
-    assert A.shape == (2 * data.n_corners, 6 + 3 + 1 + 18)
+    assert A.shape == (2 * data.n_corners, sum(d for _, d in blocks))
     # the offset moves the corners by pixels: the exposure pose matters
     plain = make_tag_corner_factor(base, sigma_px=0.7, huber_k=1e9)
     assert np.abs(f.unwhitenedError(v) - plain.unwhitenedError(v)).max() > 0.5
     eps = 1e-6
     col = 0
-    for key, dim in [(X(0), 6), (V(0), 3), (D(0), 1), (C(0), 6), (T(1), 6), (T(2), 6)]:
+    for key, dim in blocks:
         for j in range(dim):
             d = np.zeros(dim)
             d[j] = eps

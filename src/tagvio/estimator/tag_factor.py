@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 
 from tagvio.estimator.intrinsics import camera_at, pixel_jacobian_intrinsics
 from tagvio.estimator.params import INTRINSICS
-from tagvio.estimator.tag_fast import PixelErrors, fused_pair
+from tagvio.estimator.tag_fast import PixelErrors, fused_extrinsic_pair
 from tagvio.geometry.camera import PinholeCamera
 
 __all__ = [
@@ -307,6 +307,15 @@ class _Layout:
             i += 1
 
 
+def _fast_pair(data: TagCornerFactorData, lay: _Layout, sigma_px: float, huber_k: float) -> tuple[Any, Any]:
+    """The fused ``(error, lin)`` (:func:`~tagvio.estimator.tag_fast.fused_extrinsic_pair`) where
+    the factor's tags are constants and its intrinsics fixed (the extrinsics may be a variable),
+    else ``(None, None)``: the general path."""
+    if lay.var_rows or lay.intr_key is not None:
+        return None, None
+    return fused_extrinsic_pair(data.camera, data.uv, lay.p_w_const, lay.T_b_c, sigma_px, huber_k)
+
+
 def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: float) -> gtsam.CustomFactor:
     """The CustomFactor for ``data`` (unit noise model: whitening and robust weights inside).
 
@@ -316,29 +325,30 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
         return _make_time_offset_factor(data, data.time_offset, sigma_px, huber_k)
     lay = _Layout.of(data, [data.pose_key])
     n = lay.n
-    simple = lay.ext_key is None and not lay.var_rows and lay.intr_key is None
-    args = (data.camera, data.uv, lay.p_w_const, lay.T_b_c, sigma_px, huber_k)
-    pair = fused_pair(*args) if simple else None
-    fast, fast_lin = pair if pair is not None else (None, None)
+    fast, fast_lin = _fast_pair(data, lay, sigma_px, huber_k)
     # the last error evaluation: each update starts with the cost at the values the previous
-    # update ended on, which it had just evaluated (the pose is the only variable of this path)
+    # update ended on, which it had just evaluated
     last: list[Any] = [None, None]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
         T_w_b = values.atPose3(data.pose_key).matrix()
-        if H is None and fast is not None:
-            pose = T_w_b.tobytes()
-            if pose == last[0]:
-                return last[1]  # type: ignore[no-any-return]
-            out = fast(T_w_b)
-            if out is not None:
-                last[0], last[1] = pose, out
-                return out
-        elif H is not None and fast_lin is not None:
-            res = fast_lin(T_w_b)
-            if res is not None:
-                H[0] = res[1]
-                return res[0]
+        if fast is not None and fast_lin is not None:
+            T_b_c_var = values.atPose3(lay.ext_key).matrix() if lay.ext_key is not None else None
+            if H is None:
+                at = T_w_b.tobytes() if T_b_c_var is None else T_w_b.tobytes() + T_b_c_var.tobytes()
+                if at == last[0]:
+                    return last[1]  # type: ignore[no-any-return]
+                out = fast(T_w_b, T_b_c_var)
+                if out is not None:
+                    last[0], last[1] = at, out
+                    return out
+            else:
+                res = fast_lin(T_w_b, T_b_c_var)
+                if res is not None:
+                    H[0] = res[1]
+                    if res[2] is not None:
+                        H[1] = res[2]
+                    return res[0]
         p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
         cam = camera_of(data, values)
         T_b_c = lay.T_b_c_at(values)
@@ -368,6 +378,7 @@ def _make_time_offset_factor(
     lay = _Layout.of(data, [pose_key, vel_key, td_key])
     n = lay.n
     omega_b = np.asarray(to.omega_b, dtype=np.float64).reshape(3)
+    fast, fast_lin = _fast_pair(data, lay, sigma_px, huber_k)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
         T_w_b = values.atPose3(pose_key).matrix()
@@ -378,27 +389,43 @@ def _make_time_offset_factor(
         xi = t_d * w
         E = gtsam.Pose3.Expmap(xi)
         T_e = T_w_b @ E.matrix()
-        p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
-        cam = camera_of(data, values)
-        T_b_c = lay.T_b_c_at(values)
-        r, H_e, H_bc, H_wt, valid = tag_corner_residuals(
-            data, T_e, T_b_c, p_w, sigma_px, H is not None, rots, cam
-        )
-        e = np.sqrt(np.einsum("ni,ni->n", r, r))
-        sw, se = huber_scale(e, huber_k)
-        if H is None:
-            return (r * se[:, None]).reshape(2 * n)
-        sw3 = sw[:, None, None]
-        He = (H_e * sw3).reshape(2 * n, 6)
+        He: FloatArray | None = None
+        if fast is not None and fast_lin is not None:  # the fused projection at the exposure pose
+            T_b_c_var = values.atPose3(lay.ext_key).matrix() if lay.ext_key is not None else None
+            if H is None:
+                out = fast(T_e, T_b_c_var)
+                if out is not None:
+                    return out
+            else:
+                res = fast_lin(T_e, T_b_c_var)
+                if res is not None:
+                    r_w, He = res[0], res[1]
+                    if res[2] is not None:
+                        H[3] = res[2]
+        if He is None:
+            p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
+            cam = camera_of(data, values)
+            T_b_c = lay.T_b_c_at(values)
+            r, H_e, H_bc, H_wt, valid = tag_corner_residuals(
+                data, T_e, T_b_c, p_w, sigma_px, H is not None, rots, cam
+            )
+            e = np.sqrt(np.einsum("ni,ni->n", r, r))
+            sw, se = huber_scale(e, huber_k)
+            if H is None:
+                return (r * se[:, None]).reshape(2 * n)
+            sw3 = sw[:, None, None]
+            He = (H_e * sw3).reshape(2 * n, 6)
+            lay.static_jacobians(H, 3, H_bc, H_wt, sw3)
+            if lay.intr_key is not None:
+                H[-1] = lay.intrinsics_jacobian(cam, T_e, T_b_c, p_w, valid, sigma_px, sw3)
+            r_w = (r * sw[:, None]).reshape(2 * n)
+        assert H is not None
         Jr = np.asarray(gtsam.Pose3.ExpmapDerivative(xi))
         A = np.array(E.inverse().AdjointMap())
         A[:, :3] += t_d * (Jr[:, 3:] @ _skew(v_b))
         H[0] = He @ A
         H[1] = He @ (t_d * (Jr[:, 3:] @ R_wb.T))
         H[2] = (He @ (Jr @ w)).reshape(2 * n, 1)
-        lay.static_jacobians(H, 3, H_bc, H_wt, sw3)
-        if lay.intr_key is not None:
-            H[-1] = lay.intrinsics_jacobian(cam, T_e, T_b_c, p_w, valid, sigma_px, sw3)
-        return (r * sw[:, None]).reshape(2 * n)
+        return r_w
 
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), lay.keys, error)

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.distortion import Parts, distort_jacobian, distort_parts
 
-__all__ = ["PixelErrors", "fused_pair"]
+__all__ = ["PixelErrors", "fused_extrinsic_pair", "fused_pair"]
 
 FloatArray = NDArray[np.float64]
 
@@ -74,12 +74,14 @@ class _Corners:
             huber_k,
         )
 
-    def project(self, T_w_b: FloatArray) -> _Projection | None:
-        """Whitened residuals at ``T_w_b`` and what the Jacobian reuses; None when a corner is
-        behind the camera or outside the distortion's valid range."""
+    def project(self, T_w_b: FloatArray, T_b_c: FloatArray | None = None) -> _Projection | None:
+        """Whitened residuals at ``T_w_b`` (and ``T_b_c``, default the constant extrinsics) and
+        what the Jacobian reuses; None when a corner is behind the camera or outside the
+        distortion's valid range."""
+        R_bc, t_bc = (self.R_bc, self.t_bc) if T_b_c is None else (T_b_c[:3, :3], T_b_c[:3, 3])
         R_wb = T_w_b[:3, :3]
         p_b = (self.p_w - T_w_b[:3, 3]) @ R_wb
-        p = (p_b - self.t_bc) @ self.R_bc
+        p = (p_b - t_bc) @ R_bc
         z = p[:, 2]
         if z.min() <= 1e-6:
             return None
@@ -97,10 +99,15 @@ class _Corners:
         r = np.empty((x.shape[0], 2))
         r[:, 0] = (fx * xd + cx - self.u_m) * inv_s
         r[:, 1] = (fy * yd + cy - self.v_m) * inv_s
-        return _Projection(r, p_b, x, y, iz, parts)
+        return _Projection(r, p_b, x, y, iz, parts, R_bc)
 
     def jacobian(self, q: _Projection) -> FloatArray:
         """d r / d p_b (N, 2, 3) at the projection ``q``."""
+        n = q.x.shape[0]
+        return (self.jacobian_c(q).reshape(2 * n, 3) @ q.R_bc.T).reshape(n, 2, 3)
+
+    def jacobian_c(self, q: _Projection) -> FloatArray:
+        """d r / d p_c (N, 2, 3), the camera-frame point, at the projection ``q``."""
         x, y = q.x, q.y
         n = x.shape[0]
         a = (self.f[0] * self.inv_s) * q.iz
@@ -121,8 +128,7 @@ class _Corners:
             P[:, 1, 0] = b * j01
             P[:, 1, 1] = b * j11
             P[:, 1, 2] = -b * (j01 * x + j11 * y)
-        out: FloatArray = (P.reshape(2 * n, 3) @ self.R_bc.T).reshape(n, 2, 3)  # d r / d p_b
-        return out
+        return P
 
     def residuals(
         self, T_w_b: FloatArray, jac: bool
@@ -147,6 +153,7 @@ class _Projection(NamedTuple):
     y: FloatArray
     iz: FloatArray
     parts: Parts  # the distortion's intermediates (geometry.distortion.distort_parts)
+    R_bc: FloatArray  # the extrinsic rotation projected with
 
 
 class PixelErrors:
@@ -173,6 +180,73 @@ class PixelErrors:
         return np.sqrt(r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1])
 
 
+def _cross_rows(A: FloatArray, p: FloatArray, out: FloatArray) -> None:
+    """``out[n, i] = A[n, i] x p[n]`` (rows of ``A [p]x``) for A (N, 2, 3), p (N, 3)."""
+    a0, a1, a2 = A[:, :, 0], A[:, :, 1], A[:, :, 2]
+    q0, q1, q2 = p[:, 0:1], p[:, 1:2], p[:, 2:3]
+    out[:, :, 0] = a1 * q2 - a2 * q1
+    out[:, :, 1] = a2 * q0 - a0 * q2
+    out[:, :, 2] = a0 * q1 - a1 * q0
+
+
+def _pair(c: _Corners, huber_k: float) -> tuple[
+    Callable[[FloatArray, FloatArray | None], FloatArray | None],
+    Callable[[FloatArray, FloatArray | None], tuple[FloatArray, FloatArray, FloatArray | None] | None],
+]:
+    """``(error, lin)`` at ``(T_w_b, T_b_c)``, ``T_b_c`` None for the constant extrinsics; ``lin``
+    returns the IRLS-weighted residual, pose Jacobian and (with ``T_b_c``) extrinsic Jacobian
+    (``J [[p_c]x, -I]``)."""
+    kk = huber_k * huber_k
+    last: list[Any] = [None, None]  # the key (bytes) and projection of the last error evaluation
+
+    def key(T_w_b: FloatArray, T_b_c: FloatArray | None) -> bytes:
+        return T_w_b.tobytes() if T_b_c is None else T_w_b.tobytes() + T_b_c.tobytes()
+
+    def error(T_w_b: FloatArray, T_b_c: FloatArray | None = None) -> FloatArray | None:
+        q = c.project(T_w_b, T_b_c)
+        if q is None:
+            return None
+        last[0], last[1] = key(T_w_b, T_b_c), q
+        r = q.r.copy()
+        e2 = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
+        big = e2 > kk
+        if big.any():  # Huber: r * sqrt(2 rho(e)) / e on the corners beyond k sigmas
+            qk = huber_k / np.sqrt(e2[big])
+            r[big] *= np.sqrt(np.maximum(2.0 * qk - qk * qk, 0.0))[:, None]
+        return r.reshape(-1)
+
+    def lin(T_w_b: FloatArray, T_b_c: FloatArray | None = None
+            ) -> tuple[FloatArray, FloatArray, FloatArray | None] | None:
+        q = last[1] if last[0] == key(T_w_b, T_b_c) else c.project(T_w_b, T_b_c)
+        if q is None:
+            return None
+        P = c.jacobian_c(q)
+        r = q.r.copy()
+        n = r.shape[0]
+        A = (P.reshape(2 * n, 3) @ q.R_bc.T).reshape(n, 2, 3)  # d r / d p_b
+        H = np.empty((n, 2, 6))
+        _cross_rows(A, q.p_b, H[:, :, :3])
+        H[:, :, 3:] = -A
+        Hc: FloatArray | None = None
+        if T_b_c is not None:
+            z = 1.0 / q.iz
+            p_c = np.stack((q.x * z, q.y * z, z), axis=1)
+            Hc = np.empty((n, 2, 6))
+            _cross_rows(P, p_c, Hc[:, :, :3])
+            Hc[:, :, 3:] = -P
+        e2 = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
+        big = e2 > kk
+        if big.any():  # IRLS: sqrt(w) = sqrt(k / e) on the corners beyond k sigmas
+            sw = np.sqrt(huber_k / np.sqrt(e2[big]))
+            r[big] *= sw[:, None]
+            H[big] *= sw[:, None, None]
+            if Hc is not None:
+                Hc[big] *= sw[:, None, None]
+        return r.reshape(2 * n), H.reshape(2 * n, 6), None if Hc is None else Hc.reshape(2 * n, 6)
+
+    return error, lin
+
+
 def fused_pair(
     camera: PinholeCamera,
     uv: FloatArray,
@@ -182,50 +256,33 @@ def fused_pair(
     huber_k: float,
 ) -> tuple[Callable[[FloatArray], FloatArray | None],
            Callable[[FloatArray], tuple[FloatArray, FloatArray] | None]]:
-    """``(error, lin)`` of one factor for corners ``p_w`` (N, 3) seen at ``uv`` (N, 2).
-    ``error(T_w_b) -> r (2N,) | None``;
+    """``(error, lin)`` of one factor for corners ``p_w`` (N, 3) seen at ``uv`` (N, 2), with
+    constant extrinsics ``T_b_c``. ``error(T_w_b) -> r (2N,) | None``;
     ``lin(T_w_b) -> (sqrt(w) r (2N,), sqrt(w) dr/dxi_wb (2N, 6)) | None``: the IRLS-weighted
     residual and pose Jacobian of the general path (``J R_b_c^T [[p_b]x, -I]``); both None where
     a corner needs the general path. ``lin`` reuses the last error evaluation's projection at the
     same pose (Gauss-Newton linearizes where it has just evaluated; bitwise the same numbers,
     ~25 us of ~85 us per linearization of 100 corners)."""
-    c = _Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k)
-    kk = huber_k * huber_k
-    last: list[Any] = [None, None]  # the pose (bytes) and projection of the last error evaluation
+    err, lin3 = _pair(_Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k), huber_k)
 
     def error(T_w_b: FloatArray) -> FloatArray | None:
-        q = c.project(T_w_b)
-        if q is None:
-            return None
-        last[0], last[1] = T_w_b.tobytes(), q
-        r = q.r.copy()
-        e2 = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
-        big = e2 > kk
-        if big.any():  # Huber: r * sqrt(2 rho(e)) / e on the corners beyond k sigmas
-            qk = huber_k / np.sqrt(e2[big])
-            r[big] *= np.sqrt(np.maximum(2.0 * qk - qk * qk, 0.0))[:, None]
-        return r.reshape(-1)
+        return err(T_w_b, None)
 
     def lin(T_w_b: FloatArray) -> tuple[FloatArray, FloatArray] | None:
-        q = last[1] if last[0] == T_w_b.tobytes() else c.project(T_w_b)
-        if q is None:
-            return None
-        A = c.jacobian(q)
-        r, p_b = q.r.copy(), q.p_b
-        n = r.shape[0]
-        H = np.empty((n, 2, 6))
-        a0, a1, a2 = A[:, :, 0], A[:, :, 1], A[:, :, 2]
-        q0, q1, q2 = p_b[:, 0:1], p_b[:, 1:2], p_b[:, 2:3]
-        H[:, :, 0] = a1 * q2 - a2 * q1
-        H[:, :, 1] = a2 * q0 - a0 * q2
-        H[:, :, 2] = a0 * q1 - a1 * q0
-        H[:, :, 3:] = -A
-        e2 = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
-        big = e2 > kk
-        if big.any():  # IRLS: sqrt(w) = sqrt(k / e) on the corners beyond k sigmas
-            sw = np.sqrt(huber_k / np.sqrt(e2[big]))
-            r[big] *= sw[:, None]
-            H[big] *= sw[:, None, None]
-        return r.reshape(2 * n), H.reshape(2 * n, 6)
+        res = lin3(T_w_b, None)
+        return None if res is None else (res[0], res[1])
 
     return error, lin
+
+
+def fused_extrinsic_pair(
+    camera: PinholeCamera, uv: FloatArray, p_w: FloatArray, T_b_c: FloatArray, sigma_px: float, huber_k: float
+) -> tuple[Callable[[FloatArray, FloatArray | None], FloatArray | None],
+           Callable[[FloatArray, FloatArray | None],
+                    tuple[FloatArray, FloatArray, FloatArray | None] | None]]:
+    """:func:`fused_pair` where the extrinsics may be a variable: ``error(T_w_b, T_b_c)`` and
+    ``lin(T_w_b, T_b_c) -> (sqrt(w) r, sqrt(w) dr/dxi_wb, sqrt(w) dr/dxi_bc)``, the extrinsic
+    Jacobian ``J [[p_c]x, -I]`` as the general path's; ``T_b_c`` None: the constant ``T_b_c``
+    given here (no extrinsic Jacobian). The factor with a time offset hands its exposure pose as
+    ``T_w_b``."""
+    return _pair(_Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k), huber_k)
