@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 
 from tagvio.estimator.intrinsics import camera_at, pixel_jacobian_intrinsics
 from tagvio.estimator.params import INTRINSICS
-from tagvio.estimator.tag_fast import PixelErrors, fused_extrinsic_pair
+from tagvio.estimator.tag_fast import PixelErrors, cross_rows, fused_extrinsic_pair
 from tagvio.geometry.camera import PinholeCamera
 
 __all__ = [
@@ -64,15 +64,6 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 _FORWARD = np.array([0.0, 0.0, 1.0])
-
-
-def _cross_rows(A: FloatArray, p: FloatArray, out: FloatArray) -> None:
-    """``out[n, i] = A[n, i] x p[n]`` for A (N, 2, 3), p (N, 3): the rows of ``A [p]x``."""
-    a0, a1, a2 = A[:, :, 0], A[:, :, 1], A[:, :, 2]
-    p0, p1, p2 = p[:, 0:1], p[:, 1:2], p[:, 2:3]
-    out[:, :, 0] = a1 * p2 - a2 * p1
-    out[:, :, 1] = a2 * p0 - a0 * p2
-    out[:, :, 2] = a0 * p1 - a1 * p0
 
 
 def huber_scale(e: FloatArray, k: float) -> tuple[FloatArray, FloatArray]:
@@ -191,10 +182,10 @@ def tag_corner_residuals(
         Jc[~valid] = 0.0
     A = Jc @ R_bc.T  # d r / d p_b
     H_wb = np.empty((n, 2, 6))
-    _cross_rows(A, p_b, H_wb[:, :, :3])
+    cross_rows(A, p_b, H_wb[:, :, :3])
     H_wb[:, :, 3:] = -A
     H_bc = np.empty((n, 2, 6))
-    _cross_rows(Jc, p_c, H_bc[:, :, :3])
+    cross_rows(Jc, p_c, H_bc[:, :, :3])
     H_bc[:, :, 3:] = -Jc
     H_wt: dict[int, FloatArray] = {}
     if tag_rotations:
@@ -204,7 +195,7 @@ def tag_corner_residuals(
             Hm = np.zeros((n, 2, 6))
             BR = B[sel] @ R_wt
             rot = np.empty((BR.shape[0], 2, 3))
-            _cross_rows(BR, data.P_t[sel], rot)
+            cross_rows(BR, data.P_t[sel], rot)
             Hm[sel, :, :3] = -rot
             Hm[sel, :, 3:] = BR
             H_wt[m] = Hm
@@ -307,6 +298,32 @@ class _Layout:
             i += 1
 
 
+def _general_path(
+    data: TagCornerFactorData, lay: _Layout, values: gtsam.Values, T_pose: FloatArray,
+    H: list[FloatArray] | None, sigma_px: float, huber_k: float, first_static: int,
+) -> tuple[FloatArray, FloatArray]:
+    """The general path of a corner factor projected from the body pose ``T_pose`` (the state's,
+    or the exposure pose): the Huber-scaled residual (without ``H``) or the IRLS-weighted residual
+    and pose Jacobian (2N, 6), filling the static parameters' Jacobians into ``H`` from
+    ``first_static`` on and the intrinsics' last."""
+    n = lay.n
+    p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
+    cam = camera_of(data, values)
+    T_b_c = lay.T_b_c_at(values)
+    r, H_p, H_bc, H_wt, valid = tag_corner_residuals(
+        data, T_pose, T_b_c, p_w, sigma_px, H is not None, rots, cam
+    )
+    e = np.sqrt(np.einsum("ni,ni->n", r, r))
+    sw, se = huber_scale(e, huber_k)
+    if H is None:
+        return (r * se[:, None]).reshape(2 * n), np.zeros((0, 6))
+    sw3 = sw[:, None, None]
+    lay.static_jacobians(H, first_static, H_bc, H_wt, sw3)
+    if lay.intr_key is not None:
+        H[-1] = lay.intrinsics_jacobian(cam, T_pose, T_b_c, p_w, valid, sigma_px, sw3)
+    return (r * sw[:, None]).reshape(2 * n), (H_p * sw3).reshape(2 * n, 6)
+
+
 def _fast_pair(data: TagCornerFactorData, lay: _Layout, sigma_px: float, huber_k: float) -> tuple[Any, Any]:
     """The fused ``(error, lin)`` (:func:`~tagvio.estimator.tag_fast.fused_extrinsic_pair`) where
     the factor's tags are constants and its intrinsics fixed (the extrinsics may be a variable),
@@ -349,22 +366,10 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
                     if res[2] is not None:
                         H[1] = res[2]
                     return res[0]
-        p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
-        cam = camera_of(data, values)
-        T_b_c = lay.T_b_c_at(values)
-        r, H_wb, H_bc, H_wt, valid = tag_corner_residuals(
-            data, T_w_b, T_b_c, p_w, sigma_px, H is not None, rots, cam
-        )
-        e = np.sqrt(np.einsum("ni,ni->n", r, r))
-        sw, se = huber_scale(e, huber_k)
-        if H is None:
-            return (r * se[:, None]).reshape(2 * n)
-        sw3 = sw[:, None, None]
-        H[0] = (H_wb * sw3).reshape(2 * n, 6)
-        lay.static_jacobians(H, 1, H_bc, H_wt, sw3)
-        if lay.intr_key is not None:
-            H[-1] = lay.intrinsics_jacobian(cam, T_w_b, T_b_c, p_w, valid, sigma_px, sw3)
-        return (r * sw[:, None]).reshape(2 * n)
+        r_w, H_wb = _general_path(data, lay, values, T_w_b, H, sigma_px, huber_k, 1)
+        if H is not None:
+            H[0] = H_wb
+        return r_w
 
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * n), lay.keys, error)
 
@@ -403,23 +408,10 @@ def _make_time_offset_factor(
                     if res[2] is not None:
                         H[3] = res[2]
         if He is None:
-            p_w, rots = _world_points(values, data.P_t, lay.p_w_const, lay.var_rows)
-            cam = camera_of(data, values)
-            T_b_c = lay.T_b_c_at(values)
-            r, H_e, H_bc, H_wt, valid = tag_corner_residuals(
-                data, T_e, T_b_c, p_w, sigma_px, H is not None, rots, cam
-            )
-            e = np.sqrt(np.einsum("ni,ni->n", r, r))
-            sw, se = huber_scale(e, huber_k)
+            r_w, He = _general_path(data, lay, values, T_e, H, sigma_px, huber_k, 3)
             if H is None:
-                return (r * se[:, None]).reshape(2 * n)
-            sw3 = sw[:, None, None]
-            He = (H_e * sw3).reshape(2 * n, 6)
-            lay.static_jacobians(H, 3, H_bc, H_wt, sw3)
-            if lay.intr_key is not None:
-                H[-1] = lay.intrinsics_jacobian(cam, T_e, T_b_c, p_w, valid, sigma_px, sw3)
-            r_w = (r * sw[:, None]).reshape(2 * n)
-        assert H is not None
+                return r_w
+        assert H is not None and He is not None
         Jr = np.asarray(gtsam.Pose3.ExpmapDerivative(xi))
         A = np.array(E.inverse().AdjointMap())
         A[:, :3] += t_d * (Jr[:, 3:] @ _skew(v_b))

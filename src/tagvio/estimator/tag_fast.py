@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.distortion import Parts, distort_jacobian, distort_parts
 
-__all__ = ["PixelErrors", "fused_extrinsic_pair", "fused_pair"]
+__all__ = ["PixelErrors", "cross_rows", "fused_extrinsic_pair", "fused_pair"]
 
 FloatArray = NDArray[np.float64]
 
@@ -180,7 +180,7 @@ class PixelErrors:
         return np.sqrt(r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1])
 
 
-def _cross_rows(A: FloatArray, p: FloatArray, out: FloatArray) -> None:
+def cross_rows(A: FloatArray, p: FloatArray, out: FloatArray) -> None:
     """``out[n, i] = A[n, i] x p[n]`` (rows of ``A [p]x``) for A (N, 2, 3), p (N, 3)."""
     a0, a1, a2 = A[:, :, 0], A[:, :, 1], A[:, :, 2]
     q0, q1, q2 = p[:, 0:1], p[:, 1:2], p[:, 2:3]
@@ -225,14 +225,14 @@ def _pair(c: _Corners, huber_k: float) -> tuple[
         n = r.shape[0]
         A = (P.reshape(2 * n, 3) @ q.R_bc.T).reshape(n, 2, 3)  # d r / d p_b
         H = np.empty((n, 2, 6))
-        _cross_rows(A, q.p_b, H[:, :, :3])
+        cross_rows(A, q.p_b, H[:, :, :3])
         H[:, :, 3:] = -A
         Hc: FloatArray | None = None
         if T_b_c is not None:
             z = 1.0 / q.iz
             p_c = np.stack((q.x * z, q.y * z, z), axis=1)
             Hc = np.empty((n, 2, 6))
-            _cross_rows(P, p_c, Hc[:, :, :3])
+            cross_rows(P, p_c, Hc[:, :, :3])
             Hc[:, :, 3:] = -P
         e2 = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
         big = e2 > kk
