@@ -4,6 +4,8 @@ tagslam``), the one reading of TagSLAM's configuration, and TagSLAM's solution f
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -32,3 +34,17 @@ def reference_tf(case: Path) -> dict[tuple[str, str], list[tuple[int, NDArray[np
         edges = read_tf_edges(reader, "/tf", None)
     return {k: [(int(ti), se3_from_pos_quat_xyzw(pi, qi)) for ti, pi, qi in zip(t, p, q)]
             for k, (t, p, q) in edges.dynamic.items()}
+
+
+SUITE = Path(__file__).resolve().parents[1] / "benchmarks" / "tagslam_suite.py"
+
+
+def tagslam_suite() -> Any:
+    """``benchmarks/tagslam_suite.py`` as a module: its reprojection of both solutions on the same
+    detections (one computation for the suite's table and the tests)."""
+    spec = importlib.util.spec_from_file_location("tagslam_suite", SUITE)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("tagslam_suite", mod)
+    spec.loader.exec_module(mod)
+    return mod

@@ -73,6 +73,20 @@ def test_first_seconds_fit_as_well_as_the_rest(tagslam_case: Callable[[int], Pat
     # a maximum likelihood fit on the same detections: no worse than TagSLAM's solution (its /tf;
     # test 23's UMich corners are read half a pixel shifted, which TagSLAM does not do)
     assert r.overall_rms_px <= vs_tagslam * tagslam_rms_px
+    if n == 16 and full_batch:
+        # TagSLAM's rig has no motion model here: the import keeps tagvio's random walk at a
+        # negligible weight, so the batch is TagSLAM's least-squares problem and reaches its fit
+        # (measured 0.0974021067138 px for both, on the suite's corners; with tagvio's default
+        # walk of 1 m and 1 rad per sqrt(s) it was 0.097442 px, 0.04 % above)
+        from _tagslam_cases import tagslam_suite
+        from tagvio.interop.tagslam import NO_MOTION_MODEL_SIGMA
+
+        assert cfg.estimator.motion_sigma_pos == cfg.estimator.motion_sigma_rot == NO_MOTION_MODEL_SIGMA
+        suite = tagslam_suite()
+        rep = suite.reprojection(case, cfg, result, tmp_path / "out",
+                                 suite._reference(case, result.trajectory_body))
+        assert rep["corners"] == 5884
+        assert rep["tagvio_px"] <= rep["tagslam_px"] + 1e-9, rep
 
 
 def test_a_camera_that_leaves_the_map_is_tracked_by_the_tags_it_mapped(

@@ -5,25 +5,10 @@ detections (issue 17's acceptance), computed as ``benchmarks/tagslam_suite.py`` 
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-import sys
 from pathlib import Path
-from typing import Any
 
-from _tagslam_cases import import_case
+from _tagslam_cases import import_case, tagslam_suite
 from tagvio.pipeline.config import load_run_config
-
-SUITE = Path(__file__).resolve().parents[2] / "benchmarks" / "tagslam_suite.py"
-
-
-def _suite() -> Any:
-    """The benchmark's reprojection of both solutions (one computation for the table and this test)."""
-    spec = importlib.util.spec_from_file_location("tagslam_suite", SUITE)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("tagslam_suite", mod)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_test_23_batch_reprojects_no_worse_than_tagslam(tagslam_case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
@@ -44,7 +29,7 @@ def test_test_23_batch_reprojects_no_worse_than_tagslam(tagslam_case, tmp_path: 
     s = res.summary
     assert s["status"] == "complete" and s["batch"]["converged"] is True
     assert s["estimator_counts"]["batch_detections_rejected"] == 0  # no gross outlier in this case
-    suite = _suite()
+    suite = tagslam_suite()
     rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
     assert rep["corners"] > 7000
     assert rep["tagvio_px"] <= rep["tagslam_px"] + 1e-6, rep
@@ -71,7 +56,7 @@ def test_test_8_every_frame_gets_a_state_and_the_batch_fits_as_tagslam(tagslam_c
     assert s["states"] >= 0.95 * 158
     counts = s["estimator_counts"]
     assert counts["extrinsics_initialized"] == 3 and counts["batch_detections_added"] > 300
-    suite = _suite()
+    suite = tagslam_suite()
     rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
     assert rep["corners"] > 8000
     assert rep["tagvio_px"] <= rep["tagslam_px"] + 1e-4, rep
@@ -93,33 +78,10 @@ def test_test_7_imported_batch_fits_every_corner_below_tagslam(tagslam_case, tmp
     s = run(case / "tag_detections.bag", out, cfg.with_overrides(full_batch=True)).summary
     assert s["status"] == "complete" and s["batch"]["converged"] is True
     assert s["estimator_counts"]["batch_detections_rejected"] == 0
-    suite = _suite()
+    suite = tagslam_suite()
     rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
     assert rep["corners"] > 12000
     assert rep["tagvio_px"] < 0.8 * rep["tagslam_px"], rep
-
-
-def test_test_16_without_a_motion_model_the_batch_fits_as_tagslam(tagslam_case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    """test_16's rig has neither fake odometry nor odometry: TagSLAM ties its poses by the corners
-    alone. The import keeps tagvio's random walk at a negligible weight
-    (``NO_MOTION_MODEL_SIGMA``), so the full batch is the same least-squares problem and reaches
-    TagSLAM's RMS (measured 0.0974021067138 px for both; with tagvio's default random walk of
-    1 m and 1 rad per sqrt(s) it was 0.097442 px, 0.04 % above TagSLAM's)."""
-    from tagvio.interop.tagslam import NO_MOTION_MODEL_SIGMA
-    from tagvio.pipeline.runner import run
-
-    case = tagslam_case(16)
-    result, run_yaml = import_case(case, tmp_path / "import")
-    cfg = load_run_config(run_yaml)
-    assert cfg.estimator.motion_sigma_pos == cfg.estimator.motion_sigma_rot == NO_MOTION_MODEL_SIGMA
-    out = tmp_path / "run"
-    s = run(case / "tag_detections.bag", out, cfg.with_overrides(full_batch=True)).summary
-    assert s["status"] == "complete" and s["batch"]["converged"] is True
-    assert s["states"] == 297
-    suite = _suite()
-    rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
-    assert rep["corners"] == 5884
-    assert rep["tagvio_px"] <= rep["tagslam_px"] + 1e-9, rep
 
 
 def test_test_21_odometry_at_the_first_camera_s_stamp_fits_as_tagslam(tagslam_case, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
@@ -139,7 +101,7 @@ def test_test_21_odometry_at_the_first_camera_s_stamp_fits_as_tagslam(tagslam_ca
     s = run(case / "tag_detections.bag", out, cfg.with_overrides(full_batch=True)).summary
     assert s["status"] == "complete" and s["batch"]["converged"] is True
     assert s["estimator_counts"]["odometry_factors"] > 400
-    suite = _suite()
+    suite = tagslam_suite()
     rep = suite.reprojection(case, cfg, result, out, suite._reference(case, result.trajectory_body))
     assert rep["corners"] == 12284
     assert rep["tagvio_px"] <= rep["tagslam_px"] * (1 + 1e-6), rep
