@@ -47,6 +47,15 @@ def position_errors(states: list[State], pose_at) -> np.ndarray:  # type: ignore
     return np.linalg.norm(p - T_true[:, :3, 3], axis=1)
 
 
+def finished_position_errors(est: MovingHorizonEstimator, states: dict[int, np.ndarray],
+                             pose_at) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """Finish ``est`` into ``states`` (t_ns -> T_w_b, the marginalized ones so far) and return the
+    position errors of every state in time order."""
+    for s in est.finish():
+        states[s.t_ns] = s.T_w_b
+    return np.array([np.linalg.norm(states[t][:3, 3] - pose_at(t)[:3, 3]) for t in sorted(states)])
+
+
 def rotation_errors_rad(states: list[State], pose_at) -> np.ndarray:  # type: ignore[no-untyped-def]
     t = np.array([s.t_ns for s in states], dtype=np.int64)
     T_true = pose_at(t)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tagvio.errors import EstimatorError
-from tagvio.estimator.imu import ImuBuffer, predict, preintegration_params
+from tagvio.estimator.imu import ImuBuffer, imu_missing, imu_through, predict, preintegration_params
 from tagvio.estimator.init import align_velocity_gravity, zero_yaw_tilt
 from tagvio.io.calibration import ImuCalibration
 from tagvio.io.records import ImuSample
@@ -157,3 +157,26 @@ def test_alignment_recovers_velocity_and_gravity_from_exact_data() -> None:
     v_true = rec.state_at(times).v_w_b.reshape(-1, 3)
     assert np.max(np.abs(np.stack(vs) - v_true)) < 5e-3
     assert err < 0.01
+
+
+def test_feeding_through_the_first_sample_after_a_frame_and_what_is_missing() -> None:
+    """``imu_through``: the samples up to a frame and the first after it (none more at an exact
+    stamp); ``imu_missing``: a frame after the last sample or inside a hole beyond the limit."""
+    t = np.array([0, 5, 10, 15, 700, 705], dtype=np.int64) * 1_000_000
+    assert imu_through(t, 0, 7_000_000) == 3  # 0, 5 and 10 ms
+    assert imu_through(t, 0, 10_000_000) == 3  # the frame on a sample: no later one needed
+    assert imu_through(t, 3, 7_000_000) == 3  # never backwards
+    assert imu_through(t, 0, 900_000_000) == 6  # after the end: all there is
+    buf = ImuBuffer()
+    for ti in t[:4]:
+        buf.add(ImuSample(int(ti), np.zeros(3), np.array([0.0, 0.0, 9.81])))
+    assert buf.around(7_000_000) == (5_000_000, 10_000_000) and buf.around(5_000_000) == (5_000_000,) * 2
+    assert imu_missing(buf, 12_000_000, 0.5) is None
+    assert imu_missing(buf, 18_000_000, 0.5) == (
+        "skipped_frames_imu_behind", "no IMU data up to the frame (newest sample 3.0 ms older)")
+    for ti in t[4:]:
+        buf.add(ImuSample(int(ti), np.zeros(3), np.array([0.0, 0.0, 9.81])))
+    assert imu_missing(buf, 300_000_000, 0.5) == (
+        "skipped_frames_in_imu_gap", "the frame lies in an IMU gap of 0.685 s (limit max_imu_gap_s = 0.5 s)")
+    assert imu_missing(buf, 300_000_000, 1.0) is None
+

@@ -21,6 +21,8 @@ from tagvio.io.records import ImuSample
 from tagvio.mapping.map import Map
 from tagvio.sim import generate, load_scenario
 
+from ._helpers import finished_position_errors
+
 DURATION_S = 2.0
 CAMS = ("cam0", "cam1")
 
@@ -139,10 +141,7 @@ def _run(rec, cams: tuple[str, ...], tags_until_s: float, seed: int = 0):  # typ
         per_frame.append((pts, Counter(est.counts)))
         for s in r.marginalized:
             states[s.t_ns] = s.T_w_b
-    for s in est.finish():
-        states[s.t_ns] = s.T_w_b
-    ts = sorted(states)
-    err = np.array([np.linalg.norm(states[t][:3, 3] - rec.pose_at(t)[:3, 3]) for t in ts])
+    err = finished_position_errors(est, states, rec.pose_at)
     return est, m, map_ids, lm, err, per_frame
 
 

@@ -21,6 +21,8 @@ from tagvio.mapping.map import Map
 from tagvio.mapping.mappoint import PointState
 from tagvio.sim import generate, load_scenario
 
+from ._helpers import finished_position_errors
+
 DURATION_S = 5.0
 
 
@@ -89,10 +91,7 @@ def _run(rec, config: EstimatorConfig, *, tags_until_s: float | None, outlier_id
         est.test_statuses.append(r.status)  # type: ignore[attr-defined]
         for s in r.marginalized:
             states[s.t_ns] = s.T_w_b
-    for s in est.finish():
-        states[s.t_ns] = s.T_w_b
-    ts = sorted(states)
-    err = np.array([np.linalg.norm(states[t][:3, 3] - rec.pose_at(t)[:3, 3]) for t in ts])
+    err = finished_position_errors(est, states, rec.pose_at)
     return est, m, map_ids, lm_ids, err, p0
 
 

@@ -22,6 +22,7 @@ interval (0.89 mm/s of velocity delta per 50 ms at 200 Hz on the calibration swe
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import gtsam
@@ -185,7 +186,7 @@ class ImuBuffer:
     def around(self, t_ns: int) -> tuple[int | None, int | None]:
         """The stamps of the last sample at or before ``t_ns`` and the first at or after it."""
         t = self._t
-        k = int(np.searchsorted(np.asarray(t, dtype=np.int64), t_ns, side="left"))
+        k = bisect.bisect_left(t, t_ns)  # per frame: no array of the buffer
         after = t[k] if k < len(t) else None
         if after is not None and after == t_ns:
             return after, after

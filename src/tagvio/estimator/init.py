@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from tagvio.estimator.imu import ImuBuffer
 from tagvio.estimator.pnp import check_corners, pnp_points, pnp_tag, reprojection_rms_px
+from tagvio.estimator.sightings import usable_sightings
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.tag_pnp import consistent_tags_pose
 from tagvio.estimator.types import FrameMeasurements, TagKey
@@ -137,25 +138,19 @@ def anchor_tag_pose(
     """Without any tag of known pose: ``(tag, size, T_t_b)`` of the ``anchor`` tag (or, when None,
     the largest valid detection whose size is known) by IPPE."""
     best: tuple[float, TagKey, float, FloatArray] | None = None
-    for cam_name in sorted(frame.tags):
-        cal = statics.camera(cam_name)
-        if cal is None:
+    for _, cal, key, c in usable_sightings(frame, statics, min_side_px):
+        if anchor is not None and key != anchor:
             continue
-        for det in frame.tags[cam_name].detections:
-            key = (det.family, int(det.tag_id))
-            if anchor is not None and key != anchor:
-                continue
-            c = np.asarray(det.corners, dtype=np.float64)
-            size = statics.tag_size(key)
-            if size is None or check_corners(c, min_side_px) is not None:
-                continue
-            T_c_t = pnp_tag(cal.camera, c, size)
-            if T_c_t is None or reprojection_rms_px(cal.camera, T_c_t, tag_corners(size), c) > max_rms_px:
-                continue
-            side = float(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1).min())
-            if best is None or side > best[0]:
-                T_t_b = np.linalg.inv(T_c_t) @ np.linalg.inv(cal.T_b_c)
-                best = (side, key, size, T_t_b)
+        size = statics.tag_size(key)
+        if size is None:
+            continue
+        T_c_t = pnp_tag(cal.camera, c, size)
+        if T_c_t is None or reprojection_rms_px(cal.camera, T_c_t, tag_corners(size), c) > max_rms_px:
+            continue
+        side = float(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1).min())
+        if best is None or side > best[0]:
+            T_t_b = np.linalg.inv(T_c_t) @ np.linalg.inv(cal.T_b_c)
+            best = (side, key, size, T_t_b)
     return None if best is None else (best[1], best[2], best[3])
 
 

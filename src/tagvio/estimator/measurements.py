@@ -24,6 +24,7 @@ from tagvio.estimator.corner_builtin import make_corner_factors
 from tagvio.estimator.factor_seam import MeasurementFactors
 from tagvio.estimator.keys import V, state_index
 from tagvio.estimator.pnp import check_corners, pnp_tag_candidates, reprojection_rms_px
+from tagvio.estimator.sightings import usable_sightings
 from tagvio.estimator.statics import StaticRegistry
 from tagvio.estimator.tag_factor import TagCornerFactorData, TimeOffsetTerm, make_tag_corner_factor
 from tagvio.estimator.tag_hypotheses import (
@@ -338,32 +339,16 @@ class TagMeasurementModel(ModelHooks):
 
     def _sees_known(self, frame: FrameMeasurements, statics: StaticRegistry) -> bool:
         """Whether a calibrated camera of the frame sees a usable tag of known (or estimated) pose."""
-        for cam_name, msg in frame.tags.items():
-            if statics.camera(cam_name) is None:
-                continue
-            for det in msg.detections:
-                if (statics.tag((det.family, int(det.tag_id))) is not None
-                        and check_corners(np.asarray(det.corners, dtype=np.float64),
-                                          self.config.min_tag_side_px) is None):
-                    return True
-        return False
+        return any(statics.tag(key) is not None
+                   for _, _, key, _ in usable_sightings(frame, statics, self.config.min_tag_side_px))
 
     def _pending_sightings(self, frame: FrameMeasurements,
                            statics: StaticRegistry) -> list[tuple[tuple[str, int], Any, str, FloatArray]]:
         """The frame's usable sightings of unknown tags of known size (tag, camera model, camera
         name, corners)."""
-        out: list[tuple[tuple[str, int], Any, str, FloatArray]] = []
-        for cam_name in sorted(frame.tags):
-            cal = statics.camera(cam_name)
-            if cal is None:
-                continue
-            for det in frame.tags[cam_name].detections:
-                key = (det.family, int(det.tag_id))
-                corners = np.asarray(det.corners, dtype=np.float64)
-                if (statics.tag(key) is None and statics.tag_size(key) is not None
-                        and check_corners(corners, self.config.min_tag_side_px) is None):
-                    out.append((key, cal.camera, cam_name, corners))
-        return out
+        usable = usable_sightings(frame, statics, self.config.min_tag_side_px)
+        return [(key, cal.camera, cam_name, corners) for cam_name, cal, key, corners in usable
+                if statics.tag(key) is None and statics.tag_size(key) is not None]
 
     def _build(self, frame: FrameMeasurements, pose_key: int, T_w_b: FloatArray, statics: StaticRegistry,
                counts: Counter[str], observe: bool) -> list[BuiltFactor]:

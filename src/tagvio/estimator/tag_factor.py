@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 
 from tagvio.estimator.intrinsics import camera_at, pixel_jacobian_intrinsics
 from tagvio.estimator.params import INTRINSICS
-from tagvio.estimator.tag_fast import PixelErrors, cross_rows, fused_extrinsic_pair
+from tagvio.estimator.tag_fast import PixelErrors, cross_rows, fused_pair
 from tagvio.geometry.camera import PinholeCamera
 
 __all__ = [
@@ -325,12 +325,12 @@ def _general_path(
 
 
 def _fast_pair(data: TagCornerFactorData, lay: _Layout, sigma_px: float, huber_k: float) -> tuple[Any, Any]:
-    """The fused ``(error, lin)`` (:func:`~tagvio.estimator.tag_fast.fused_extrinsic_pair`) where
+    """The fused ``(error, lin)`` (:func:`~tagvio.estimator.tag_fast.fused_pair`) where
     the factor's tags are constants and its intrinsics fixed (the extrinsics may be a variable),
     else ``(None, None)``: the general path."""
     if lay.var_rows or lay.intr_key is not None:
         return None, None
-    return fused_extrinsic_pair(data.camera, data.uv, lay.p_w_const, lay.T_b_c, sigma_px, huber_k)
+    return fused_pair(data.camera, data.uv, lay.p_w_const, lay.T_b_c, sigma_px, huber_k)
 
 
 def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: float) -> gtsam.CustomFactor:
@@ -343,21 +343,14 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
     lay = _Layout.of(data, [data.pose_key])
     n = lay.n
     fast, fast_lin = _fast_pair(data, lay, sigma_px, huber_k)
-    # the last error evaluation: each update starts with the cost at the values the previous
-    # update ended on, which it had just evaluated
-    last: list[Any] = [None, None]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
         T_w_b = values.atPose3(data.pose_key).matrix()
         if fast is not None and fast_lin is not None:
             T_b_c_var = values.atPose3(lay.ext_key).matrix() if lay.ext_key is not None else None
             if H is None:
-                at = T_w_b.tobytes() if T_b_c_var is None else T_w_b.tobytes() + T_b_c_var.tobytes()
-                if at == last[0]:
-                    return last[1]  # type: ignore[no-any-return]
                 out = fast(T_w_b, T_b_c_var)
                 if out is not None:
-                    last[0], last[1] = at, out
                     return out
             else:
                 res = fast_lin(T_w_b, T_b_c_var)

@@ -2,9 +2,9 @@
 
 Levenberg-Marquardt evaluates the error of every factor after each trial step, more often than
 it linearizes (measured: 45 error evaluations and 27 linearizations of corner factors per update
-of the default window). For a factor whose tags are constants and whose extrinsics are fixed,
-without a time offset, :func:`fused_pair` gives ``error(T_w_b)`` and ``lin(T_w_b)``: the
-whitened, Huber-scaled residual (and the pose Jacobian) of
+of the default window). For a factor whose tags are constants and whose intrinsics are fixed
+(the extrinsics constant or a variable, with or without a time offset), :func:`fused_pair` gives
+``error`` and ``lin``: the whitened, Huber-scaled residual (and the pose and extrinsic Jacobians) of
 :func:`tagvio.estimator.tag_factor.make_tag_corner_factor` in a few array operations on
 coordinate arrays (:class:`_Corners` holds what both share). The camera model is
 :mod:`tagvio.geometry.distortion`, the one of :class:`~tagvio.geometry.camera.PinholeCamera`
@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.distortion import Parts, distort_jacobian, distort_parts
 
-__all__ = ["PixelErrors", "cross_rows", "fused_extrinsic_pair", "fused_pair"]
+__all__ = ["PixelErrors", "cross_rows", "fused_pair"]
 
 FloatArray = NDArray[np.float64]
 
@@ -101,11 +101,6 @@ class _Corners:
         r[:, 1] = (fy * yd + cy - self.v_m) * inv_s
         return _Projection(r, p_b, x, y, iz, parts, R_bc)
 
-    def jacobian(self, q: _Projection) -> FloatArray:
-        """d r / d p_b (N, 2, 3) at the projection ``q``."""
-        n = q.x.shape[0]
-        return (self.jacobian_c(q).reshape(2 * n, 3) @ q.R_bc.T).reshape(n, 2, 3)
-
     def jacobian_c(self, q: _Projection) -> FloatArray:
         """d r / d p_c (N, 2, 3), the camera-frame point, at the projection ``q``."""
         x, y = q.x, q.y
@@ -129,18 +124,6 @@ class _Corners:
             P[:, 1, 1] = b * j11
             P[:, 1, 2] = -b * (j01 * x + j11 * y)
         return P
-
-    def residuals(
-        self, T_w_b: FloatArray, jac: bool
-    ) -> tuple[FloatArray, FloatArray | None, FloatArray | None] | None:
-        """Whitened residuals (N, 2) and, with ``jac``, d r / d p_b (N, 2, 3) and ``p_b`` (N, 3);
-        None when a corner is behind the camera or outside the distortion's valid range."""
-        q = self.project(T_w_b)
-        if q is None:
-            return None
-        if not jac:
-            return q.r, None, None
-        return q.r, self.jacobian(q), q.p_b
 
 
 class _Projection(NamedTuple):
@@ -189,31 +172,55 @@ def cross_rows(A: FloatArray, p: FloatArray, out: FloatArray) -> None:
     out[:, :, 2] = a0 * q1 - a1 * q0
 
 
-def _pair(c: _Corners, huber_k: float) -> tuple[
-    Callable[[FloatArray, FloatArray | None], FloatArray | None],
-    Callable[[FloatArray, FloatArray | None], tuple[FloatArray, FloatArray, FloatArray | None] | None],
-]:
-    """``(error, lin)`` at ``(T_w_b, T_b_c)``, ``T_b_c`` None for the constant extrinsics; ``lin``
-    returns the IRLS-weighted residual, pose Jacobian and (with ``T_b_c``) extrinsic Jacobian
-    (``J [[p_c]x, -I]``)."""
+ErrorFn = Callable[[FloatArray, FloatArray | None], FloatArray | None]
+LinFn = Callable[[FloatArray, FloatArray | None], tuple[FloatArray, FloatArray, FloatArray | None] | None]
+
+
+def fused_pair(
+    camera: PinholeCamera,
+    uv: FloatArray,
+    p_w: FloatArray,
+    T_b_c: FloatArray,
+    sigma_px: float,
+    huber_k: float,
+) -> tuple[ErrorFn, LinFn]:
+    """``(error, lin)`` of one factor for corners ``p_w`` (N, 3) seen at ``uv`` (N, 2).
+
+    ``error(T_w_b, T_b_c=None) -> r (2N,) | None``: the Huber-scaled whitened residual;
+    ``lin(T_w_b, T_b_c=None) -> (sqrt(w) r (2N,), sqrt(w) dr/dxi_wb (2N, 6), sqrt(w) dr/dxi_bc
+    (2N, 6) | None) | None``: the IRLS-weighted residual, pose Jacobian (``J R_b_c^T [[p_b]x,
+    -I]``) and, where ``T_b_c`` is given (the extrinsics a variable), extrinsic Jacobian
+    (``J [[p_c]x, -I]``), as the general path's. ``T_b_c`` None: the constant ``T_b_c`` given
+    here. Both None where a corner needs the general path. The factor with a time offset hands
+    its exposure pose as ``T_w_b``. ``error`` returns its last result again at the same
+    arguments (each update starts with the cost where the previous one ended), and ``lin``
+    reuses the last error evaluation's projection there (Gauss-Newton linearizes where it has
+    just evaluated; bitwise the same numbers, ~25 us of ~85 us per linearization of 100
+    corners)."""
+    c = _Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k)
     kk = huber_k * huber_k
-    last: list[Any] = [None, None]  # the key (bytes) and projection of the last error evaluation
+    # the arguments (bytes) of the last error evaluation, its projection and its result
+    last: list[Any] = [None, None, None]
 
     def key(T_w_b: FloatArray, T_b_c: FloatArray | None) -> bytes:
         return T_w_b.tobytes() if T_b_c is None else T_w_b.tobytes() + T_b_c.tobytes()
 
     def error(T_w_b: FloatArray, T_b_c: FloatArray | None = None) -> FloatArray | None:
+        at = key(T_w_b, T_b_c)
+        if at == last[0]:
+            return last[2]  # type: ignore[no-any-return]
         q = c.project(T_w_b, T_b_c)
         if q is None:
             return None
-        last[0], last[1] = key(T_w_b, T_b_c), q
         r = q.r.copy()
         e2 = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
         big = e2 > kk
         if big.any():  # Huber: r * sqrt(2 rho(e)) / e on the corners beyond k sigmas
             qk = huber_k / np.sqrt(e2[big])
             r[big] *= np.sqrt(np.maximum(2.0 * qk - qk * qk, 0.0))[:, None]
-        return r.reshape(-1)
+        out = r.reshape(-1)
+        last[0], last[1], last[2] = at, q, out
+        return out
 
     def lin(T_w_b: FloatArray, T_b_c: FloatArray | None = None
             ) -> tuple[FloatArray, FloatArray, FloatArray | None] | None:
@@ -245,44 +252,3 @@ def _pair(c: _Corners, huber_k: float) -> tuple[
         return r.reshape(2 * n), H.reshape(2 * n, 6), None if Hc is None else Hc.reshape(2 * n, 6)
 
     return error, lin
-
-
-def fused_pair(
-    camera: PinholeCamera,
-    uv: FloatArray,
-    p_w: FloatArray,
-    T_b_c: FloatArray,
-    sigma_px: float,
-    huber_k: float,
-) -> tuple[Callable[[FloatArray], FloatArray | None],
-           Callable[[FloatArray], tuple[FloatArray, FloatArray] | None]]:
-    """``(error, lin)`` of one factor for corners ``p_w`` (N, 3) seen at ``uv`` (N, 2), with
-    constant extrinsics ``T_b_c``. ``error(T_w_b) -> r (2N,) | None``;
-    ``lin(T_w_b) -> (sqrt(w) r (2N,), sqrt(w) dr/dxi_wb (2N, 6)) | None``: the IRLS-weighted
-    residual and pose Jacobian of the general path (``J R_b_c^T [[p_b]x, -I]``); both None where
-    a corner needs the general path. ``lin`` reuses the last error evaluation's projection at the
-    same pose (Gauss-Newton linearizes where it has just evaluated; bitwise the same numbers,
-    ~25 us of ~85 us per linearization of 100 corners)."""
-    err, lin3 = _pair(_Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k), huber_k)
-
-    def error(T_w_b: FloatArray) -> FloatArray | None:
-        return err(T_w_b, None)
-
-    def lin(T_w_b: FloatArray) -> tuple[FloatArray, FloatArray] | None:
-        res = lin3(T_w_b, None)
-        return None if res is None else (res[0], res[1])
-
-    return error, lin
-
-
-def fused_extrinsic_pair(
-    camera: PinholeCamera, uv: FloatArray, p_w: FloatArray, T_b_c: FloatArray, sigma_px: float, huber_k: float
-) -> tuple[Callable[[FloatArray, FloatArray | None], FloatArray | None],
-           Callable[[FloatArray, FloatArray | None],
-                    tuple[FloatArray, FloatArray, FloatArray | None] | None]]:
-    """:func:`fused_pair` where the extrinsics may be a variable: ``error(T_w_b, T_b_c)`` and
-    ``lin(T_w_b, T_b_c) -> (sqrt(w) r, sqrt(w) dr/dxi_wb, sqrt(w) dr/dxi_bc)``, the extrinsic
-    Jacobian ``J [[p_c]x, -I]`` as the general path's; ``T_b_c`` None: the constant ``T_b_c``
-    given here (no extrinsic Jacobian). The factor with a time offset hands its exposure pose as
-    ``T_w_b``."""
-    return _pair(_Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k), huber_k)
