@@ -1,5 +1,6 @@
 """The full batch's Levenberg-Marquardt loop: the same steps as gtsam's ``optimize()``, and why it
-stopped (converged, no iteration, the iteration limit)."""
+stopped (converged, no iteration, the iteration limit); :class:`LevenbergMarquardt` against
+gtsam's optimizer."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from tagvio.estimator.batch import STOP_REASONS, _optimize
+from tagvio.estimator.levenberg import LevenbergMarquardt
 
 
 def _pose_problem() -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
@@ -37,7 +39,7 @@ def test_the_loop_takes_gtsams_steps_and_says_it_converged() -> None:
     graph, values = _pose_problem()
     reference = gtsam.LevenbergMarquardtOptimizer(graph, values, _params(50))
     expected = reference.optimize()
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, _params(50))
+    opt = LevenbergMarquardt(graph, values, _params(50))
     assert _optimize(opt, _params(50), 50) == (True, "converged")
     assert opt.iterations() == reference.iterations() > 1
     assert opt.error() == reference.error() < 1e-12
@@ -47,7 +49,7 @@ def test_the_loop_takes_gtsams_steps_and_says_it_converged() -> None:
 
 def test_the_iteration_limit_is_not_convergence() -> None:
     graph, values = _pose_problem()
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, _params(1))
+    opt = LevenbergMarquardt(graph, values, _params(1))
     assert _optimize(opt, _params(1), 1) == (False, "max_iterations")
     assert opt.iterations() == 1 and 1e-6 < opt.error() < graph.error(values)
 
@@ -70,7 +72,7 @@ def test_no_step_lowering_the_cost_is_no_iteration() -> None:
     reference = gtsam.LevenbergMarquardtOptimizer(graph, values, _params(50))
     reference.optimize()
     assert reference.iterations() == 0 and reference.error() == pytest.approx(8.0)  # silently "done"
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, _params(50))
+    opt = LevenbergMarquardt(graph, values, _params(50))
     converged, reason = _optimize(opt, _params(50), 50)
     assert (converged, reason) == (False, "no_iteration")
     assert opt.iterations() == 0 and opt.error() == pytest.approx(8.0)
@@ -80,5 +82,5 @@ def test_no_step_lowering_the_cost_is_no_iteration() -> None:
 def test_a_non_finite_start_is_reported() -> None:
     graph, values = _pose_problem()
     values.update(1, gtsam.Pose3(gtsam.Rot3(), gtsam.Point3(np.nan, 0.0, 0.0)))
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, _params(50))
+    opt = LevenbergMarquardt(graph, values, _params(50))
     assert _optimize(opt, _params(50), 50) == (False, "non_finite")

@@ -106,15 +106,17 @@ class _Problem:
     ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray | None, FloatArray | None, FloatArray | None]:
         o = self.obs[c]
         R0, t0 = poses[o.f, :3, :3], poses[o.f, :3, 3]
-        p0 = np.einsum("nij,nj->ni", R0, o.P) + t0
+        p0 = np.matmul(R0, o.P[:, :, None])[:, :, 0] + t0
         E = ext[c]
         pc = p0 @ E[:3, :3].T + E[:3, 3]
         if not jac:
             uv, valid = cams[c].project(pc)
             return uv - o.uv, valid, None, None, None
         uv, Jp, Jth, valid = cams[c].project_with_jacobians(pc)
-        Jf = np.einsum("nij,jk,nkl->nil", Jp, E[:3, :3], _pose_jac(p0))
-        Je = np.einsum("nij,njl->nil", Jp, _pose_jac(pc))
+        # batched matmuls, not einsum (numpy's einsum of 3 operands or with a summed index of
+        # size 2 is several times slower: 3.4 s of a 60 s stereo calibration's 10 s camera-only part)
+        Jf = np.matmul(Jp @ E[:3, :3], _pose_jac(p0))
+        Je = np.matmul(Jp, _pose_jac(pc))
         return uv - o.uv, valid, Jf, Jth, Je
 
     def cost(self, cams: dict[str, PinholeCamera], ext: dict[str, FloatArray], poses: FloatArray) -> float:
@@ -219,9 +221,10 @@ def _normal_equations(
             np.arange(ex[c].start, ex[c].stop) if c in ex else np.zeros(0, dtype=np.int64),
         ].astype(np.int64)
         Jc = np.concatenate([Jth, Je], axis=2) if c in ex else Jth  # the camera's own columns
-        A += _sum_by(o.f, np.einsum("nki,nkj->nij", Jf, Jf), F)
-        B[:, :, cols] += _sum_by(o.f, np.einsum("nki,nkj->nij", Jf, Jc), F)
-        gf += _sum_by(o.f, np.einsum("nki,nk->ni", Jf, r), F)
+        JfT = Jf.transpose(0, 2, 1)
+        A += _sum_by(o.f, np.matmul(JfT, Jf), F)
+        B[:, :, cols] += _sum_by(o.f, np.matmul(JfT, Jc), F)
+        gf += _sum_by(o.f, np.matmul(JfT, r[:, :, None])[:, :, 0], F)
         Jflat = Jc.reshape(-1, Jc.shape[2])
         C[np.ix_(cols, cols)] += Jflat.T @ Jflat
         gc[cols] += Jflat.T @ r.reshape(-1)

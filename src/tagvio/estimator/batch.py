@@ -27,6 +27,7 @@ from tagvio.estimator.batch_views import missing_views
 from tagvio.estimator.config import EstimatorConfig
 from tagvio.estimator.imu import imu_through
 from tagvio.estimator.keys import GRAVITY, B, V, X
+from tagvio.estimator.levenberg import LevenbergMarquardt
 from tagvio.estimator.mhe import MovingHorizonEstimator
 from tagvio.estimator.tag_factor import TagCornerFactorData, make_tag_corner_factor
 from tagvio.estimator.types import FrameMeasurements, State, StaticParameters
@@ -242,7 +243,7 @@ class _Stage:
 def _solve(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: gtsam.LevenbergMarquardtParams,
            max_iterations: int) -> _Stage:
     e0 = float(graph.error(values))
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    opt = LevenbergMarquardt(graph, values, params)  # gtsam's LM with Python's values (no copies)
     converged, stop_reason = _optimize(opt, params, max_iterations)
     return _Stage(opt.values(), int(opt.iterations()), e0, float(opt.error()), converged, stop_reason)
 
@@ -258,7 +259,7 @@ def _rms(tag_data: list[TagCornerFactorData], values: gtsam.Values) -> float:
     return float(np.sqrt(sq / n)) if n else float("nan")
 
 
-def _optimize(opt: gtsam.LevenbergMarquardtOptimizer, params: gtsam.LevenbergMarquardtParams,
+def _optimize(opt: LevenbergMarquardt, params: gtsam.LevenbergMarquardtParams,
               max_iterations: int) -> tuple[bool, str]:
     """gtsam's ``optimize()`` loop (NonlinearOptimizer::defaultOptimize, same steps and the same
     result) in Python, to know why it stopped: (converged, a key of :data:`STOP_REASONS`).

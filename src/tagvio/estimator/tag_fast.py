@@ -27,6 +27,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from tagvio.estimator import tag_kernel
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.distortion import Parts, distort_jacobian, distort_parts
 
@@ -198,6 +199,9 @@ def fused_pair(
     just evaluated; bitwise the same numbers, ~25 us of ~85 us per linearization of 100
     corners)."""
     c = _Corners.make(camera, uv, p_w, T_b_c, sigma_px, huber_k)
+    kern = tag_kernel.kernel()
+    if kern is not None:
+        return _compiled_pair(c, kern)
     kk = huber_k * huber_k
     # the arguments (bytes) of the last error evaluation, its projection and its result
     last: list[Any] = [None, None, None]
@@ -250,5 +254,43 @@ def fused_pair(
             if Hc is not None:
                 Hc[big] *= sw[:, None, None]
         return r.reshape(2 * n), H.reshape(2 * n, 6), None if Hc is None else Hc.reshape(2 * n, 6)
+
+    return error, lin
+
+
+def _compiled_pair(c: _Corners, kern: Callable[..., int]) -> tuple[ErrorFn, LinFn]:
+    """:func:`fused_pair` on the compiled loop (:mod:`tagvio.estimator.tag_kernel`): the same
+    results; ``error`` keeps its last result, and ``lin`` recomputes (the loop is cheaper than
+    what reusing the projection saved)."""
+    n = c.u_m.shape[0]
+    model = tag_kernel.MODEL_IDS[c.model]
+    kc = tag_kernel.coefficients(c.model, c.coeffs)
+    f = np.array(c.f, dtype=np.float64)
+    T_bc0 = np.eye(4)
+    T_bc0[:3, :3] = c.R_bc
+    T_bc0[:3, 3] = c.t_bc
+    none = np.zeros((0, 0))
+    args = (model, kc, f, float(c.r2max), float(c.inv_s), float(c.huber_k))
+    last: list[Any] = [None, None]
+
+    def error(T_w_b: FloatArray, T_b_c: FloatArray | None = None) -> FloatArray | None:
+        at = T_w_b.tobytes() if T_b_c is None else T_w_b.tobytes() + T_b_c.tobytes()
+        if at == last[0]:
+            return last[1]  # type: ignore[no-any-return]
+        r = np.empty(2 * n)
+        if kern(*args, T_w_b, T_bc0 if T_b_c is None else T_b_c, c.p_w, c.u_m, c.v_m, 0, r, none, none):
+            return None
+        last[0], last[1] = at, r
+        return r
+
+    def lin(T_w_b: FloatArray, T_b_c: FloatArray | None = None
+            ) -> tuple[FloatArray, FloatArray, FloatArray | None] | None:
+        r = np.empty(2 * n)
+        H = np.empty((2 * n, 6))
+        Hc = np.empty((2 * n, 6)) if T_b_c is not None else none
+        if kern(*args, T_w_b, T_bc0 if T_b_c is None else T_b_c, c.p_w, c.u_m, c.v_m,
+                1 if T_b_c is None else 2, r, H, Hc):
+            return None
+        return r, H, None if T_b_c is None else Hc
 
     return error, lin

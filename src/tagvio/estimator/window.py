@@ -27,6 +27,7 @@ from tagvio.estimator.factor_seam import (
     corner_errors_px,
 )
 from tagvio.estimator.keys import elimination_ordering
+from tagvio.estimator.levenberg import LevenbergMarquardt
 from tagvio.estimator.marginal import cost_floor, marginal_factor
 from tagvio.estimator.params import PARAMS
 
@@ -354,7 +355,7 @@ class Window:
         params.setMaxIterations(max(n_max, 1))
         floor = self._floor
         try:
-            opt = gtsam.LevenbergMarquardtOptimizer(graph, start, params)
+            opt = LevenbergMarquardt(graph, start, params)
             e0 = e = float(opt.error())
             # gtsam's convergence test (relative decrease <= relative_tol, absolute <= 1e-9),
             # relative to the cost beyond the marginal priors' constant (see optimize)

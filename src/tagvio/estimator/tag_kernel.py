@@ -1,0 +1,183 @@
+"""The fused tag corner factor's compiled loop (numba): residuals and Jacobians, one corner at a time.
+
+The same numbers as :mod:`tagvio.estimator.tag_fast`'s array path (to round-off: tested to 1e-12
+in tests/estimator/test_tag_kernel.py), which stays where numba is not installed: the rigid
+transforms ``p_b = R_wb^T (p_w - t_wb)``, ``p_c = R_bc^T (p_b - t_bc)``; the models of
+:mod:`tagvio.geometry.distortion` (``none``, ``radtan`` with ``k3``, ``equidistant``, with its
+series at the centre); the whitened residual; the Huber scaling of the error (``sqrt(2 rho(e)) /
+e``) or the IRLS weight of the linearization (``sqrt(k / e)``); the pose Jacobian
+``J R_bc^T [[p_b]x, -I]`` and the extrinsic one ``J [[p_c]x, -I]``. The array path spends most
+of its time on the many small array operations of a factor of 100-150 corners (measured on a
+144-corner factor: the linearization 173 -> see docs/estimator.md). ``kernel()`` returns 1 (the
+caller takes the general path) where a corner is behind the camera or outside the distortion's
+valid range, as the array path returns None.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+__all__ = ["MODEL_IDS", "kernel"]
+
+#: the kernel's model numbers
+MODEL_IDS = {"none": 0, "radtan": 1, "equidistant": 2}
+_SMALL_R = 1e-8  # geometry.distortion's: the equidistant model is the identity below this radius
+
+
+def _corners(model: int, kc: Any, f: Any, r2max: float, inv_s: float, huber_k: float, T_wb: Any,
+             T_bc: Any, p_w: Any, u_m: Any, v_m: Any, mode: int, r: Any, H: Any,
+             Hc: Any) -> int:  # pragma: no cover (compiled; tested against the array path)
+    """``mode`` 0: the Huber-scaled residual into ``r`` (2N,); 1: the IRLS-weighted residual and
+    pose Jacobian into ``r``, ``H`` (2N, 6); 2: also the extrinsic Jacobian into ``Hc`` (2N, 6).
+    ``kc``: radtan ``(k1, k2, p1, p2, k3)``, equidistant ``(k1, k2, k3, k4, 0)``. Returns 0, or 1
+    where a corner needs the general path (nothing usable written then)."""
+    n = p_w.shape[0]
+    fx, fy, cx, cy = f[0], f[1], f[2], f[3]
+    kk = huber_k * huber_k
+    for i in range(n):  # the array path's test first: every corner in front and in range
+        d0 = p_w[i, 0] - T_wb[0, 3]
+        d1 = p_w[i, 1] - T_wb[1, 3]
+        d2 = p_w[i, 2] - T_wb[2, 3]
+        b0 = d0 * T_wb[0, 0] + d1 * T_wb[1, 0] + d2 * T_wb[2, 0] - T_bc[0, 3]
+        b1 = d0 * T_wb[0, 1] + d1 * T_wb[1, 1] + d2 * T_wb[2, 1] - T_bc[1, 3]
+        b2 = d0 * T_wb[0, 2] + d1 * T_wb[1, 2] + d2 * T_wb[2, 2] - T_bc[2, 3]
+        z = b0 * T_bc[0, 2] + b1 * T_bc[1, 2] + b2 * T_bc[2, 2]
+        if z <= 1e-6:
+            return 1
+        if r2max < math.inf:
+            x = (b0 * T_bc[0, 0] + b1 * T_bc[1, 0] + b2 * T_bc[2, 0]) / z
+            y = (b0 * T_bc[0, 1] + b1 * T_bc[1, 1] + b2 * T_bc[2, 1]) / z
+            if x * x + y * y >= r2max:
+                return 1
+    for i in range(n):
+        d0 = p_w[i, 0] - T_wb[0, 3]
+        d1 = p_w[i, 1] - T_wb[1, 3]
+        d2 = p_w[i, 2] - T_wb[2, 3]
+        pb0 = d0 * T_wb[0, 0] + d1 * T_wb[1, 0] + d2 * T_wb[2, 0]
+        pb1 = d0 * T_wb[0, 1] + d1 * T_wb[1, 1] + d2 * T_wb[2, 1]
+        pb2 = d0 * T_wb[0, 2] + d1 * T_wb[1, 2] + d2 * T_wb[2, 2]
+        b0 = pb0 - T_bc[0, 3]
+        b1 = pb1 - T_bc[1, 3]
+        b2 = pb2 - T_bc[2, 3]
+        pc0 = b0 * T_bc[0, 0] + b1 * T_bc[1, 0] + b2 * T_bc[2, 0]
+        pc1 = b0 * T_bc[0, 1] + b1 * T_bc[1, 1] + b2 * T_bc[2, 1]
+        pc2 = b0 * T_bc[0, 2] + b1 * T_bc[1, 2] + b2 * T_bc[2, 2]
+        iz = 1.0 / pc2
+        x = pc0 * iz
+        y = pc1 * iz
+        j00 = 1.0
+        j01 = 0.0
+        j11 = 1.0
+        if model == 1:
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (kc[0] + r2 * (kc[1] + r2 * kc[4]))
+            xy = x * y
+            xd = x * radial + 2.0 * kc[2] * xy + kc[3] * (r2 + 2.0 * x * x)
+            yd = y * radial + kc[2] * (r2 + 2.0 * y * y) + 2.0 * kc[3] * xy
+            if mode > 0:
+                drad = kc[0] + r2 * (2.0 * kc[1] + 3.0 * kc[4] * r2)
+                j00 = radial + 2.0 * x * x * drad + 2.0 * kc[2] * y + 6.0 * kc[3] * x
+                j01 = 2.0 * xy * drad + 2.0 * kc[2] * x + 2.0 * kc[3] * y
+                j11 = radial + 2.0 * y * y * drad + 6.0 * kc[2] * y + 2.0 * kc[3] * x
+        elif model == 2:
+            rr = math.hypot(x, y)
+            th = math.atan(rr)
+            t2 = th * th
+            small = rr < _SMALL_R
+            rs = 1.0 if small else rr
+            th_d = th * (1.0 + t2 * (kc[0] + t2 * (kc[1] + t2 * (kc[2] + t2 * kc[3]))))
+            scale = 1.0 if small else th_d / rs
+            xd = scale * x
+            yd = scale * y
+            if mode > 0:
+                if small:
+                    dsr = 2.0 * (kc[0] - 1.0 / 3.0)
+                else:
+                    dd = 1.0 + t2 * (3.0 * kc[0] + t2 * (5.0 * kc[1] + t2 * (7.0 * kc[2] + t2 * 9.0 * kc[3])))
+                    dsr = (dd / (1.0 + rs * rs) * rs - scale * rs) / (rs * rs * rs)
+                j00 = scale + dsr * x * x
+                j01 = dsr * x * y
+                j11 = scale + dsr * y * y
+        else:
+            xd = x
+            yd = y
+        r0 = (fx * xd + cx - u_m[i]) * inv_s
+        r1 = (fy * yd + cy - v_m[i]) * inv_s
+        e2 = r0 * r0 + r1 * r1
+        if mode == 0:
+            if e2 > kk:
+                qk = huber_k / math.sqrt(e2)
+                s = math.sqrt(max(2.0 * qk - qk * qk, 0.0))
+                r0 *= s
+                r1 *= s
+            r[2 * i] = r0
+            r[2 * i + 1] = r1
+            continue
+        sw = math.sqrt(huber_k / math.sqrt(e2)) if e2 > kk else 1.0
+        r[2 * i] = r0 * sw
+        r[2 * i + 1] = r1 * sw
+        a = fx * inv_s * iz * sw
+        b = fy * inv_s * iz * sw
+        # d r / d p_c (whitened, weighted)
+        P00 = a * j00
+        P01 = a * j01
+        P02 = -a * (j00 * x + j01 * y)
+        P10 = b * j01
+        P11 = b * j11
+        P12 = -b * (j01 * x + j11 * y)
+        for row in range(2):
+            q0 = P00 if row == 0 else P10
+            q1 = P01 if row == 0 else P11
+            q2 = P02 if row == 0 else P12
+            # d r / d p_b = P R_bc^T
+            a0 = q0 * T_bc[0, 0] + q1 * T_bc[0, 1] + q2 * T_bc[0, 2]
+            a1 = q0 * T_bc[1, 0] + q1 * T_bc[1, 1] + q2 * T_bc[1, 2]
+            a2 = q0 * T_bc[2, 0] + q1 * T_bc[2, 1] + q2 * T_bc[2, 2]
+            k = 2 * i + row
+            H[k, 0] = a1 * pb2 - a2 * pb1
+            H[k, 1] = a2 * pb0 - a0 * pb2
+            H[k, 2] = a0 * pb1 - a1 * pb0
+            H[k, 3] = -a0
+            H[k, 4] = -a1
+            H[k, 5] = -a2
+            if mode == 2:
+                Hc[k, 0] = q1 * pc2 - q2 * pc1
+                Hc[k, 1] = q2 * pc0 - q0 * pc2
+                Hc[k, 2] = q0 * pc1 - q1 * pc0
+                Hc[k, 3] = -q0
+                Hc[k, 4] = -q1
+                Hc[k, 5] = -q2
+    return 0
+
+
+_SIGNATURE = (
+    "int64(int64, float64[:], float64[:], float64, float64, float64, float64[:, :], float64[:, :], "
+    "float64[:, :], float64[:], float64[:], int64, float64[:], float64[:, :], float64[:, :])"
+)
+
+
+@functools.cache
+def kernel() -> Callable[..., int] | None:
+    """The compiled loop, or None where numba is not installed (the array path); made once."""
+    try:
+        from numba import njit
+    except ImportError:  # the array path
+        return None
+    fn: Callable[..., int] = njit(_SIGNATURE, cache=True, nogil=True)(_corners)
+    return fn
+
+
+def coefficients(model: str, coeffs: tuple[float, ...]) -> np.ndarray:
+    """The kernel's five coefficients of a camera model (:data:`MODEL_IDS`' order)."""
+    out = np.zeros(5)
+    if model == "radtan":
+        out[:4] = coeffs[:4]
+        out[4] = coeffs[4] if len(coeffs) == 5 else 0.0
+    elif model == "equidistant":
+        out[:4] = coeffs
+    return out

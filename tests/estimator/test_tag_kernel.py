@@ -1,0 +1,83 @@
+"""The compiled corner loop gives the array path's numbers (residuals, pose and extrinsic
+Jacobians, the Huber scaling and IRLS weights; every camera model) and defers where it does."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tagvio.estimator import tag_fast, tag_kernel
+from tagvio.estimator.tag_factor import corner_points_w
+from tagvio.geometry.camera import PinholeCamera
+from tagvio.geometry.lie import se3_exp
+
+from .test_tag_fast import EQUI, NONE, RADTAN, _data
+
+RADTAN4 = PinholeCamera(752, 480, 458.0, 457.0, 367.0, 248.0, "radtan", (-0.28, 0.07, 2e-4, 1.8e-5))
+
+pytestmark = pytest.mark.skipif(tag_kernel.kernel() is None, reason="numba is not installed")
+
+
+def _pairs(camera: PinholeCamera, seed: int, huber_k: float, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    data, T_w_b = _data(camera, rng)
+    p_w = corner_points_w(data, [T for T in data.tag_T_w_t if T is not None])
+    compiled = tag_fast.fused_pair(camera, data.uv, p_w, data.T_b_c, 0.7, huber_k)
+    with monkeypatch.context() as m:
+        m.setattr(tag_kernel, "kernel", lambda: None)
+        arrays = tag_fast.fused_pair(camera, data.uv, p_w, data.T_b_c, 0.7, huber_k)
+    return compiled, arrays, T_w_b, data.T_b_c, rng
+
+
+@pytest.mark.parametrize(
+    "camera", [RADTAN, RADTAN4, NONE, EQUI], ids=["radtan5", "radtan4", "none", "equidistant"]
+)
+@pytest.mark.parametrize("huber_k", [1e9, 2.0])
+def test_the_compiled_loop_gives_the_array_paths_numbers(
+    camera: PinholeCamera, huber_k: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for seed in range(4):
+        (err_c, lin_c), (err_a, lin_a), T_w_b, T_b_c, rng = _pairs(camera, seed, huber_k, monkeypatch)
+        T = T_w_b @ se3_exp(rng.normal(0, 0.01, 6))
+        T_bc = T_b_c @ se3_exp(rng.normal(0, 0.005, 6))
+        for ext in (None, T_bc):
+            e_c, e_a = err_c(T, ext), err_a(T, ext)
+            assert e_c is not None and e_a is not None
+            np.testing.assert_allclose(e_c, e_a, rtol=1e-12, atol=1e-12)
+            l_c, l_a = lin_c(T, ext), lin_a(T, ext)
+            assert l_c is not None and l_a is not None
+            assert (l_c[2] is None) == (ext is None)
+            for x_c, x_a in zip(l_c, l_a):
+                if x_a is None:
+                    assert x_c is None
+                    continue
+                np.testing.assert_allclose(x_c, x_a, rtol=1e-12, atol=1e-10)
+        if huber_k < 10:  # the outlier (data's corner 3): sqrt(2 k e - k^2), e its whitened error
+            (plain, _), _, _, _, _ = _pairs(camera, seed, 1e9, monkeypatch)
+            p = plain(T, T_bc)  # e_c: the last loop's, at the moved extrinsics
+            assert p is not None
+            e = float(np.hypot(*p[6:8]))
+            scaled = np.sqrt(2 * huber_k * e - huber_k**2)
+            assert float(np.hypot(*e_c[6:8])) == pytest.approx(scaled, rel=1e-12)
+
+
+def test_the_compiled_loop_defers_behind_the_camera(monkeypatch: pytest.MonkeyPatch) -> None:
+    (err_c, lin_c), (err_a, lin_a), T_w_b, _, _ = _pairs(RADTAN, 1, 2.0, monkeypatch)
+    away = T_w_b @ se3_exp(np.r_[0.0, np.pi, 0.0, 0.0, 0.0, 0.0])
+    assert err_c(away) is None and lin_c(away) is None
+    assert err_a(away) is None and lin_a(away) is None
+
+
+def test_the_centre_of_the_equidistant_model_takes_its_series(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A corner on the optical axis (r = 0): the Jacobian's series, as the array path's."""
+    T_b_c = np.eye(4)
+    p_w = np.array([[0.0, 0.0, 2.0], [0.1, 0.05, 2.0]])
+    uv = np.array([[370.5, 249.0], [393.0, 262.0]])
+    compiled = tag_fast.fused_pair(EQUI, uv, p_w, T_b_c, 1.0, 1e9)
+    with monkeypatch.context() as m:
+        m.setattr(tag_kernel, "kernel", lambda: None)
+        arrays = tag_fast.fused_pair(EQUI, uv, p_w, T_b_c, 1.0, 1e9)
+    a, b = compiled[1](np.eye(4)), arrays[1](np.eye(4))
+    assert a is not None and b is not None
+    np.testing.assert_allclose(a[1], b[1], rtol=1e-12, atol=1e-12)
+    assert np.all(np.isfinite(a[1]))
