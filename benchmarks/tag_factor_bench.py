@@ -1,6 +1,7 @@
 """Speed of the tag corner factor's fused path (tagvio.estimator.tag_fast) per call: the error
 evaluation, and an error evaluation followed by the linearization at the same pose (what
-Levenberg-Marquardt does), for each camera model at 16 and 144 corners (4 and 36 tags).
+Levenberg-Marquardt does), for each camera model at 16 and 144 corners (4 and 36 tags), on the
+compiled loop (tagvio.estimator.tag_kernel) and on the array path (the one where numba is absent).
 
     PYTHONPATH=src /work/venv/bin/python benchmarks/tag_factor_bench.py [--repeats 40]
 
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tagvio.estimator import tag_kernel
 from tagvio.estimator.tag_fast import fused_pair
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.lie import se3_exp
@@ -39,17 +41,19 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=40)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "tag_factor_bench.json"))
     args = ap.parse_args()
-    rng = np.random.default_rng(0)
     rows = []
-    print(f"{'model':>12} {'corners':>7} {'error us':>9} {'error+lin us':>12}")
-    for n in (16, 144):
+    compiled = tag_kernel.kernel
+    print(f"{'model':>12} {'corners':>7} {'path':>9} {'error us':>9} {'error+lin us':>12}")
+    for n, path in [(n, path) for n in (16, 144) for path in ("compiled", "arrays")]:
+        tag_kernel.kernel = compiled if path == "compiled" else (lambda: None)  # type: ignore[assignment]
+        rng = np.random.default_rng(n)  # the same corners and poses on both paths
         p_c = np.c_[rng.uniform(-1.2, 1.2, (n, 2)), np.full(n, 3.0)]
         poses = [se3_exp(rng.normal(0.0, 1e-3, 6)) for _ in range(300)]
         for name, cam in CAMERAS.items():
             uv = cam.project(p_c)[0] + rng.normal(0.0, 0.3, (n, 2))
             pair = fused_pair(cam, uv, p_c, np.eye(4), 0.3, 1.345)
             if pair is None or pair[0](poses[0]) is None:
-                print(f"{name:>12} {n:>7} {'-':>9} {'-':>12}")
+                print(f"{name:>12} {n:>7} {path:>9} {'-':>9} {'-':>12}")
                 continue
             err, lin = pair
             best_e = best_el = float("inf")
@@ -63,9 +67,9 @@ def main() -> int:
                     err(T)
                     lin(T)
                 best_el = min(best_el, (time.process_time() - t) / len(poses))
-            rows.append({"model": name, "corners": n, "error_us": best_e * 1e6,
+            rows.append({"model": name, "corners": n, "path": path, "error_us": best_e * 1e6,
                          "error_lin_us": best_el * 1e6})
-            print(f"{name:>12} {n:>7} {best_e * 1e6:>9.1f} {best_el * 1e6:>12.1f}")
+            print(f"{name:>12} {n:>7} {path:>9} {best_e * 1e6:>9.1f} {best_el * 1e6:>12.1f}")
     out = {
         "machine": {
             "python": platform.python_version(),

@@ -81,3 +81,22 @@ def test_the_centre_of_the_equidistant_model_takes_its_series(monkeypatch: pytes
     assert a is not None and b is not None
     np.testing.assert_allclose(a[1], b[1], rtol=1e-12, atol=1e-12)
     assert np.all(np.isfinite(a[1]))
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1e-3, 0.05, 1.0])
+def test_the_exposure_pose_is_gtsams(scale: float) -> None:
+    """``T_wb Exp(t_d [omega_b, R_wb^T v_w])`` against gtsam's Expmap, across the series' switch."""
+    import gtsam
+
+    expo = tag_kernel.exposure()
+    assert expo is not None
+    rng = np.random.default_rng(int(scale * 1e6) % 1000)
+    for _ in range(5):
+        T_wb = se3_exp(rng.normal(0, 1.0, 6))
+        v_w, omega_b = rng.normal(0, 1.0, 3), rng.normal(0, 1.0, 3) * scale / 0.02
+        t_d = 0.02 * rng.choice([-1.0, 1.0])
+        out = np.empty((4, 4))
+        expo(T_wb, v_w, omega_b, t_d, out)
+        xi = t_d * np.concatenate((omega_b, T_wb[:3, :3].T @ v_w))
+        ref = T_wb @ gtsam.Pose3.Expmap(xi).matrix()
+        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-14)

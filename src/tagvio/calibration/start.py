@@ -126,11 +126,12 @@ def initial_intrinsics(
     return cam, float(rms)
 
 
-def view_pose(camera: PinholeCamera, view: TargetView) -> FloatArray | None:
-    """``T_c_t`` of one view by PnP (IPPE on the normalized corners, then refined); None if it fails."""
+def view_pose(camera: PinholeCamera, view: TargetView, xn: FloatArray | None = None) -> FloatArray | None:
+    """``T_c_t`` of one view by PnP (IPPE on the normalized corners, then refined); None if it fails.
+    ``xn``: the view's corners undistorted already (``camera.undistort(view.uv)``)."""
     import cv2
 
-    xn = camera.undistort(view.uv)
+    xn = camera.undistort(view.uv) if xn is None else xn
     ok = np.all(np.isfinite(xn), axis=1)
     if int(ok.sum()) < 4:
         return None
@@ -180,8 +181,12 @@ def start_cameras(
     kept: dict[str, list[TargetView]] = {}
     for c in names:
         T_c_t[c], kept[c] = {}, []
-        for v in views[c]:
-            T = view_pose(cams[c], v)
+        # every view's corners undistorted in one call (per point the same numbers: the inversion
+        # iterates each point on its own; 2,400 calls took 2.2 s on a 60 s stereo recording)
+        xn_all = cams[c].undistort(np.concatenate([v.uv for v in views[c]])) if views[c] else np.zeros((0, 2))
+        ends = np.cumsum([len(v.uv) for v in views[c]])
+        for v, end in zip(views[c], ends):
+            T = view_pose(cams[c], v, xn_all[end - len(v.uv):end])
             if T is None:
                 counts["views_pnp_failed"] += 1
                 continue

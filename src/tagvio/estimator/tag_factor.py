@@ -46,6 +46,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+import tagvio.estimator.tag_kernel as tag_kernel
 from tagvio.estimator.intrinsics import camera_at, pixel_jacobian_intrinsics
 from tagvio.estimator.params import INTRINSICS
 from tagvio.estimator.tag_fast import PixelErrors, cross_rows, fused_pair
@@ -377,9 +378,16 @@ def _make_time_offset_factor(
     n = lay.n
     omega_b = np.asarray(to.omega_b, dtype=np.float64).reshape(3)
     fast, fast_lin = _fast_pair(data, lay, sigma_px, huber_k)
+    expo = tag_kernel.exposure() if fast is not None else None
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
         T_w_b = values.atPose3(pose_key).matrix()
+        if H is None and expo is not None and fast is not None:  # the error alone: compiled
+            T_e0 = np.empty((4, 4))
+            expo(T_w_b, values.atVector(vel_key), omega_b, float(values.atVector(td_key)[0]), T_e0)
+            out = fast(T_e0, values.atPose3(lay.ext_key).matrix() if lay.ext_key is not None else None)
+            if out is not None:
+                return out
         R_wb = T_w_b[:3, :3]
         t_d = float(values.atVector(td_key)[0])
         v_b = R_wb.T @ np.asarray(values.atVector(vel_key)).reshape(3)

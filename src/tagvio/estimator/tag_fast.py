@@ -27,7 +27,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from tagvio.estimator import tag_kernel
+import tagvio.estimator.tag_kernel as tag_kernel
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.distortion import Parts, distort_jacobian, distort_parts
 

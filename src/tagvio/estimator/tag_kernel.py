@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MODEL_IDS", "kernel"]
+__all__ = ["MODEL_IDS", "coefficients", "exposure", "kernel"]
 
 #: the kernel's model numbers
 MODEL_IDS = {"none": 0, "radtan": 1, "equidistant": 2}
@@ -153,6 +153,61 @@ def _corners(model: int, kc: Any, f: Any, r2max: float, inv_s: float, huber_k: f
                 Hc[k, 4] = -q1
                 Hc[k, 5] = -q2
     return 0
+
+
+def _exposure(T_wb: Any, v_w: Any, omega_b: Any, t_d: float, T_e: Any) -> None:  # pragma: no cover
+    """The exposure pose ``T_e = T_wb Exp(t_d [omega_b, R_wb^T v_w])`` into ``T_e`` (4, 4): gtsam's
+    ``Pose3.Expmap`` (rotation by Rodrigues, translation by the left Jacobian of SO(3); the
+    series below 1e-4 rad), tested equal to it to 1e-15."""
+    w0, w1, w2 = t_d * omega_b[0], t_d * omega_b[1], t_d * omega_b[2]
+    u0 = t_d * (T_wb[0, 0] * v_w[0] + T_wb[1, 0] * v_w[1] + T_wb[2, 0] * v_w[2])
+    u1 = t_d * (T_wb[0, 1] * v_w[0] + T_wb[1, 1] * v_w[1] + T_wb[2, 1] * v_w[2])
+    u2 = t_d * (T_wb[0, 2] * v_w[0] + T_wb[1, 2] * v_w[1] + T_wb[2, 2] * v_w[2])
+    th2 = w0 * w0 + w1 * w1 + w2 * w2
+    if th2 < 1e-8:
+        A = 1.0 - th2 / 6.0
+        B = 0.5 - th2 / 24.0
+        C = 1.0 / 6.0 - th2 / 120.0
+    else:
+        th = math.sqrt(th2)
+        A = math.sin(th) / th
+        B = (1.0 - math.cos(th)) / th2
+        C = (1.0 - A) / th2
+    W = np.empty((3, 3))
+    W[0, 0], W[0, 1], W[0, 2] = 0.0, -w2, w1
+    W[1, 0], W[1, 1], W[1, 2] = w2, 0.0, -w0
+    W[2, 0], W[2, 1], W[2, 2] = -w1, w0, 0.0
+    w = (w0, w1, w2)
+    R = np.empty((3, 3))
+    V = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            W2 = w[i] * w[j] - (th2 if i == j else 0.0)
+            eye = 1.0 if i == j else 0.0
+            R[i, j] = eye + A * W[i, j] + B * W2
+            V[i, j] = eye + B * W[i, j] + C * W2
+    t = np.empty(3)  # the translation of Exp(xi): V u
+    for i in range(3):
+        t[i] = V[i, 0] * u0 + V[i, 1] * u1 + V[i, 2] * u2
+    for i in range(3):
+        for j in range(3):
+            T_e[i, j] = T_wb[i, 0] * R[0, j] + T_wb[i, 1] * R[1, j] + T_wb[i, 2] * R[2, j]
+        T_e[i, 3] = T_wb[i, 0] * t[0] + T_wb[i, 1] * t[1] + T_wb[i, 2] * t[2] + T_wb[i, 3]
+    T_e[3, 0], T_e[3, 1], T_e[3, 2], T_e[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
+_EXPOSURE_SIGNATURE = "void(float64[:, :], float64[:], float64[:], float64, float64[:, :])"
+
+
+@functools.cache
+def exposure() -> Callable[..., None] | None:
+    """The compiled exposure pose, or None where numba is not installed; made once."""
+    try:
+        from numba import njit
+    except ImportError:
+        return None
+    fn: Callable[..., None] = njit(_EXPOSURE_SIGNATURE, cache=True, nogil=True)(_exposure)
+    return fn
 
 
 _SIGNATURE = (
