@@ -25,6 +25,7 @@ from tagvio.io.records import ImuData
 from tagvio.io.tagmap import TagMap
 
 __all__ = [
+    "PREPASS_KEYFRAME_INTERVAL_S",
     "PRIOR_DIST",
     "PRIOR_POS_M",
     "PRIOR_PX",
@@ -41,6 +42,10 @@ PRIOR_DIST = 1.0  # ... of each distortion coefficient
 PRIOR_ROT_RAD = 0.5  # prior sigma of T_b_c's rotation around the hand-eye start (rad)
 PRIOR_POS_M = 0.5  # ... of its translation (m)
 PRIOR_TIME_S = 0.05  # prior sigma of the time offset around the correlation's start (s)
+#: the estimator's pass before the batch keeps the last frames (no keyframe spacing): its only
+#: job is the batch's start, and on a 60 s stereo recording it took half the time (15.8 -> 8.9 s)
+#: for the same batch solution (to 4e-10 in T_b_c)
+PREPASS_KEYFRAME_INTERVAL_S = 0.0
 #: a remainder of the time offset beyond this (s) re-stamps the frames and solves again
 RESTAMP_S = 1e-3
 RESTAMP_PASSES = 2  # at most this many more solves
@@ -91,6 +96,7 @@ def solve_visual_inertial(
         time_offset_sigma_s=PRIOR_TIME_S,
         tag_map_gravity_aligned=False,
         estimate_unknown_tags=False,
+        keyframe_interval_s=PREPASS_KEYFRAME_INTERVAL_S,
         pixel_sigma_px=float(pixel_sigma_px),
     )
     # The frames go onto the IMU clock at the start's offset; the batch estimates the remainder
