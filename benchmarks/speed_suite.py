@@ -11,17 +11,17 @@
         --out benchmarks/results/speed_suite_aprilgrid.json
 
 Each revision is cloned from this repository's commits into a temporary folder (uncommitted
-changes are not measured); the scene is simulated once (EuRoC folder with rendered images and the
-simulator's tag detections, which ``tagvio run`` reads instead of detecting). Every run is a fresh
-interpreter with that revision's ``src`` first on the path, running ``tagvio run``'s runner in
-process; the variants take turns in each repeat (base, head, head builtin, base, ...), since this
-machine's speed drifts between minutes. Per run: real-time factor (data seconds per wall second),
-CPU seconds (main process and the matching process), per-stage mean ms per frame from
-``timing.csv``'s summary (frontend, build, optimize, marginalize, estimator), peak RSS (the main
-process's VmHWM; the matching process's ru_maxrss, which starts from its parent's size at the
-spawn), ATE (translation RMSE, SE(3) alignment) and the load average.
-Prints a table (medians over the repeats, and head/base ratios) and writes
-benchmarks/results/speed_suite.json.
+changes are not measured) and its compiled kernels built there once (:data:`WARM`); the scene is
+simulated once (EuRoC folder with rendered images and the simulator's tag detections, which
+``tagvio run`` reads instead of detecting). Every run is a fresh interpreter with that revision's
+``src`` first on the path, running ``tagvio run``'s runner in process; the variants take turns in
+each repeat (base, head, head builtin, base, ...), since this machine's speed drifts between
+minutes. Per run: real-time factor (data seconds per wall second), CPU seconds (main process and
+the matching process), per-stage mean ms per frame from ``timing.csv``'s summary (frontend, build,
+optimize, marginalize, estimator), peak RSS (the main process's VmHWM; the matching process's
+ru_maxrss, which starts from its parent's size at the spawn), ATE (translation RMSE, SE(3)
+alignment) and the load average. Prints a table (medians over the repeats, and head/base ratios)
+and writes benchmarks/results/speed_suite.json.
 """
 
 from __future__ import annotations
@@ -81,9 +81,26 @@ if __name__ == "__main__":  # the matching process (spawn) imports this file aga
 '''
 
 
+#: compiled kernels a revision may have (numba, cache=True): built once before the timed runs, as
+#: on a user's machine after the first run (the first build takes ~3 s)
+WARM = """
+import importlib
+for name in ("tagvio.estimator.tag_kernel", "tagvio.frontend.patch_kernel"):
+    try:
+        m = importlib.import_module(name)
+    except ImportError:
+        continue
+    for fn in ("kernel", "exposure"):
+        if hasattr(m, fn):
+            getattr(m, fn)()
+"""
+
+
 def _clone(rev: str, where: Path) -> Path:
     subprocess.run(["git", "clone", "-q", str(ROOT), str(where)], check=True)
     subprocess.run(["git", "-C", str(where), "checkout", "-q", rev], check=True)
+    env = {**os.environ, "PYTHONPATH": str(where / "src")}
+    subprocess.run([sys.executable, "-c", WARM], env=env, check=True, cwd=str(where))
     return where
 
 
