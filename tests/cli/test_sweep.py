@@ -37,7 +37,7 @@ def test_ctrl_c_keeps_finished_cells_and_stops_the_ray_it_started(tmp_path: Path
     pytest.importorskip("ray", reason='tagvio sweep needs Ray: pip install -e ".[cluster]"')
     psutil = pytest.importorskip("psutil", reason="psutil (installed with Ray) lists the Ray processes")
     (tmp_path / "s.yaml").write_text("recordings: [{scenario: default, duration_s: 2, seeds: [0, 1]},\n"
-                                     "             {scenario: default, duration_s: 60, name: long}]\n"
+                                     "             {scenario: default, duration_s: 240, name: long}]\n"
                                      "cell_reports: false\n")
     out = tmp_path / "out"
     # a session of its own: Ctrl-C in a terminal signals the whole foreground process group
