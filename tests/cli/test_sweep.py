@@ -37,13 +37,16 @@ def test_ctrl_c_keeps_finished_cells_and_stops_the_ray_it_started(tmp_path: Path
     pytest.importorskip("ray", reason='tagvio sweep needs Ray: pip install -e ".[cluster]"')
     psutil = pytest.importorskip("psutil", reason="psutil (installed with Ray) lists the Ray processes")
     (tmp_path / "s.yaml").write_text("recordings: [{scenario: default, duration_s: 2, seeds: [0, 1]},\n"
-                                     "             {scenario: default, duration_s: 240, name: long}]\n"
+                                     "             {scenario: default, duration_s: 60, name: long}]\n"
                                      "cell_reports: false\n")
     out = tmp_path / "out"
-    # a session of its own: Ctrl-C in a terminal signals the whole foreground process group
+    # a session of its own: Ctrl-C in a terminal signals the whole foreground process group. SIGINT
+    # at its default there, as in a terminal's foreground job: a test run started in the background
+    # by a shell without job control inherits it ignored, and tagvio keeps an ignored SIGINT so
     proc = subprocess.Popen([sys.executable, "-m", "tagvio.cli.main", "sweep", str(tmp_path / "s.yaml"),
                              "--out", str(out), "--jobs", "2", "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     long_cell = out / "cells" / "long-seed0" / "set0"
     try:
         deadline = time.monotonic() + 240
