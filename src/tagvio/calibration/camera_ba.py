@@ -106,15 +106,15 @@ class _Problem:
     ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray | None, FloatArray | None, FloatArray | None]:
         o = self.obs[c]
         R0, t0 = poses[o.f, :3, :3], poses[o.f, :3, 3]
-        p0 = np.matmul(R0, o.P[:, :, None])[:, :, 0] + t0
+        p0 = np.einsum("nij,nj->ni", R0, o.P) + t0
         E = ext[c]
         pc = p0 @ E[:3, :3].T + E[:3, 3]
         if not jac:
             uv, valid = cams[c].project(pc)
             return uv - o.uv, valid, None, None, None
         uv, Jp, Jth, valid = cams[c].project_with_jacobians(pc)
-        # batched matmuls, not einsum (numpy's einsum of 3 operands or with a summed index of
-        # size 2 is several times slower: 3.4 s of a 60 s stereo calibration's 10 s camera-only part)
+        # batched matmuls: numpy's three-operand einsum here took 3.4 s of a 60 s stereo
+        # calibration's 10 s camera-only part (the J^T J products below: ~1.2x faster as matmuls)
         Jf = np.matmul(Jp @ E[:3, :3], _pose_jac(p0))
         Je = np.matmul(Jp, _pose_jac(pc))
         return uv - o.uv, valid, Jf, Jth, Je

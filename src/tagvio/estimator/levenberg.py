@@ -48,7 +48,6 @@ class LevenbergMarquardt:
         self._upper = float(params.getlambdaUpperBound())
         self._relative_tol = float(params.getRelativeErrorTol())
         self._iterations = 0
-        self.inner_iterations = 0
         self._ordering = graph.orderingCOLAMD()
         zero = self._values.zeroVectors()
         self._dims = [(int(k), int(zero.at(k).shape[0])) for k in self._values.keys()]
@@ -102,7 +101,6 @@ class LevenbergMarquardt:
                         success = change / lin_change > MIN_MODEL_FIDELITY  # the model's fidelity
                     if abs(change) < self._relative_tol * self._error:
                         stop = True
-            self.inner_iterations += 1
             if success:
                 self._lambda = max(self._lower, self._lambda / self._factor)
                 self._values, self._error = new_values, new_error

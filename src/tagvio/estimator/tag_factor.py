@@ -65,6 +65,7 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 _FORWARD = np.array([0.0, 0.0, 1.0])
+_NO_JACOBIAN = np.zeros((0, 6))  # the pose Jacobian of an evaluation without H (read-only use)
 
 
 def huber_scale(e: FloatArray, k: float) -> tuple[FloatArray, FloatArray]:
@@ -317,7 +318,7 @@ def _general_path(
     e = np.sqrt(np.einsum("ni,ni->n", r, r))
     sw, se = huber_scale(e, huber_k)
     if H is None:
-        return (r * se[:, None]).reshape(2 * n), np.zeros((0, 6))
+        return (r * se[:, None]).reshape(2 * n), _NO_JACOBIAN
     sw3 = sw[:, None, None]
     lay.static_jacobians(H, first_static, H_bc, H_wt, sw3)
     if lay.intr_key is not None:
@@ -334,6 +335,24 @@ def _fast_pair(data: TagCornerFactorData, lay: _Layout, sigma_px: float, huber_k
     return fused_pair(data.camera, data.uv, lay.p_w_const, lay.T_b_c, sigma_px, huber_k)
 
 
+def _fused_at(
+    fast: Any, fast_lin: Any, lay: _Layout, values: gtsam.Values, T_pose: FloatArray,
+    H: list[FloatArray] | None, ext_slot: int,
+) -> tuple[FloatArray, FloatArray] | None:
+    """The fused ``(residual, pose Jacobian)`` at the body pose ``T_pose`` (the Jacobian only with
+    ``H``; the extrinsic one written into ``H[ext_slot]``), or None: the general path."""
+    T_b_c_var = values.atPose3(lay.ext_key).matrix() if lay.ext_key is not None else None
+    if H is None:
+        out = fast(T_pose, T_b_c_var)
+        return None if out is None else (out, _NO_JACOBIAN)
+    res = fast_lin(T_pose, T_b_c_var)
+    if res is None:
+        return None
+    if res[2] is not None:
+        H[ext_slot] = res[2]
+    return res[0], res[1]
+
+
 def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: float) -> gtsam.CustomFactor:
     """The CustomFactor for ``data`` (unit noise model: whitening and robust weights inside).
 
@@ -347,19 +366,11 @@ def make_tag_corner_factor(data: TagCornerFactorData, sigma_px: float, huber_k: 
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
         T_w_b = values.atPose3(data.pose_key).matrix()
-        if fast is not None and fast_lin is not None:
-            T_b_c_var = values.atPose3(lay.ext_key).matrix() if lay.ext_key is not None else None
-            if H is None:
-                out = fast(T_w_b, T_b_c_var)
-                if out is not None:
-                    return out
-            else:
-                res = fast_lin(T_w_b, T_b_c_var)
-                if res is not None:
-                    H[0] = res[1]
-                    if res[2] is not None:
-                        H[1] = res[2]
-                    return res[0]
+        got = _fused_at(fast, fast_lin, lay, values, T_w_b, H, 1) if fast is not None else None
+        if got is not None:
+            if H is not None:
+                H[0] = got[1]
+            return got[0]
         r_w, H_wb = _general_path(data, lay, values, T_w_b, H, sigma_px, huber_k, 1)
         if H is not None:
             H[0] = H_wb
@@ -378,41 +389,26 @@ def _make_time_offset_factor(
     n = lay.n
     omega_b = np.asarray(to.omega_b, dtype=np.float64).reshape(3)
     fast, fast_lin = _fast_pair(data, lay, sigma_px, huber_k)
-    expo = tag_kernel.exposure() if fast is not None else None
+    expo = tag_kernel.exposure()
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
         T_w_b = values.atPose3(pose_key).matrix()
-        if H is None and expo is not None and fast is not None:  # the error alone: compiled
-            T_e0 = np.empty((4, 4))
-            expo(T_w_b, values.atVector(vel_key), omega_b, float(values.atVector(td_key)[0]), T_e0)
-            out = fast(T_e0, values.atPose3(lay.ext_key).matrix() if lay.ext_key is not None else None)
-            if out is not None:
-                return out
         R_wb = T_w_b[:3, :3]
         t_d = float(values.atVector(td_key)[0])
-        v_b = R_wb.T @ np.asarray(values.atVector(vel_key)).reshape(3)
-        w = np.concatenate((omega_b, v_b))
-        xi = t_d * w
-        E = gtsam.Pose3.Expmap(xi)
-        T_e = T_w_b @ E.matrix()
-        He: FloatArray | None = None
-        if fast is not None and fast_lin is not None:  # the fused projection at the exposure pose
-            T_b_c_var = values.atPose3(lay.ext_key).matrix() if lay.ext_key is not None else None
-            if H is None:
-                out = fast(T_e, T_b_c_var)
-                if out is not None:
-                    return out
-            else:
-                res = fast_lin(T_e, T_b_c_var)
-                if res is not None:
-                    r_w, He = res[0], res[1]
-                    if res[2] is not None:
-                        H[3] = res[2]
-        if He is None:
-            r_w, He = _general_path(data, lay, values, T_e, H, sigma_px, huber_k, 3)
-            if H is None:
-                return r_w
-        assert H is not None and He is not None
+        if H is None and expo is not None:  # the error alone: the exposure pose compiled
+            T_e = np.empty((4, 4))
+            expo(T_w_b, values.atVector(vel_key), omega_b, t_d, T_e)
+        else:
+            v_b = R_wb.T @ np.asarray(values.atVector(vel_key)).reshape(3)
+            w = np.concatenate((omega_b, v_b))
+            xi = t_d * w
+            E = gtsam.Pose3.Expmap(xi)
+            T_e = T_w_b @ E.matrix()
+        # the fused projection at the exposure pose, else the general path
+        got = _fused_at(fast, fast_lin, lay, values, T_e, H, 3) if fast is not None else None
+        r_w, He = got if got is not None else _general_path(data, lay, values, T_e, H, sigma_px, huber_k, 3)
+        if H is None:
+            return r_w
         Jr = np.asarray(gtsam.Pose3.ExpmapDerivative(xi))
         A = np.array(E.inverse().AdjointMap())
         A[:, :3] += t_d * (Jr[:, 3:] @ _skew(v_b))

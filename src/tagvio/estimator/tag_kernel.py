@@ -7,9 +7,10 @@ transforms ``p_b = R_wb^T (p_w - t_wb)``, ``p_c = R_bc^T (p_b - t_bc)``; the mod
 series at the centre); the whitened residual; the Huber scaling of the error (``sqrt(2 rho(e)) /
 e``) or the IRLS weight of the linearization (``sqrt(k / e)``); the pose Jacobian
 ``J R_bc^T [[p_b]x, -I]`` and the extrinsic one ``J [[p_c]x, -I]``. The array path spends most
-of its time on the many small array operations of a factor of 100-150 corners (measured on a
-144-corner factor: the linearization 173 -> see docs/estimator.md). ``kernel()`` returns 1 (the
-caller takes the general path) where a corner is behind the camera or outside the distortion's
+of its time on the many small array operations of a factor of 100-150 corners (measured on 144
+radtan corners, ``benchmarks/tag_factor_bench.py``: an error evaluation 69 -> 6.9 us, an error
+and a linearization 166 -> 18 us). The compiled loop returns 1
+(the caller takes the general path) where a corner is behind the camera or outside the distortion's
 valid range, as the array path returns None.
 """
 
@@ -22,11 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from tagvio.geometry.distortion import SMALL_R  # a constant of the compiled loop
+
 __all__ = ["MODEL_IDS", "coefficients", "exposure", "kernel"]
 
 #: the kernel's model numbers
 MODEL_IDS = {"none": 0, "radtan": 1, "equidistant": 2}
-_SMALL_R = 1e-8  # geometry.distortion's: the equidistant model is the identity below this radius
 
 
 def _corners(model: int, kc: Any, f: Any, r2max: float, inv_s: float, huber_k: float, T_wb: Any,
@@ -88,7 +90,7 @@ def _corners(model: int, kc: Any, f: Any, r2max: float, inv_s: float, huber_k: f
             rr = math.hypot(x, y)
             th = math.atan(rr)
             t2 = th * th
-            small = rr < _SMALL_R
+            small = rr < SMALL_R
             rs = 1.0 if small else rr
             th_d = th * (1.0 + t2 * (kc[0] + t2 * (kc[1] + t2 * (kc[2] + t2 * kc[3]))))
             scale = 1.0 if small else th_d / rs

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "SMALL_R",
     "Parts",
     "coeff_jacobian",
     "distort",
@@ -43,7 +44,7 @@ FloatArray = NDArray[np.float64]
 Coeffs = tuple[float, ...]
 Parts = tuple[Any, ...]  # an evaluation's intermediates (distort_parts)
 
-_SMALL_R = 1e-8  # equidistant: below this radius the model is the identity to machine precision
+SMALL_R = 1e-8  # equidistant: below this radius the model is the identity to machine precision
 
 
 def radtan5(coeffs: Coeffs) -> tuple[float, float, float, float, float]:
@@ -129,7 +130,7 @@ def _equidistant_scale(
     th = np.arctan(r)
     t2 = th * th
     th_d = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-    small = r < _SMALL_R
+    small = r < SMALL_R
     rs = np.where(small, 1.0, r)
     return np.where(small, 1.0, th_d / rs), th, rs, small
 
@@ -152,7 +153,7 @@ def coeff_jacobian(model: str, coeffs: Coeffs, x: FloatArray, y: FloatArray) -> 
     elif model == "equidistant":
         r = np.hypot(x, y)
         th = np.arctan(r)
-        small = r < _SMALL_R
+        small = r < SMALL_R
         th_over_r = np.where(small, 1.0, th / np.where(small, 1.0, r))  # d theta_d/d k_i = theta^(2i+1)
         t2 = th * th
         p = th_over_r * t2
