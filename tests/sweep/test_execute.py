@@ -113,8 +113,10 @@ def _wait_for_attempt(cell: Path, attempt: int, proc: subprocess.Popen[str]) -> 
 
 def test_a_killed_worker_is_retried_then_recorded_failed_never_half_written(tmp_path: Path) -> None:
     """Also a cell over ``cell_timeout_s`` (a 240 s scene against 15 s: its run takes a minute even on
-    an idle machine, where a 60 s scene ended within the 15 s; the others end within seconds)."""
-    (tmp_path / "sweep.yaml").write_text("recordings: [{scenario: default, duration_s: 8, name: killed},\n"
+    an idle machine, where a 60 s scene ended within the 15 s; the others end within seconds). The
+    killed cell is 30 s long: an 8 s scene ended within the second before the kill once the
+    estimator ran at ~6x real time."""
+    (tmp_path / "sweep.yaml").write_text("recordings: [{scenario: default, duration_s: 30, name: killed},\n"
                                          "             {scenario: default, duration_s: 2, name: other},\n"
                                          "             {scenario: default, duration_s: 240, name: slow}]\n"
                                          "retries: 1\ncell_reports: false\ncell_timeout_s: 15\n")
