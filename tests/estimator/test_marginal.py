@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+import pytest
 
 from tagvio.estimator.keys import GRAVITY, X
-from tagvio.estimator.marginal import cost_floor, marginal_factor
+from tagvio.estimator.marginal import cost_floor, marginal_factor, unit3_chart_jacobian
 
 
 def _unit(x: float, y: float) -> gtsam.Unit3:
@@ -121,3 +122,21 @@ def test_cost_floor_is_the_least_cost_of_a_marginal_prior() -> None:
     A = gtsam.JacobianFactor(GRAVITY, rng.normal(size=(8, 2)), X(0), A0, rng.normal(size=8),
                              gtsam.noiseModel.Unit.Create(8))
     assert cost_floor(marginal_factor(A, g_lin)) == 0.0
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.3, 2.5])
+def test_the_unit3_chart_jacobian_is_the_derivative_of_gtsams_chart(angle: float) -> None:
+    """``d lin.localCoordinates(cur.retract(xi)) / d xi`` against central differences, from the
+    same point (gtsam's series) to far apart, with the bases on both sides of a swap."""
+    rng = np.random.default_rng(int(angle * 1e3) + 1)
+    for _ in range(4):
+        lin = _unit(*rng.normal(0, 0.01, 2))
+        axis = np.cross(lin.point3(), rng.normal(size=3))
+        cur = gtsam.Unit3(gtsam.Rot3.Rodrigues(angle * axis / np.linalg.norm(axis)).rotate(lin.point3()))
+        J = unit3_chart_jacobian(lin, cur)
+        num = np.empty((2, 2))
+        for i in range(2):
+            e = np.zeros(2)
+            e[i] = 1e-6
+            num[:, i] = (lin.localCoordinates(cur.retract(e)) - lin.localCoordinates(cur.retract(-e))) / 2e-6
+        np.testing.assert_allclose(J, num, atol=2e-7)

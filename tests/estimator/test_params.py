@@ -139,3 +139,20 @@ def test_no_key_letter_dispatch_outside_the_registry() -> None:
              for p in sorted(root.rglob("*.py")) if p.name != "params.py"
              for n, line in enumerate(p.read_text().splitlines(), 1) if pattern.search(line)]
     assert found == []
+
+
+@pytest.mark.parametrize("extra", [0, 400], ids=["copy-and-erase", "insert"])
+def test_subset_of_few_or_many_values_is_the_same_and_names_a_missing_key(extra: int) -> None:
+    """subset() copies and erases the other keys of small values and inserts the wanted ones
+    from large values: the same result either way, a missing key named."""
+    v = _values()
+    for i in range(extra):
+        v.insert(X(100 + i), gtsam.Pose3(gtsam.Rot3.Rz(0.001 * i), np.array([i, 0.0, 0.0])))
+    keys = [X(3), GRAVITY, V(3), K(0)]
+    out = subset(v, keys)
+    assert sorted(int(k) for k in out.keys()) == sorted(keys)
+    for key in keys:
+        kind = PARAMS.of(key)
+        np.testing.assert_array_equal(kind.read_array(out, key), kind.read_array(v, key))
+    with pytest.raises(EstimatorError, match=r"variable x77: not in the values"):
+        subset(v, [X(3), X(77)])

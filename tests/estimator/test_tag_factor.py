@@ -53,19 +53,26 @@ def _data(camera: PinholeCamera, T_w_b, T_b_c, tags, variable: tuple[bool, ...],
 
 @pytest.mark.parametrize("camera", [CAM_RADTAN, CAM_K3, CAM_EQUI], ids=["radtan", "radtan-k3", "equidistant"])
 @pytest.mark.parametrize("huber_k", [1e9, 1.0])
-@pytest.mark.parametrize("variable_tags", [True, False], ids=["general", "fused"])
+@pytest.mark.parametrize("path", ["general", "compiled", "fused"])
 def test_jacobians_match_numeric_derivatives_through_retract(
-    camera: PinholeCamera, huber_k: float, variable_tags: bool
+    camera: PinholeCamera, huber_k: float, path: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Pose and extrinsics variables, with tags estimated online (the general path) or all tags
-    constants (the fused path of tagvio.estimator.tag_fast, extrinsic Jacobian included)."""
+    """Pose and extrinsics variables, with tags estimated online (the general path where numba
+    is absent, else the compiled loop) or all tags constants (the fused path of
+    tagvio.estimator.tag_fast, extrinsic Jacobian included)."""
+    from tagvio.estimator import tag_kernel
+    from tagvio.estimator.tag_factor import _fast_pair, _Layout
+
+    variable_tags = path != "fused"
+    if path == "general":
+        monkeypatch.setattr(tag_kernel, "kernel", lambda: None)
+    elif path == "compiled" and tag_kernel.kernel() is None:
+        pytest.skip("numba is not installed")
     rng = np.random.default_rng(3)
     T_w_b, T_b_c, tags = _scene(rng)
     data = _data(camera, T_w_b, T_b_c, tags, (False, variable_tags, variable_tags), True, rng)
     f = make_tag_corner_factor(data, sigma_px=0.7, huber_k=huber_k)
-    from tagvio.estimator.tag_factor import _fast_pair, _Layout
-
-    assert (_fast_pair(data, _Layout.of(data, [X(0)]), 0.7, huber_k)[0] is None) == variable_tags
+    assert (_fast_pair(data, _Layout.of(data, [X(0)]), 0.7, huber_k)[0] is None) == (path == "general")
     v = gtsam.Values()
     v.insert(X(0), gtsam.Pose3(T_w_b))
     v.insert(C(0), gtsam.Pose3(T_b_c))

@@ -100,3 +100,78 @@ def test_the_exposure_pose_is_gtsams(scale: float) -> None:
         xi = t_d * np.concatenate((omega_b, T_wb[:3, :3].T @ v_w))
         ref = T_wb @ gtsam.Pose3.Expmap(xi).matrix()
         np.testing.assert_allclose(out, ref, rtol=0, atol=1e-14)
+
+
+def _tag_factor_case(camera: PinholeCamera, seed: int, est_ext: bool, time_offset: bool):  # type: ignore[no-untyped-def]
+    """A corner factor with tags 1 and 2 of 3 estimated online, its values moved off the data."""
+    import dataclasses
+
+    import gtsam
+    from gtsam.symbol_shorthand import C, D, T, V, X
+
+    from tagvio.estimator.tag_factor import TimeOffsetTerm
+
+    from .test_tag_factor import _data as factor_data
+    from .test_tag_factor import _scene
+
+    rng = np.random.default_rng(seed)
+    T_w_b, T_b_c, tags = _scene(rng)
+    data = factor_data(camera, T_w_b, T_b_c, tags, (False, True, True), est_ext, rng)
+    if time_offset:
+        data = dataclasses.replace(data, time_offset=TimeOffsetTerm(D(0), V(0), rng.normal(0, 0.5, 3)))
+    v = gtsam.Values()
+    v.insert(X(0), gtsam.Pose3(T_w_b @ se3_exp(rng.normal(0, 0.01, 6))))
+    v.insert(C(0), gtsam.Pose3(T_b_c @ se3_exp(rng.normal(0, 0.005, 6))))
+    for m in (1, 2):
+        v.insert(T(m), gtsam.Pose3(tags[m] @ se3_exp(rng.normal(0, 0.01, 6))))
+    v.insert(V(0), rng.normal(0, 1.0, 3))
+    v.insert(D(0), np.array([0.004]))
+    return data, v
+
+
+@pytest.mark.parametrize(
+    "camera", [RADTAN, RADTAN4, NONE, EQUI], ids=["radtan5", "radtan4", "none", "equidistant"]
+)
+@pytest.mark.parametrize("huber_k", [1e9, 1.5])
+@pytest.mark.parametrize("est_ext", [False, True], ids=["fixed-ext", "est-ext"])
+@pytest.mark.parametrize("time_offset", [False, True], ids=["no-td", "td"])
+def test_tags_estimated_online_on_the_compiled_loop_give_the_general_paths_numbers(
+    camera: PinholeCamera, huber_k: float, est_ext: bool, time_offset: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Error and every Jacobian block (pose, velocity and t_d, extrinsics, each estimated tag) of a
+    corner factor with tags estimated online: the compiled loop against the general path."""
+    from tagvio.estimator.tag_factor import _fast_pair, _Layout, make_tag_corner_factor
+
+    for seed in range(3):
+        data, v = _tag_factor_case(camera, seed, est_ext, time_offset)
+        compiled = make_tag_corner_factor(data, sigma_px=0.7, huber_k=huber_k)
+        assert _fast_pair(data, _Layout.of(data, [data.pose_key]), 0.7, huber_k)[0] is not None
+        with monkeypatch.context() as m:
+            m.setattr(tag_kernel, "kernel", lambda: None)
+            general = make_tag_corner_factor(data, sigma_px=0.7, huber_k=huber_k)
+            assert _fast_pair(data, _Layout.of(data, [data.pose_key]), 0.7, huber_k)[0] is None
+        keys = list(compiled.keys())
+        assert keys == list(general.keys()) and len(keys) == 1 + 2 * time_offset + est_ext + 2
+        np.testing.assert_allclose(compiled.unwhitenedError(v), general.unwhitenedError(v), rtol=1e-12,
+                                   atol=1e-12)
+        A_c, b_c = compiled.linearize(v).jacobian()
+        A_g, b_g = general.linearize(v).jacobian()
+        np.testing.assert_allclose(b_c, b_g, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(A_c, A_g, rtol=1e-12, atol=1e-10)
+        # the tag blocks are the estimated tags' own corners' rows only (corners 4-7 and 8-11)
+        tag1 = A_c[:, -12:-6].reshape(-1, 2, 6)
+        assert np.all(tag1[:4] == 0.0) and np.all(tag1[8:] == 0.0) and np.abs(tag1[4:8]).max() > 1.0
+
+
+def test_tags_estimated_online_defer_behind_the_camera(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A corner behind the camera: the compiled loop hands over to the general path (zero rows)."""
+    import gtsam
+    from gtsam.symbol_shorthand import X
+
+    from tagvio.estimator.tag_factor import make_tag_corner_factor
+
+    data, v = _tag_factor_case(RADTAN, 0, True, False)
+    v.update(X(0), gtsam.Pose3(v.atPose3(X(0)).matrix() @ se3_exp(np.r_[0.0, np.pi, 0.0, 0.0, 0.0, 0.0])))
+    f = make_tag_corner_factor(data, sigma_px=0.7, huber_k=2.0)
+    A, b = f.linearize(v).jacobian()
+    assert np.all(np.isfinite(A)) and np.allclose(b, 0.0) and np.allclose(A, 0.0)

@@ -19,6 +19,8 @@ basis, ``A_g * d local(g_lin, g Exp(xi)) / d xi``.
 
 from __future__ import annotations
 
+import operator
+from collections.abc import Callable
 from typing import Any
 
 import gtsam
@@ -27,11 +29,11 @@ from numpy.typing import NDArray
 
 from tagvio.estimator.params import PARAMS, ParamKind
 
-__all__ = ["cost_floor", "marginal_factor"]
+__all__ = ["cost_floor", "marginal_factor", "unit3_chart_jacobian"]
 
 FloatArray = NDArray[np.float64]
 
-_EPS = 1e-6
+_MACHINE_EPS = float(np.finfo(np.float64).eps)
 
 
 def marginal_factor(linear: gtsam.GaussianFactor, values: gtsam.Values) -> gtsam.NonlinearFactor:
@@ -68,30 +70,68 @@ class UnitAwareMarginal:
             A, b = Ab[:, :-1], Ab[:, -1]
         else:
             A, b = _square_root(np.asarray(linear.augmentedInformation()))
-        charts = [PARAMS.chart(k, values) for k in keys]
-        cols: list[slice] = []
-        j = 0
-        for d, _, _ in charts:
-            cols.append(slice(j, j + d))
-            j += d
-        if j != A.shape[1]:
-            raise ValueError(f"marginal factor: {A.shape[1]} columns for variables of total dimension {j}")
-        lin_units = {k: (PARAMS.of(k), PARAMS.of(k).read(values, k))
-                     for k, (_, _, is_u) in zip(keys, charts) if is_u}
+        kinds = [PARAMS.of(k) for k in keys]
+        lins = [kind.read(values, k) for kind, k in zip(kinds, keys)]
+        dims = [kind.tangent_dim(x0) for kind, x0 in zip(kinds, lins)]
+        if sum(dims) != A.shape[1]:
+            raise ValueError(f"marginal factor: {A.shape[1]} columns for variables of total dimension "
+                             f"{sum(dims)}")
+        starts = np.cumsum([0, *dims])
+        blocks = [np.ascontiguousarray(A[:, starts[n]:starts[n + 1]]) for n in range(len(keys))]
+        locals_ = [_local(kind, x0, k) for kind, x0, k in zip(kinds, lins, keys)]
+        units = [(n, k, x0) for n, (kind, x0, k) in enumerate(zip(kinds, lins, keys)) if kind.basis_dependent]
+        for _, _, x0 in units:
+            if not isinstance(x0, gtsam.Unit3):
+                raise ValueError(f"marginal factor: basis dependent variable of type {type(x0).__name__} "
+                                 "(only Unit3 is known)")
 
         def error(this: gtsam.CustomFactor, v: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
-            delta = np.concatenate([f(v) for _, f, _ in charts])
-            r: FloatArray = A @ delta - b
+            r: FloatArray = A @ np.concatenate([f(v) for f in locals_]) - b
             if H is not None:
-                for n, (k, (_, _, is_u)) in enumerate(zip(keys, charts)):
-                    Ak = A[:, cols[n]]
-                    if is_u:
-                        kind, lin = lin_units[k]
-                        Ak = Ak @ _chart_jacobian(kind, lin, kind.read(v, k))
+                for n, Ak in enumerate(blocks):
                     H[n] = Ak
+                for n, k, x0 in units:
+                    H[n] = blocks[n] @ unit3_chart_jacobian(x0, v.atUnit3(k))
             return r
 
         return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(A.shape[0]), keys, error)
+
+
+def _local(kind: ParamKind, x0: Any, key: int) -> Callable[[gtsam.Values], FloatArray]:
+    """``values -> kind.local(x0, value of key)``, bound once (the marginal's error runs per
+    iteration): gtsam's ``localCoordinates`` or, for vectors and points, the difference."""
+    read = operator.methodcaller(kind.getter, int(key))
+    if kind.euclidean:
+        x0v = np.asarray(x0, dtype=np.float64).reshape(-1)
+        return lambda v: np.asarray(read(v), dtype=np.float64).reshape(-1) - x0v
+    local = x0.localCoordinates
+    return lambda v: np.asarray(local(read(v)), dtype=np.float64).reshape(-1)
+
+
+def unit3_chart_jacobian(lin: gtsam.Unit3, cur: gtsam.Unit3) -> FloatArray:
+    """``d lin.localCoordinates(cur.retract(xi)) / d xi`` at ``xi = 0`` (2x2), analytic.
+
+    gtsam's ``Unit3::localCoordinates(q) = B_p^T y(x) (q - x p)`` with ``x = p.q`` and
+    ``y = acos(x) / sqrt(1 - x^2)`` (``1 - (x - 1) / 3`` where ``1 - x^2`` is below machine
+    epsilon), and ``retract`` moves ``q`` along its basis ``B_q`` to first order. So the Jacobian
+    is ``B_p^T [y' (q - x p) p^T + y (I - p p^T)] B_q`` with ``y' = (x y - 1) / (1 - x^2)``
+    (``-1/3`` at the series). Antipodal points (gtsam's constant ``(pi, 0)``): zero."""
+    p = np.asarray(lin.point3(), dtype=np.float64)
+    q = np.asarray(cur.point3(), dtype=np.float64)
+    B_p = np.asarray(lin.basis(), dtype=np.float64)
+    B_q = np.asarray(cur.basis(), dtype=np.float64)
+    x = float(p @ q)
+    z = 1.0 - x * x
+    if z < _MACHINE_EPS:
+        if x <= 0.0:
+            return np.zeros((2, 2))
+        y, dy = 1.0 - (x - 1.0) / 3.0, -1.0 / 3.0
+    else:
+        y = float(np.arccos(x)) / np.sqrt(z)
+        dy = (x * y - 1.0) / z
+    # B_p^T p = 0 (the basis spans p's tangent plane): B_p^T (q - x p) = B_p^T q, B_p^T (I - p p^T) = B_p^T
+    J: FloatArray = dy * np.outer(B_p.T @ q, p @ B_q) + y * (B_p.T @ B_q)
+    return J
 
 
 def _square_root(info: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -113,17 +153,3 @@ def _square_root(info: FloatArray) -> tuple[FloatArray, FloatArray]:
     r = np.sqrt(s[keep])
     Uk = U[:, keep]
     return r[:, None] * Uk.T, (Uk.T @ g) / r
-
-
-def _chart_jacobian(kind: ParamKind, lin: Any, cur: Any) -> FloatArray:
-    """d local(lin, cur.retract(xi)) / d xi at xi = 0 for a basis-dependent kind (Unit3: 2x2), by
-    central differences."""
-    d = kind.tangent_dim(cur)
-    J = np.empty((d, d))
-    for i in range(d):
-        e = np.zeros(d)
-        e[i] = _EPS
-        plus = kind.local(lin, kind.retract(cur, e))
-        minus = kind.local(lin, kind.retract(cur, -e))
-        J[:, i] = (plus - minus) / (2 * _EPS)
-    return J

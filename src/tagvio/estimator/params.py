@@ -60,6 +60,10 @@ Role = Literal["state", "static", "landmark"]
 
 _CHR_SHIFT = 56  # gtsam.Symbol: the character in the key's top 8 bits, the index below
 _INDEX_MASK = (1 << _CHR_SHIFT) - 1
+# subset() copies and erases where the values hold at most this many variables per wanted one
+# (plus the slack), else inserts the wanted ones (a window's subsets: 261 -> 20 us for 8 of 44)
+_COPY_FACTOR = 16
+_COPY_SLACK = 32
 
 
 def key_letter(key: int) -> str:
@@ -206,11 +210,26 @@ class ParamRegistry:
         return self._role_by_code.get(int(key) >> _CHR_SHIFT)
 
     def subset(self, values: gtsam.Values, keys: Iterable[int]) -> gtsam.Values:
-        """A copy of ``values`` restricted to ``keys`` (all present; a key of no registered kind is
-        copied through gtsam's generic ``Values.insert``)."""
+        """A copy of ``values`` restricted to ``keys`` (a key not present: an :class:`EstimatorError`;
+        a key of no registered kind is copied through gtsam's generic ``Values.insert``)."""
+        keys = [int(k) for k in keys]
+        if values.size() <= _COPY_FACTOR * len(keys) + _COPY_SLACK:
+            # a copy without the other keys: gtsam's C++ copy and erase take ~0.5 us a variable,
+            # an insert from Python 13-32 us (pybind11 tries Values.insert's overloads in turn)
+            out = gtsam.Values(values)
+            wanted = set(keys)
+            for j in out.keys():
+                if j not in wanted:
+                    out.erase(j)
+            if out.size() != len(wanted):
+                missing = min(wanted - set(out.keys()))
+                raise EstimatorError(f"variable {gtsam.DefaultKeyFormatter(missing)}: not in the values")
+            return out
         out = gtsam.Values()
         by_code = self._getter_by_code
         for k in keys:
+            if not values.exists(k):
+                raise EstimatorError(f"variable {gtsam.DefaultKeyFormatter(k)}: not in the values")
             getter = by_code.get(int(k) >> _CHR_SHIFT)
             if getter is None:
                 one = gtsam.Values(values)

@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 import tagvio.estimator.tag_kernel as tag_kernel
 from tagvio.estimator.intrinsics import camera_at, pixel_jacobian_intrinsics
 from tagvio.estimator.params import INTRINSICS
-from tagvio.estimator.tag_fast import PixelErrors, cross_rows, fused_pair
+from tagvio.estimator.tag_fast import PixelErrors, cross_rows, fused_pair, fused_tags_pair
 from tagvio.geometry.camera import PinholeCamera
 
 __all__ = [
@@ -327,11 +327,16 @@ def _general_path(
 
 
 def _fast_pair(data: TagCornerFactorData, lay: _Layout, sigma_px: float, huber_k: float) -> tuple[Any, Any]:
-    """The fused ``(error, lin)`` (:func:`~tagvio.estimator.tag_fast.fused_pair`) where
-    the factor's tags are constants and its intrinsics fixed (the extrinsics may be a variable),
-    else ``(None, None)``: the general path."""
-    if lay.var_rows or lay.intr_key is not None:
+    """The fused ``(error, lin)`` (:func:`~tagvio.estimator.tag_fast.fused_pair`) where the
+    factor's intrinsics are fixed (the extrinsics may be a variable); with tags estimated online
+    the compiled one (:func:`~tagvio.estimator.tag_fast.fused_tags_pair`); else ``(None, None)``:
+    the general path."""
+    if lay.intr_key is not None:
         return None, None
+    if lay.var_rows:
+        pair = fused_tags_pair(data.camera, data.uv, data.P_t, data.tag_slot, lay.p_w_const,
+                               [m for m, _ in lay.var_tags], lay.T_b_c, sigma_px, huber_k)
+        return (None, None) if pair is None else pair
     return fused_pair(data.camera, data.uv, lay.p_w_const, lay.T_b_c, sigma_px, huber_k)
 
 
@@ -340,16 +345,26 @@ def _fused_at(
     H: list[FloatArray] | None, ext_slot: int,
 ) -> tuple[FloatArray, FloatArray] | None:
     """The fused ``(residual, pose Jacobian)`` at the body pose ``T_pose`` (the Jacobian only with
-    ``H``; the extrinsic one written into ``H[ext_slot]``), or None: the general path."""
+    ``H``; the extrinsic one written into ``H[ext_slot]``, the estimated tags' after it), or None:
+    the general path."""
     T_b_c_var = values.atPose3(lay.ext_key).matrix() if lay.ext_key is not None else None
+    tags = None
+    if lay.var_tags:
+        tags = np.empty((len(lay.var_tags), 4, 4))
+        for m, (_, k) in enumerate(lay.var_tags):
+            tags[m] = values.atPose3(k).matrix()
     if H is None:
-        out = fast(T_pose, T_b_c_var)
+        out = fast(T_pose, T_b_c_var) if tags is None else fast(T_pose, T_b_c_var, tags)
         return None if out is None else (out, _NO_JACOBIAN)
-    res = fast_lin(T_pose, T_b_c_var)
+    res = fast_lin(T_pose, T_b_c_var) if tags is None else fast_lin(T_pose, T_b_c_var, tags)
     if res is None:
         return None
     if res[2] is not None:
         H[ext_slot] = res[2]
+    if tags is not None:
+        first = ext_slot + (lay.ext_key is not None)
+        for m in range(tags.shape[0]):
+            H[first + m] = res[3][m]
     return res[0], res[1]
 
 

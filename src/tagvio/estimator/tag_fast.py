@@ -31,7 +31,7 @@ import tagvio.estimator.tag_kernel as tag_kernel
 from tagvio.geometry.camera import PinholeCamera
 from tagvio.geometry.distortion import Parts, distort_jacobian, distort_parts
 
-__all__ = ["PixelErrors", "cross_rows", "fused_pair"]
+__all__ = ["PixelErrors", "cross_rows", "fused_pair", "fused_tags_pair"]
 
 FloatArray = NDArray[np.float64]
 
@@ -270,6 +270,7 @@ def _compiled_pair(c: _Corners, kern: Callable[..., int]) -> tuple[ErrorFn, LinF
     T_bc0[:3, :3] = c.R_bc
     T_bc0[:3, 3] = c.t_bc
     none = np.zeros((0, 0))
+    no_tags = _NO_TAGS
     args = (model, kc, f, float(c.r2max), float(c.inv_s), float(c.huber_k))
     last: list[Any] = [None, None]
 
@@ -278,7 +279,8 @@ def _compiled_pair(c: _Corners, kern: Callable[..., int]) -> tuple[ErrorFn, LinF
         if at == last[0]:
             return last[1]  # type: ignore[no-any-return]
         r = np.empty(2 * n)
-        if kern(*args, T_w_b, T_bc0 if T_b_c is None else T_b_c, c.p_w, c.u_m, c.v_m, 0, r, none, none):
+        if kern(*args, T_w_b, T_bc0 if T_b_c is None else T_b_c, c.p_w, c.u_m, c.v_m, 0, r, none, none,
+                *no_tags):
             return None
         last[0], last[1] = at, r
         return r
@@ -289,8 +291,83 @@ def _compiled_pair(c: _Corners, kern: Callable[..., int]) -> tuple[ErrorFn, LinF
         H = np.empty((2 * n, 6))
         Hc = np.empty((2 * n, 6)) if T_b_c is not None else none
         if kern(*args, T_w_b, T_bc0 if T_b_c is None else T_b_c, c.p_w, c.u_m, c.v_m,
-                1 if T_b_c is None else 2, r, H, Hc):
+                1 if T_b_c is None else 2, r, H, Hc, *no_tags):
             return None
         return r, H, None if T_b_c is None else Hc
+
+    return error, lin
+
+
+# the compiled loop's tag arguments of a factor without tags estimated online
+_NO_TAGS = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4)),
+            np.zeros((0, 0, 0)))
+
+TagsErrorFn = Callable[[FloatArray, FloatArray | None, FloatArray], FloatArray | None]
+TagsLinFn = Callable[[FloatArray, FloatArray | None, FloatArray],
+                     tuple[FloatArray, FloatArray, FloatArray | None, FloatArray] | None]
+
+
+def fused_tags_pair(
+    camera: PinholeCamera,
+    uv: FloatArray,
+    P_t: FloatArray,
+    tag_slot: NDArray[np.int64],
+    p_w_const: FloatArray,
+    estimated_slots: list[int],
+    T_b_c: FloatArray,
+    sigma_px: float,
+    huber_k: float,
+) -> tuple[TagsErrorFn, TagsLinFn] | None:
+    """:func:`fused_pair` for a factor with tags estimated online, on the compiled loop only (None
+    where numba is not installed: the general path of :mod:`tagvio.estimator.tag_factor`).
+
+    ``P_t`` (N, 3) the corners in their tags' frames, ``tag_slot`` (N,) their tags' slots,
+    ``p_w_const`` (N, 3) the world points of the corners of tags of constant pose (rows of the
+    estimated tags ignored), ``estimated_slots`` the slots of the estimated tags in the order of
+    the ``T_w_t`` (M, 4, 4) given to ``error(T_w_b, T_b_c, T_w_t)`` and ``lin(T_w_b, T_b_c, T_w_t)``;
+    ``lin`` also returns the tag Jacobians (M, 2N, 6), zero on the rows of the other tags' corners.
+    ``error`` returns its last result again at the same arguments."""
+    kern = tag_kernel.kernel()
+    if kern is None:
+        return None
+    c = _Corners.make(camera, uv, p_w_const, T_b_c, sigma_px, huber_k)
+    n = c.u_m.shape[0]
+    m_tags = len(estimated_slots)
+    n_slots = int(tag_slot.max()) + 1 if tag_slot.size else 0
+    t_out = np.full(max(n_slots, max(estimated_slots, default=-1) + 1), -1, dtype=np.int64)
+    for m, s in enumerate(estimated_slots):
+        t_out[s] = m
+    slot = np.ascontiguousarray(tag_slot, dtype=np.int64)
+    P = np.ascontiguousarray(P_t, dtype=np.float64)
+    T_bc0 = np.eye(4)
+    T_bc0[:3, :3] = c.R_bc
+    T_bc0[:3, 3] = c.t_bc
+    none = np.zeros((0, 0))
+    no_ht = np.zeros((0, 0, 0))
+    args = (tag_kernel.MODEL_IDS[c.model], tag_kernel.coefficients(c.model, c.coeffs),
+            np.array(c.f, dtype=np.float64), float(c.r2max), float(c.inv_s), float(c.huber_k))
+    last: list[Any] = [None, None]
+
+    def error(T_w_b: FloatArray, T_b_c: FloatArray | None, T_w_t: FloatArray) -> FloatArray | None:
+        at = T_w_b.tobytes() + T_w_t.tobytes() + (b"" if T_b_c is None else T_b_c.tobytes())
+        if at == last[0]:
+            return last[1]  # type: ignore[no-any-return]
+        r = np.empty(2 * n)
+        if kern(*args, T_w_b, T_bc0 if T_b_c is None else T_b_c, c.p_w, c.u_m, c.v_m, 0, r, none, none,
+                slot, P, t_out, T_w_t, no_ht):
+            return None
+        last[0], last[1] = at, r
+        return r
+
+    def lin(T_w_b: FloatArray, T_b_c: FloatArray | None, T_w_t: FloatArray
+            ) -> tuple[FloatArray, FloatArray, FloatArray | None, FloatArray] | None:
+        r = np.empty(2 * n)
+        H = np.empty((2 * n, 6))
+        Hc = np.empty((2 * n, 6)) if T_b_c is not None else none
+        Ht = np.zeros((m_tags, 2 * n, 6))
+        if kern(*args, T_w_b, T_bc0 if T_b_c is None else T_b_c, c.p_w, c.u_m, c.v_m,
+                1 if T_b_c is None else 2, r, H, Hc, slot, P, t_out, T_w_t, Ht):
+            return None
+        return r, H, None if T_b_c is None else Hc, Ht
 
     return error, lin

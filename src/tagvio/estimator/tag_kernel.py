@@ -6,7 +6,9 @@ transforms ``p_b = R_wb^T (p_w - t_wb)``, ``p_c = R_bc^T (p_b - t_bc)``; the mod
 :mod:`tagvio.geometry.distortion` (``none``, ``radtan`` with ``k3``, ``equidistant``, with its
 series at the centre); the whitened residual; the Huber scaling of the error (``sqrt(2 rho(e)) /
 e``) or the IRLS weight of the linearization (``sqrt(k / e)``); the pose Jacobian
-``J R_bc^T [[p_b]x, -I]`` and the extrinsic one ``J [[p_c]x, -I]``. The array path spends most
+``J R_bc^T [[p_b]x, -I]``, the extrinsic one ``J [[p_c]x, -I]`` and, for tags estimated online,
+the tag one ``J R_bc^T R_wb^T R_wt [-[P_t]x, I]`` (tested against the general path of
+:mod:`tagvio.estimator.tag_factor`, which stays where numba is not installed). The array path spends most
 of its time on the many small array operations of a factor of 100-150 corners (measured on 144
 radtan corners, ``benchmarks/tag_factor_bench.py``: an error evaluation 69 -> 6.9 us, an error
 and a linearization 166 -> 18 us). The compiled loop returns 1
@@ -32,15 +34,30 @@ MODEL_IDS = {"none": 0, "radtan": 1, "equidistant": 2}
 
 
 def _corners(model: int, kc: Any, f: Any, r2max: float, inv_s: float, huber_k: float, T_wb: Any,
-             T_bc: Any, p_w: Any, u_m: Any, v_m: Any, mode: int, r: Any, H: Any,
-             Hc: Any) -> int:  # pragma: no cover (compiled; tested against the array path)
+             T_bc: Any, p_w_const: Any, u_m: Any, v_m: Any, mode: int, r: Any, H: Any,
+             Hc: Any, slot: Any, P_t: Any, t_out: Any, T_wt: Any,
+             Ht: Any) -> int:  # pragma: no cover (compiled; tested against the array path)
     """``mode`` 0: the Huber-scaled residual into ``r`` (2N,); 1: the IRLS-weighted residual and
     pose Jacobian into ``r``, ``H`` (2N, 6); 2: also the extrinsic Jacobian into ``Hc`` (2N, 6).
-    ``kc``: radtan ``(k1, k2, p1, p2, k3)``, equidistant ``(k1, k2, k3, k4, 0)``. Returns 0, or 1
-    where a corner needs the general path (nothing usable written then)."""
-    n = p_w.shape[0]
+    ``kc``: radtan ``(k1, k2, p1, p2, k3)``, equidistant ``(k1, k2, k3, k4, 0)``. Tags estimated
+    online (``T_wt`` (M, 4, 4) their poses, M > 0): corner i of tag slot ``slot[i]`` belongs to
+    estimated tag ``t_out[slot[i]]`` (-1: a tag of constant pose, its point in ``p_w_const``),
+    its world point ``R_wt P_t[i] + t_wt``, and in modes 1 and 2 the tag Jacobian
+    ``d r / d p_w R_wt [-[P_t]x, I]`` goes into ``Ht[t_out[slot[i]]]`` (M, 2N, 6; the caller zeroes
+    the other tags' rows). Returns 0, or 1 where a corner needs the general path (nothing usable
+    written then)."""
+    n = p_w_const.shape[0]
     fx, fy, cx, cy = f[0], f[1], f[2], f[3]
     kk = huber_k * huber_k
+    n_tags = T_wt.shape[0]
+    p_w = p_w_const.copy() if n_tags > 0 else p_w_const
+    if n_tags > 0:
+        for i in range(n):
+            m = t_out[slot[i]]
+            if m >= 0:
+                for j in range(3):
+                    p_w[i, j] = (T_wt[m, j, 0] * P_t[i, 0] + T_wt[m, j, 1] * P_t[i, 1]
+                                 + T_wt[m, j, 2] * P_t[i, 2] + T_wt[m, j, 3])
     for i in range(n):  # the array path's test first: every corner in front and in range
         d0 = p_w[i, 0] - T_wb[0, 3]
         d1 = p_w[i, 1] - T_wb[1, 3]
@@ -154,6 +171,22 @@ def _corners(model: int, kc: Any, f: Any, r2max: float, inv_s: float, huber_k: f
                 Hc[k, 3] = -q0
                 Hc[k, 4] = -q1
                 Hc[k, 5] = -q2
+            if n_tags > 0:
+                m = t_out[slot[i]]
+                if m >= 0:
+                    # d r / d p_w = (d r / d p_b) R_wb^T, then times R_wt
+                    w0 = a0 * T_wb[0, 0] + a1 * T_wb[0, 1] + a2 * T_wb[0, 2]
+                    w1 = a0 * T_wb[1, 0] + a1 * T_wb[1, 1] + a2 * T_wb[1, 2]
+                    w2 = a0 * T_wb[2, 0] + a1 * T_wb[2, 1] + a2 * T_wb[2, 2]
+                    c0 = w0 * T_wt[m, 0, 0] + w1 * T_wt[m, 1, 0] + w2 * T_wt[m, 2, 0]
+                    c1 = w0 * T_wt[m, 0, 1] + w1 * T_wt[m, 1, 1] + w2 * T_wt[m, 2, 1]
+                    c2 = w0 * T_wt[m, 0, 2] + w1 * T_wt[m, 1, 2] + w2 * T_wt[m, 2, 2]
+                    Ht[m, k, 0] = c2 * P_t[i, 1] - c1 * P_t[i, 2]
+                    Ht[m, k, 1] = c0 * P_t[i, 2] - c2 * P_t[i, 0]
+                    Ht[m, k, 2] = c1 * P_t[i, 0] - c0 * P_t[i, 1]
+                    Ht[m, k, 3] = c0
+                    Ht[m, k, 4] = c1
+                    Ht[m, k, 5] = c2
     return 0
 
 
@@ -214,7 +247,8 @@ def exposure() -> Callable[..., None] | None:
 
 _SIGNATURE = (
     "int64(int64, float64[:], float64[:], float64, float64, float64, float64[:, :], float64[:, :], "
-    "float64[:, :], float64[:], float64[:], int64, float64[:], float64[:, :], float64[:, :])"
+    "float64[:, :], float64[:], float64[:], int64, float64[:], float64[:, :], float64[:, :], int64[:], "
+    "float64[:, :], int64[:], float64[:, :, :], float64[:, :, :])"
 )
 
 
