@@ -3,6 +3,8 @@ Jacobians, the Huber scaling and IRLS weights; every camera model) and defers wh
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -175,3 +177,28 @@ def test_tags_estimated_online_defer_behind_the_camera(monkeypatch: pytest.Monke
     f = make_tag_corner_factor(data, sigma_px=0.7, huber_k=2.0)
     A, b = f.linearize(v).jacobian()
     assert np.all(np.isfinite(A)) and np.allclose(b, 0.0) and np.allclose(A, 0.0)
+
+
+@pytest.mark.parametrize("time_offset", [False, True], ids=["no-td", "td"])
+def test_pixel_errors_on_the_compiled_loop_are_the_general_paths(
+    time_offset: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """corner_errors_px with estimated extrinsics and tags: the compiled loop's norms equal the
+    general path's; behind the camera it defers (NaN for the corners that do not project)."""
+    import gtsam
+    from gtsam.symbol_shorthand import X
+
+    from tagvio.estimator.factor_seam import corner_errors_px
+
+    data, v = _tag_factor_case(EQUI, 2, True, time_offset)
+    assert data.compiled_pixel_errors is not None
+    e_c = corner_errors_px(data, v)
+    with monkeypatch.context() as m:
+        m.setattr(tag_kernel, "kernel", lambda: None)
+        plain = dataclasses.replace(data)  # a fresh cached property
+        assert plain.compiled_pixel_errors is None
+        e_g = corner_errors_px(plain, v)
+    np.testing.assert_allclose(e_c, e_g, rtol=1e-12, atol=1e-12)
+    assert np.all(np.isfinite(e_c)) and e_c.max() > 1.0
+    v.update(X(0), gtsam.Pose3(v.atPose3(X(0)).matrix() @ se3_exp(np.r_[0.0, np.pi, 0.0, 0.0, 0.0, 0.0])))
+    assert np.all(np.isnan(corner_errors_px(data, v)))

@@ -509,3 +509,17 @@ def test_ground_truth_with_nan_rows_is_used_without_them_and_an_unreadable_one_i
     ds = EurocDataset.open(tmp_path)
     assert ds.ground_truth() is None
     assert any(w.startswith("ground truth not used: ") and "line 3 has 3 fields" in w for w in ds.warnings)
+
+
+def test_only_the_chosen_cameras_data_is_read(tmp_path: Path) -> None:
+    """``cameras``: the other cameras keep their calibration, their data is not read (a broken
+    file there is then no error)."""
+    _dataset(tmp_path / "ds")
+    with open(tmp_path / "ds" / "mav0" / "cam1" / "tag_detections.csv", "a") as f:
+        f.write("not,a,detection\n")
+    with pytest.raises(DatasetError, match=r"cam1/tag_detections.csv: line \d+ has 3 fields"):
+        EurocDataset.open(tmp_path / "ds")
+    ds = EurocDataset.open(tmp_path / "ds", cameras=["cam0"])
+    assert [c.name for c in ds.rig.cameras] == ["cam0", "cam1"]
+    assert len(list(ds.images("cam0"))) == 4 and len(ds.tag_detections("cam0") or []) == 3
+    assert list(ds.images("cam1")) == [] and not ds.tag_detections("cam1")

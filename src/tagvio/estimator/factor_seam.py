@@ -103,6 +103,11 @@ def corner_errors_px(data: TagCornerFactorData, values: gtsam.Values | None,
         if e is not None:
             return e
     T_w_b = exposure_pose(data, values)
+    compiled = data.compiled_pixel_errors
+    if compiled is not None:  # estimated extrinsics or tags, a time offset: the compiled loop
+        e = compiled(T_w_b, values)
+        if e is not None:
+            return e
     T_b_c = values.atPose3(data.extrinsic_key).matrix() if data.extrinsic_key is not None else data.T_b_c
     tags = [values.atPose3(k).matrix() if k is not None else T for T, k in zip(data.tag_T_w_t, data.tag_keys)]
     p_w = corner_points_w(data, [t if t is not None else np.eye(4) for t in tags])

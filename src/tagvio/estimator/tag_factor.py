@@ -38,6 +38,7 @@ distortion's valid range) contribute zero rows and are counted by :func:`reproje
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -128,6 +129,29 @@ class TagCornerFactorData:
             return None
         p_w = corner_points_w(self, [T for T in tags if T is not None])
         return PixelErrors.make(self.camera, self.uv, p_w, self.T_b_c)
+
+
+    @cached_property
+    def compiled_pixel_errors(self) -> Callable[[FloatArray, gtsam.Values], FloatArray | None] | None:
+        """``(T, values) -> |uv_hat - uv|`` (N,) at the body pose ``T`` (the exposure pose where
+        there is a time offset) and the extrinsics and estimated tags in ``values``, on the
+        compiled loop (:mod:`tagvio.estimator.tag_kernel`); it returns None where a corner needs
+        the general path. None where the loop does not run (numba absent, intrinsics estimated)."""
+        if self.intrinsics_key is not None or tag_kernel.kernel() is None:
+            return None
+        lay = _Layout.of(self, [self.pose_key])
+        fast, _ = _fast_pair(self, lay, 1.0, float("inf"))
+        if fast is None:
+            return None
+
+        def at(T: FloatArray, values: gtsam.Values) -> FloatArray | None:
+            got = _fused_at(fast, None, lay, values, T, None, 0)
+            if got is None:
+                return None
+            r = got[0].reshape(-1, 2)
+            return np.sqrt(np.sum(r * r, axis=1))
+
+        return at
 
 
 def camera_of(data: TagCornerFactorData, values: gtsam.Values) -> PinholeCamera:

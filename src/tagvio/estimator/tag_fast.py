@@ -14,7 +14,9 @@ camera or outside the distortion's valid range. Tested equal to the general path
 (tests/estimator/test_tag_fast.py). The two share the projection: Gauss-Newton linearizes at the
 values whose error it has just evaluated, and the linearization then reuses
 that evaluation's projection (bitwise the same numbers; measured in the 10 s ``tags+vo`` run:
-103 -> 74 us per linearization callback).
+103 -> 74 us per linearization callback). :func:`fused_tags_pair` does the same for a factor with
+tags estimated online (their Jacobians too), on the compiled loop only: where numba is absent
+such a factor takes the general path (tested equal to it in tests/estimator/test_tag_kernel.py).
 """
 
 from __future__ import annotations

@@ -132,8 +132,8 @@ class EurocDataset:
     @classmethod
     def open(cls, path: str | os.PathLike[str], *, on_disorder: str = "error", rig: SensorRig | None = None,
              ground_truth: str = "auto", tag_map: str | os.PathLike[str] | TagMap | None = None,
-             imu_limits: ImuLimits | None = None, imu_calibration: ImuCalibration | None = None
-             ) -> EurocDataset:
+             imu_limits: ImuLimits | None = None, imu_calibration: ImuCalibration | None = None,
+             cameras: Sequence[str] | None = None) -> EurocDataset:
         """Open and check a dataset folder (the folder containing ``mav0``, or ``mav0`` itself).
 
         ``on_disorder``: duplicated or out-of-order timestamps in any CSV are an error by default
@@ -147,7 +147,10 @@ class EurocDataset:
         path or a :class:`TagMap` instead of the root ``tags.yaml``. ``imu_limits``: IMU samples that
         are non-finite or beyond the limits are an error naming the line, or dropped and counted
         (:attr:`skips` ``imu_samples_invalid``) (:class:`~tagvio.io.imu_checks.ImuLimits`).
-        ``imu_calibration`` replaces ``imu0/sensor.yaml`` (which is then not read).
+        ``imu_calibration`` replaces ``imu0/sensor.yaml`` (which is then not read). ``cameras``: the
+        camN folders whose ``data.csv`` and ``tag_detections.csv`` are read (default: all); the
+        others' ``sensor.yaml`` is still read (the rig names every calibrated camera), their data
+        not (a mono run on a stereo recording; the dataset then has no images or detections of them).
         """
         mav0 = find_mav0(path)
         root = mav0.parent if mav0.name == "mav0" else mav0
@@ -164,6 +167,7 @@ class EurocDataset:
                                 f"duplicated timestamps; {rep.action} ({rep.n_dropped} dropped)")
 
         dirs = [c.name for c in mav0.iterdir() if c.is_dir() and _CAMERA_DIR.fullmatch(c.name)]
+        wanted = None if cameras is None else frozenset(cameras)
         cameras = tuple(sorted(dirs, key=lambda n: int(n[3:])))
         imu_dir = mav0 / "imu0"
         if not cameras and not imu_dir.is_dir():
@@ -201,7 +205,11 @@ class EurocDataset:
         for name in cameras:
             cdir = mav0 / name
             has_list, has_tags = (cdir / "data.csv").exists(), (cdir / "tag_detections.csv").exists()
-            if not has_list and not has_tags:
+            if wanted is not None and name not in wanted:  # its calibration only (docstring)
+                has_list = has_tags = False
+                if not (cdir / "sensor.yaml").exists():
+                    continue
+            elif not has_list and not has_tags:
                 if not (cdir / "sensor.yaml").exists():
                     warnings.append(f"{cdir}: no data.csv, tag_detections.csv or sensor.yaml; folder ignored")
                     continue

@@ -108,6 +108,8 @@ def _open(path: Path, config: RunConfig, rig: SensorRig | None, imu: ImuCalibrat
                           f"{path} is a dataset folder; run on the bag, or drop source.topics.odometry")
     if euroc and rig is None and imu is not None:
         options["imu_calibration"] = imu  # (imu0/sensor.yaml is not read)
+    if euroc and config.cameras is not None:
+        options["cameras"] = tuple(config.cameras)  # the other cameras' data is not read
     if not t.empty and euroc:
         notes.append(f"source.topics ({config.origin}) ignored: {path} is a dataset folder, not a bag")
     elif not t.empty:
