@@ -130,7 +130,6 @@ class TagCornerFactorData:
         p_w = corner_points_w(self, [T for T in tags if T is not None])
         return PixelErrors.make(self.camera, self.uv, p_w, self.T_b_c)
 
-
     @cached_property
     def compiled_pixel_errors(self) -> Callable[[FloatArray, gtsam.Values], FloatArray | None] | None:
         """``(T, values) -> |uv_hat - uv|`` (N,) at the body pose ``T`` (the exposure pose where
