@@ -140,3 +140,21 @@ def test_the_unit3_chart_jacobian_is_the_derivative_of_gtsams_chart(angle: float
             e[i] = 1e-6
             num[:, i] = (lin.localCoordinates(cur.retract(e)) - lin.localCoordinates(cur.retract(-e))) / 2e-6
         np.testing.assert_allclose(J, num, atol=2e-7)
+
+
+@pytest.mark.parametrize("rank", [40, 31, 7, 0])
+def test_the_square_root_of_a_marginal_of_any_rank(rank: int) -> None:
+    """``A^T A = G`` and ``A^T b = g`` (g in the range of G, as a marginal's), with as many rows as
+    the rank: Cholesky at full rank, the pivoted Cholesky below it (and nothing for G = 0)."""
+    from tagvio.estimator.marginal import _square_root
+
+    rng = np.random.default_rng(rank)
+    J = rng.normal(size=(rank, 40)) * np.logspace(0, 3, 40)  # columns of different scales
+    G, g = J.T @ J, J.T @ rng.normal(size=rank)
+    info = np.zeros((41, 41))
+    info[:40, :40], info[:40, 40], info[40, :40], info[40, 40] = G, g, g, 5.0
+    A, b = _square_root(info)
+    assert A.shape == (rank, 40) and b.shape == (rank,)
+    scale = max(float(np.abs(G).max()), 1.0)
+    np.testing.assert_allclose(A.T @ A, G, rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(A.T @ b, g, rtol=0, atol=1e-8 * max(float(np.abs(g).max()), 1.0))
