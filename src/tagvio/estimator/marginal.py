@@ -62,7 +62,6 @@ def cost_floor(factor: gtsam.NonlinearFactor) -> float:
     return min(max(floor, 0.0), 0.5 * c) if np.isfinite(floor) else 0.0
 
 
-
 class UnitAwareMarginal:
     """A marginal prior ``|A local(x_lin, x) - b|^2`` with Unit3 Jacobians in the current basis."""
 
@@ -87,13 +86,14 @@ class UnitAwareMarginal:
             if not isinstance(x0, gtsam.Unit3):
                 raise ValueError(f"marginal factor: basis dependent variable of type {type(x0).__name__} "
                                  "(only Unit3 is known)")
+        fixed = [(n, Ak) for n, Ak in enumerate(blocks) if all(n != u[0] for u in units)]
 
         def error(this: gtsam.CustomFactor, v: gtsam.Values, H: list[FloatArray] | None) -> FloatArray:
             r: FloatArray = A @ np.concatenate([f(v) for f in locals_]) - b
             if H is not None:
-                for n, Ak in enumerate(blocks):
+                for n, Ak in fixed:
                     H[n] = Ak
-                for n, k, x0 in units:
+                for n, k, x0 in units:  # mapped into the current basis
                     H[n] = blocks[n] @ unit3_chart_jacobian(x0, v.atUnit3(k))
             return r
 
@@ -142,10 +142,9 @@ def _square_root(info: FloatArray) -> tuple[FloatArray, FloatArray]:
     ``[[G, g], [g^T, c]]``: Cholesky (``A = L^T``, ``b = L^-1 g``); a marginal may be rank
     deficient, then the pivoted Cholesky (LAPACK's ``dpstrf``, pivots below 1e-12 of the largest
     dropped: ``G = P L L^T P^T`` with L of the rank's columns, ``A = L^T P^T``, ``b = L_r^-1 (P^T
-    g)_r``, exact for ``g`` in the range of ``G``, as a marginal's is). It replaced an
-    eigendecomposition, the same cost function ``|A x - b|^2`` (A and b differ by a rotation of the
-    rows) at a fraction of its time: TagSLAM's test_13 spent 27 % of its run in ``eigh`` (24 ms a
-    marginal of ~400 dimensions; the pivoted Cholesky 7 ms)."""
+    g)_r``, exact for ``g`` in the range of ``G``, as a marginal's is): the cost function
+    ``|A x - b|^2`` of an eigendecomposition's square root, at about a third of its time (7 against
+    24 ms at ~400 dimensions, docs/estimator.md)."""
     G, g = info[:-1, :-1], info[:-1, -1]
     G = 0.5 * (G + G.T)
     try:

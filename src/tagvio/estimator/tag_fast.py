@@ -265,15 +265,9 @@ def _compiled_pair(c: _Corners, kern: Callable[..., int]) -> tuple[ErrorFn, LinF
     results; ``error`` keeps its last result, and ``lin`` recomputes (the loop is cheaper than
     what reusing the projection saved)."""
     n = c.u_m.shape[0]
-    model = tag_kernel.MODEL_IDS[c.model]
-    kc = tag_kernel.coefficients(c.model, c.coeffs)
-    f = np.array(c.f, dtype=np.float64)
-    T_bc0 = np.eye(4)
-    T_bc0[:3, :3] = c.R_bc
-    T_bc0[:3, 3] = c.t_bc
-    none = np.zeros((0, 0))
+    args, T_bc0 = _kernel_constants(c)
+    none = _NONE
     no_tags = _NO_TAGS
-    args = (model, kc, f, float(c.r2max), float(c.inv_s), float(c.huber_k))
     last: list[Any] = [None, None]
 
     def error(T_w_b: FloatArray, T_b_c: FloatArray | None = None) -> FloatArray | None:
@@ -300,6 +294,18 @@ def _compiled_pair(c: _Corners, kern: Callable[..., int]) -> tuple[ErrorFn, LinF
     return error, lin
 
 
+def _kernel_constants(c: _Corners) -> tuple[tuple[Any, ...], FloatArray]:
+    """The compiled loop's leading arguments for the constants ``c`` (model, coefficients,
+    focal lengths and centre, valid radius, 1 / sigma, Huber threshold) and the constant T_b_c."""
+    args = (tag_kernel.MODEL_IDS[c.model], tag_kernel.coefficients(c.model, c.coeffs),
+            np.array(c.f, dtype=np.float64), float(c.r2max), float(c.inv_s), float(c.huber_k))
+    T_bc0 = np.eye(4)
+    T_bc0[:3, :3] = c.R_bc
+    T_bc0[:3, 3] = c.t_bc
+    return args, T_bc0
+
+
+_NONE = np.zeros((0, 0))  # an output the compiled loop does not write (read-only use)
 # the compiled loop's tag arguments of a factor without tags estimated online
 _NO_TAGS = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4)),
             np.zeros((0, 0, 0)))
@@ -341,13 +347,9 @@ def fused_tags_pair(
         t_out[s] = m
     slot = np.ascontiguousarray(tag_slot, dtype=np.int64)
     P = np.ascontiguousarray(P_t, dtype=np.float64)
-    T_bc0 = np.eye(4)
-    T_bc0[:3, :3] = c.R_bc
-    T_bc0[:3, 3] = c.t_bc
-    none = np.zeros((0, 0))
-    no_ht = np.zeros((0, 0, 0))
-    args = (tag_kernel.MODEL_IDS[c.model], tag_kernel.coefficients(c.model, c.coeffs),
-            np.array(c.f, dtype=np.float64), float(c.r2max), float(c.inv_s), float(c.huber_k))
+    args, T_bc0 = _kernel_constants(c)
+    none = _NONE
+    no_ht = _NO_TAGS[4]
     last: list[Any] = [None, None]
 
     def error(T_w_b: FloatArray, T_b_c: FloatArray | None, T_w_t: FloatArray) -> FloatArray | None:

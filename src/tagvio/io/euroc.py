@@ -167,7 +167,7 @@ class EurocDataset:
                                 f"duplicated timestamps; {rep.action} ({rep.n_dropped} dropped)")
 
         dirs = [c.name for c in mav0.iterdir() if c.is_dir() and _CAMERA_DIR.fullmatch(c.name)]
-        wanted = None if cameras is None else frozenset(cameras)
+        wanted = None if cameras is None else frozenset(cameras)  # (`cameras` names the folders below)
         cameras = tuple(sorted(dirs, key=lambda n: int(n[3:])))
         imu_dir = mav0 / "imu0"
         if not cameras and not imu_dir.is_dir():
